@@ -1,0 +1,72 @@
+"""The six intrinsically motivated events (IMEs): what an infant finds interesting.
+
+The seed does not list its events; MODEL.md fills the gap, and this module is the
+one place that defines them.  An event is *the toy moving, pushed by the rake*:
+the toy's displacement over a movement, if the rake touched it and the
+displacement is at least :attr:`EventConfig.min_displacement`, falls in one of six
+60-degree sectors of direction on the table.  Directions are measured
+counter-clockwise from "away from the body" (``+u``), ``+v`` being the robot's left:
+
+=====  ===============  ==============
+index  event            sector centre
+=====  ===============  ==============
+0      pull             180 deg (towards the body)
+1      towards-left     120 deg
+2      away-left         60 deg
+3      push               0 deg (away from the body)
+4      away-right       -60 deg
+5      towards-right   -120 deg
+=====  ===============  ==============
+
+An infant has a subset of the six detectors enabled (its age); a detector fires
+when its event happens.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["EVENTS", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index"]
+
+EVENTS = ("pull", "towards-left", "away-left", "push", "away-right", "towards-right")
+#: Centre of each event's sector, radians counter-clockwise from "away" (+u).
+SECTOR_CENTRES = tuple(math.radians(d) for d in (180.0, 120.0, 60.0, 0.0, -60.0, -120.0))
+NO_EVENT = -1
+
+
+@dataclass(frozen=True)
+class EventConfig:
+    #: Smallest displacement of the toy (metres) that counts as an event.
+    min_displacement: float = 0.02
+
+    def __post_init__(self):
+        if not (math.isfinite(self.min_displacement) and self.min_displacement > 0):
+            raise ValueError(f"EventConfig.min_displacement must be a positive number, got {self.min_displacement!r}")
+
+
+def event_index(name: str) -> int:
+    """Index of an event by name (``"pull"`` -> 0)."""
+    try:
+        return EVENTS.index(name)
+    except ValueError:
+        raise ValueError(f"unknown event {name!r}; events are {', '.join(EVENTS)}") from None
+
+
+def classify(displacement: torch.Tensor, touched: torch.Tensor, config: EventConfig = EventConfig()) -> torch.Tensor:
+    """Event index per sample (-1 for none): ``displacement`` (..., 2) in (u, v), ``touched`` (...) bool."""
+    angle = torch.atan2(displacement[..., 1], displacement[..., 0])
+    centres = torch.tensor(SECTOR_CENTRES, dtype=angle.dtype, device=angle.device)
+    # Angular distance to each sector centre, wrapped to [-pi, pi]: the nearest centre
+    # is the sector (sectors are 60 degrees wide and centred on SECTOR_CENTRES).
+    gap = torch.remainder(angle[..., None] - centres + math.pi, 2 * math.pi) - math.pi
+    sector = gap.abs().argmin(dim=-1)
+    moved = displacement.norm(dim=-1) >= config.min_displacement
+    return torch.where(moved & touched, sector, torch.full_like(sector, NO_EVENT))
+
+
+def detect(rollout, config: EventConfig = EventConfig()) -> torch.Tensor:
+    """Event index of each sample of a :class:`~imagery.world.Rollout` (B,), -1 where none."""
+    return classify(rollout.displacement, rollout.touched, config)

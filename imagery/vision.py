@@ -1,0 +1,147 @@
+"""The infant's eyes: a rendered camera image of the table and colour detection -> the PC layer.
+
+A camera looks straight down at the table (orthographic, :class:`CameraConfig`
+gives the patch of table it sees and its resolution).  :meth:`Camera.render`
+draws an actual RGB image of the scene, batched in torch with anti-aliased
+edges: the wooden table, the arm seen from above (grey), the green rake (from
+forward kinematics of the handle and the head bar) and the red toy.
+
+:meth:`Camera.perceive` is what the model sees: colour detection of red and green
+pixels only (so nothing else in the image changes the input), each mask
+average-pooled onto a coarse retinotopic grid (:attr:`CameraConfig.grid` squared
+cells per colour) with overlapping receptive fields (a 3x3 binomial blur), and each colour's population vector scaled to the same fixed
+norm.  The PC vector therefore has ``2 * grid**2`` firing rates and norm
+:attr:`CameraConfig.pc_norm`: a constant total activity, with toy and rake
+weighted equally whatever their sizes.  The norm is chosen so that the seed's
+Q-learning rate (1e-4) makes useful steps: ``lr * ||x||**2 = 0.5``, i.e. one
+update closes half of the temporal-difference error of the seen situation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .body import RAKE, Arm
+from .world import TableConfig, to_table
+
+__all__ = ["CameraConfig", "Camera", "ARM_LINKS"]
+
+#: Arm links drawn from above (joint origins joined by grey capsules).
+ARM_LINKS = ("r_shoulder_1", "r_upper_arm", "r_elbow_1", "r_forearm", "r_wrist_1", "r_hand")
+_TABLE_RGB = (0.80, 0.68, 0.50)
+_ARM_RGB = (0.72, 0.72, 0.76)
+_TOY_RGB = (0.86, 0.10, 0.12)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    #: Table patch seen (u_min, u_max, v_min, v_max), metres.
+    view: tuple[float, float, float, float] = (0.10, 0.70, -0.50, 0.10)
+    resolution: int = 64
+    grid: int = 8
+    pc_norm: float = math.sqrt(0.5 / 1e-4)
+    #: A pixel is red (green) when its red (green) channel exceeds both others by this much.
+    colour_margin: float = 0.3
+    arm_radius: float = 0.025
+
+    def __post_init__(self):
+        u0, u1, v0, v1 = self.view
+        if not (u1 > u0 and v1 > v0):
+            raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max) with max > min, got {self.view}")
+        if self.resolution < 8 or self.resolution % self.grid:
+            raise ValueError(f"CameraConfig.resolution ({self.resolution}) must be >= 8 and a multiple of grid ({self.grid})")
+        if not (math.isfinite(self.pc_norm) and self.pc_norm > 0):
+            raise ValueError(f"CameraConfig.pc_norm must be positive, got {self.pc_norm!r}")
+
+    @property
+    def n_pc(self) -> int:
+        return 2 * self.grid * self.grid
+
+
+def _capsule_coverage(pixels: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: float, pixel: float) -> torch.Tensor:
+    """Fraction of each pixel covered by the capsule a-b: pixels (H, W, 2), a and b (B, 2) -> (B, H, W)."""
+    ab = (b - a)[:, None, None, :]
+    ap = pixels[None] - a[:, None, None, :]
+    t = ((ap * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)).clamp(0, 1)
+    distance = (ap - t[..., None] * ab).norm(dim=-1)
+    return (0.5 + (radius - distance) / pixel).clamp(0, 1)
+
+
+class Camera:
+    """Renders the table seen from above and turns the image into the PC vector."""
+
+    def __init__(self, arm: Arm | None = None, config: CameraConfig = CameraConfig(), table: TableConfig = TableConfig()):
+        self.arm = arm if arm is not None else Arm()
+        self.config = config
+        self.table = table
+        u0, u1, v0, v1 = config.view
+        n = config.resolution
+        self.pixel = (u1 - u0) / n
+        # Image rows run from far (top) to near (bottom); columns from left (+v) to right,
+        # as the infant sees the table in front of it.
+        u = u1 - (torch.arange(n, dtype=torch.float64) + 0.5) * (u1 - u0) / n
+        v = v1 - (torch.arange(n, dtype=torch.float64) + 0.5) * (v1 - v0) / n
+        self.pixels = torch.stack(torch.meshgrid(u, v, indexing="ij"), dim=-1)
+        kernel = torch.tensor([0.25, 0.5, 0.25])
+        self._blur = (kernel[:, None] * kernel[None, :]).expand(2, 1, 3, 3).contiguous()
+
+    def render(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
+        """RGB images (B, 3, H, W) in [0, 1] of the arm at ``q`` (B, 7) and the toy at ``toy`` (B, 2)."""
+        q = q.reshape(-1, 7)
+        toy = toy.reshape(-1, 2).double()
+        pixels = self.pixels
+        n, res = q.shape[0], self.config.resolution
+        image = torch.tensor(_TABLE_RGB, dtype=torch.float64)[None, :, None, None].expand(n, 3, res, res).clone()
+
+        def paint(coverage: torch.Tensor, rgb) -> None:
+            colour = torch.tensor(rgb, dtype=torch.float64)[None, :, None, None]
+            image.mul_(1 - coverage[:, None]).add_(coverage[:, None] * colour)
+
+        joints = torch.stack(
+            [to_table(self.arm.forward_kinematics(q, link)[..., :3, 3], self.table)[..., :2] for link in ARM_LINKS], 1
+        ).double()
+        head = self.arm.forward_kinematics(q, "rake_head").double()
+        centre = to_table(head[..., :3, 3], self.table)[..., :2]
+        across = to_table(head[..., :3, 2], self.table)[..., :2] * (RAKE.head_width / 2)
+        hand = joints[:, -1]
+        rake = torch.maximum(
+            _capsule_coverage(pixels, hand, centre, RAKE.handle_radius, self.pixel),
+            _capsule_coverage(pixels, centre - across, centre + across, RAKE.head_radius, self.pixel),
+        )
+        arm = torch.zeros(n, res, res, dtype=torch.float64)
+        for k in range(len(ARM_LINKS) - 1):
+            arm = torch.maximum(arm, _capsule_coverage(pixels, joints[:, k], joints[:, k + 1], self.config.arm_radius, self.pixel))
+        toy_cover = _capsule_coverage(pixels, toy, toy, self.table.toy_radius, self.pixel)
+        # Painter's order from the camera: table, toy, rake (it can pass over the toy), arm on top.
+        paint(toy_cover, _TOY_RGB)
+        paint(rake, RAKE.colour[:3])
+        paint(arm, _ARM_RGB)
+        return image.float()
+
+    def detect(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Colour detection: red and green masks (B, H, W) in {0, 1}."""
+        r, g, b = image[:, 0], image[:, 1], image[:, 2]
+        margin = self.config.colour_margin
+        red = (r - torch.maximum(g, b)) > margin
+        green = (g - torch.maximum(r, b)) > margin
+        return red.float(), green.float()
+
+    def perceive(self, image: torch.Tensor) -> torch.Tensor:
+        """The PC layer (B, 2 * grid**2) from an image: pooled colour masks, each at a fixed norm."""
+        red, green = self.detect(image)
+        cell = self.config.resolution // self.config.grid
+        pooled = F.avg_pool2d(torch.stack([red, green], 1), cell)
+        # Overlapping receptive fields: neighbouring cells share a blob, so nearby
+        # situations get similar codes (what lets a skill's outcome "look like" posture 1).
+        pooled = F.conv2d(pooled, self._blur, padding=1, groups=2).flatten(2)  # (B, 2, grid**2)
+        share = self.config.pc_norm / math.sqrt(2)
+        pooled = pooled * (share / pooled.norm(dim=-1, keepdim=True).clamp_min(1e-9))
+        return pooled.flatten(1)
+
+    def see(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
+        """Render and perceive in one call: the PC vector of the arm at ``q`` and the toy at ``toy``."""
+        return self.perceive(self.render(q, toy))
