@@ -40,7 +40,7 @@ NO_EVENT = -1
 @dataclass(frozen=True)
 class EventConfig:
     #: Smallest displacement of the toy (metres) that counts as an event.
-    min_displacement: float = 0.02
+    min_displacement: float = 0.05
 
     def __post_init__(self):
         if not (math.isfinite(self.min_displacement) and self.min_displacement > 0):

@@ -7,8 +7,9 @@ Table frame
     metres; angles are counter-clockwise from ``+u``.
 
 Physics
-    Each sample of a batch is its own scene (scenes sit 10 m apart in one
-    ``pymunk.Space``, so one ``step`` advances them all and they never meet).
+    Each sample of a batch is its own scene, integrated on its own (its outcome
+    does not depend on the rest of the batch); steps in which the rake cannot
+    reach the resting toy are skipped, exactly.
     The rake is a kinematic body whose head bar touches the toy (the handle
     rises from the head to the hand and passes over the toy).  Its planar pose comes from forward kinematics of ``rake_head``
     projected on the table; it is driven by setting its velocity each step
@@ -35,7 +36,6 @@ from .body import RAKE, Arm
 
 __all__ = ["TableConfig", "Table", "Rollout", "POSTURES", "POSTURE_TARGETS", "place_rake", "solve_postures", "to_table"]
 
-_SCENE_SPACING = 10.0  # metres between scenes in the shared space
 _TOY, _RAKE = 1, 2  # pymunk collision types
 _GRAVITY = 9.81
 
@@ -54,7 +54,7 @@ class TableConfig:
     #: The toy is retrieved once it is within this distance of the right shoulder's
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
     reach_centre: tuple[float, float] = (0.0, -0.12)
-    reach_radius: float = 0.30
+    reach_radius: float = 0.32
     max_substep: float = 1 / 200
     #: Sub-steps keep any point of the rake from moving more than this fraction of
     #: the thinnest part (head bar radius) per physics step.
@@ -125,50 +125,52 @@ class Table:
         return torch.cat([centre[..., :2], angle[..., None]], dim=-1), lowest - RAKE.head_radius
 
     # -- physics --------------------------------------------------------------------
-    def _substeps(self, pose: np.ndarray, dt: float) -> int:
-        """Sub-steps per control step so that no point of the rake jumps over the toy."""
+    def _substeps(self, pose: np.ndarray, dt: float) -> np.ndarray:
+        """Physics sub-steps per scene and control step (B, T-1): no point of the rake jumps over the toy."""
         delta = np.diff(pose, axis=1)
-        angle = np.abs(np.angle(np.exp(1j * delta[..., 2])))
+        turn = np.abs(np.angle(np.exp(1j * delta[..., 2])))
         reach = RAKE.handle_length + RAKE.head_width / 2
-        travel = np.hypot(delta[..., 0], delta[..., 1]) + angle * reach
-        longest = float(travel.max()) if travel.size else 0.0
-        by_travel = math.ceil(longest / (self.config.max_travel_fraction * RAKE.head_radius))
+        travel = np.hypot(delta[..., 0], delta[..., 1]) + turn * reach
+        by_travel = np.ceil(travel / (self.config.max_travel_fraction * RAKE.head_radius))
         by_time = math.ceil(dt / self.config.max_substep - 1e-9)
-        return max(1, by_travel, by_time)
+        return np.maximum(by_travel, by_time).astype(np.int64)
 
-    def _build(self, pose0: np.ndarray, toy0: np.ndarray):
+    def _scene(self, pose0: np.ndarray, toy0: np.ndarray):
+        """One scene's space: the toy held by table friction, the rake's head bar."""
         c = self.config
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
         space.collision_slop = 0.0005  # metres: chipmunk's default (0.1) assumes pixels
         space.iterations = 20
-        table = space.static_body
-        rakes, toys = [], []
+        toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
+        toy.position = tuple(toy0)
+        disc = pymunk.Circle(toy, c.toy_radius)
+        disc.friction = c.rake_friction
+        disc.collision_type = _TOY
+        normal = c.table_friction * c.toy_mass * _GRAVITY
+        slide = pymunk.PivotJoint(space.static_body, toy, (0, 0), (0, 0))
+        slide.max_bias, slide.max_force = 0.0, normal
+        spin = pymunk.GearJoint(space.static_body, toy, 0.0, 1.0)
+        spin.max_bias, spin.max_force = 0.0, normal * c.toy_radius
+        rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        rake.position = tuple(pose0[:2])
+        rake.angle = float(pose0[2])
+        # Body x runs along the handle towards the head; the head bar lies along y.
+        # Only the head touches the toy: the handle rises from it to the hand.
         half = RAKE.head_width / 2
-        for b in range(pose0.shape[0]):
-            offset = np.array([b * _SCENE_SPACING, 0.0])
-            toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
-            toy.position = tuple(toy0[b] + offset)
-            disc = pymunk.Circle(toy, c.toy_radius)
-            disc.friction = c.rake_friction
-            disc.collision_type = _TOY
-            normal = c.table_friction * c.toy_mass * _GRAVITY
-            slide = pymunk.PivotJoint(table, toy, (0, 0), (0, 0))
-            slide.max_bias, slide.max_force = 0.0, normal
-            spin = pymunk.GearJoint(table, toy, 0.0, 1.0)
-            spin.max_bias, spin.max_force = 0.0, normal * c.toy_radius
-            rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-            rake.position = tuple(pose0[b, :2] + offset)
-            rake.angle = float(pose0[b, 2])
-            # Body x runs along the handle towards the head; the head bar lies along y.
-            # Only the head touches the toy: the handle rises from it to the hand.
-            head = pymunk.Segment(rake, (0, -half), (0, half), RAKE.head_radius)
-            head.friction = c.rake_friction
-            head.collision_type = _RAKE
-            space.add(toy, disc, slide, spin, rake, head)
-            rakes.append(rake)
-            toys.append(toy)
-        return space, rakes, toys
+        head = pymunk.Segment(rake, (0, -half), (0, half), RAKE.head_radius)
+        head.friction = c.rake_friction
+        head.collision_type = _RAKE
+        space.add(toy, disc, slide, spin, rake, head)
+        return space, rake, toy, head
+
+    def _bar_distance(self, pose: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """Distance (...,) from ``point`` (2,) to the head bar's centre line at poses (..., 3)."""
+        half = RAKE.head_width / 2
+        axis = np.stack([-np.sin(pose[..., 2]), np.cos(pose[..., 2])], -1)
+        rel = point - pose[..., :2]
+        along = np.clip((rel * axis).sum(-1), -half, half)
+        return np.linalg.norm(rel - along[..., None] * axis, axis=-1)
 
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
@@ -206,45 +208,68 @@ class Table:
         )
 
     def _simulate(self, pose, low, toy0, dt, toy_out, contact_out):
-        n, steps = pose.shape[:2]
-        space, rakes, toys = self._build(pose[:, 0], toy0)
-        scene_of = {id(shape): b for b, body in enumerate(toys) for shape in body.shapes}
-        touching = np.zeros(n, dtype=np.int64)  # open rake-toy contacts per scene
+        substeps = self._substeps(pose, dt)
+        for b in range(pose.shape[0]):
+            self._simulate_scene(pose[b], low[b], toy0[b], dt, substeps[b], toy_out[b], contact_out[b])
+
+    def _simulate_scene(self, pose, low, toy0, dt, substeps, toy_out, contact_out):
+        """One scene, stepped only where something can happen.
+
+        While the toy rests, a step can change nothing unless the head bar comes
+        within reach of the toy during it (its travel plus both radii); those steps
+        are found in one vectorised test and skipped, exactly.  Every scene is
+        integrated on its own, so a sample's outcome does not depend on its batch.
+        """
+        c = self.config
+        steps = pose.shape[0]
+        space, rake, toy, head = self._scene(pose[0], toy0)
+        touching = [0]  # open rake-toy contacts
 
         # Callbacks fire only when a contact starts or ends, not every step.
-        def begin(arbiter, _space, _data):
-            touching[scene_of[id(arbiter.shapes[0])]] += 1
+        def begin(_arbiter, _space, _data):
+            touching[0] += 1
 
-        def separate(arbiter, _space, _data):
-            touching[scene_of[id(arbiter.shapes[0])]] -= 1
+        def separate(_arbiter, _space, _data):
+            touching[0] -= 1
 
         space.on_collision(_TOY, _RAKE, begin=begin, separate=separate)
-        # A raised rake passes over the toy: its shapes stop colliding with anything.
-        passes_over = pymunk.ShapeFilter(mask=0)
-        collides = pymunk.ShapeFilter()
-        lowered = np.ones(n, dtype=bool)
-        substeps = self._substeps(pose, dt)
-        h = dt / substeps
-        velocity = np.diff(pose, axis=1) / dt  # (B, T-1, 3): constant over a control step
-        offsets = np.arange(n) * _SCENE_SPACING
-        for t in range(steps - 1):
-            for b in np.flatnonzero(low[:, t] != lowered):
-                for shape in rakes[b].shapes:
-                    shape.filter = collides if low[b, t] else passes_over
-            lowered = low[:, t].copy()
-            for b, rake in enumerate(rakes):
-                vu, vv, w = velocity[b, t]
-                rake.velocity = (vu, vv)
-                rake.angular_velocity = w
-            seen = touching > 0
-            for _ in range(substeps):
-                space.step(h)
-                seen |= touching > 0
-            contact_out[:, t + 1] = seen
-            for b, body in enumerate(toys):
-                x, y = body.position
-                toy_out[b, t + 1, 0] = x - offsets[b]
-                toy_out[b, t + 1, 1] = y
+        passes_over, collides = pymunk.ShapeFilter(mask=0), pymunk.ShapeFilter()
+        # How far any point of the bar moves in a step, and so how near the toy a
+        # step must start to possibly touch it.
+        reach = RAKE.head_width / 2
+        travel = np.hypot(*np.diff(pose[:, :2], axis=0).T) + np.abs(np.diff(pose[:, 2])) * reach
+        margin = travel + c.toy_radius + RAKE.head_radius + 0.005
+        velocity = np.diff(pose, axis=0) / dt
+        here = np.asarray(toy0, dtype=np.float64)
+        t = 0
+        while t < steps - 1:
+            near = (self._bar_distance(pose[t:-1], here) < margin[t:]) & low[t:-1]
+            ahead = np.flatnonzero(near)
+            skip = steps - 1 - t if len(ahead) == 0 else int(ahead[0])
+            toy_out[t + 1 : t + 1 + skip] = here
+            t += skip
+            if t >= steps - 1:
+                break
+            # The rake comes near: place it where it is now, then drive it by velocity
+            # until the toy rests again with the rake out of reach.
+            rake.position, rake.angle = tuple(pose[t, :2]), float(pose[t, 2])
+            space.reindex_shapes_for_body(rake)
+            while t < steps - 1:
+                head.filter = collides if low[t] else passes_over
+                vu, vv, w = velocity[t]
+                rake.velocity, rake.angular_velocity = (vu, vv), w
+                seen = touching[0] > 0
+                h = dt / substeps[t]
+                for _ in range(substeps[t]):
+                    space.step(h)
+                    seen |= touching[0] > 0
+                contact_out[t + 1] = seen
+                here = np.array(toy.position)
+                toy_out[t + 1] = here
+                t += 1
+                resting = toy.velocity.length < 1e-6 and abs(toy.angular_velocity) < 1e-4
+                if resting and touching[0] == 0 and (t >= steps - 1 or not (low[t] and self._bar_distance(pose[t], here) < margin[t])):
+                    break
         # Tearing the space down separates every contact: no one is listening any more.
         space.on_collision(_TOY, _RAKE)
 

@@ -6,25 +6,39 @@ child "perform[s] movement in mind through the connection C3" and gets its next
 visual input from it. MODEL.md: "give it the situation and the action and read
 out the predicted situation after".
 
-Each training sample is the concatenation
+Each training sample is the concatenation of a cue and an outcome,
 
-    v = [before (n_pc), action_weight * ||before|| * one_hot(action) (n_actions), after (n_pc)]
+    v = [before / ||before|| (n_pc), action_weight * one_hot(action) (n_actions), after (n_pc)]
 
 and the map learns by the online Kohonen rule (Kohonen 1982; 2013, Neural
-Networks 37:52-65): the best-matching unit c = argmin_u ||v - p_u||, then for
-every unit p_u += lr(t) * h(u, c) * (v - p_u) with a Gaussian neighbourhood
-h = exp(-d_grid(u, c)^2 / (2 sigma(t)^2)) on the rows x cols grid. Imagining
-finds the best-matching unit on the (before, action) part only and returns its
-``after`` part.
+Networks 37:52-65): best-matching unit c, then for every unit
+p_u += lr(t) * h(u, c) * (v - p_u), with a Gaussian neighbourhood
+h = exp(-d_grid(u, c)^2 / (2 sigma(t)^2)) on the rows x cols grid and lr, sigma
+decaying with the number of training steps. Imagining finds the best-matching
+unit of the cue and returns its ``after`` part.
 
-Scale: prototypes live in input space. The argmin is scale-invariant and every
-update is a convex combination of a prototype and a sample, so the PC norm
-(about 70) needs no rescaling. The action code is scaled by the norm of the
-situation so that its weight relative to the situation does not depend on the
-PC norm: with action_weight >= 1 a wrong action costs sqrt(2) * action_weight *
-||before||, at least the largest possible distance between two non-negative PC
-vectors of the same norm (sqrt(2) * ||before||), so matching never trades the
-action for a closer-looking situation.
+Choices the seed leaves open:
+
+- The best-matching unit is found on the cue (before, action) only, in training
+  as in imagining, so a unit's ``after`` part becomes the running average of the
+  outcomes seen for its cue: the expected situation after, which is what
+  imagining reads out.
+- The situation in the cue is unit-normalised (the PC population vector has a
+  fixed norm anyway, about 70), so the cue lives on a known scale; ``after`` is
+  stored as seen (updates are convex combinations, no rescaling needed) and
+  imagined situations are on the PC scale. With action_weight >= 1 a wrong
+  action costs sqrt(2) * action_weight, at least the largest distance between two
+  non-negative unit situations (sqrt(2)), so matching never trades the action
+  for a closer-looking situation.
+- Initialisation: the action part tiles the grid in contiguous bands, one per
+  action (rows of the default 10 x 10 grid), the situation part is small noise
+  around zero and the ``after`` part is zero. Skills are acquired one after the
+  other and each success is presented 50 times in a row, so every skill should
+  own units from the start rather than take over units in use by an earlier
+  one. At the default schedule random initial codes recall about as well; with
+  a narrower final neighbourhood (sigma_end 0.3) they fell to 71 % of the
+  trained outcomes in the simulation described under SOMConfig.decay_steps,
+  bands kept 98 %.
 """
 
 from dataclasses import dataclass
@@ -34,32 +48,45 @@ from torch import nn
 
 from imagery.brain.hebbian import N_AFFORDANCES
 
+# A situation with a smaller norm is "nothing seen": its cue has a zero situation part.
+_MIN_NORM = 1e-12
+
 
 @dataclass(frozen=True)
 class SOMConfig:
     """Options of an :class:`ImagerySOM`.
 
-    rows, cols: grid size (default 10 x 10 = 100 units, far more than the at most
-        4 postures x 10 skills pairs plus imagined situations it must keep apart).
-    lr_start, lr_end: learning rate at step 0 and from ``decay_steps`` on.
+    rows, cols: grid size; default 10 x 10 = 100 units, 10 per action, more than
+        the 4 postures plus imagined situations each skill has to keep apart.
+    lr_start, lr_end: learning rate at step 0 and from ``decay_steps`` on, in (0, 1].
     sigma_start, sigma_end: neighbourhood radius in grid units, same schedule.
     decay_steps: training steps over which lr and sigma go geometrically from their
-        start to their end values; they stay at the end values afterwards.
-    action_weight: length of the action code relative to ||before|| (see module doc).
-    init_scale: standard deviation of the random initial prototypes, around zero.
+        start to their end values; constant afterwards. Defaults lr 0.5 -> 0.05,
+        sigma 1 -> 0.5 over 1000 steps (20 successes at 50 presentations each): a
+        plastic map for the first successes, then a nearly winner-take-all one
+        that keeps the outcomes of different postures and skills apart (a
+        neighbour one cell away still gets exp(-2) = 13.5 % of the update, so
+        neighbours become blends that the next new situation recruits instead of
+        overwriting a unit in use). Chosen on simulated Stage A presentation
+        orders (skills one after the other, each success 50 times in a row, PC
+        vectors sharing the toy's half), a start radius of 1 recalled 99 % of the
+        trained (posture, skill) outcomes over 30 simulated infants, 2 recalled
+        93 % over 10 (a wide early neighbourhood drags the whole map to each block).
+    action_weight: length of the action code in the cue, relative to the
+        unit-normalised situation; default 2 (see the module doc: >= 1 keeps
+        actions apart).
+    init_scale: standard deviation of the initial situation part, around zero.
     """
 
     rows: int = 10
     cols: int = 10
     lr_start: float = 0.5
     lr_end: float = 0.05
-    sigma_start: float = 3.0
+    sigma_start: float = 1.0
     sigma_end: float = 0.5
     decay_steps: int = 1000
     action_weight: float = 2.0
     init_scale: float = 0.01
-    banded: bool = True
-    cue_bmu: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rows", "cols", "decay_steps"):
@@ -76,11 +103,12 @@ class SOMConfig:
 
 
 class ImagerySOM(nn.Module):
-    """C3: forward model of (situation, action) -> situation after, as a Kohonen map.
+    """C3: forward model (situation, action) -> situation after, as a Kohonen map.
 
-    Learnt state (buffers): ``prototypes`` (rows * cols, 2 * n_pc + n_actions) and
-    ``steps``, the number of training steps so far, so that the lr / sigma schedule
-    resumes where it was after ``load_state_dict``.
+    Learnt state (buffers): ``prototypes`` (rows * cols, 2 * n_pc + n_actions),
+    laid out as [situation cue, action code, after], and ``steps``, the number of
+    training steps so far, so that the lr / sigma schedule resumes where it was
+    after ``load_state_dict``. Move it with ``.to(device, dtype)``; inputs follow it.
     """
 
     prototypes: torch.Tensor
@@ -99,21 +127,24 @@ class ImagerySOM(nn.Module):
             raise ValueError(f"n_pc must be >= 1, got {n_pc}")
         if n_actions < 1:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")
+        n_units = config.rows * config.cols
+        if n_units < n_actions:
+            raise ValueError(f"rows * cols must be >= n_actions ({n_actions}), got {n_units}")
         self.config = config
         self.n_pc = n_pc
         self.n_actions = n_actions
-        n_units = config.rows * config.cols
-        protos = config.init_scale * torch.randn(n_units, 2 * n_pc + n_actions, generator=generator)
-        protos[:, 2*n_pc:] = 0 if False else protos[:, 2*n_pc:]
-        if config.banded:
-            band = torch.arange(n_units) * n_actions // n_units
-            protos[:, n_pc:n_pc+n_actions] = config.action_weight * nn.functional.one_hot(band, n_actions).float()
-        protos[:, n_pc+n_actions:] = 0
-        self.register_buffer("prototypes", protos)
+        situation = config.init_scale * torch.randn(n_units, n_pc, generator=generator)
+        band = torch.arange(n_units) * n_actions // n_units
+        code = config.action_weight * nn.functional.one_hot(band, n_actions).float()
+        self.register_buffer("prototypes", torch.cat([situation, code, torch.zeros(n_units, n_pc)], dim=1))
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))
         rows, cols = torch.meshgrid(torch.arange(config.rows), torch.arange(config.cols), indexing="ij")
-        # Unit coordinates are fixed by the config, not learnt: kept out of the state_dict.
+        # Unit coordinates follow from the config, they are not learnt: kept out of the state_dict.
         self.register_buffer("grid", torch.stack([rows, cols], dim=-1).reshape(n_units, 2).float(), persistent=False)
+
+    @property
+    def n_cue(self) -> int:
+        return self.n_pc + self.n_actions
 
     def schedule(self, step: int) -> tuple[float, float]:
         """(lr, sigma) at training step ``step``: geometric from start to end over decay_steps."""
@@ -127,26 +158,40 @@ class ImagerySOM(nn.Module):
             raise ValueError(f"{name} must have shape (..., {self.n_pc}), got {tuple(x.shape)}")
         return x
 
-    def _cue(self, before: torch.Tensor, action: int | torch.Tensor) -> torch.Tensor:
-        """The (before, action code) part of a sample, shape (..., n_pc + n_actions)."""
+    def cue(self, before: torch.Tensor, action: int | torch.Tensor) -> torch.Tensor:
+        """The cue [before / ||before||, action_weight * one_hot(action)], shape (..., n_pc + n_actions)."""
         before = self._situation(before, "before")
         action = torch.as_tensor(action, dtype=torch.long, device=self.prototypes.device)
         if action.shape != before.shape[:-1]:
             raise ValueError(f"action must have shape {tuple(before.shape[:-1])}, got {tuple(action.shape)}")
         if action.numel() and (int(action.min()) < 0 or int(action.max()) >= self.n_actions):
             raise ValueError(f"action must be in [0, {self.n_actions}), got {action.tolist()}")
-        code = nn.functional.one_hot(action, self.n_actions).to(before.dtype)
-        code = code * self.config.action_weight
-        return torch.cat([before / before.norm(dim=-1, keepdim=True), code], dim=-1)
+        norm = before.norm(dim=-1, keepdim=True)
+        situation = torch.where(norm > _MIN_NORM, before / norm.clamp_min(_MIN_NORM), torch.zeros_like(before))
+        code = self.config.action_weight * nn.functional.one_hot(action, self.n_actions).to(before.dtype)
+        return torch.cat([situation, code], dim=-1)
+
+    def _match(self, before: torch.Tensor, action: int | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        cue = self.cue(before, action)
+        distance = torch.cdist(cue.reshape(-1, self.n_cue), self.prototypes[:, : self.n_cue])
+        best = distance.min(dim=-1)
+        return best.indices.reshape(cue.shape[:-1]), best.values.reshape(cue.shape[:-1])
 
     def bmu(self, before: torch.Tensor, action: int | torch.Tensor) -> torch.Tensor:
-        """Index (...,) of the unit whose (before, action) part best matches the cue."""
-        cue = self._cue(before, action)
-        return torch.cdist(cue.reshape(-1, cue.shape[-1]), self.prototypes[:, : cue.shape[-1]]).argmin(-1).reshape(cue.shape[:-1])
+        """Index (...,) of the unit whose cue part is nearest to the cue of (before, action)."""
+        return self._match(before, action)[0]
+
+    def match_distance(self, before: torch.Tensor, action: int | torch.Tensor) -> torch.Tensor:
+        """Distance (...,) from the cue to its best-matching unit's cue part.
+
+        Near 0 for a (situation, action) pair the map was trained on; large for an
+        unfamiliar one, whose imagined outcome is the nearest known experience.
+        """
+        return self._match(before, action)[1]
 
     def imagine(self, before: torch.Tensor, action: int | torch.Tensor) -> torch.Tensor:
-        """Predicted situation after doing ``action`` in ``before`` (..., n_pc): the BMU's after part."""
-        return self.prototypes[self.bmu(before, action), self.n_pc + self.n_actions :]
+        """Predicted situation after doing ``action`` in ``before``, shape (..., n_pc): the BMU's after part."""
+        return self.prototypes[self.bmu(before, action), self.n_cue :]
 
     @torch.no_grad()
     def train_step(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor) -> torch.Tensor:
@@ -154,30 +199,30 @@ class ImagerySOM(nn.Module):
 
         before, after: (n_pc,) or (B, n_pc); action: int or (B,). A batch is learnt
         one sample after the other, in order (the map is an online learner),
-        exactly as successive calls would. Returns the training BMU index(es),
-        found on the whole sample, shape () or (B,).
+        exactly as successive calls would. Returns the BMU index(es), shape () or (B,).
         """
         after = self._situation(after, "after")
-        sample = torch.cat([self._cue(before, action), after], dim=-1)
-        if sample.dim() > 2 or after.shape[:-1] != sample.shape[:-1]:
-            raise ValueError("before, action and after must describe the same () or (B,) batch")
-        flat = sample.reshape(-1, sample.shape[-1])
-        winners = torch.empty(flat.shape[0], dtype=torch.long, device=flat.device)
-        for i, v in enumerate(flat):
+        cue = self.cue(before, action)
+        if cue.dim() > 2 or after.shape[:-1] != cue.shape[:-1]:
+            raise ValueError(
+                f"before, action and after must describe one () or (B,) batch, got {tuple(cue.shape[:-1])} and {tuple(after.shape[:-1])}"
+            )
+        samples = torch.cat([cue, after], dim=-1).reshape(-1, self.prototypes.shape[1])
+        winners = torch.empty(samples.shape[0], dtype=torch.long, device=samples.device)
+        for i, v in enumerate(samples):
             lr, sigma = self.schedule(int(self.steps))
-            m = self.n_pc + self.n_actions if self.config.cue_bmu else v.shape[-1]
-            winner = (self.prototypes[:, :m] - v[:m]).square().sum(-1).argmin()
+            winner = (self.prototypes[:, : self.n_cue] - v[: self.n_cue]).square().sum(-1).argmin()
             h = torch.exp(-(self.grid - self.grid[winner]).square().sum(-1) / (2.0 * sigma**2))
             self.prototypes += (lr * h).unsqueeze(-1) * (v - self.prototypes)
             self.steps += 1
             winners[i] = winner
-        return winners.reshape(sample.shape[:-1])
+        return winners.reshape(cue.shape[:-1])
 
     def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 50) -> torch.Tensor:
         """``repeats`` successive :meth:`train_step` calls (the seed trains C3 "50 times" per success).
 
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
-        Returns the training BMU(s) of the last step.
+        Returns the BMU(s) of the last step.
         """
         if repeats < 1:
             raise ValueError(f"repeats must be >= 1, got {repeats}")

@@ -1,0 +1,25 @@
+"""The neural maps of the model (MODEL.md, "The neural maps"): C1, C2, C3, C4 and
+softmax action selection over PMC. Each map is an ``nn.Module`` whose learnt
+state lives in buffers (``state_dict`` round-trips it); learning is local, not
+backprop.
+"""
+
+from imagery.brain.hebbian import N_AFFORDANCES, N_GOALS, AffordanceMap, DeltaRuleConfig, DeltaRuleMap, GoalMap
+from imagery.brain.qlearning import QConfig, QMap
+from imagery.brain.selection import softmax_probabilities, softmax_select
+from imagery.brain.som import ImagerySOM, SOMConfig
+
+__all__ = [
+    "N_AFFORDANCES",
+    "N_GOALS",
+    "AffordanceMap",
+    "DeltaRuleConfig",
+    "DeltaRuleMap",
+    "GoalMap",
+    "ImagerySOM",
+    "QConfig",
+    "QMap",
+    "SOMConfig",
+    "softmax_probabilities",
+    "softmax_select",
+]

@@ -1,0 +1,102 @@
+"""The playground: what moves (a skill's DMP, the arm, the table) and what is seen (the camera).
+
+A *skill* is a DMP whose 35 parameters are, per joint, a goal **offset** from the
+posture the movement starts in (7) and 4 shape weights (28): an infant's skill is
+a movement, not a place.  Executed from start configuration ``y0``, its goal is
+``y0 + offset``; the forcing term scales with ``goal - y0 = offset``, so a skill
+has the same joint-space shape from every posture.  This is what lets "pull"
+retrieve the toy from posture 1 and miss it from posture 4.
+
+:meth:`Playground.perform` executes a batch of skills from a batch of start
+states (arm configuration and toy position) in one rollout and returns what
+happened and what the infant sees before and after.  What is *rewarded* (events,
+the retrieved toy) is decided elsewhere (:mod:`imagery.events`, :mod:`imagery.sequencing`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import torch
+
+from .body import Arm
+from .motor import DMP, unpack_parameters
+from .vision import Camera, CameraConfig
+from .world import POSTURES, Rollout, Table, TableConfig
+
+__all__ = ["Playground", "Outcome", "N_PARAMS", "shared_playground"]
+
+N_JOINTS, N_BASIS = 7, 4
+N_PARAMS = N_JOINTS * (1 + N_BASIS)
+
+
+@dataclass
+class Outcome:
+    """A batch of performed movements (B = batch size)."""
+
+    rollout: Rollout
+    q_end: torch.Tensor  # (B, 7) where the arm ends
+    toy_end: torch.Tensor  # (B, 2) where the toy ends
+    seen_after: torch.Tensor  # (B, n_pc) the PC input after the movement
+
+
+class Playground:
+    """The infant's body, table and eyes, shared by every stage of development."""
+
+    def __init__(
+        self,
+        table: TableConfig = TableConfig(),
+        camera: CameraConfig = CameraConfig(),
+        dmp: DMP | None = None,
+        arm: Arm | None = None,
+    ):
+        self.arm = arm if arm is not None else Arm()
+        self.table = Table(self.arm, table)
+        self.camera = Camera(self.arm, camera, table)
+        self.dmp = dmp if dmp is not None else DMP(n_joints=N_JOINTS, n_basis=N_BASIS)
+        self.postures = torch.tensor([POSTURES[k] for k in sorted(POSTURES)], dtype=torch.float32)
+        self.toy_start = torch.tensor(table.toy_start, dtype=torch.float32)
+        self._posture_views = self.camera.see(self.postures, self.toy_start.expand(len(POSTURES), 2))
+
+    @property
+    def n_pc(self) -> int:
+        return self.camera.config.n_pc
+
+    def posture(self, index: int | torch.Tensor) -> torch.Tensor:
+        """Joint configuration(s) of posture(s) numbered 1..4."""
+        return self.postures[torch.as_tensor(index) - 1]
+
+    def posture_view(self, index: int | torch.Tensor) -> torch.Tensor:
+        """The PC input of posture(s) 1..4 with the toy at its start (rendered once)."""
+        return self._posture_views[torch.as_tensor(index) - 1]
+
+    def trajectories(self, theta: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+        """Joint trajectories (B, T, 7) of skills ``theta`` (B, 35) started at ``start`` (B, 7)."""
+        offset, weights = unpack_parameters(theta, N_JOINTS, N_BASIS)
+        return self.dmp.rollout(start, start + offset, weights)
+
+    def perform(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor | None = None) -> Outcome:
+        """Execute skills ``theta`` (B, 35) from arm configurations ``start`` (B, 7), toy at ``toy`` (B, 2)."""
+        if theta.ndim != 2 or theta.shape[1] != N_PARAMS:
+            raise ValueError(f"theta must have shape (B, {N_PARAMS}), got {tuple(theta.shape)}")
+        if not bool(torch.isfinite(theta).all()):
+            raise ValueError("skill parameters hold NaN or infinite values")
+        toy = self.toy_start.expand(theta.shape[0], 2) if toy is None else toy
+        q = self.arm.clamp(self.trajectories(theta, start))
+        rollout = self.table.rollout(q, self.dmp.dt, toy)
+        q_end = rollout.q[:, -1].float()
+        toy_end = rollout.toy[:, -1].float()
+        return Outcome(rollout, q_end, toy_end, self.camera.see(q_end, toy_end))
+
+    def retrieved(self, toy: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: the toy at ``toy`` (B, 2) is within the infant's reach (:class:`TableConfig`)."""
+        c = self.table.config
+        centre = torch.tensor(c.reach_centre, dtype=toy.dtype)
+        return (toy - centre).norm(dim=-1) < c.reach_radius
+
+
+@lru_cache(maxsize=4)
+def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig()) -> Playground:
+    """One playground per configuration and process: building the arm and the posture views costs ~1 s."""
+    return Playground(table, camera)

@@ -1,0 +1,156 @@
+"""The body: the committed URDF, joint names and limits, forward kinematics against the
+official iCub model (read independently with yourdfpy), batching, gradients, the rake."""
+
+import logging
+from pathlib import Path
+
+import icub_models
+import numpy as np
+import pytest
+import torch
+import yourdfpy
+
+import imagery
+from imagery.body import RAKE, URDF_PATH, compose_urdf
+
+REPO = Path(__file__).resolve().parents[1]
+OFFICIAL = "iCubGazeboV2_7"
+EXPECTED_JOINTS = (
+    "r_shoulder_pitch",
+    "r_shoulder_roll",
+    "r_shoulder_yaw",
+    "r_elbow",
+    "r_wrist_prosup",
+    "r_wrist_pitch",
+    "r_wrist_yaw",
+)
+# Links of the official chain chest -> r_hand that our description keeps (r_hand_dh_frame
+# hangs off r_hand in the official model but is not on our chain to the rake).
+ARM_LINKS = ("r_shoulder_1", "r_shoulder_2", "r_shoulder_3", "r_upper_arm", "r_elbow_1", "r_forearm", "r_wrist_1", "r_hand")
+
+
+@pytest.fixture(scope="module")
+def official():
+    """The full official iCub, with its scene graph, read independently of imagery.body."""
+    logging.getLogger("yourdfpy").setLevel(logging.ERROR)  # Gazebo <sensor> tags: noise
+    path = icub_models.get_model_file(OFFICIAL)
+    return yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=False)
+
+
+def _official_pose(official, q, link):
+    """Pose of ``link`` in the chest frame, every joint other than the arm's at 0."""
+    cfg = {name: 0.0 for name in official.actuated_joint_names}
+    cfg.update({name: float(x) for name, x in zip(EXPECTED_JOINTS, q)})
+    official.update_cfg(cfg)
+    # yourdfpy: get_transform(frame_to, frame_from) is the pose of frame_to in frame_from.
+    return official.get_transform(link, "chest")
+
+
+# -- the committed description ------------------------------------------------------------
+
+
+def test_committed_urdf_equals_fresh_generation():
+    committed = REPO / "urdf" / "icub_right_arm_rake.urdf"
+    assert committed.read_text() == compose_urdf(), "urdf/ is stale: run python -m imagery.body"
+    # The package reads the same file (imagery/urdf links to urdf/).
+    assert URDF_PATH.resolve() == committed.resolve()
+
+
+def test_joint_names_and_limits_come_from_the_official_model(arm, official):
+    assert arm.joint_names == EXPECTED_JOINTS
+    assert imagery.JOINT_NAMES == EXPECTED_JOINTS
+    lower, upper = arm.limits
+    joints = {j.name: j for j in official.robot.joints}
+    for bound, name in ((lower, "lower"), (upper, "upper")):
+        assert isinstance(bound, torch.Tensor) and bound.shape == (7,)
+        expected = torch.tensor([getattr(joints[n].limit, name) for n in EXPECTED_JOINTS], dtype=torch.float64)
+        torch.testing.assert_close(bound.double(), expected, rtol=0, atol=1e-12)
+    assert bool((lower < upper).all())
+
+
+# -- forward kinematics ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("link", ["r_hand", "r_forearm", "r_shoulder_2", "r_upper_arm"])
+def test_forward_kinematics_matches_official_model(arm, official, link):
+    q = arm.random_configurations(20, torch.Generator().manual_seed(7))
+    ours = arm.forward_kinematics(q, link)
+    assert ours.dtype == torch.float64 and ours.shape == (20, 4, 4)
+    for k in range(q.shape[0]):
+        expected = _official_pose(official, q[k], link)
+        got = ours[k].numpy()
+        np.testing.assert_allclose(got[:3, 3], expected[:3, 3], rtol=0, atol=1e-5, err_msg=f"{link} position, q={q[k]}")
+        np.testing.assert_allclose(got[:3, :3], expected[:3, :3], rtol=0, atol=1e-5, err_msg=f"{link} rotation, q={q[k]}")
+        np.testing.assert_allclose(got[3], [0, 0, 0, 1], atol=1e-12)
+
+
+def test_every_arm_link_of_the_chain_matches_official_model(arm, official):
+    assert set(ARM_LINKS) <= set(arm.link_names)
+    q = arm.random_configurations(3, torch.Generator().manual_seed(3))
+    for link in ("chest",) + ARM_LINKS:
+        ours = arm.forward_kinematics(q, link)
+        for k in range(q.shape[0]):
+            np.testing.assert_allclose(ours[k].numpy(), _official_pose(official, q[k], link), atol=1e-5, err_msg=link)
+
+
+def test_batch_shapes_and_dtypes(arm):
+    q = arm.random_configurations(15, torch.Generator().manual_seed(0)).reshape(3, 5, 7)
+    batched = arm.forward_kinematics(q, "rake_head")
+    assert batched.shape == (3, 5, 4, 4) and batched.dtype == torch.float64
+    for i in range(3):
+        for j in range(5):
+            single = arm.forward_kinematics(q[i, j], "rake_head")
+            assert single.shape == (4, 4)
+            torch.testing.assert_close(batched[i, j], single, rtol=0, atol=1e-12)
+    as_float = arm.forward_kinematics(q.float(), "rake_head")
+    assert as_float.dtype == torch.float32 and as_float.shape == (3, 5, 4, 4)
+    torch.testing.assert_close(as_float.double(), batched, rtol=0, atol=1e-5)
+    # A link up the arm, which depends on the first joints only, batches the same way.
+    assert arm.forward_kinematics(q, "r_shoulder_2").shape == (3, 5, 4, 4)
+
+
+def test_forward_kinematics_is_differentiable(arm):
+    q = arm.random_configurations(2, torch.Generator().manual_seed(5)).requires_grad_()
+    position = arm.forward_kinematics(q, "rake_head")[..., :3, 3]
+    (grad,) = torch.autograd.grad(position.sum(), q)
+    assert bool(torch.isfinite(grad).all()) and float(grad.abs().max()) > 1e-3
+
+    def head(qq):
+        return arm.forward_kinematics(qq, "rake_head")[..., :3, 3]
+
+    assert torch.autograd.gradcheck(head, (q.detach().clone().requires_grad_(),), eps=1e-6, atol=1e-6)
+
+
+def test_rake_is_a_valid_t_on_the_hand(arm):
+    q = arm.random_configurations(10, torch.Generator().manual_seed(11))
+    hand = arm.forward_kinematics(q, "r_hand")
+    head = arm.forward_kinematics(q, "rake_head")
+    offset = head[..., :3, 3] - hand[..., :3, 3]
+    torch.testing.assert_close(offset.norm(dim=-1), torch.full((10,), RAKE.handle_length, dtype=torch.float64))
+    handle_axis, bar_axis = head[..., :3, 0], head[..., :3, 2]
+    # The handle runs along the head frame's x, from the hand to the head ...
+    torch.testing.assert_close(offset, RAKE.handle_length * handle_axis, rtol=0, atol=1e-7)
+    # ... and the head bar (z) lies across it: a T.
+    dot = (handle_axis * bar_axis).sum(-1)
+    torch.testing.assert_close(dot, torch.zeros(10, dtype=torch.float64), rtol=0, atol=1e-7)
+    # The rake is rigid on the hand: its pose relative to the hand does not depend on q.
+    relative = torch.linalg.solve(hand, head)
+    torch.testing.assert_close(relative, relative[:1].expand_as(relative), rtol=0, atol=1e-7)
+
+
+# -- bad input --------------------------------------------------------------------------------
+
+
+def test_bad_input_is_refused(arm):
+    with pytest.raises(ValueError, match=r"\(\.\.\., 7\)"):
+        arm.forward_kinematics(torch.zeros(3, 6, dtype=torch.float64))
+    with pytest.raises(ValueError, match="no_such_link"):
+        arm.forward_kinematics(torch.zeros(7, dtype=torch.float64), "no_such_link")
+    q = torch.zeros(2, 7, dtype=torch.float64)
+    q[1, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        arm.forward_kinematics(q)
+    with pytest.raises(TypeError):
+        arm.forward_kinematics([0.0] * 7)
+    with pytest.raises(TypeError):
+        arm.forward_kinematics(np.zeros(7))

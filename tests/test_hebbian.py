@@ -1,0 +1,107 @@
+"""C1 / C2 delta-rule maps: teaching signals are reached on PC-scale inputs, locally."""
+
+import math
+
+import pytest
+import torch
+
+from imagery.brain import AffordanceMap, DeltaRuleConfig, DeltaRuleMap, GoalMap
+
+PC_NORM = math.sqrt(0.5 / 1e-4)
+
+
+def situation(generator: torch.Generator, n: int = 128) -> torch.Tensor:
+    """A non-negative PC-like vector of norm PC_NORM."""
+    x = torch.rand(n, generator=generator) ** 4
+    return x / x.norm() * PC_NORM
+
+
+def test_trained_unit_reaches_its_teaching_signal_and_others_are_unchanged():
+    g = torch.Generator().manual_seed(0)
+    c1 = AffordanceMap(128)
+    x = situation(g)
+    c1.learn(x, 3, 0.7, repeats=20)
+    y = c1(x)
+    assert y[3].item() == pytest.approx(0.7, abs=0.02)
+    assert torch.all(y[torch.arange(10) != 3] == 0)
+    assert torch.all(c1.weight[torch.arange(10) != 3] == 0)
+
+
+def test_one_step_closes_lr_of_the_error_whatever_the_input_norm():
+    g = torch.Generator().manual_seed(1)
+    x = situation(g)
+    for scale in (1.0, 1e3):
+        c2 = GoalMap(128, config=DeltaRuleConfig(lr=0.2))
+        error = c2.train_step(x * scale, 2, 1.0)
+        assert error.item() == pytest.approx(1.0)
+        assert c2(x)[2].item() == pytest.approx(0.2, rel=1e-5)
+
+
+def test_two_situations_keep_their_own_targets():
+    g = torch.Generator().manual_seed(2)
+    a, b = situation(g), situation(g)
+    c1 = AffordanceMap(128)
+    for _ in range(10):  # interleaved, as the postures of stage A are
+        c1.learn(a, 0, 0.9)
+        c1.learn(b, 0, 0.2)
+    assert c1(a)[0].item() == pytest.approx(0.9, abs=0.02)
+    assert c1(b)[0].item() == pytest.approx(0.2, abs=0.02)
+
+
+def test_batched_step_equals_the_rows_updated_together():
+    g = torch.Generator().manual_seed(3)
+    x = torch.stack([situation(g), situation(g)])
+    batched = DeltaRuleMap(128, 6)
+    batched.train_step(x, torch.tensor([1, 4]), torch.tensor([1.0, 0.5]))
+    single = DeltaRuleMap(128, 6)
+    single.train_step(x[0], 1, 1.0)
+    single.train_step(x[1], 4, 0.5)
+    torch.testing.assert_close(batched.weight, single.weight)
+    assert batched(x).shape == (2, 6)
+
+
+def test_zero_input_reads_zero_and_learns_nothing():
+    c2 = GoalMap(128)
+    c2.learn(torch.zeros(128), 0, 1.0)
+    assert torch.all(c2.weight == 0)
+    assert torch.all(c2(torch.zeros(128)) == 0)
+
+
+def test_state_dict_round_trip_gives_identical_outputs():
+    g = torch.Generator().manual_seed(4)
+    xs = torch.stack([situation(g) for _ in range(4)])
+    c1 = AffordanceMap(128)
+    c1.learn(xs[0], 5, 0.6)
+    c1.learn(xs[1], 2, 0.3)
+    fresh = AffordanceMap(128)
+    fresh.load_state_dict(c1.state_dict())
+    assert torch.equal(fresh(xs), c1(xs))
+    assert not any(t.requires_grad for t in c1.state_dict().values())
+
+
+def test_seed_sizes():
+    assert AffordanceMap(128).n_out == 10
+    assert GoalMap(128).n_out == 6
+    assert GoalMap(128).n_in == 128
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda m: m(torch.zeros(127)),
+        lambda m: m.train_step(torch.zeros(3, 128), 0, torch.zeros(2)),
+        lambda m: m.train_step(torch.zeros(128), 10, 1.0),
+        lambda m: m.train_step(torch.zeros(2, 128), torch.tensor([0, 1, 2]), 1.0),
+        lambda m: m.train_step(torch.zeros(2, 2, 128), 0, 1.0),
+        lambda m: m.learn(torch.zeros(128), 0, 1.0, repeats=0),
+    ],
+)
+def test_bad_arguments_raise_value_error(call):
+    with pytest.raises(ValueError):
+        call(AffordanceMap(128))
+
+
+@pytest.mark.parametrize("lr", [0.0, -0.1, 1.5])
+def test_config_rejects_bad_lr(lr):
+    with pytest.raises(ValueError, match="lr"):
+        DeltaRuleConfig(lr=lr)

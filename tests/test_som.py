@@ -1,0 +1,152 @@
+"""C3 imagery SOM: learns what actions do to situations, from few samples, and keeps it."""
+
+import math
+
+import pytest
+import torch
+
+from imagery.brain import ImagerySOM, SOMConfig
+
+PC_NORM = math.sqrt(0.5 / 1e-4)
+N_PC = 128
+_RETINA = torch.linspace(0.0, 1.0, N_PC // 2)
+
+
+def scene(toy: torch.Tensor, rake: torch.Tensor) -> torch.Tensor:
+    """PC-like views (..., N_PC): a toy bump and a rake bump, each half of the norm."""
+    bump = lambda pos: torch.exp(-((_RETINA - pos.unsqueeze(-1)) ** 2) / (2 * 0.08**2))  # noqa: E731
+    halves = [bump(toy), bump(rake)]
+    return torch.cat([h / h.norm(dim=-1, keepdim=True) for h in halves], dim=-1) * (PC_NORM / math.sqrt(2))
+
+
+RAKE_STARTS = torch.tensor([0.1, 0.37, 0.63, 0.9])
+
+
+def world(g: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """n transitions: rake starts in one of 4 places (jittered), the toy at 0.5; action a
+    moves the toy and the rake deterministically, observed with a little noise."""
+    rake = RAKE_STARTS[torch.randint(4, (n,), generator=g)] + 0.01 * torch.randn(n, generator=g)
+    action = torch.randint(10, (n,), generator=g)
+    before = scene(torch.full((n,), 0.5), rake)
+    toy_after = 0.5 + 0.08 * (action - 4.5) * (1 - rake) + 0.005 * torch.randn(n, generator=g)
+    rake_after = (rake + 0.09 * (action + 1)) % 1 + 0.005 * torch.randn(n, generator=g)
+    return before, action, scene(toy_after, rake_after)
+
+
+def test_imagined_outcome_is_closer_to_truth_than_doing_nothing():
+    g = torch.Generator().manual_seed(0)
+    som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(1))
+    som.train_step(*world(g, 400))
+    before, action, after = world(g, 200)
+    imagined = som.imagine(before, action)
+    assert imagined.shape == after.shape
+    imagined_error = (imagined - after).norm(dim=-1).mean()
+    no_change_error = (before - after).norm(dim=-1).mean()
+    assert imagined_error < 0.3 * no_change_error
+
+
+def test_stage_a_presentation_keeps_every_trained_outcome():
+    """Skills one after the other, each success presented 50 times (seed, Figure 7.5)."""
+    g = torch.Generator().manual_seed(2)
+    som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(3))
+    postures = scene(torch.full((3,), 0.5), RAKE_STARTS[:3])
+    skills = [7, 2]
+    outcomes = scene(torch.rand(3, 2, generator=g), torch.rand(3, 2, generator=g))
+    for s, dmp in enumerate(skills):
+        for _epoch in range(2):
+            for p in range(3):
+                som.learn(postures[p], dmp, outcomes[p, s], repeats=50)
+    for s, dmp in enumerate(skills):
+        imagined = som.imagine(postures, torch.full((3,), dmp))
+        assert (imagined - outcomes[:, s]).norm(dim=-1).max() < 0.1 * PC_NORM
+        assert som.match_distance(postures, torch.full((3,), dmp)).max() < 0.05
+    assert int(som.steps) == 2 * 2 * 3 * 50
+    # An action never trained in these situations is unfamiliar: a wrong action costs
+    # sqrt(2) * action_weight in the cue.
+    assert som.match_distance(postures[0], 0) > 1.0
+
+
+def test_batched_imagine_and_bmu_match_single_calls():
+    g = torch.Generator().manual_seed(4)
+    som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(5))
+    som.train_step(*world(g, 100))
+    before, action, _ = world(g, 5)
+    batched = som.imagine(before, action)
+    assert som.bmu(before, action).shape == (5,)
+    for i in range(5):
+        assert torch.equal(som.imagine(before[i], int(action[i])), batched[i])
+        assert som.bmu(before[i], action[i]).shape == ()
+
+
+def test_batched_train_step_equals_successive_calls():
+    g = torch.Generator().manual_seed(6)
+    before, action, after = world(g, 20)
+    batched = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(7))
+    single = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(7))
+    winners = batched.train_step(before, action, after)
+    assert winners.shape == (20,)
+    for i in range(20):
+        single.train_step(before[i], int(action[i]), after[i])
+    torch.testing.assert_close(batched.prototypes, single.prototypes)
+    assert int(batched.steps) == int(single.steps) == 20
+
+
+def test_state_dict_round_trip_preserves_imagery_and_schedule():
+    g = torch.Generator().manual_seed(8)
+    som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(9))
+    som.train_step(*world(g, 150))
+    fresh = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(10))
+    fresh.load_state_dict(som.state_dict())
+    before, action, after = world(g, 50)
+    assert torch.equal(fresh.imagine(before, action), som.imagine(before, action))
+    assert int(fresh.steps) == 150
+    # Training both on the same data keeps them identical: the schedule resumed.
+    som.train_step(before, action, after)
+    fresh.train_step(before, action, after)
+    assert torch.equal(fresh.prototypes, som.prototypes)
+    assert set(som.state_dict()) == {"prototypes", "steps"}
+    assert not any(t.requires_grad for t in som.state_dict().values())
+
+
+def test_imagine_reads_the_prototypes():
+    g = torch.Generator().manual_seed(11)
+    som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(12))
+    som.train_step(*world(g, 100))
+    before, action, _ = world(g, 10)
+    old = som.imagine(before, action)
+    som.prototypes[:, som.n_cue :] += 1.0
+    assert torch.equal(som.imagine(before, action), old + 1.0)
+
+
+def test_schedule_goes_from_start_to_end_values():
+    config = SOMConfig(lr_start=0.5, lr_end=0.05, sigma_start=1.0, sigma_end=0.5, decay_steps=100)
+    som = ImagerySOM(N_PC, 10, config)
+    assert som.schedule(0) == pytest.approx((0.5, 1.0))
+    assert som.schedule(100) == pytest.approx((0.05, 0.5))
+    assert som.schedule(10_000) == pytest.approx((0.05, 0.5))
+    lr_mid, sigma_mid = som.schedule(50)
+    assert 0.05 < lr_mid < 0.5 and 0.5 < sigma_mid < 1.0
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda m: m.imagine(torch.zeros(N_PC - 1), 0),
+        lambda m: m.imagine(torch.zeros(N_PC), 10),
+        lambda m: m.imagine(torch.zeros(3, N_PC), torch.zeros(2, dtype=torch.long)),
+        lambda m: m.train_step(torch.zeros(3, N_PC), torch.zeros(3, dtype=torch.long), torch.zeros(2, N_PC)),
+        lambda m: m.learn(torch.zeros(N_PC), 0, torch.zeros(N_PC), repeats=0),
+    ],
+)
+def test_bad_arguments_raise_value_error(call):
+    with pytest.raises(ValueError):
+        call(ImagerySOM(N_PC, 10))
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("rows", 0), ("decay_steps", 0), ("lr_start", 0.0), ("lr_end", 1.5), ("sigma_end", 0.0), ("action_weight", -1.0)],
+)
+def test_config_rejects_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        SOMConfig(**{field: value})

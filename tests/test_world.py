@@ -1,0 +1,228 @@
+"""The table world: the four postures, real contact (pull, miss, bring-behind), a kinematic
+rake that pushes, a raised rake that passes over, batching, determinism, bad input."""
+
+import pytest
+import torch
+
+from imagery.body import RAKE
+from imagery.world import POSTURE_TARGETS, POSTURES, TableConfig, place_rake
+
+F64 = torch.float64
+TOY = torch.tensor(TableConfig().toy_start, dtype=F64)
+
+
+def _posture(k):
+    return torch.tensor(POSTURES[k], dtype=F64)
+
+
+def _still(n=7, basis=4):
+    return torch.zeros(n, basis, dtype=F64)
+
+
+def _bar_distance(pose, point):
+    """Distance from ``point`` (2,) to the head bar's axis segment, per pose (..., 3)."""
+    angle = pose[..., 2]
+    across = torch.stack([-torch.sin(angle), torch.cos(angle)], -1)
+    rel = point - pose[..., :2]
+    s = (rel * across).sum(-1).clamp(-RAKE.head_width / 2, RAKE.head_width / 2)
+    return (rel - s[..., None] * across).norm(dim=-1)
+
+
+# -- movements (module fixtures: inverse kinematics costs a second or two per call) ------
+
+
+@pytest.fixture(scope="module")
+def pull_dq(arm):
+    """The joint change of a pull: from posture 1, the head 18 cm towards the body."""
+    q1 = _posture(1)
+    qp = place_rake(torch.tensor([[0.30, -0.10]], dtype=F64), q1[None, None], arm, anchor=q1[None], iterations=300)[0]
+    return qp - q1
+
+
+@pytest.fixture(scope="module")
+def pull(table, dmp, pull_dq):
+    """The same pull (same joint change) from each of the four postures."""
+    starts = torch.stack([_posture(k) for k in (1, 2, 3, 4)])
+    traj = dmp.rollout(starts, starts + pull_dq, torch.zeros(4, 7, 4, dtype=F64))
+    return traj, table.rollout(traj, dmp.dt)
+
+
+@pytest.fixture(scope="module")
+def behind(arm, dmp):
+    """From posture 4, a movement that ends with the head at (0.48, -0.10): behind the toy."""
+    q4 = _posture(4)
+    qb = place_rake(torch.tensor([[0.48, -0.10]], dtype=F64), q4[None, None], arm, anchor=q4[None], iterations=300)[0]
+    return qb, dmp.rollout(q4, qb, _still())
+
+
+@pytest.fixture(scope="module")
+def raised_sweep(arm, dmp):
+    """The pull's sweep from beyond the toy to near the body, with the head 10 cm up."""
+    q1 = _posture(1)
+    targets = torch.tensor([[0.48, -0.10], [0.30, -0.10]], dtype=F64)
+    q = place_rake(targets, q1.expand(2, 1, 7).clone(), arm, anchor=q1.expand(2, 7), height=0.10, iterations=300)
+    return dmp.rollout(q[0], q[1], _still())
+
+
+# -- the four tool-use situations -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4])
+def test_posture_puts_head_on_its_target_on_the_table(arm, table, k):
+    q = _posture(k)
+    lower, upper = arm.limits
+    assert bool(((q >= lower) & (q <= upper)).all()), f"posture {k} outside the joint limits"
+    pose, lowest = table.rake_pose(q)
+    target = torch.tensor(POSTURE_TARGETS[k], dtype=F64)
+    assert float((pose[:2] - target).norm()) < 0.02
+    assert abs(float(lowest)) < table.config.contact_height
+    # The head bar lies roughly across the forward direction (handle pointing forward).
+    assert abs(float(pose[2])) < 0.5
+
+
+# -- real contact ---------------------------------------------------------------------------------
+
+
+def test_pull_from_posture_1_retrieves_the_toy(table, pull):
+    _, r = pull
+    c = table.config
+    start, end = r.toy[0, 0], r.toy[0, -1]
+    torch.testing.assert_close(start, TOY)
+    assert float(start[0] - end[0]) > 0.10, f"toy only went from {start} to {end}"
+    reach = torch.tensor(c.reach_centre, dtype=F64)
+    assert float((end - reach).norm()) < c.reach_radius
+    assert bool(r.touched[0]) and int(r.contact[0].sum()) > 10
+
+
+def test_same_pull_from_posture_4_misses_the_toy(pull):
+    _, r = pull
+    assert not bool(r.contact[3].any())
+    torch.testing.assert_close(r.toy[3], TOY.expand_as(r.toy[3]), rtol=0, atol=1e-12)
+
+
+def test_posture_4_interaction_brings_the_rake_behind_the_toy(table, dmp, behind, pull_dq):
+    qb, traj = behind
+    r = table.rollout(traj[None], dmp.dt)
+    c = table.config
+    head, toy = r.rake[0, -1], r.toy[0, -1]
+    # The head may drag the toy on its way, but it ends beyond the toy, covering it
+    # laterally, and low enough to drag it: what posture 1 looks like.
+    assert float(head[0]) > float(toy[0]) + c.toy_radius
+    assert abs(float(head[1] - toy[1])) < RAKE.head_width / 2
+    assert float(r.head_height[0, -1]) < c.contact_height
+    # ... so that the pull now retrieves the toy (the two-step solution of situation 4).
+    both = torch.cat([traj, dmp.rollout(qb, qb + pull_dq, _still())[1:]])[None]
+    r2 = table.rollout(both, dmp.dt)
+    end = r2.toy[0, -1]
+    assert float(TOY[0] - end[0]) > 0.10
+    assert float((end - torch.tensor(c.reach_centre, dtype=F64)).norm()) < c.reach_radius
+
+
+def test_rake_is_driven_kinematically_by_forward_kinematics(table, dmp, pull):
+    traj, r = pull
+    # The arm stops at its joint limits (posture 3 + the pull's change goes past them):
+    # the executed q is the clamped one, and the rake follows its forward kinematics.
+    executed = table.arm.clamp(traj)
+    torch.testing.assert_close(r.q, executed, rtol=0, atol=0)
+    pose, lowest = table.rake_pose(executed)
+    torch.testing.assert_close(r.rake, pose, rtol=0, atol=1e-12)
+    torch.testing.assert_close(r.head_height, lowest, rtol=0, atol=1e-12)
+    # The pull from posture 1 stays inside the limits: exactly the FK of the DMP's output.
+    torch.testing.assert_close(r.rake[0], table.rake_pose(traj[0])[0], rtol=0, atol=1e-12)
+    # Pushed all the way (not left behind as by a teleported body): the toy ends
+    # against the head bar, on the body's side of it.
+    c = table.config
+    gap = float(_bar_distance(r.rake[0, -1], r.toy[0, -1]))
+    assert abs(gap - (c.toy_radius + RAKE.head_radius)) < 0.003
+    assert float(r.toy[0, -1, 0]) < float(r.rake[0, -1, 0])
+
+
+def test_toy_stops_soon_after_the_rake_stops(table, dmp, pull):
+    traj, _ = pull
+    held = torch.cat([traj[0], traj[0, -1:].expand(50, 7)])[None]
+    r = table.rollout(held, dmp.dt)
+    assert float(r.toy[0, 0, 0] - r.toy[0, -1, 0]) > 0.10
+    last = r.toy[0, -40:]
+    assert float((last - last[-1]).norm(dim=-1).max()) < 1e-3
+
+
+def test_raised_head_passes_over_the_toy(table, dmp, raised_sweep):
+    r = table.rollout(raised_sweep[None], dmp.dt)
+    c = table.config
+    assert bool((r.head_height[0] > c.contact_height).all())
+    # On the table plane the bar sweeps right through the toy ...
+    overlap = _bar_distance(r.rake[0], TOY) < c.toy_radius + RAKE.head_radius
+    assert int(overlap.sum()) > 3
+    # ... yet, raised, it never touches it (the same sweep lowered is the pull above).
+    assert not bool(r.contact.any())
+    torch.testing.assert_close(r.toy[0], TOY.expand_as(r.toy[0]), rtol=0, atol=1e-12)
+
+
+# -- batching, determinism, arguments ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def six(pull, behind, raised_sweep):
+    """Six different trajectories (T = 201) and toy starts."""
+    traj, _ = pull
+    q = torch.cat([traj, behind[1][None], raised_sweep[None]])
+    toys = torch.tensor(
+        [[0.43, -0.10], [0.43, -0.12], [0.40, -0.10], [0.43, -0.10], [0.44, -0.09], [0.43, -0.10]], dtype=F64
+    )
+    return q, toys
+
+
+def test_batched_rollout_equals_each_sample_alone(table, dmp, six):
+    q, toys = six
+    together = table.rollout(q, dmp.dt, toy_start=toys)
+    for b in range(q.shape[0]):
+        alone = table.rollout(q[b : b + 1], dmp.dt, toy_start=toys[b : b + 1])
+        torch.testing.assert_close(together.toy[b], alone.toy[0], rtol=0, atol=1e-9, msg=f"sample {b}")
+        assert torch.equal(together.contact[b], alone.contact[0])
+
+
+def test_scenes_of_a_batch_do_not_interact(table, dmp, pull):
+    """The same pull, six toy starts: each scene equals its run alone (same sub-steps)."""
+    traj, _ = pull
+    toys = torch.tensor(
+        [[0.43, -0.10], [0.43, -0.12], [0.44, -0.09], [0.42, -0.08], [0.45, -0.14], [0.43, -0.05]], dtype=F64
+    )
+    together = table.rollout(traj[:1].expand(6, -1, -1), dmp.dt, toy_start=toys)
+    assert bool(together.touched.all())
+    for b in range(6):
+        alone = table.rollout(traj[:1], dmp.dt, toy_start=toys[b : b + 1])
+        torch.testing.assert_close(together.toy[b], alone.toy[0], rtol=0, atol=1e-9, msg=f"sample {b}")
+        assert torch.equal(together.contact[b], alone.contact[0])
+
+
+def test_rollout_is_deterministic(table, dmp, six):
+    q, toys = six
+    a = table.rollout(q, dmp.dt, toy_start=toys)
+    b = table.rollout(q, dmp.dt, toy_start=toys)
+    assert torch.equal(a.toy, b.toy) and torch.equal(a.contact, b.contact)
+    assert torch.equal(a.rake, b.rake) and torch.equal(a.head_height, b.head_height)
+
+
+def test_toy_start_places_the_toy(table, pull):
+    traj, default = pull
+    # In front of posture 4's head: the pull that missed the toy now drags it.
+    start = torch.tensor([[0.41, -0.32]], dtype=F64)
+    r = table.rollout(traj[3:4], 0.01, toy_start=start)
+    torch.testing.assert_close(r.toy[0, 0], start[0])
+    assert bool(r.touched[0]) and not bool(default.touched[3])
+    assert float(start[0, 0] - r.toy[0, -1, 0]) > 0.05
+
+
+def test_bad_input_is_refused(table, pull):
+    traj, _ = pull
+    with pytest.raises(ValueError):
+        table.rollout(traj[..., :6], 0.01)
+    with pytest.raises(ValueError):
+        table.rollout(traj[0], 0.01)  # (T, 7): no batch dimension
+    for dt in (0.0, -0.01, float("nan")):
+        with pytest.raises(ValueError):
+            table.rollout(traj, dt)
+    with pytest.raises(ValueError):
+        TableConfig(toy_radius=-1)
+    with pytest.raises(ValueError):
+        TableConfig(contact_height=0)
