@@ -201,8 +201,7 @@ class Arm:
     def to(self, device: str | torch.device) -> "Arm":
         return Arm(self.urdf_path, device)
 
-    def forward_kinematics(self, q: torch.Tensor, link: str = HAND_LINK) -> torch.Tensor:
-        """Pose of ``link`` in the chest frame: ``q`` (..., 7) -> (..., 4, 4)."""
+    def _check(self, q: torch.Tensor) -> None:
         if not isinstance(q, torch.Tensor):
             raise TypeError(f"q must be a torch.Tensor, got {type(q).__name__}")
         if q.ndim == 0 or q.shape[-1] != len(JOINT_NAMES):
@@ -211,6 +210,8 @@ class Arm:
             raise ValueError(f"q must be float32 or float64, got {q.dtype}")
         if not bool(torch.isfinite(q).all()):
             raise ValueError("q holds NaN or infinite joint angles")
+
+    def _chain(self, link: str, q: torch.Tensor):
         if link not in self.link_names:
             raise ValueError(f"unknown link {link!r}; valid links: {', '.join(self.link_names)}")
         key = (link, q.dtype, q.device)
@@ -218,10 +219,27 @@ class Arm:
         if chain is None:
             chain = self._serial_chain(link).to(dtype=q.dtype, device=q.device)
             self._chains[key] = chain
+        return chain
+
+    def forward_kinematics(self, q: torch.Tensor, link: str = HAND_LINK) -> torch.Tensor:
+        """Pose of ``link`` in the chest frame: ``q`` (..., 7) -> (..., 4, 4)."""
+        self._check(q)
+        chain = self._chain(link, q)
         batch = q.shape[:-1]
         # A link up the arm depends on the first joints only, in JOINT_NAMES order.
         flat = q.reshape(-1, len(JOINT_NAMES))[:, : chain.n_joints]
         return chain.forward_kinematics(flat).get_matrix().expand(flat.shape[0], 4, 4).reshape(*batch, 4, 4)
+
+    def frames(self, q: torch.Tensor, links: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """Poses of several ``links`` in one pass down the chain: {link: (..., 4, 4)}."""
+        self._check(q)
+        for link in links:
+            if link not in self.link_names:
+                raise ValueError(f"unknown link {link!r}; valid links: {', '.join(self.link_names)}")
+        chain = self._chain("rake_head", q)
+        batch = q.shape[:-1]
+        poses = chain.forward_kinematics(q.reshape(-1, len(JOINT_NAMES)), end_only=False)
+        return {link: poses[link].get_matrix().reshape(*batch, 4, 4) for link in links}
 
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
         """Joint angles held inside the limits (an infant's arm stops at its joint limits)."""

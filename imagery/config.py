@@ -54,6 +54,9 @@ class DevelopmentConfig:
     exploration_goal_std: float = 0.3
     epochs: int = 10
     min_competence_change: float = 0.05
+    #: The early stop is checked from this epoch on (the seed's rule stops learning
+    #: skills that stall for one epoch before PI^BB has found the other postures).
+    min_epochs: int = 4
     #: PI^BB exploration of the goal offsets (rad) and shape weights (their own scale).
     goal_std: float = 0.08
     weight_std: float = 40.0
@@ -66,12 +69,14 @@ class DevelopmentConfig:
     som_repeats: int = 50
 
     def __post_init__(self):
-        for name in ("exploration_batch", "max_exploration_batches", "epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
+        for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
             _positive("development", name, getattr(self, name), integer=True)
         for name in ("smart_move_std", "goal_std", "weight_std"):
             _positive("development", name, getattr(self, name))
         for name in ("smart_move_bend", "exploration_goal_std", "execution_noise", "min_competence_change"):
             _positive("development", name, getattr(self, name), allow_zero=True)
+        if self.min_epochs > self.epochs:
+            raise ConfigError(f"development.min_epochs ({self.min_epochs}) must be <= development.epochs ({self.epochs})")
 
 
 @dataclass(frozen=True)

@@ -63,11 +63,15 @@ class CameraConfig:
 
 
 def _capsule_coverage(pixels: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: float, pixel: float) -> torch.Tensor:
-    """Fraction of each pixel covered by the capsule a-b: pixels (H, W, 2), a and b (B, 2) -> (B, H, W)."""
-    ab = (b - a)[:, None, None, :]
-    ap = pixels[None] - a[:, None, None, :]
-    t = ((ap * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)).clamp(0, 1)
-    distance = (ap - t[..., None] * ab).norm(dim=-1)
+    """Fraction of each pixel covered by the capsule a-b: pixels (H, W, 2), a and b (B, 2) -> (B, H, W).
+
+    Coverage ramps linearly across one pixel at the capsule's edge (anti-aliasing).
+    """
+    ab = b - a
+    au, av = (pixels[..., 0][None] - a[:, 0, None, None]), (pixels[..., 1][None] - a[:, 1, None, None])
+    bu, bv = ab[:, 0, None, None], ab[:, 1, None, None]
+    t = ((au * bu + av * bv) / (bu * bu + bv * bv).clamp_min(1e-12)).clamp(0, 1)
+    distance = torch.hypot(au - t * bu, av - t * bv)
     return (0.5 + (radius - distance) / pixel).clamp(0, 1)
 
 
@@ -83,8 +87,8 @@ class Camera:
         self.pixel = (u1 - u0) / n
         # Image rows run from far (top) to near (bottom); columns from left (+v) to right,
         # as the infant sees the table in front of it.
-        u = u1 - (torch.arange(n, dtype=torch.float64) + 0.5) * (u1 - u0) / n
-        v = v1 - (torch.arange(n, dtype=torch.float64) + 0.5) * (v1 - v0) / n
+        u = u1 - (torch.arange(n, dtype=torch.float32) + 0.5) * (u1 - u0) / n
+        v = v1 - (torch.arange(n, dtype=torch.float32) + 0.5) * (v1 - v0) / n
         self.pixels = torch.stack(torch.meshgrid(u, v, indexing="ij"), dim=-1)
         kernel = torch.tensor([0.25, 0.5, 0.25])
         self._blur = (kernel[:, None] * kernel[None, :]).expand(2, 1, 3, 3).contiguous()
@@ -92,19 +96,18 @@ class Camera:
     def render(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
         """RGB images (B, 3, H, W) in [0, 1] of the arm at ``q`` (B, 7) and the toy at ``toy`` (B, 2)."""
         q = q.reshape(-1, 7)
-        toy = toy.reshape(-1, 2).double()
+        toy = toy.reshape(-1, 2).float()
         pixels = self.pixels
         n, res = q.shape[0], self.config.resolution
-        image = torch.tensor(_TABLE_RGB, dtype=torch.float64)[None, :, None, None].expand(n, 3, res, res).clone()
+        image = torch.tensor(_TABLE_RGB)[None, :, None, None].expand(n, 3, res, res).clone()
 
         def paint(coverage: torch.Tensor, rgb) -> None:
-            colour = torch.tensor(rgb, dtype=torch.float64)[None, :, None, None]
+            colour = torch.tensor(rgb, dtype=torch.float32)[None, :, None, None]
             image.mul_(1 - coverage[:, None]).add_(coverage[:, None] * colour)
 
-        joints = torch.stack(
-            [to_table(self.arm.forward_kinematics(q, link)[..., :3, 3], self.table)[..., :2] for link in ARM_LINKS], 1
-        ).double()
-        head = self.arm.forward_kinematics(q, "rake_head").double()
+        poses = self.arm.frames(q, ARM_LINKS + ("rake_head",))
+        joints = torch.stack([to_table(poses[link][..., :3, 3], self.table)[..., :2] for link in ARM_LINKS], 1).float()
+        head = poses["rake_head"].float()
         centre = to_table(head[..., :3, 3], self.table)[..., :2]
         across = to_table(head[..., :3, 2], self.table)[..., :2] * (RAKE.head_width / 2)
         hand = joints[:, -1]
@@ -112,7 +115,7 @@ class Camera:
             _capsule_coverage(pixels, hand, centre, RAKE.handle_radius, self.pixel),
             _capsule_coverage(pixels, centre - across, centre + across, RAKE.head_radius, self.pixel),
         )
-        arm = torch.zeros(n, res, res, dtype=torch.float64)
+        arm = torch.zeros(n, res, res)
         for k in range(len(ARM_LINKS) - 1):
             arm = torch.maximum(arm, _capsule_coverage(pixels, joints[:, k], joints[:, k + 1], self.config.arm_radius, self.pixel))
         toy_cover = _capsule_coverage(pixels, toy, toy, self.table.toy_radius, self.pixel)
@@ -120,7 +123,7 @@ class Camera:
         paint(toy_cover, _TOY_RGB)
         paint(rake, RAKE.colour[:3])
         paint(arm, _ARM_RGB)
-        return image.float()
+        return image
 
     def detect(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Colour detection: red and green masks (B, H, W) in {0, 1}."""

@@ -55,7 +55,7 @@ class TableConfig:
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
     reach_centre: tuple[float, float] = (0.0, -0.12)
     reach_radius: float = 0.32
-    max_substep: float = 1 / 200
+    max_substep: float = 1 / 100
     #: Sub-steps keep any point of the rake from moving more than this fraction of
     #: the thinnest part (head bar radius) per physics step.
     max_travel_fraction: float = 0.5
@@ -129,8 +129,8 @@ class Table:
         """Physics sub-steps per scene and control step (B, T-1): no point of the rake jumps over the toy."""
         delta = np.diff(pose, axis=1)
         turn = np.abs(np.angle(np.exp(1j * delta[..., 2])))
-        reach = RAKE.handle_length + RAKE.head_width / 2
-        travel = np.hypot(delta[..., 0], delta[..., 1]) + turn * reach
+        # The pose is the head bar's centre and only the bar collides: its ends move most.
+        travel = np.hypot(delta[..., 0], delta[..., 1]) + turn * RAKE.head_width / 2
         by_travel = np.ceil(travel / (self.config.max_travel_fraction * RAKE.head_radius))
         by_time = math.ceil(dt / self.config.max_substep - 1e-9)
         return np.maximum(by_travel, by_time).astype(np.int64)
@@ -286,7 +286,7 @@ class Table:
 POSTURE_TARGETS = {
     1: (0.48, -0.10),
     2: (0.48, -0.17),
-    3: (0.375, -0.10),
+    3: (0.48, -0.03),
     4: (0.46, -0.33),
 }
 POSTURE_HEAD_HEIGHT = 0.012
@@ -295,9 +295,9 @@ POSTURE_HEAD_HEIGHT = 0.012
 #: from the official kinematics; a test checks they still put the head on its target.
 POSTURES: dict[int, tuple[float, ...]] = {
     1: (-0.58857, 0.27892, 1.14026, 0.44804, 0.88196, -0.49313, 0.18842),
-    2: (-0.54652, 0.49799, 1.09248, 0.44863, 0.72975, -0.52603, -0.0585),
-    3: (0.16636, 0.66095, 0.72488, 1.78036, 0.97354, 0.08755, 0.42514),
-    4: (-0.60708, 0.96533, 0.9762, 0.59574, 0.59583, 0.05193, -0.31624),
+    2: (-0.55167, 0.44889, 1.08009, 0.44455, 0.80152, -0.51116, 0.04124),
+    3: (-0.66809, 0.10232, 1.18208, 0.44345, 0.91139, -0.36151, 0.29425),
+    4: (-0.55282, 0.82254, 0.97649, 0.41467, 0.64617, -0.25504, -0.26857),
 }
 
 
@@ -309,6 +309,7 @@ def place_rake(
     anchor: torch.Tensor | None = None,
     height: float = POSTURE_HEAD_HEIGHT,
     iterations: int = 500,
+    anchor_weight: float = 1e-5,
 ) -> torch.Tensor:
     """Inverse kinematics: joint configurations that put the rake head's centre on ``targets``.
 
@@ -342,7 +343,7 @@ def place_rake(
             + torch.relu(0.04 - hand[..., 2]).pow(2)
         )
         if anchor is not None:
-            error = error + 1e-5 * (q - anchor.double()[:, None, :]).pow(2).sum(-1)
+            error = error + anchor_weight * (q - anchor.double()[:, None, :]).pow(2).sum(-1)
         optimiser.zero_grad()
         error.sum().backward()
         optimiser.step()
@@ -350,7 +351,7 @@ def place_rake(
     return q.detach()[torch.arange(q.shape[0]), best]
 
 
-def solve_postures(arm: Arm | None = None, config: TableConfig = TableConfig(), seed: int = 0) -> dict:
+def solve_postures(arm: Arm | None = None, config: TableConfig = TableConfig(), seed: int = 0, anchor_weight: float = 1e-3) -> dict:
     """The joint configurations of :data:`POSTURES`, from :data:`POSTURE_TARGETS` by :func:`place_rake`.
 
     Posture 1 from 64 random starts; 2, 3 and 4 from posture 1 and 63 random
@@ -362,6 +363,6 @@ def solve_postures(arm: Arm | None = None, config: TableConfig = TableConfig(), 
     targets = torch.tensor([POSTURE_TARGETS[k] for k in (1, 2, 3, 4)], dtype=torch.float64)
     q1 = place_rake(targets[:1], arm.random_configurations(64, generator)[None], arm, config)
     starts = torch.cat([q1[:, None].expand(3, 1, 7), arm.random_configurations(3 * 63, generator).view(3, 63, 7)], dim=1)
-    rest = place_rake(targets[1:], starts, arm, config, anchor=q1.expand(3, 7))
+    rest = place_rake(targets[1:], starts, arm, config, anchor=q1.expand(3, 7), anchor_weight=anchor_weight)
     solutions = torch.cat([q1, rest])
     return {k: tuple(round(float(x), 5) for x in solutions[k - 1]) for k in (1, 2, 3, 4)}

@@ -36,9 +36,9 @@ Choices the seed leaves open:
   other and each success is presented 50 times in a row, so every skill should
   own units from the start rather than take over units in use by an earlier
   one. At the default schedule random initial codes recall about as well; with
-  a narrower final neighbourhood (sigma_end 0.3) they fell to 71 % of the
+  a narrower final neighbourhood (sigma_end 0.3) they fell to 75 % of the
   trained outcomes in the simulation described under SOMConfig.decay_steps,
-  bands kept 98 %.
+  bands kept 100 %.
 """
 
 from dataclasses import dataclass
@@ -61,7 +61,7 @@ class SOMConfig:
     lr_start, lr_end: learning rate at step 0 and from ``decay_steps`` on, in (0, 1].
     sigma_start, sigma_end: neighbourhood radius in grid units, same schedule.
     decay_steps: training steps over which lr and sigma go geometrically from their
-        start to their end values; constant afterwards. Defaults lr 0.5 -> 0.05,
+        start to their end values; constant afterwards. Defaults lr 0.5 -> 0.1,
         sigma 1 -> 0.5 over 1000 steps (20 successes at 50 presentations each): a
         plastic map for the first successes, then a nearly winner-take-all one
         that keeps the outcomes of different postures and skills apart (a
@@ -69,9 +69,14 @@ class SOMConfig:
         neighbours become blends that the next new situation recruits instead of
         overwriting a unit in use). Chosen on simulated Stage A presentation
         orders (skills one after the other, each success 50 times in a row, PC
-        vectors sharing the toy's half), a start radius of 1 recalled 99 % of the
-        trained (posture, skill) outcomes over 30 simulated infants, 2 recalled
-        93 % over 10 (a wide early neighbourhood drags the whole map to each block).
+        vectors sharing the toy's half, each skill succeeding from 1 or 2
+        postures), the defaults recalled 98.7 % of the trained (posture, skill)
+        outcomes over 30 simulated infants, a start radius of 2 recalled 96 %
+        over 10 (a wide early neighbourhood drags the whole map to each block).
+        Trained on shuffled samples instead, units stay blends of neighbouring
+        situations while lr and sigma are high: in the tests' world the imagined
+        error was about half the no-change error after 400 samples, a quarter
+        after 1000.
     action_weight: length of the action code in the cue, relative to the
         unit-normalised situation; default 2 (see the module doc: >= 1 keeps
         actions apart).
@@ -81,7 +86,7 @@ class SOMConfig:
     rows: int = 10
     cols: int = 10
     lr_start: float = 0.5
-    lr_end: float = 0.05
+    lr_end: float = 0.1
     sigma_start: float = 1.0
     sigma_end: float = 0.5
     decay_steps: int = 1000
@@ -218,14 +223,36 @@ class ImagerySOM(nn.Module):
             winners[i] = winner
         return winners.reshape(cue.shape[:-1])
 
+    @torch.no_grad()
     def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 50) -> torch.Tensor:
-        """``repeats`` successive :meth:`train_step` calls (the seed trains C3 "50 times" per success).
+        """Each sample presented ``repeats`` times in a row (the seed trains C3 "50 times" per success).
 
+        Equal to ``repeats`` successive :meth:`train_step` calls per sample, computed
+        in closed form: with the sample v fixed every step moves each prototype
+        straight towards v, p_u <- v + (1 - lr_k h_k(u)) (p_u - v), so all
+        distances to v shrink by factors that are largest for the winner, which
+        therefore stays the winner, and the n steps compose into one product.
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
-        Returns the BMU(s) of the last step.
+        Returns the BMU(s), shape () or (B,).
         """
-        if repeats < 1:
-            raise ValueError(f"repeats must be >= 1, got {repeats}")
-        for _ in range(repeats):
-            winners = self.train_step(before, action, after)
-        return winners
+        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+            raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
+        after = self._situation(after, "after")
+        cue = self.cue(before, action)
+        if cue.dim() > 2 or after.shape[:-1] != cue.shape[:-1]:
+            raise ValueError(
+                f"before, action and after must describe one () or (B,) batch, got {tuple(cue.shape[:-1])} and {tuple(after.shape[:-1])}"
+            )
+        samples = torch.cat([cue, after], dim=-1).reshape(-1, self.prototypes.shape[1])
+        winners = torch.empty(samples.shape[0], dtype=torch.long, device=samples.device)
+        for i, v in enumerate(samples):
+            start = int(self.steps)
+            schedule = torch.tensor([self.schedule(k) for k in range(start, start + repeats)], dtype=self.prototypes.dtype)
+            lr, sigma = schedule[:, 0, None], schedule[:, 1, None]
+            winner = (self.prototypes[:, : self.n_cue] - v[: self.n_cue]).square().sum(-1).argmin()
+            d2 = (self.grid - self.grid[winner]).square().sum(-1)
+            keep = torch.prod(1.0 - lr * torch.exp(-d2 / (2.0 * sigma**2)), dim=0)
+            self.prototypes.copy_(v + keep.unsqueeze(-1) * (self.prototypes - v))
+            self.steps += repeats
+            winners[i] = winner
+        return winners.reshape(cue.shape[:-1])
