@@ -45,21 +45,21 @@ class DevelopmentConfig:
     #: Candidate movements rolled out together while exploring (one batch).
     exploration_batch: int = 40
     #: Exploration gives up after this many batches in all and reports the skills not found.
-    max_exploration_batches: int = 25
+    max_exploration_batches: int = 40
     #: The "smart move" a free DMP starts from: a minimum-jerk reach of random joint
     #: offsets (std, rad) with a random per-joint over/undershoot (fraction of the offset).
     smart_move_std: float = 0.4
     smart_move_bend: float = 1.0
     #: Noise added to the goal offsets at each exploratory reinitialisation (rad).
-    exploration_goal_std: float = 0.3
+    exploration_goal_std: float = 0.5
     epochs: int = 10
     min_competence_change: float = 0.05
     #: The early stop is checked from this epoch on (the seed's rule stops learning
     #: skills that stall for one epoch before PI^BB has found the other postures).
     min_epochs: int = 4
     #: PI^BB exploration of the goal offsets (rad) and shape weights (their own scale).
-    goal_std: float = 0.08
-    weight_std: float = 40.0
+    goal_std: float = 0.25
+    weight_std: float = 80.0
     pibb: PIBBConfig = field(default_factory=PIBBConfig)
     competence_rollouts: int = 10
     #: Motor-execution noise on the goal offsets of competence rollouts (rad; 0 allowed).
