@@ -92,12 +92,17 @@ class SequencingConfig:
     #: first) and look-ahead depth (1 = the action's own outcome, 2 = one more step).
     planning_candidates: int = 3
     planning_depth: int = 2
+    #: C3 imagines only what it knows: a (situation, action) cue farther than this from
+    #: its best-matching unit (unit-normalised situation space) is imagined to change
+    #: nothing, rather than to do what the action did in some other situation.
+    familiarity: float = 0.6
 
     def __post_init__(self):
         for name in ("attempts", "planning_candidates", "planning_depth"):
             _positive("sequencing", name, getattr(self, name), integer=True)
         _positive("sequencing", "temperature", self.temperature)
         _positive("sequencing", "affordance_weight", self.affordance_weight, allow_zero=True)
+        _positive("sequencing", "familiarity", self.familiarity)
 
 
 @dataclass(frozen=True)

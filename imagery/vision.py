@@ -4,7 +4,8 @@ A camera looks straight down at the table (orthographic, :class:`CameraConfig`
 gives the patch of table it sees and its resolution).  :meth:`Camera.render`
 draws an actual RGB image of the scene, batched in torch with anti-aliased
 edges: the wooden table, the arm seen from above (grey), the green rake (from
-forward kinematics of the handle and the head bar) and the red toy.
+forward kinematics of the handle and the head bar) and the red toy, drawn last
+(the infant keeps its eyes on it, so the rake or the hand never hides it).
 
 :meth:`Camera.perceive` is what the model sees: colour detection of red and green
 pixels only (so nothing else in the image changes the input), each mask
@@ -40,7 +41,7 @@ _TOY_RGB = (0.86, 0.10, 0.12)
 @dataclass(frozen=True)
 class CameraConfig:
     #: Table patch seen (u_min, u_max, v_min, v_max), metres.
-    view: tuple[float, float, float, float] = (0.10, 0.70, -0.50, 0.10)
+    view: tuple[float, float, float, float] = (0.0, 0.64, -0.52, 0.12)
     resolution: int = 64
     grid: int = 8
     pc_norm: float = math.sqrt(0.5 / 1e-4)
@@ -119,10 +120,11 @@ class Camera:
         for k in range(len(ARM_LINKS) - 1):
             arm = torch.maximum(arm, _capsule_coverage(pixels, joints[:, k], joints[:, k + 1], self.config.arm_radius, self.pixel))
         toy_cover = _capsule_coverage(pixels, toy, toy, self.table.toy_radius, self.pixel)
-        # Painter's order from the camera: table, toy, rake (it can pass over the toy), arm on top.
-        paint(toy_cover, _TOY_RGB)
+        # Painter's order: table, rake, arm, then the toy: the infant keeps its eyes on the
+        # toy, so a toy under the rake or the hand is still seen (colour detection needs it).
         paint(rake, RAKE.colour[:3])
         paint(arm, _ARM_RGB)
+        paint(toy_cover, _TOY_RGB)
         return image
 
     def detect(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -144,6 +146,19 @@ class Camera:
         share = self.config.pc_norm / math.sqrt(2)
         pooled = pooled * (share / pooled.norm(dim=-1, keepdim=True).clamp_min(1e-9))
         return pooled.flatten(1)
+
+    def locate_toy(self, pc: torch.Tensor) -> torch.Tensor:
+        """Where the toy looks to be (B, 2), from the red half of PC vectors (B, n_pc): the
+        centroid of the red cells' centres weighted by their activity.  Works on
+        imagined situations as on seen ones; NaN where no red is seen."""
+        g = self.config.grid
+        red = pc.reshape(-1, 2, g * g)[:, 0].clamp_min(0)
+        cell = self.config.resolution // g
+        centres = self.pixels[cell // 2 :: cell, cell // 2 :: cell].reshape(g * g, 2)
+        # The pixel at cell // 2 sits half a pixel off the cell's centre: average the two middle ones.
+        centres = (centres + self.pixels[cell // 2 - 1 :: cell, cell // 2 - 1 :: cell].reshape(g * g, 2)) / 2
+        mass = red.sum(-1, keepdim=True)
+        return torch.where(mass > 0, red @ centres / mass.clamp_min(1e-12), torch.full_like(red[:, :2], float("nan")))
 
     def see(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
         """Render and perceive in one call: the PC vector of the arm at ``q`` and the toy at ``toy``."""

@@ -72,6 +72,8 @@ def test_rake_is_green_along_the_rake(camera, scene):
         points = [centre + s * across for s in torch.linspace(-0.9, 0.9, 7, dtype=F64) * RAKE.head_width / 2]
         # Along the handle, away from the hand (the arm is drawn on top of the rake there).
         points += [hand + s * (centre - hand) for s in (0.4, 0.6, 0.8)]
+        # The toy is drawn last (the infant keeps its eyes on it): no green under it.
+        points = [p for p in points if float((p - TOY).norm()) > table.toy_radius + 2 * camera.pixel]
         for p in points:
             assert _near(green[b], *_pixel(camera, p)), f"posture {(4, 1)[b]}: no green near {p.tolist()}"
     assert float(green.sum()) > 50
