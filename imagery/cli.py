@@ -1,0 +1,243 @@
+"""The ``imagery`` command line.
+
+    imagery experiment [--quick] [--config FILE.toml] [--infants N] [--workers K]
+                       [--scheduler ADDRESS] [--out DIR] [--resume]
+    imagery infant --age 22 --seed 0 --out infant.safetensors
+    imagery inspect infant.safetensors [--json]
+    imagery sequence infant.safetensors --child planning --posture 4 --trials 6 --tests 10 [--json]
+    imagery demo --out DIR
+    imagery bench [--quick] [--json FILE]
+
+Every option is checked before any work starts; a bad one gets a one-line
+``imagery: error: ...`` and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    """A bad option or input, reported as one line."""
+
+
+def _int(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _age(text: str) -> int:
+    from .config import AGES
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value not in AGES:
+        raise argparse.ArgumentTypeError(f"age must be one of {', '.join(map(str, AGES))} months, got {text!r}")
+    return value
+
+
+def _writable_file(path: str) -> Path:
+    """An output file whose folder exists and is writable (checked before the work)."""
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise UsageError(f"--out {target}: is a folder, expected a file name")
+    if not folder.is_dir():
+        raise UsageError(f"--out {target}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise UsageError(f"--out {target}: folder {folder} is not writable")
+    return target
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="imagery", description="A simulated iCub infant learning to use a rake (see README).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("experiment", help="run simulations 1 and 2 at population scale (the main job)")
+    p.add_argument("--config", metavar="FILE.toml", help="experiment configuration (default: the thesis-scale run)")
+    p.add_argument("--quick", action="store_true", help="a small configuration for tests and CI (a minute or two)")
+    p.add_argument("--infants", type=_int(1), metavar="N", help="infants per condition (overrides the config)")
+    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port)")
+    p.add_argument("--out", default="runs/experiment", metavar="DIR", help="output folder (default: runs/experiment)")
+    p.add_argument("--resume", action="store_true", help="keep the finished infants in DIR and do the rest")
+    p.add_argument("--seed", type=_int(0), help="experiment seed (overrides the config)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("infant", help="develop one infant (stage A) and save it")
+    p.add_argument("--age", type=_age, required=True, metavar="MONTHS", help="14, 16, 18, 20 or 22 (2..6 IM detectors)")
+    p.add_argument("--seed", type=_int(0), required=True)
+    p.add_argument("--out", required=True, metavar="FILE", help="checkpoint to write (.safetensors)")
+    p.add_argument("--config", metavar="FILE.toml", help="an experiment config whose [infant] tables to use")
+
+    p = sub.add_parser("inspect", help="print what an infant learnt")
+    p.add_argument("checkpoint")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+
+    p = sub.add_parser("sequence", help="train and test an infant on a tool-use situation (stage B)")
+    p.add_argument("checkpoint")
+    p.add_argument("--child", choices=("reactive", "planning"), required=True)
+    p.add_argument("--posture", type=int, choices=(1, 4), required=True, help="1 tool behind toy, 4 tool far from toy")
+    p.add_argument("--trials", type=_int(0), default=10, help="training trials (default 10)")
+    p.add_argument("--tests", type=_int(1), default=10, help="test trials (default 10)")
+    p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
+
+    p = sub.add_parser("demo", help="roll out movements and write pictures of the body, the camera and the postures")
+    p.add_argument("--out", default="runs/demo", metavar="DIR")
+
+    p = sub.add_parser("bench", help="benchmark the rollout and the infant (speed targets)")
+    p.add_argument("--quick", action="store_true", help="fewer repeats (under 5 minutes)")
+    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    return parser
+
+
+def _experiment(args) -> int:
+    from .experiment import ExperimentInterrupted, load_config, quick_config, run
+
+    if args.quick and args.config:
+        raise UsageError("--quick and --config are exclusive")
+    config = quick_config() if args.quick else (load_config(args.config) if args.config else None)
+    if config is None:
+        from .experiment import ExperimentConfig
+
+        config = ExperimentConfig()
+    if args.infants is not None:
+        config = replace(config, infants=args.infants)
+    if args.seed is not None:
+        config = replace(config, seed=args.seed)
+    workers = args.workers or os.cpu_count() or 1
+    if args.scheduler:
+        try:
+            import dask.distributed  # noqa: F401  (checked before any work)
+        except ImportError:
+            raise UsageError("--scheduler needs Dask: pip install 'imagery[cluster]'") from None
+    try:
+        outcome = run(config, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume, progress=not args.no_progress)
+    except ExperimentInterrupted:
+        print(f"imagery: interrupted; finished infants are kept in {args.out}. Continue with: imagery experiment --resume --out {args.out} (same options)", file=sys.stderr)
+        return 130
+    out = Path(args.out)
+    print(f"wrote {out / 'summary.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
+    _print_table(outcome["table"])
+    if outcome["failed"]:
+        for name, why in sorted(outcome["failed"].items()):
+            print(f"imagery: infant {name} failed: {why}", file=sys.stderr)
+        print(f"imagery: {len(outcome['failed'])} infants failed; rerun with --resume to retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _print_table(table) -> None:
+    print(f"{'simulation':10} {'age':>4} {'IMs':>3} {'trials':>6} {'child':9} {'posture':>7} {'n':>3} {'success':>7}  95% CI")
+    for r in table:
+        print(f"{r['simulation']:10} {r['age_months']:>4} {r['im_detectors']:>3} {r['training_trials']:>6} {r['child']:9} {r['posture']:>7} {r['n_infants']:>3} {r['success_rate']:>7.2f}  [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
+
+
+def _infant(args) -> int:
+    from tqdm import tqdm
+
+    from .config import AGES, InfantConfig
+    from .infant import Infant
+
+    out = _writable_file(args.out)
+    config = InfantConfig()
+    if args.config:
+        from .experiment import load_config
+
+        config = load_config(args.config).infant
+    infant = Infant(args.age, args.seed, config)
+    with tqdm(total=AGES[args.age], unit="skill", desc=f"infant {args.age} months, seed {args.seed}") as bar:
+        infant.develop(progress=lambda skill: (bar.set_postfix_str(f"{skill.event} {skill.competence:.2f}"), bar.update(1)))
+    infant.save(out)
+    print(f"wrote {out}: {len(infant.skills)} skills ({', '.join(s.event for s in infant.skills) or 'none'}), {infant.rollouts} rollouts")
+    return 0
+
+
+def _inspect(args) -> int:
+    from .infant import Infant
+
+    infant = Infant.load(args.checkpoint)
+    summary = infant.summary()
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"{args.checkpoint}: {summary['age_months']}-month infant, seed {summary['seed']}")
+    print(f"  IM detectors: {', '.join(summary['im_detectors'])}")
+    print(f"  skills ({len(summary['skills'])}, {summary['rollouts']} rollouts of play):")
+    for s in summary["skills"]:
+        postures = " ".join(f"{p}:{r:.1f}" for p, r in zip((1, 2, 3, 4), s["by_posture"]))
+        print(f"    DMP {s['dmp']}: {s['event']:14} competence {s['competence']:.2f}  by posture {postures}  ({s['epochs']} epochs)")
+    if summary["missing_skills"]:
+        print(f"  not found: {', '.join(summary['missing_skills'])}")
+    for entry in summary["training"]:
+        print(f"  trained: {entry['trials']} trials on posture {entry['posture']} as a {entry['child']} child")
+    return 0
+
+
+def _sequence(args) -> int:
+    from . import sequencing
+    from .infant import Infant
+
+    infant = Infant.load(args.checkpoint)
+    training = sequencing.train(infant, args.child, args.posture, args.trials)
+    result = sequencing.test(infant, args.child, args.posture, args.tests)
+    if args.json:
+        print(json.dumps({"success_rate": result.success_rate, "training": training.to_dict(), "test": result.to_dict()}, indent=2))
+    else:
+        print(f"{args.child} child, posture {args.posture}, {args.trials} training trials: success {result.successes}/{result.trials} = {result.success_rate:.2f}")
+    return 0
+
+
+def _demo(args) -> int:
+    from .demo import demo
+
+    for path in demo(Path(args.out)):
+        print(f"wrote {path}")
+    return 0
+
+
+def _bench(args) -> int:
+    from .bench import main as bench
+
+    return bench(quick=args.quick, json_path=args.json)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from .checkpoint import CheckpointError
+    from .config import ConfigError
+
+    args = _parser().parse_args(argv)
+    torch.set_num_threads(1)  # tiny tensors: threads only contend; parallelism is by processes
+    commands = {"experiment": _experiment, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
+    try:
+        return commands[args.command](args)
+    except (UsageError, ConfigError, CheckpointError, ValueError, OSError) as error:
+        message = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(f"imagery: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("imagery: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,472 @@
+"""Pictures of the model: the arm and rake in 3D, what the camera sees, the skills, the maps.
+
+Every function returns a :class:`matplotlib.figure.Figure` built directly (with an
+Agg canvas), never through ``pyplot``'s global state, so it works headless, in
+scripts, tests and notebooks (a notebook displays a returned figure); write one
+with :func:`save`.
+
+>>> from imagery.pictures import arm_figure, save
+>>> from imagery.playground import shared_playground
+>>> playground = shared_playground()
+>>> save(arm_figure(playground, playground.postures, playground.toy_start), "postures.png")
+
+Table views are drawn as the infant sees the table (and as the camera image is
+laid out, :class:`~imagery.vision.Camera`): forward (``u``) up the page, the
+robot's left (``+v``) on the left, so the horizontal axis shows ``v`` decreasing
+to the right.  3D views are in table coordinates (``u``, ``v``, ``h``) with
+equal aspect.
+
+The 3D arm is drawn with the official iCub meshes the URDF refers to
+(``package://iCub/meshes/...``, resolved in ``icub-models``' share folder),
+decimated by vertex clustering to a few thousand triangles and painted in greys
+(the iCub's red parts would be confused with the red toy), over a skeleton of
+the link-frame origins; the chest's mesh is left out (it would hide the shoulder).  When the meshes cannot be found or read, the skeleton
+alone is drawn.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgb
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle
+
+from .body import RAKE, ROOT_LINK
+from .events import EVENTS
+from .world import to_table
+
+__all__ = [
+    "POSTURE_NAMES",
+    "arm_figure",
+    "camera_figure",
+    "skills_figure",
+    "affordance_figure",
+    "save",
+    "arm_meshes",
+]
+
+#: Short names of the four tool-use situations (:data:`imagery.world.POSTURE_TARGETS`).
+POSTURE_NAMES = {
+    1: "tool behind toy",
+    2: "tool behind toy, shifted right",
+    3: "tool behind toy, shifted left",
+    4: "tool far from toy",
+}
+
+_SKELETON = "0.45"
+_RAKE_RGB = RAKE.colour[:3]
+_TOY_RGB = (0.86, 0.10, 0.12)
+_TABLE_RGB = (0.80, 0.68, 0.50)
+_MESH_CELL = 0.009  # metres: vertex-clustering cell of the mesh decimation
+_YES, _NO = "\u2713", "\u2717"  # check and ballot marks (DejaVu Sans has both)
+_LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])
+
+
+def _canvas(figsize) -> Figure:
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
+    """Write ``fig`` to ``path`` (format from the suffix), creating the folders; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    return path
+
+
+def _numpy(x) -> np.ndarray:
+    return x.detach().cpu().double().numpy() if isinstance(x, torch.Tensor) else np.asarray(x, dtype=np.float64)
+
+
+def _scenes(q, toy) -> tuple[torch.Tensor, torch.Tensor]:
+    """Joint configurations (K, 7) float32 and toy positions (K, 2); a single toy is shared."""
+    q = torch.as_tensor(q, dtype=torch.float32)
+    q = q.reshape(1, 7) if q.ndim == 1 else q
+    if q.ndim != 2 or q.shape[1] != 7:
+        raise ValueError(f"q must have shape (7,) or (K, 7), got {tuple(q.shape)}")
+    toy = torch.as_tensor(toy, dtype=torch.float32)
+    toy = toy.reshape(1, 2) if toy.ndim == 1 else toy
+    if toy.ndim != 2 or toy.shape[1] != 2 or toy.shape[0] not in (1, q.shape[0]):
+        raise ValueError(f"toy must have shape (2,) or ({q.shape[0]}, 2), got {tuple(toy.shape)}")
+    return q, toy.expand(q.shape[0], 2)
+
+
+def _titles(titles, playground, q: torch.Tensor) -> list[str]:
+    k = q.shape[0]
+    if titles is not None:
+        titles = list(titles)
+        if len(titles) != k:
+            raise ValueError(f"{len(titles)} titles for {k} scenes")
+        return titles
+    out = []
+    for row in q:
+        match = (playground.postures - row).abs().amax(dim=1) < 1e-5
+        p = int(match.nonzero()[0]) + 1 if bool(match.any()) else None
+        out.append(f"posture {p}: {POSTURE_NAMES[p]}" if p is not None else None)
+    return [t if t is not None else f"scene {i + 1}" for i, t in enumerate(out)]
+
+
+# -- meshes ---------------------------------------------------------------------------------
+
+def _package_roots() -> list[Path]:
+    roots = []
+    try:
+        import icub_models
+
+        models = Path(icub_models.get_models_path())  # .../share/iCub/robots
+        roots += [models.parent.parent, models.parent]
+    except Exception:  # noqa: BLE001 - no icub-models: no meshes, the skeleton is drawn
+        pass
+    return roots
+
+
+def _resolve(filename: str) -> Path | None:
+    if filename.startswith("package://"):
+        package, _, rest = filename[len("package://") :].partition("/")
+        for root in _package_roots():
+            for candidate in (root / package / rest, root / rest):
+                if candidate.is_file():
+                    return candidate
+        return None
+    path = Path(filename)
+    return path if path.is_file() else None
+
+
+def _decimate(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex clustering: merge the vertices of each ``cell``-sized voxel, drop degenerate faces."""
+    keys = np.floor(vertices / cell).astype(np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    counts = np.bincount(inverse)
+    merged = np.zeros((len(counts), 3))
+    np.add.at(merged, inverse, vertices)
+    merged /= counts[:, None]
+    f = inverse[faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    return merged, f[np.sort(first)]
+
+
+@lru_cache(maxsize=4)
+def _link_meshes(urdf_path: str, cell: float) -> tuple:
+    """Decimated visual meshes per link: ((link, triangles in the link frame (F, 3, 3), rgb), ...)."""
+    import trimesh
+    import yourdfpy
+
+    logging.getLogger("yourdfpy").setLevel(logging.ERROR)
+    robot = yourdfpy.URDF.load(urdf_path, build_scene_graph=False, load_meshes=False, load_collision_meshes=False).robot
+    out = []
+    for link in robot.links:
+        if link.name == ROOT_LINK:
+            continue  # the chest would hide the shoulder and fill the picture: the arm only
+        for visual in link.visuals:
+            mesh = visual.geometry.mesh if visual.geometry is not None else None
+            if mesh is None:
+                continue
+            path = _resolve(mesh.filename)
+            if path is None:
+                raise FileNotFoundError(mesh.filename)
+            loaded = trimesh.load(str(path), force="mesh")
+            scale = np.ones(3) if mesh.scale is None else np.broadcast_to(np.asarray(mesh.scale, dtype=float), (3,))
+            vertices = np.asarray(loaded.vertices, dtype=np.float64) * scale
+            origin = np.eye(4) if visual.origin is None else np.asarray(visual.origin, dtype=np.float64)
+            vertices = vertices @ origin[:3, :3].T + origin[:3, 3]
+            vertices, faces = _decimate(vertices, np.asarray(loaded.faces), cell)
+            rgba = getattr(getattr(visual.material, "color", None), "rgba", None)
+            # Greys, not the iCub's own red: the red toy must be the only red thing.
+            grey = 0.55 if rgba is not None and rgba[0] - rgba[1] > 0.3 else 0.85
+            out.append((link.name, vertices[faces], (grey, grey, grey)))
+    return tuple(out)
+
+
+def arm_meshes(arm, cell: float = _MESH_CELL):
+    """The arm's decimated visual meshes ((link, triangles (F, 3, 3) in the link frame, rgb), ...), or None if unavailable."""
+    try:
+        return _link_meshes(str(arm.urdf_path), cell)
+    except Exception as error:  # noqa: BLE001 - any failure falls back to the skeleton
+        logging.getLogger(__name__).info("iCub meshes unavailable (%s): drawing the skeleton only", error)
+        return None
+
+
+def _shade(triangles: np.ndarray, rgb) -> np.ndarray:
+    normal = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True).clip(1e-12)
+    light = 0.35 + 0.65 * np.abs(normal @ _LIGHT)
+    return np.clip(np.asarray(rgb)[None] * light[:, None], 0, 1)
+
+
+# -- 1. the arm in 3D -------------------------------------------------------------------------
+
+def _disc(centre, radius, h=0.0, n=40) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), np.full(n, h)], -1)
+
+
+def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float = 32.0, azim: float = -128.0) -> Figure:
+    """The arm holding the rake over the table, one 3D panel per configuration.
+
+    ``q`` (7,) or (K, 7) joint configurations, ``toy`` (2,) or (K, 2) toy
+    positions.  Each panel shows, in table coordinates: the skeleton of the link
+    origins (grey), the iCub meshes when ``meshes`` and they are available, RGB
+    axes of the hand frame, the green rake (handle and head bar), the table patch
+    the camera sees, the red toy and the dashed reach zone.
+    """
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
+    q, toy = _scenes(q, toy)
+    titles = _titles(titles, playground, q)
+    arm, table, camera = playground.arm, playground.table.config, playground.camera.config
+    links = tuple(n for n in arm.link_names if not n.startswith("rake"))
+    with torch.no_grad():
+        poses = arm.frames(q.double(), arm.link_names)
+    # Chest -> table coordinates, as a 4x4 change of frame: (u, v, h) = (z, x, y - surface).
+    to_tab = np.array([[0, 0, 1, 0], [1, 0, 0, 0], [0, 1, 0, -table.surface_height], [0, 0, 0, 1.0]])
+    frames = {n: to_tab @ _numpy(poses[n]) for n in arm.link_names}  # (K, 4, 4) in table coordinates
+    mesh_parts = arm_meshes(arm) if meshes else None
+
+    u0, u1, v0, v1 = camera.view
+    lim_u, lim_v, lim_h = (min(u0, -0.1), u1), (v0, max(v1, 0.12)), (0.0, 0.36)
+    k = q.shape[0]
+    fig = _canvas((5.2 * k, 5.0))
+    for i in range(k):
+        ax = fig.add_subplot(1, k, i + 1, projection="3d")
+        ax.computed_zorder = False
+        # Table: the patch of table the camera sees.
+        corners = np.array([[u0, v0, 0], [u1, v0, 0], [u1, v1, 0], [u0, v1, 0]])
+        ax.add_collection3d(Poly3DCollection([corners], facecolor=(*_TABLE_RGB, 0.35), edgecolor=(*_TABLE_RGB, 0.9), zorder=0))
+        ring = _disc(table.reach_centre, table.reach_radius, n=120)
+        inside = (ring[:, 0] >= lim_u[0]) & (ring[:, 0] <= lim_u[1]) & (ring[:, 1] >= lim_v[0]) & (ring[:, 1] <= lim_v[1])
+        ring[~inside] = np.nan
+        ax.plot(*np.vstack([ring, ring[:1]]).T, ls="--", color="0.3", lw=1, zorder=1, label="reach zone")
+        t = _numpy(toy[i])
+        ax.add_collection3d(Poly3DCollection([_disc(t, table.toy_radius, 0.002)], facecolor=_TOY_RGB, edgecolor="darkred", zorder=2))
+        ax.scatter([t[0]], [t[1]], [0.004], color=_TOY_RGB, s=25, depthshade=False, zorder=2, label="toy")
+        # Meshes, one collection so that all triangles are depth-sorted together.
+        if mesh_parts:
+            tris, colours = [], []
+            for name, local, rgb in mesh_parts:
+                pose = frames[name][i]
+                world = local @ pose[:3, :3].T + pose[:3, 3]
+                tris.append(world)
+                colours.append(_shade(world, rgb))
+            ax.add_collection3d(Poly3DCollection(np.concatenate(tris), facecolors=np.concatenate(colours), edgecolor="none", zorder=3))
+        # Skeleton: the link origins joined.
+        origins = np.stack([frames[n][i][:3, 3] for n in links])
+        skeleton = ax.plot(*origins.T, color=_SKELETON if not mesh_parts else "0.15", lw=5 if not mesh_parts else 1.5,
+                           marker="o", ms=4 if not mesh_parts else 3, zorder=4, label="arm (link origins)", solid_capstyle="round")[0]
+        skeleton.set_gid("skeleton")
+        # Hand frame axes.
+        hand = frames["r_hand"][i]
+        axes = [[hand[:3, 3], hand[:3, 3] + 0.06 * hand[:3, j]] for j in range(3)]
+        ax.add_collection3d(Line3DCollection(axes, colors=["r", "g", "b"], linewidths=2, zorder=6))
+        # Rake: handle from the hand to the head, the head bar across it.
+        head = frames["rake_head"][i]
+        grip = frames["rake_handle"][i][:3, 3]
+        across = head[:3, 2] * RAKE.head_width / 2
+        ax.plot(*np.stack([grip, head[:3, 3]]).T, color=_RAKE_RGB, lw=3, zorder=5, label="rake")
+        ax.plot(*np.stack([head[:3, 3] - across, head[:3, 3] + across]).T, color=_RAKE_RGB, lw=5, zorder=5, solid_capstyle="butt")
+        ax.set_xlim(*lim_u)
+        ax.set_ylim(*lim_v)
+        ax.set_zlim(*lim_h)
+        ax.set_box_aspect((lim_u[1] - lim_u[0], lim_v[1] - lim_v[0], lim_h[1] - lim_h[0]), zoom=1.1)
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_xlabel("u forward (m)", labelpad=2)
+        ax.set_ylabel("v left (m)", labelpad=2)
+        ax.set_zlabel("h (m)", labelpad=0)
+        ax.tick_params(labelsize=7, pad=0)
+        ax.set_title(titles[i], fontsize=10)
+        if i == 0:
+            ax.legend(loc="upper left", fontsize=7, frameon=False)
+    fig.subplots_adjust(left=0.0, right=1.0, wspace=0.12, bottom=0.02, top=0.95)
+    return fig
+
+
+# -- 2. what the camera sees ------------------------------------------------------------------
+
+def _table_axes(ax, view, xlabel=True, ylabel=True) -> None:
+    u0, u1, v0, v1 = view
+    ax.set_xlim(v1, v0)
+    ax.set_ylim(u0, u1)
+    ax.set_aspect("equal")
+    if xlabel:
+        ax.set_xlabel("v (m, robot's left +)", fontsize=8)
+    if ylabel:
+        ax.set_ylabel("u (m, forward)", fontsize=8)
+    ax.tick_params(labelsize=7)
+
+
+def camera_figure(playground, q, toy, titles=None) -> Figure:
+    """Per scene (a row): the rendered camera image, the red and green colour masks, and
+    the PC vector as two heatmaps (red half: toy, green half: rake), with the toy
+    located from the PC (:meth:`Camera.locate_toy`) marked with a cross.
+
+    ``q`` (7,) or (K, 7), ``toy`` (2,) or (K, 2).  All panels are in table
+    coordinates: far at the top, the robot's left on the left.
+    """
+    q, toy = _scenes(q, toy)
+    titles = _titles(titles, playground, q)
+    camera = playground.camera
+    view = camera.config.view
+    g = camera.config.grid
+    with torch.no_grad():
+        image = camera.render(q, toy)
+        red, green = camera.detect(image)
+        pc = camera.perceive(image)
+        located = _numpy(camera.locate_toy(pc))
+    u0, u1, v0, v1 = view
+    extent = (v1, v0, u0, u1)  # columns run +v -> -v, rows far (u1) -> near (u0)
+    k = q.shape[0]
+    fig = _canvas((14.0, 3.4 * k + 0.2))
+    grid = fig.add_gridspec(k, 4, wspace=0.32, hspace=0.42)
+    for i in range(k):
+        axes = [fig.add_subplot(grid[i, j]) for j in range(4)]
+        rgb = image[i].permute(1, 2, 0).numpy()
+        axes[0].imshow(rgb, extent=extent, origin="upper", interpolation="nearest")
+        axes[0].set_title(f"{titles[i]}\ncamera image", fontsize=9)
+        masks = np.stack([red[i].numpy(), green[i].numpy(), np.zeros_like(red[i].numpy())], -1)
+        axes[1].imshow(masks, extent=extent, origin="upper", interpolation="nearest")
+        axes[1].set_title(f"colour detection\nred {int(red[i].sum())} px, green {int(green[i].sum())} px", fontsize=9)
+        cells = pc[i].reshape(2, g, g).numpy()
+        for j, (half, cmap, name) in enumerate(((0, "Reds", "toy (red)"), (1, "Greens", "rake (green)"))):
+            ax = axes[2 + j]
+            shown = ax.imshow(cells[half], extent=extent, origin="upper", interpolation="nearest", cmap=cmap, vmin=0)
+            ax.set_title(f"PC {name}\n{g}x{g} cells", fontsize=9)
+            fig.colorbar(shown, cax=ax.inset_axes([1.04, 0.0, 0.05, 1.0])).ax.tick_params(labelsize=7)
+        for j, ax in enumerate(axes):
+            _table_axes(ax, view, xlabel=(i == k - 1), ylabel=(j == 0))
+            if j != 1:
+                ax.plot(*located[i][::-1], marker="+", color="cyan" if j < 2 else "k", ms=12, mew=2, ls="none",
+                        label="toy located from PC")
+        axes[1].plot(*located[i][::-1], marker="+", color="cyan", ms=12, mew=2, ls="none")
+        if i == 0:
+            axes[0].legend(loc="lower left", fontsize=7, framealpha=0.8)
+    return fig
+
+
+# -- 3. the skills ------------------------------------------------------------------------------
+
+def _skill_colours(n: int) -> list:
+    from matplotlib import colormaps
+
+    palette = colormaps["tab10"].colors
+    # Skip tab10's green and red: those are the rake's and the toy's colours.
+    palette = [c for j, c in enumerate(palette) if j not in (2, 3)]
+    return [palette[j % len(palette)] for j in range(n)]
+
+
+def skills_figure(infant) -> Figure:
+    """One panel per posture: each acquired skill performed from it (all skills x postures
+    in one batched rollout): the rake head's path (a line per skill, start marked),
+    the toy's start (hollow red circle) and end (filled red, edged in the skill's
+    colour), the reach zone dashed; the title says which skills retrieved the toy."""
+    playground = infant.playground
+    table, view = playground.table.config, playground.camera.config.view
+    skills = list(infant.skills)
+    n, postures = len(skills), playground.postures
+    outcome = None
+    if n:
+        dmps = torch.tensor([s.dmp for s in skills])
+        theta = infant.theta[dmps].repeat_interleave(len(postures), dim=0)
+        start = postures.repeat(n, 1)
+        with torch.no_grad():
+            outcome = playground.perform(theta, start)
+        paths = _numpy(outcome.rollout.rake).reshape(n, len(postures), -1, 3)
+        toy_paths = _numpy(outcome.rollout.toy).reshape(n, len(postures), -1, 2)
+        retrieved = playground.retrieved(outcome.toy_end).reshape(n, len(postures))
+    colours = _skill_colours(n)
+    toy0 = np.asarray(table.toy_start)
+    fig = _canvas((15.0, 5.0))
+    grid = fig.add_gridspec(1, len(postures), wspace=0.12)
+    handles = []
+    with torch.no_grad():
+        pose0, _ = playground.table.rake_pose(postures.double())
+    pose0 = _numpy(pose0)
+    for p in range(len(postures)):
+        ax = fig.add_subplot(grid[0, p])
+        ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1))
+        # The rake head where the posture puts it.
+        centre, angle = pose0[p, :2], pose0[p, 2]
+        across = np.array([-math.sin(angle), math.cos(angle)]) * RAKE.head_width / 2
+        bar = np.stack([centre - across, centre + across])
+        ax.plot(bar[:, 1], bar[:, 0], color=_RAKE_RGB, lw=4, alpha=0.6, solid_capstyle="butt", gid="rake-start")
+        ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=_TOY_RGB, lw=1.5, zorder=4))
+        lines = []
+        for s, skill in enumerate(skills):
+            path = paths[s, p]
+            line = ax.plot(path[:, 1], path[:, 0], color=colours[s], lw=1.8, gid=f"path:{skill.event}", zorder=3)[0]
+            lines.append(line)
+            ax.plot(path[0, 1], path[0, 0], marker="o", color=colours[s], ms=5, ls="none", zorder=3)
+            ax.plot(path[-1, 1], path[-1, 0], marker="s", color=colours[s], ms=4, ls="none", zorder=3)
+            end = toy_paths[s, p, -1]
+            if np.linalg.norm(end - toy0) > 1e-4:
+                ax.plot(toy_paths[s, p, :, 1], toy_paths[s, p, :, 0], color=_TOY_RGB, lw=0.8, ls=":", zorder=4)
+            ax.add_patch(Circle(end[::-1], table.toy_radius, fc=_TOY_RGB, ec=colours[s], lw=2, alpha=0.75, zorder=5))
+        if p == 0:
+            handles = lines
+        _table_axes(ax, view, ylabel=(p == 0))
+        verdict = ", ".join(f"{s.event} {_YES if bool(retrieved[j, p]) else _NO}" for j, s in enumerate(skills)) if n else "no skills"
+        ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nretrieved: {verdict}", fontsize=9)
+    if not n:
+        fig.axes[0].text(0.5, 0.5, "no acquired skills", transform=fig.axes[0].transAxes, ha="center")
+    legend = [Line2D([], [], color=c, lw=2, label=f"{s.event} (DMP {s.dmp}, competence {s.competence:.2f})") for s, c in zip(skills, colours)]
+    legend += [
+        Line2D([], [], color="0.3", marker="o", ls="none", label="head path start"),
+        Line2D([], [], color="0.3", marker="s", ls="none", ms=4, label="head path end"),
+        Line2D([], [], color=_RAKE_RGB, lw=4, alpha=0.6, label="rake head at posture"),
+        Line2D([], [], marker="o", ls="none", mfc="none", mec=_TOY_RGB, ms=9, label="toy start"),
+        Line2D([], [], marker="o", ls="none", mfc=_TOY_RGB, mec="0.3", ms=9, label="toy end (edge: skill)"),
+        Line2D([], [], color="0.35", ls="--", label="reach zone"),
+    ]
+    fig.legend(handles=legend, loc="lower center", ncol=min(len(legend), 4), fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
+    fig.suptitle(f"Skills of the {infant.age_months}-month infant (seed {infant.seed}): rake-head paths from each posture", fontsize=11)
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.24, top=0.83)
+    return fig
+
+
+# -- 4. the maps ----------------------------------------------------------------------------------
+
+def _heatmap(fig, ax, data: np.ndarray, xlabels, ylabels, title: str, cmap: str) -> None:
+    vmax = max(1.0, float(np.nanmax(data))) if data.size else 1.0
+    shown = ax.imshow(data, cmap=cmap, vmin=min(0.0, float(np.nanmin(data))), vmax=vmax, aspect="auto")
+    for (r, c), value in np.ndenumerate(data):
+        colour = "white" if (value - shown.norm.vmin) / (vmax - shown.norm.vmin + 1e-12) > 0.55 else "black"
+        ax.text(c, r, f"{value:.2f}", ha="center", va="center", fontsize=8, color=colour)
+    ax.set_xticks(range(data.shape[1]), xlabels, fontsize=8, rotation=45, ha="right", rotation_mode="anchor")
+    ax.set_yticks(range(data.shape[0]), ylabels, fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(shown, ax=ax, fraction=0.05, pad=0.02).ax.tick_params(labelsize=7)
+
+
+def affordance_figure(infant) -> Figure:
+    """C1 (affordance, PC -> PMC) for postures x 10 DMPs, and C2 (goals, PC -> HIP) for
+    postures x 6 events, on each posture's view with the toy at its start."""
+    playground = infant.playground
+    views = playground.posture_view(torch.arange(1, 5))
+    with torch.no_grad():
+        c1 = _numpy(infant.affordance(views))
+        c2 = _numpy(infant.goals(views))
+    by_dmp = {s.dmp: s.event for s in infant.skills}
+    dmp_labels = [f"DMP {d}: {by_dmp.get(d, 'free')}" for d in range(c1.shape[1])]
+    acquired = {s.event for s in infant.skills}
+    enabled = set(infant.im_detectors)
+    goal_labels = [e + (" (skill)" if e in acquired else "" if e in enabled else " (off)") for e in EVENTS[: c2.shape[1]]]
+    postures = [f"{p}: {POSTURE_NAMES[p]}" for p in range(1, 5)]
+    fig = _canvas((14.0, 3.6))
+    grid = fig.add_gridspec(1, 2, width_ratios=[c1.shape[1] + 1.5, c2.shape[1] + 1.5], wspace=0.08)
+    left, right = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])
+    _heatmap(fig, left, c1, dmp_labels, postures, "C1 affordance (PC -> PMC): expected success of each DMP", "YlGnBu")
+    _heatmap(fig, right, c2, goal_labels, [""] * len(postures), "C2 goals (PC -> HIP): event known reachable", "YlGnBu")
+    left.set_xlabel("PMC neuron (DMP: its skill's event)", fontsize=8)
+    right.set_xlabel("HIP neuron (event)", fontsize=8)
+    fig.suptitle(f"{infant.age_months}-month infant (seed {infant.seed}): activations on the four postures' views", fontsize=11, y=1.02)
+    return fig

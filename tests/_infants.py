@@ -1,0 +1,64 @@
+"""One developed infant per test process, shared by the stage A / B / checkpoint tests.
+
+Developing the default 22-month, seed-0 infant takes seconds, so it is done once per
+process (:func:`reference`), saved to a temporary checkpoint, and every test that
+needs it gets its own copy with :func:`fresh` (``Infant.load`` of that file), so no
+test sees what another one did to its maps, its generator or its skills.
+
+While it develops, the parameters each skill had when its event was discovered (the
+input of PI^BB) are recorded, so that tests can compare them with what was learnt
+without developing a second infant.
+"""
+
+from __future__ import annotations
+
+import atexit
+import shutil
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from unittest import mock
+
+import torch
+
+from imagery import development
+from imagery.infant import Infant
+
+AGE, SEED = 22, 0
+
+
+@dataclass(frozen=True)
+class Reference:
+    path: Path  # checkpoint of the developed infant (do not write to it)
+    seconds: float  # how long develop() took
+    #: dmp -> (event index, parameters when the event was discovered), in acquisition order.
+    discovered: dict[int, tuple[int, torch.Tensor]]
+
+
+@lru_cache(maxsize=None)
+def reference() -> Reference:
+    import time
+
+    infant = Infant(AGE, SEED)
+    discovered: dict[int, tuple[int, torch.Tensor]] = {}
+    learn = development._Stage.learn
+
+    def recording(stage, dmp, event, theta):
+        discovered[dmp] = (event, theta.detach().clone())
+        return learn(stage, dmp, event, theta)
+
+    start = time.perf_counter()
+    # Only for the duration of this one develop() call; restored on exit.
+    with mock.patch.object(development._Stage, "learn", recording):
+        infant.develop()
+    seconds = time.perf_counter() - start
+    folder = Path(tempfile.mkdtemp(prefix="imagery-tests-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    path = infant.save(folder / f"infant-{AGE}-{SEED}.safetensors")
+    return Reference(path, seconds, discovered)
+
+
+def fresh() -> Infant:
+    """A private copy of the developed reference infant."""
+    return Infant.load(reference().path)
