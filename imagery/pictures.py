@@ -326,8 +326,8 @@ def camera_figure(playground, q, toy, titles=None) -> Figure:
     u0, u1, v0, v1 = view
     extent = (v1, v0, u0, u1)  # columns run +v -> -v, rows far (u1) -> near (u0)
     k = q.shape[0]
-    fig = _canvas((14.0, 3.4 * k + 0.2))
-    grid = fig.add_gridspec(k, 4, wspace=0.32, hspace=0.42)
+    fig = _canvas((15.0, 3.4 * k + 0.2))
+    grid = fig.add_gridspec(k, 4, wspace=0.45, hspace=0.42)
     for i in range(k):
         axes = [fig.add_subplot(grid[i, j]) for j in range(4)]
         rgb = image[i].permute(1, 2, 0).numpy()

@@ -268,10 +268,19 @@ class Table:
                 toy_out[t + 1] = here
                 t += 1
                 resting = toy.velocity.length < 1e-6 and abs(toy.angular_velocity) < 1e-4
-                if resting and touching[0] == 0 and (t >= steps - 1 or not (low[t] and self._bar_distance(pose[t], here) < margin[t])):
+                if resting and touching[0] == 0 and (t >= steps - 1 or not (low[t] and _point_to_bar(pose[t], here) < margin[t])):
                     break
         # Tearing the space down separates every contact: no one is listening any more.
         space.on_collision(_TOY, _RAKE)
+
+
+def _point_to_bar(pose, point) -> float:
+    """:meth:`Table._bar_distance` for one pose, in plain floats (it runs once per active step)."""
+    half = RAKE.head_width / 2
+    au, av = -math.sin(pose[2]), math.cos(pose[2])
+    ru, rv = point[0] - pose[0], point[1] - pose[1]
+    along = min(max(ru * au + rv * av, -half), half)
+    return math.hypot(ru - along * au, rv - along * av)
 
 
 # -- the four tool-use situations -------------------------------------------------------
