@@ -88,7 +88,9 @@ class _Stage:
 
     def perform(self, theta, postures):
         self.rollouts += theta.shape[0]
-        return self.playground.perform(theta, self.playground.posture(postures))
+        outcome = self.playground.perform(theta, self.playground.posture(postures))
+        self.infant.rejected += int(outcome.rejected.sum())
+        return outcome
 
     def per_posture(self, n: int) -> torch.Tensor:
         return torch.arange(1, N_POSTURES + 1).repeat_interleave(n)

@@ -69,6 +69,8 @@ class Infant:
         self.skills: list[Skill] = []
         self.missing: list[str] = []
         self.rollouts = 0
+        #: Movements rejected because their trajectory was not finite (see Playground.perform).
+        self.rejected = 0
         self.developed = False
         #: Stage B training so far: one {"child", "posture", "trials"} entry per call.
         self.training: list[dict] = []
@@ -116,6 +118,7 @@ class Infant:
             "skills": [s.to_dict() for s in self.skills],
             "missing_skills": list(self.missing),
             "rollouts": self.rollouts,
+            "rejected_movements": self.rejected,
             "training": list(self.training),
             "affordance": {str(p + 1): [round(float(a), 4) for a in affordance[p]] for p in range(4)},
             "goals": {str(p + 1): {EVENTS[g]: round(float(goals[p, g]), 4) for g in range(len(EVENTS))} for p in range(4)},
@@ -137,6 +140,7 @@ class Infant:
             "skills": [s.to_dict() for s in self.skills],
             "missing": list(self.missing),
             "rollouts": self.rollouts,
+            "rejected": self.rejected,
             "developed": self.developed,
             "training": list(self.training),
         }
@@ -156,6 +160,7 @@ class Infant:
             infant.skills = [Skill(**(s | {"by_posture": tuple(s["by_posture"])})) for s in meta["skills"]]
             infant.missing = [str(e) for e in meta["missing"]]
             infant.rollouts = int(meta["rollouts"])
+            infant.rejected = int(meta["rejected"])
             infant.developed = bool(meta["developed"])
             infant.training = list(meta["training"])
         except (KeyError, TypeError, ValueError, ConfigError) as error:

@@ -34,14 +34,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from .body import RAKE, ROOT_LINK
 from .events import EVENTS
-from .world import to_table
 
 __all__ = [
     "POSTURE_NAMES",
@@ -414,10 +412,8 @@ def skills_figure(infant) -> Figure:
         if p == 0:
             handles = lines
         _table_axes(ax, view, ylabel=(p == 0))
-        verdict = ", ".join(f"{s.event} {_YES if bool(retrieved[j, p]) else _NO}" for j, s in enumerate(skills)) if n else "no skills"
+        verdict = ", ".join(f"{s.event} {_YES if bool(retrieved[j, p]) else _NO}" for j, s in enumerate(skills)) if n else "no skills yet"
         ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nretrieved: {verdict}", fontsize=9)
-    if not n:
-        fig.axes[0].text(0.5, 0.5, "no acquired skills", transform=fig.axes[0].transAxes, ha="center")
     legend = [Line2D([], [], color=c, lw=2, label=f"{s.event} (DMP {s.dmp}, competence {s.competence:.2f})") for s, c in zip(skills, colours)]
     legend += [
         Line2D([], [], color="0.3", marker="o", ls="none", label="head path start"),

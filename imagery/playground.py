@@ -39,6 +39,9 @@ class Outcome:
     q_end: torch.Tensor  # (B, 7) where the arm ends
     toy_end: torch.Tensor  # (B, 2) where the toy ends
     seen_after: torch.Tensor  # (B, n_pc) the PC input after the movement
+    #: (B,) bool: samples whose trajectory was not finite (overflowing shape
+    #: weights): rejected, executed as holding still, and counted by the caller.
+    rejected: torch.Tensor
 
 
 class Playground:
@@ -83,11 +86,17 @@ class Playground:
         if not bool(torch.isfinite(theta).all()):
             raise ValueError("skill parameters hold NaN or infinite values")
         toy = self.toy_start.expand(theta.shape[0], 2) if toy is None else toy
-        q = self.arm.clamp(self.trajectories(theta, start))
+        q = self.trajectories(theta, start)
+        # Finite parameters can still overflow float32 in the integration: such a
+        # sample is caught here, where it arises, rather than failing the batch.
+        rejected = ~torch.isfinite(q).flatten(1).all(dim=1)
+        if bool(rejected.any()):
+            q = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), q)
+        q = self.arm.clamp(q)  # the arm stops at its joint limits
         rollout = self.table.rollout(q, self.dmp.dt, toy)
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
-        return Outcome(rollout, q_end, toy_end, self.camera.see(q_end, toy_end))
+        return Outcome(rollout, q_end, toy_end, self.camera.see(q_end, toy_end), rejected)
 
     def retrieved(self, toy: torch.Tensor) -> torch.Tensor:
         """(B,) bool: the toy at ``toy`` (B, 2) is within the infant's reach (:class:`TableConfig`)."""
