@@ -141,7 +141,7 @@ class _Stage:
                 rate = float(success[postures == p].float().mean())
                 self.infant.affordance.learn(self.playground.posture_view(p), dmp, rate, repeats=c.c1_repeats)
             competence, by_posture = self.competence(dmp, event, mean)
-            if epoch >= c.min_epochs and abs(competence - previous) < c.min_competence_change:
+            if epoch >= c.min_epochs and previous is not None and abs(competence - previous) < c.min_competence_change:
                 break
             previous = competence
         return mean, competence, by_posture, epoch

@@ -290,7 +290,7 @@ def _point_to_bar(pose, point) -> float:
 #: across the forward direction just above the table:
 #: 1 tool behind toy (head beyond the toy, centred: pulling drags it in);
 #: 2 tool behind toy, off-centre by 7 cm (the toy sits near the head's left end);
-#: 3 tool in front of the toy (between toy and body: pulling does nothing, pushing moves it);
+#: 3 tool behind toy, off-centre by 7 cm the other way (the toy near the head's right end);
 #: 4 tool far from toy (23 cm to the toy's right: a lateral gap of 10 cm, pulling misses).
 POSTURE_TARGETS = {
     1: (0.48, -0.10),

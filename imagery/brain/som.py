@@ -206,22 +206,7 @@ class ImagerySOM(nn.Module):
         one sample after the other, in order (the map is an online learner),
         exactly as successive calls would. Returns the BMU index(es), shape () or (B,).
         """
-        after = self._situation(after, "after")
-        cue = self.cue(before, action)
-        if cue.dim() > 2 or after.shape[:-1] != cue.shape[:-1]:
-            raise ValueError(
-                f"before, action and after must describe one () or (B,) batch, got {tuple(cue.shape[:-1])} and {tuple(after.shape[:-1])}"
-            )
-        samples = torch.cat([cue, after], dim=-1).reshape(-1, self.prototypes.shape[1])
-        winners = torch.empty(samples.shape[0], dtype=torch.long, device=samples.device)
-        for i, v in enumerate(samples):
-            lr, sigma = self.schedule(int(self.steps))
-            winner = (self.prototypes[:, : self.n_cue] - v[: self.n_cue]).square().sum(-1).argmin()
-            h = torch.exp(-(self.grid - self.grid[winner]).square().sum(-1) / (2.0 * sigma**2))
-            self.prototypes += (lr * h).unsqueeze(-1) * (v - self.prototypes)
-            self.steps += 1
-            winners[i] = winner
-        return winners.reshape(cue.shape[:-1])
+        return self.learn(before, action, after, repeats=1)
 
     @torch.no_grad()
     def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 50) -> torch.Tensor:

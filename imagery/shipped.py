@@ -1,0 +1,95 @@
+"""The shipped checkpoints: one developed infant per age, for notebooks and quick looks.
+
+The repository ships ``checkpoints/infant-{age}m.safetensors`` for the ages 14,
+16, 18, 20 and 22 months (2 to 6 IM detectors): each is an
+:class:`~imagery.infant.Infant` with the default
+:class:`~imagery.config.InfantConfig` and seed 0, after stage A (play) and no
+stage B training.  They are regenerated, bit for bit, by::
+
+    python -m imagery.shipped [FOLDER]
+
+(``FOLDER`` defaults to the repository's ``checkpoints/``), or from Python with
+:func:`regenerate`.  Development runs with one torch thread, so the result does
+not depend on the machine's core count; it takes about 5-10 s per infant.
+Regenerate them whenever a change to the model changes what an infant learns
+(``tests/test_shipped.py`` says when: it re-develops the 14-month infant and
+compares it with the shipped file, tensor by tensor).
+
+>>> from imagery import shipped
+>>> from imagery.infant import Infant
+>>> infant = Infant.load(shipped.path(22))
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+
+from .config import AGES, InfantConfig
+
+__all__ = ["AGES", "SEED", "FOLDER", "path", "regenerate", "main"]
+
+#: The seed of every shipped infant.
+SEED = 0
+#: The repository's checkpoints/ folder, next to the package.
+FOLDER = Path(__file__).resolve().parent.parent / "checkpoints"
+
+
+def _age(age) -> int:
+    if isinstance(age, bool) or not isinstance(age, int) or age not in AGES:
+        raise ValueError(f"age must be one of {', '.join(map(str, AGES))} months, got {age!r}")
+    return age
+
+
+def path(age: int, folder: str | Path | None = None) -> Path:
+    """Path of the shipped checkpoint of the ``age``-month infant (in ``folder``, default :data:`FOLDER`)."""
+    return (FOLDER if folder is None else Path(folder)) / f"infant-{_age(age)}m.safetensors"
+
+
+def regenerate(folder: str | Path = FOLDER, seed: int = SEED, ages=tuple(AGES), progress=None) -> list[Path]:
+    """Develop one infant per age (default config, ``seed``) and save it in ``folder``; returns the paths.
+
+    ``progress(age, path)`` is called after each infant is saved.  Each file is
+    written atomically (:meth:`Infant.save`), so an interrupted run leaves the
+    previous files intact.
+    """
+    from .infant import Infant
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # reproducible whatever the number of cores (and fastest for these small tensors)
+    try:
+        paths = []
+        for age in ages:
+            infant = Infant(_age(age), seed, InfantConfig()).develop()
+            paths.append(infant.save(path(age, folder)))
+            if progress is not None:
+                progress(age, paths[-1])
+        return paths
+    finally:
+        torch.set_num_threads(threads)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m imagery.shipped [FOLDER]``: regenerate the shipped checkpoints."""
+    import time
+
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) > 1 or (argv and argv[0] in ("-h", "--help")):
+        print("usage: python -m imagery.shipped [FOLDER]\n\n" + (__doc__ or "").split("\n\n")[1], file=sys.stderr)
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    folder = Path(argv[0]) if argv else FOLDER
+    start = time.perf_counter()
+
+    def report(age, written):
+        print(f"{written}  ({time.perf_counter() - start:.1f} s)", flush=True)
+
+    regenerate(folder, progress=report)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

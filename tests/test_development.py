@@ -1,0 +1,274 @@
+"""Stage A (MODEL.md "Stage A", "The neural maps"): what a developed infant has learnt.
+
+Most tests read the default 22-month, seed-0 infant developed once per process
+(``_infants``; each test gets its own copy).  Tests that need development itself
+(bounded exploration, reproducibility) develop small or bounded infants of their own.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import torch
+
+import _infants
+from imagery.config import DevelopmentConfig, InfantConfig
+from imagery.events import EVENTS, detect, event_index
+from imagery.infant import Infant
+
+#: Competence protocol of MODEL.md: 10 rollouts from each of the 4 postures.
+PER_POSTURE = 10
+POSTURES = torch.arange(1, 5)
+
+
+@pytest.fixture(scope="module")
+def infant():
+    """The developed reference infant (a copy private to this module; tests only read it)."""
+    return _infants.fresh()
+
+
+@pytest.fixture(scope="module")
+def bounded():
+    """A default-config 22-month infant whose exploration may make one batch only."""
+    config = InfantConfig(development=DevelopmentConfig(max_exploration_batches=1))
+    infant = Infant(22, 0, config)
+    start = time.perf_counter()
+    infant.develop()
+    return infant, time.perf_counter() - start
+
+
+def skills_text(infant) -> str:
+    return ", ".join(f"{s.event}@{s.dmp}:{s.competence:.3f} {s.by_posture}" for s in infant.skills)
+
+
+def success_rate(infant, theta: torch.Tensor, event: int, generator: torch.Generator) -> tuple[float, list[float]]:
+    """Success of parameters ``theta`` (35,) for ``event`` over the 40-rollout competence protocol."""
+    pg = infant.playground
+    postures = POSTURES.repeat_interleave(PER_POSTURE)
+    noisy = theta.expand(len(postures), -1).clone()
+    noisy[:, :7] += infant.config.development.execution_noise * torch.randn(len(postures), 7, generator=generator)
+    success = detect(pg.perform(noisy, pg.posture(postures)).rollout, infant.config.events) == event
+    return float(success.float().mean()), [float(success[postures == p].float().mean()) for p in POSTURES]
+
+
+# -- acquisition ------------------------------------------------------------------------
+
+
+def test_the_22_month_infant_acquires_most_skills_with_good_competence(infant):
+    competences = [s.competence for s in infant.skills]
+    mean = sum(competences) / max(len(competences), 1)
+    text = f"skills [{skills_text(infant)}], missing {infant.missing}, mean competence {mean:.3f}"
+    assert len(infant.skills) >= 4, text
+    assert mean >= 0.5, text
+    # Bookkeeping: one DMP and one enabled detector per skill, the rest reported missing.
+    assert infant.developed
+    assert len({s.dmp for s in infant.skills}) == len(infant.skills)
+    assert len({s.event for s in infant.skills}) == len(infant.skills)
+    assert all(s.event in infant.im_detectors for s in infant.skills)
+    assert sorted(infant.missing + [s.event for s in infant.skills]) == sorted(infant.im_detectors)
+    assert infant.taken.tolist() == infant.skill_dmps.tolist()
+    assert all(0.0 <= s.competence <= 1.0 and 1 <= s.epochs <= 10 for s in infant.skills)
+
+
+def test_events_come_from_real_contact(infant):
+    """Each skill's mean DMP, re-rolled with execution noise from its best posture,
+    really pushes the toy with the (lowered) rake and triggers its event."""
+    pg, events = infant.playground, infant.config.events
+    generator = torch.Generator().manual_seed(11)
+    n = 5
+    for skill in infant.skills:
+        posture = 1 + max(range(4), key=lambda i: skill.by_posture[i])
+        theta = infant.theta[skill.dmp].expand(n, -1).clone()
+        theta[:, :7] += infant.config.development.execution_noise * torch.randn(n, 7, generator=generator)
+        rollout = pg.perform(theta, pg.posture(posture).expand(n, 7)).rollout
+        found = detect(rollout, events)
+        hit = found == event_index(skill.event)
+        where = f"{skill.event}@{skill.dmp} from posture {posture}: events {found.tolist()}"
+        assert int(hit.sum()) > n // 2, where
+        assert bool(rollout.touched[hit].all()), where
+        assert bool((rollout.displacement[hit].norm(dim=-1) >= events.min_displacement).all()), where
+        # Contact starts only in a step that begins with the rake's head low enough
+        # to touch the toy (contact[t] covers the step from t - 1 to t).
+        for b in hit.nonzero().flatten().tolist():
+            first = int(rollout.contact[b].nonzero()[0])
+            assert first >= 1 and float(rollout.head_height[b, first - 1]) < infant.config.table.contact_height, where
+
+
+def test_pibb_raises_the_success_of_the_skill_it_trains_longest(infant):
+    """Parameters at discovery vs the learnt mean, same 40-rollout protocol, fresh noise."""
+    reference = _infants.reference()
+    rows, measured = [], {}
+    for skill in infant.skills:
+        event, discovered = reference.discovered[skill.dmp]
+        assert EVENTS[event] == skill.event
+        generator = torch.Generator().manual_seed(5)
+        before, _ = success_rate(infant, discovered, event, generator)
+        after, _ = success_rate(infant, infant.theta[skill.dmp], event, generator)
+        measured[skill.dmp] = (before, after)
+        rows.append(f"{skill.event}@{skill.dmp} epochs {skill.epochs}: {before:.3f} -> {after:.3f} (competence {skill.competence})")
+    text = "; ".join(rows)
+    longest = max(infant.skills, key=lambda s: s.epochs)  # first of the ties, in acquisition order
+    before, after = measured[longest.dmp]
+    assert longest.competence >= before + 0.25, text
+    assert after >= before + 0.25, text
+    # Over all skills learning helps on average and never makes a skill much worse
+    # (PI^BB keeps its last mean, not its best: small losses happen, see the report).
+    gains = [a - b for b, a in measured.values()]
+    assert sum(gains) / len(gains) > 0.1, text
+    assert min(gains) >= -0.15, text
+
+
+# -- the maps ---------------------------------------------------------------------------
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "C1 is taught the success rate of PI^BB's exploratory samples (development.py, _Stage.learn: "
+        "affordance.learn(posture_view(p), dmp, rate) with rate = successes of the 10 noisy samples), "
+        "posture after posture in blocks of 10 on strongly correlated PC inputs; so it under-rates learnt "
+        "skills (towards-right works 0.9 from posture 1, C1 0.10) and the block trained last leaks into the "
+        "others (push fails from posture 1, C1 0.18)"
+    ),
+)
+def test_c1_ranks_skills_that_work_at_a_posture_above_those_that_do_not(infant):
+    views = infant.playground.posture_view(POSTURES)
+    with torch.no_grad():
+        c1 = infant.affordance(views)
+    problems = []
+    for p in range(4):
+        works = [s for s in infant.skills if s.by_posture[p] >= 0.8]
+        fails = [s for s in infant.skills if s.by_posture[p] <= 0.1]
+        for good in works:
+            for bad in fails:
+                if not float(c1[p, good.dmp]) > float(c1[p, bad.dmp]):
+                    problems.append(
+                        f"posture {p + 1}: {good.event} (success {good.by_posture[p]}, C1 {float(c1[p, good.dmp]):.4f}) "
+                        f"not above {bad.event} (success {bad.by_posture[p]}, C1 {float(c1[p, bad.dmp]):.4f})"
+                    )
+    assert not problems, "; ".join(problems)
+
+
+def test_hip_knows_which_goals_are_reachable_where(infant, bounded):
+    """C2: acquired goals are active (> 0.5) where their skill works; goals never acquired stay 0."""
+    views = infant.playground.posture_view(POSTURES)
+    with torch.no_grad():
+        hip = infant.goals(views)
+    for skill in infant.skills:
+        g = event_index(skill.event)
+        for p in range(4):
+            if skill.by_posture[p] > 0:
+                assert float(hip[p, g]) > 0.5, f"{skill.event} at posture {p + 1}: HIP {float(hip[p, g]):.3f}"
+    small, _ = bounded
+    assert small.missing, "the bounded infant should miss some goals"
+    seen = torch.cat([views, small.playground.perform(small.theta, small.playground.posture(torch.arange(10) % 4 + 1)).seen_after])
+    with torch.no_grad():
+        hip = small.goals(seen)
+    for event in small.missing:
+        assert bool((hip[:, event_index(event)] == 0).all()), f"never-acquired goal {event} is active"
+    for skill in small.skills:
+        g = event_index(skill.event)
+        for p in range(4):
+            if skill.by_posture[p] > 0:
+                assert float(hip[p, g]) > 0.5
+
+
+def _held_out(infant, skill, posture, n, generator):
+    pg = infant.playground
+    theta = infant.theta[skill.dmp].expand(n, -1).clone()
+    theta[:, :7] += infant.config.development.execution_noise * torch.randn(n, 7, generator=generator)
+    after = pg.perform(theta, pg.posture(posture).expand(n, 7)).seen_after
+    before = pg.posture_view(posture).expand(n, -1)
+    with torch.no_grad():
+        imagined = infant.imagery.imagine(before, torch.full((n,), skill.dmp))
+    return before, imagined, after
+
+
+def test_c3_imagines_outcomes_closer_to_reality_than_no_change(infant):
+    generator = torch.Generator().manual_seed(2024)  # executions never seen in training
+    rows, total_imagined, total_unchanged = [], 0.0, 0.0
+    for skill in infant.skills:
+        for p in range(1, 5):
+            if skill.by_posture[p - 1] < 0.8:
+                continue
+            before, imagined, after = _held_out(infant, skill, p, 10, generator)
+            e_imagined = float((imagined - after).norm(dim=-1).mean())
+            e_unchanged = float((before - after).norm(dim=-1).mean())
+            total_imagined += e_imagined
+            total_unchanged += e_unchanged
+            rows.append((skill.event, p, e_imagined, e_unchanged))
+    text = "; ".join(f"{e}@p{p}: imagined {a:.1f} vs unchanged {b:.1f} ({a / b:.2f})" for e, p, a, b in rows)
+    assert len(rows) >= 4, text
+    assert total_imagined < 0.5 * total_unchanged, text
+    assert all(a < 0.75 * b for _, _, a, b in rows), text
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "C3 forgets: learning a later skill overwrites the SOM units of an earlier one (brain/som.py, learn(): "
+        "the best-matching unit is searched over all units, so when no free unit is close a new skill's cue wins "
+        "an old skill's unit of the same situation; 50 repeats per success at sigma 0.5 also drag 1-cell "
+        "neighbours half-way). For seed 0, pull's units for postures 1 and 3 (30, 32) are taken by "
+        "towards-right; pull from posture 3 then matches pull-from-1's unit 50 at distance 0.449 and is imagined "
+        "to end like pull from posture 1"
+    ),
+)
+def test_c3_keeps_every_learnt_outcome_after_later_skills(infant):
+    pg, som = infant.playground, infant.imagery
+    lost = []
+    for skill in infant.skills:
+        for p in range(1, 5):
+            if skill.by_posture[p - 1] >= 0.8:
+                d = float(som.match_distance(pg.posture_view(p), torch.tensor(skill.dmp)))
+                if d > 0.1:
+                    lost.append(f"{skill.event}@p{p}: match distance {d:.3f}")
+    assert not lost, "; ".join(lost)
+
+
+# -- exploration is bounded, development is reproducible ---------------------------------
+
+
+def test_exploration_is_bounded_and_reports_what_it_did_not_find(bounded):
+    infant, seconds = bounded
+    c = infant.config.development
+    # One exploration batch finds at most one event; learning it takes at most
+    # ``epochs`` epochs of 40 PI^BB samples and 40 competence rollouts.
+    assert len(infant.skills) <= 1, infant
+    assert infant.rollouts <= c.exploration_batch + c.epochs * 4 * (c.pibb.n_samples + c.competence_rollouts)
+    assert infant.developed
+    acquired = [s.event for s in infant.skills]
+    assert infant.missing == [e for e in infant.im_detectors if e not in acquired]
+    assert len(infant.missing) >= 5
+    assert infant.summary()["missing_skills"] == infant.missing
+    assert seconds < 30, f"bounded development took {seconds:.1f} s"
+
+
+SMALL = InfantConfig(
+    development=DevelopmentConfig(
+        exploration_batch=8, max_exploration_batches=3, epochs=2, min_epochs=1,
+        competence_rollouts=2, c1_repeats=2, c2_repeats=2, som_repeats=2,
+    )
+)
+
+
+def _state(infant) -> dict[str, torch.Tensor]:
+    state = {"theta": infant.theta, "taken": infant.taken, "enabled": infant.enabled}
+    for name, module in (("c1", infant.affordance), ("c2", infant.goals), ("c3", infant.imagery), ("c4", infant.q)):
+        state |= {f"{name}.{k}": v for k, v in module.state_dict().items()}
+    return state
+
+
+def test_development_is_reproducible_from_the_seed():
+    a, b, c = Infant(16, 3, SMALL), Infant(16, 3, SMALL), Infant(16, 4, SMALL)
+    for infant in (a, b, c):
+        infant.develop()
+    sa, sb = _state(a), _state(b)
+    assert sa.keys() == sb.keys()
+    for name in sa:
+        assert torch.equal(sa[name], sb[name]), name
+    assert a.skills == b.skills and a.missing == b.missing and a.rollouts == b.rollouts
+    assert torch.equal(a.generator.get_state(), b.generator.get_state())
+    assert not torch.equal(a.theta, c.theta)
+    assert (a.im_detectors, a.skills) != (c.im_detectors, c.skills) or not torch.equal(_state(a)["c3.prototypes"], _state(c)["c3.prototypes"])
