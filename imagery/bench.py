@@ -15,8 +15,9 @@ reported with its number of repeats and its spread (min, median, max):
 ``infant_seconds``, ``rollouts_per_second``
     Stage A of a 22-month infant (seed 0).
 ``experiment_infants_per_second_1_worker``, ``..._2_workers``, ``worker_peak_rss_mb``
-    The quick experiment's infants with 1 and with 2 local worker processes
-    (process start-up included), and the peak resident memory of a worker.
+    The quick experiment's infants with 1 and with 2 local worker processes, timed
+    on warm workers (``worker_startup_seconds`` is reported apart: a long run pays
+    it once per worker), and the peak resident memory of a worker.
 """
 
 from __future__ import annotations
@@ -126,10 +127,24 @@ def _dmp_comparison(repeats: int) -> dict:
     return result
 
 
-def _experiment_throughput(workers: int, infants: int) -> tuple[float, float]:
-    """(infants per second, peak worker RSS in MB) of the quick experiment's first ``infants`` infants."""
-    from concurrent.futures import ProcessPoolExecutor
+def _warm_worker(_: int) -> int:
+    """Start-up work of a worker: imports, the arm's chains, the posture views."""
+    import os
+
+    from .playground import shared_playground
+
+    shared_playground()
+    return os.getpid()
+
+
+def _experiment_throughput(workers: int, infants: int) -> tuple[float, float, float]:
+    """(infants per second, worker start-up seconds, peak worker RSS in MB) on the quick experiment.
+
+    Throughput is timed on warm workers (start-up measured apart), as in a long run
+    where it is paid once per worker.
+    """
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
 
     from .experiment import jobs, quick_config, run_job
 
@@ -137,10 +152,12 @@ def _experiment_throughput(workers: int, infants: int) -> tuple[float, float]:
     todo = jobs(replace(config, infants=max(1, infants // len(config.ages) + 1)))[:infants]
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(_warm_worker, range(workers)))
+        warm = time.perf_counter()
         list(pool.map(run_job, [config] * len(todo), todo))
-    elapsed = time.perf_counter() - start
+        elapsed = time.perf_counter() - warm
     peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return len(todo) / elapsed, peak_kb / 1024
+    return len(todo) / elapsed, warm - start, peak_kb / 1024
 
 
 def measure(quick: bool = False, progress=print) -> dict:
@@ -179,12 +196,13 @@ def measure(quick: bool = False, progress=print) -> dict:
     report["rollouts_per_second"] = statistics.median(rates)
     progress("experiment throughput with 1 and 2 workers ...")
     n = 4 if quick else 8
-    one, rss_one = _experiment_throughput(1, n)
-    two, rss_two = _experiment_throughput(2, n)
+    one, start_one, rss_one = _experiment_throughput(1, n)
+    two, start_two, rss_two = _experiment_throughput(2, n)
     report["experiment_infants_per_second_1_worker"] = one
     report["experiment_infants_per_second_2_workers"] = two
     report["experiment_speedup_2_workers"] = two / one
     report["experiment_infants_measured"] = n
+    report["worker_startup_seconds"] = max(start_one, start_two)
     report["worker_peak_rss_mb"] = max(rss_one, rss_two)
     return report
 
@@ -204,6 +222,7 @@ def main(quick: bool = False, json_path: str | None = None) -> int:
         ("rollouts_per_second", f"{report['rollouts_per_second']:.0f}"),
         ("experiment infants/s, 1 worker", f"{report['experiment_infants_per_second_1_worker']:.2f}"),
         ("experiment infants/s, 2 workers", f"{report['experiment_infants_per_second_2_workers']:.2f} (x{report['experiment_speedup_2_workers']:.2f})"),
+        ("worker start-up, s", f"{report['worker_startup_seconds']:.1f}"),
         ("worker peak RSS, MB", f"{report['worker_peak_rss_mb']:.0f}"),
     ]
     width = max(len(k) for k, _ in rows)

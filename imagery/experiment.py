@@ -406,7 +406,8 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
         record = finished(out, job) if resume else None
         if record is not None:
             records[job.name] = record
-    todo = [job for job in every if job.name not in records]
+    # Longest first (simulation 2's infants take part in 24 conditions): better load balance.
+    todo = sorted((job for job in every if job.name not in records), key=lambda job: job.simulation != "planning")
     skipped = len(records)
     bar = tqdm(total=len(every), initial=skipped, unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
 
