@@ -66,9 +66,16 @@ def _writable_file(path: str) -> Path:
     return target
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a mistake is one line (``imagery: error: ...``), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"imagery: error: {message} (see: {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="imagery", description="A simulated iCub infant learning to use a rake (see README).")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = _Parser(prog="imagery", description="A simulated iCub infant learning to use a rake (see README).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("experiment", help="run simulations 1 and 2 at population scale (the main job)")
     p.add_argument("--config", metavar="FILE.toml", help="experiment configuration (default: the thesis-scale run)")

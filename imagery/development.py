@@ -14,6 +14,8 @@ Learning
     for each of the 4 postures (40 samples, one batched rollout) and makes one
     PI^BB update over them (cost 0 if the skill's event happened, else 1); C1 is
     then trained 10 times per posture with the teaching signal successes / 10.
+    When learning ends, C1 is trained once more (10 rounds, postures
+    interleaved) on the success rates of the last competence test.
 Competence
     The mean DMP is rolled out 10 times from each posture (40 rollouts) with
     motor-execution noise on its goal offsets; on each success C2 learns the goal
@@ -144,6 +146,12 @@ class _Stage:
             if epoch >= c.min_epochs and previous is not None and abs(competence - previous) < c.min_competence_change:
                 break
             previous = competence
+        # C1 last learns what the final competence test measured, postures interleaved:
+        # the per-epoch signals come from noisy exploratory samples, posture after
+        # posture on strongly correlated inputs, and left skills mis-ranked.
+        for _ in range(c.c1_repeats):
+            for p in range(1, N_POSTURES + 1):
+                self.infant.affordance.train_step(self.playground.posture_view(p), dmp, by_posture[p - 1])
         return mean, competence, by_posture, epoch
 
     def run(self) -> None:

@@ -179,7 +179,7 @@ def _run(infant, mode: str, child: str, posture: int, trials: int) -> TrialResul
     c = mind.config
     training = mode == "train"
     in_mind = training and child == "planning"
-    batch = 1 if training else trials
+    batch = 1 if training else max(trials, 1)
     records: list[Attempt] = []
     successes = 0
     for first in range(0, trials, batch):

@@ -8,8 +8,10 @@ stage B training.  They are regenerated, bit for bit, by::
 
     python -m imagery.shipped [FOLDER]
 
-(``FOLDER`` defaults to the repository's ``checkpoints/``), or from Python with
-:func:`regenerate`.  Development runs with one torch thread, so the result does
+(``FOLDER`` defaults to the repository's ``checkpoints/``, :data:`FOLDER`), or
+from Python with :func:`regenerate`.  :data:`FOLDER` is found next to the package,
+so it is the repository's folder for an editable install (``pip install -e .``);
+with a regular install pass the folder explicitly (``path(22, "checkpoints")``).  Development runs with one torch thread, so the result does
 not depend on the machine's core count; it takes about 5-10 s per infant.
 Regenerate them whenever a change to the model changes what an infant learns
 (``tests/test_shipped.py`` says when: it re-develops the 14-month infant and
@@ -65,7 +67,9 @@ def regenerate(folder: str | Path = FOLDER, seed: int = SEED, ages=tuple(AGES), 
         paths = []
         for age in ages:
             infant = Infant(_age(age), seed, InfantConfig()).develop()
-            paths.append(infant.save(path(age, folder)))
+            written = infant.save(path(age, folder))
+            written.chmod(0o644)  # save() writes through mkstemp (0600): shipped files are for everyone to read
+            paths.append(written)
             if progress is not None:
                 progress(age, paths[-1])
         return paths
@@ -78,9 +82,13 @@ def main(argv: list[str] | None = None) -> int:
     import time
 
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) > 1 or (argv and argv[0] in ("-h", "--help")):
-        print("usage: python -m imagery.shipped [FOLDER]\n\n" + (__doc__ or "").split("\n\n")[1], file=sys.stderr)
-        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    usage = f"usage: python -m imagery.shipped [FOLDER]\n\nRegenerate the shipped infants (ages {', '.join(map(str, AGES))} months, seed {SEED}) in FOLDER (default {FOLDER})."
+    if argv and argv[0] in ("-h", "--help"):
+        print(usage)
+        return 0
+    if len(argv) > 1 or (argv and argv[0].startswith("-")):
+        print(usage, file=sys.stderr)
+        return 2
     folder = Path(argv[0]) if argv else FOLDER
     start = time.perf_counter()
 

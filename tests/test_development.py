@@ -124,16 +124,6 @@ def test_pibb_raises_the_success_of_the_skill_it_trains_longest(infant):
 # -- the maps ---------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "C1 is taught the success rate of PI^BB's exploratory samples (development.py, _Stage.learn: "
-        "affordance.learn(posture_view(p), dmp, rate) with rate = successes of the 10 noisy samples), "
-        "posture after posture in blocks of 10 on strongly correlated PC inputs; so it under-rates learnt "
-        "skills (towards-right works 0.9 from posture 1, C1 0.10) and the block trained last leaks into the "
-        "others (push fails from posture 1, C1 0.18)"
-    ),
-)
 def test_c1_ranks_skills_that_work_at_a_posture_above_those_that_do_not(infant):
     views = infant.playground.posture_view(POSTURES)
     with torch.no_grad():
@@ -206,17 +196,6 @@ def test_c3_imagines_outcomes_closer_to_reality_than_no_change(infant):
     assert all(a < 0.75 * b for _, _, a, b in rows), text
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "C3 forgets: learning a later skill overwrites the SOM units of an earlier one (brain/som.py, learn(): "
-        "the best-matching unit is searched over all units, so when no free unit is close a new skill's cue wins "
-        "an old skill's unit of the same situation; 50 repeats per success at sigma 0.5 also drag 1-cell "
-        "neighbours half-way). For seed 0, pull's units for postures 1 and 3 (30, 32) are taken by "
-        "towards-right; pull from posture 3 then matches pull-from-1's unit 50 at distance 0.449 and is imagined "
-        "to end like pull from posture 1"
-    ),
-)
 def test_c3_keeps_every_learnt_outcome_after_later_skills(infant):
     pg, som = infant.playground, infant.imagery
     lost = []

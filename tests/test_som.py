@@ -59,7 +59,9 @@ def test_stage_a_presentation_keeps_every_trained_outcome():
     for s, dmp in enumerate(skills):
         imagined = som.imagine(postures, torch.full((3,), dmp))
         assert (imagined - outcomes[:, s]).norm(dim=-1).max() < 0.1 * PC_NORM
-        assert som.match_distance(postures, torch.full((3,), dmp)).max() < 0.05
+        # Learning stays in the action's own row of 10 units, whose neighbours share
+        # the three situations a little: familiar, well under the planner's 0.6.
+        assert som.match_distance(postures, torch.full((3,), dmp)).max() < 0.25
     assert int(som.steps) == 2 * 2 * 3 * 50
     # An action never trained in these situations is unfamiliar: a wrong action costs
     # sqrt(2) * action_weight in the cue.

@@ -39,6 +39,10 @@ Choices the seed leaves open:
   a narrower final neighbourhood (sigma_end 0.3) they fell to 75 % of the
   trained outcomes in the simulation described under SOMConfig.decay_steps,
   bands kept 100 %.
+- Learning stays in the band of the sample's action: the neighbourhood of the
+  winner is cut at the band's edge. Without it each success, presented 50
+  times, dragged the neighbouring rows (other skills) half-way onto itself, and
+  an infant's first skills were forgotten by the time it had learnt its last.
 """
 
 from dataclasses import dataclass
@@ -141,6 +145,8 @@ class ImagerySOM(nn.Module):
         situation = config.init_scale * torch.randn(n_units, n_pc, generator=generator)
         band = torch.arange(n_units) * n_actions // n_units
         code = config.action_weight * nn.functional.one_hot(band, n_actions).float()
+        # Which action owns each unit; fixed by the config, so not part of the state_dict.
+        self.register_buffer("band", band, persistent=False)
         self.register_buffer("prototypes", torch.cat([situation, code, torch.zeros(n_units, n_pc)], dim=1))
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))
         rows, cols = torch.meshgrid(torch.arange(config.rows), torch.arange(config.cols), indexing="ij")
@@ -230,13 +236,17 @@ class ImagerySOM(nn.Module):
             )
         samples = torch.cat([cue, after], dim=-1).reshape(-1, self.prototypes.shape[1])
         winners = torch.empty(samples.shape[0], dtype=torch.long, device=samples.device)
+        actions = torch.as_tensor(action, dtype=torch.long, device=samples.device).reshape(-1).expand(samples.shape[0])
         for i, v in enumerate(samples):
             start = int(self.steps)
             schedule = torch.tensor([self.schedule(k) for k in range(start, start + repeats)], dtype=self.prototypes.dtype)
             lr, sigma = schedule[:, 0, None], schedule[:, 1, None]
             winner = (self.prototypes[:, : self.n_cue] - v[: self.n_cue]).square().sum(-1).argmin()
             d2 = (self.grid - self.grid[winner]).square().sum(-1)
-            keep = torch.prod(1.0 - lr * torch.exp(-d2 / (2.0 * sigma**2)), dim=0)
+            # Only the action's own band learns: a new skill's experience never
+            # overwrites the units that hold another skill's outcomes.
+            own = (self.band == actions[i]).to(self.prototypes.dtype)
+            keep = torch.prod(1.0 - lr * own * torch.exp(-d2 / (2.0 * sigma**2)), dim=0)
             self.prototypes.copy_(v + keep.unsqueeze(-1) * (self.prototypes - v))
             self.steps += repeats
             winners[i] = winner

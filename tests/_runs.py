@@ -1,0 +1,52 @@
+"""One reduced experiment per test process, shared by test_cli, test_experiment and test_reliability.
+
+:data:`REDUCED` keeps every kind of condition (both simulations, both children, both
+postures, two ages, two training levels) with one infant each: three simulated
+infants, a few seconds each.  :func:`reference` runs it once, uninterrupted, on one
+local worker (``experiment.run(..., workers=1)``) into a temporary folder that lives
+until the process exits; tests compare other runs against it and must not write to it
+(copy it with :func:`copy` first).
+"""
+
+from __future__ import annotations
+
+import atexit
+import shutil
+import tempfile
+from dataclasses import replace
+from functools import lru_cache
+from pathlib import Path
+
+from imagery import experiment
+
+REDUCED = replace(experiment.quick_config(), infants=1, ages=(14, 22), training_levels=(0, 10), tests=2)
+
+
+def scratch(prefix: str) -> Path:
+    folder = Path(tempfile.mkdtemp(prefix=f"imagery-{prefix}-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
+
+
+@lru_cache(maxsize=None)
+def reference() -> Path:
+    """The output folder of an uninterrupted run of :data:`REDUCED` (workers=1)."""
+    out = scratch("reference") / "run"
+    outcome = experiment.run(REDUCED, out, workers=1, progress=False)
+    assert outcome["failed"] == {}, outcome["failed"]
+    assert (outcome["done"], outcome["skipped"]) == (len(experiment.jobs(REDUCED)), 0)
+    return out
+
+
+def copy(to: Path) -> Path:
+    """A private copy of the reference run (file times preserved)."""
+    shutil.copytree(reference(), to)
+    return to
+
+
+def snapshot(folder: Path) -> dict[str, tuple[int, bytes]]:
+    """Every file under ``folder``: relative path -> (mtime_ns, bytes)."""
+    folder = Path(folder)
+    if not folder.exists():
+        return {}
+    return {str(p.relative_to(folder)): (p.stat().st_mtime_ns, p.read_bytes()) for p in sorted(folder.rglob("*")) if p.is_file()}

@@ -1,0 +1,367 @@
+"""The ``imagery`` command line: infant / inspect / sequence end to end, and bad input.
+
+Every bad option or input must be refused before any work with exit status 2, one
+line ``imagery: error: ...`` on stderr (cli.py's contract), no traceback, and nothing
+written.  A couple of cases run the installed ``imagery`` script as a subprocess; the
+rest call :func:`imagery.cli.main` in-process (argparse errors raise ``SystemExit(2)``
+there, which counts as exit status 2).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import random
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+import _infants
+import _runs
+from imagery import experiment
+from imagery.cli import main
+from imagery.config import AGES
+from imagery.events import EVENTS
+from imagery.infant import Infant
+
+SCRIPT = Path(sys.executable).with_name("imagery")
+COMMAND = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m", "imagery.cli"]
+ENV = dict(os.environ, PYTHONWARNINGS="ignore")
+
+
+def cli(argv, capsys) -> tuple[int, str, str]:
+    """Run ``main(argv)`` in-process: (exit status, stdout, stderr)."""
+    capsys.readouterr()
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as stop:  # argparse
+        code = stop.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def shell(argv, cwd, timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run(COMMAND + [str(a) for a in argv], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=timeout)
+
+
+def error_lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if line.strip()]
+
+
+def assert_one_line_error(err: str, *words: str) -> None:
+    lines = error_lines(err)
+    assert len(lines) == 1, f"expected one line on stderr, got:\n{err}"
+    assert lines[0].startswith("imagery: error: "), lines[0]
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+
+
+# -- a developed infant, made by the CLI ---------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    """``imagery infant --age 22 --seed 0 --out F`` (a subprocess): (F, the finished process)."""
+    folder = tmp_path_factory.mktemp("cli-infant")
+    path = folder / "infant.safetensors"
+    done = shell(["infant", "--age", "22", "--seed", "0", "--out", path], cwd=folder)
+    return path, done
+
+
+@pytest.fixture
+def checkpoint(made, tmp_path):
+    """A private copy of the CLI's infant."""
+    path, done = made
+    assert done.returncode == 0, done.stderr
+    return Path(shutil.copy(path, tmp_path / "infant.safetensors"))
+
+
+def test_infant_command_writes_a_checkpoint(made):
+    path, done = made
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    assert f"wrote {path}" in done.stdout
+    infant = Infant.load(path)
+    assert (infant.age_months, infant.seed, infant.developed) == (22, 0, True)
+    assert len(infant.im_detectors) == AGES[22] == 6
+    assert infant.skills
+    assert [p.name for p in path.parent.iterdir()] == ["infant.safetensors"]  # no temporary file left
+
+
+def test_infant_command_is_the_library_infant(made):
+    """The CLI (its own process, its progress bar) develops exactly ``Infant(22, 0).develop()``."""
+    path, _ = made
+    got, expected = load_file(path), load_file(_infants.reference().path)
+    assert set(got) == set(expected)
+    for key in expected:
+        assert torch.equal(got[key], expected[key]), key
+
+
+def test_inspect_json(checkpoint, capsys):
+    code, out, err = cli(["inspect", checkpoint, "--json"], capsys)
+    assert code == 0, err
+    summary = json.loads(out)
+    infant = Infant.load(checkpoint)
+    assert summary["age_months"] == 22 and summary["seed"] == 0
+    assert summary["im_detectors"] == infant.im_detectors
+    assert set(summary["im_detectors"]) <= set(EVENTS) and len(summary["im_detectors"]) == 6
+    assert isinstance(summary["skills"], list) and summary["skills"]
+    for skill in summary["skills"]:
+        assert {"dmp", "event", "competence"} <= set(skill)
+        assert isinstance(skill["dmp"], int) and 0 <= skill["dmp"] < 10
+        assert skill["event"] in summary["im_detectors"]
+        assert 0.0 <= skill["competence"] <= 1.0
+    assert [s["event"] for s in summary["skills"]] == [s.event for s in infant.skills]
+    assert len({s["dmp"] for s in summary["skills"]}) == len(summary["skills"])  # one DMP per skill
+
+
+def test_inspect_text(checkpoint, capsys):
+    code, out, err = cli(["inspect", checkpoint], capsys)
+    assert code == 0, err
+    infant = Infant.load(checkpoint)
+    assert "22-month infant, seed 0" in out
+    for skill in infant.skills:
+        assert re.search(rf"DMP {skill.dmp}: {re.escape(skill.event)}\s+competence {skill.competence:.2f}", out), out
+
+
+def test_sequence_text(checkpoint, capsys):
+    before = checkpoint.read_bytes()
+    code, out, err = cli(["sequence", checkpoint, "--child", "planning", "--posture", "4", "--trials", "6", "--tests", "10"], capsys)
+    assert code == 0, err
+    match = re.search(r"success (\d+)/10 = ([01]\.\d\d)", out)
+    assert match, out
+    assert int(match[1]) / 10 == pytest.approx(float(match[2]))
+    assert checkpoint.read_bytes() == before  # training happens in memory; the file is not changed
+
+
+def test_sequence_json(checkpoint, capsys):
+    code, out, err = cli(["sequence", checkpoint, "--child", "planning", "--posture", "4", "--trials", "6", "--tests", "10", "--json"], capsys)
+    assert code == 0, err
+    result = json.loads(out)
+    test = result["test"]
+    assert 0.0 <= result["success_rate"] <= 1.0
+    assert result["success_rate"] == pytest.approx(test["successes"] / test["trials"])
+    assert (test["trials"], test["child"], test["posture"]) == (10, "planning", 4)
+    attempts = test["attempts"]
+    assert 10 <= len(attempts) <= 10 * 5
+    assert {a["trial"] for a in attempts} == set(range(1, 11))
+    for a in attempts:
+        assert a["mode"] == "test" and a["performed"] == "real"
+        assert 1 <= a["attempt"] <= 5 and 0 <= a["dmp"] < 10 and a["event"] in EVENTS
+    won = {a["trial"] for a in attempts if a["retrieved"]}
+    assert len(won) == test["successes"]
+    assert result["training"]["trials"] == 6 and result["training"]["mode"] == "train"
+
+
+# -- bad input -------------------------------------------------------------------------------
+
+# Each case: argv (with {tmp} and {ckpt} placeholders), words its error message must hold,
+# and whether argparse handles it (argparse prints a usage block: see the xfail below).
+TOML = {
+    "syntax.toml": "infants = [1, 2\n",
+    "unknown.toml": "[infant.development]\nepoch = 3\n",
+    "wrongtype.toml": 'infants = "many"\n',
+    "nested-type.toml": '[infant.table]\ntoy_radius = "big"\n',
+    "negative.toml": "[infant.table]\ntoy_radius = -1.0\n",
+    "zero.toml": "infants = 0\n",
+    "ages.toml": "ages = [13]\n",
+}
+EXP = ["experiment", "--out", "{tmp}/exp", "--workers", "1", "--no-progress"]
+INF = ["infant", "--age", "22", "--seed", "0"]
+CASES = {
+    # argparse
+    "age-13": (["infant", "--age", "13", "--seed", "0", "--out", "{tmp}/i.safetensors"], ["age"], True),
+    "age-23": (["infant", "--age", "23", "--seed", "0", "--out", "{tmp}/i.safetensors"], ["age"], True),
+    "age-abc": (["infant", "--age", "abc", "--seed", "0", "--out", "{tmp}/i.safetensors"], ["age"], True),
+    "seed-negative": (["infant", "--age", "22", "--seed", "-1", "--out", "{tmp}/i.safetensors"], ["seed"], True),
+    "infants-0": (EXP + ["--infants", "0"], ["infants"], True),
+    "workers-0": (EXP + ["--workers", "0"], ["workers"], True),
+    "workers-negative": (EXP + ["--workers", "-2"], ["workers"], True),
+    "unknown-command": (["frobnicate"], ["frobnicate"], True),
+    "unknown-flag": (EXP + ["--frobnicate"], ["--frobnicate"], True),
+    "posture-2": (["sequence", "{ckpt}", "--child", "planning", "--posture", "2"], ["posture"], True),
+    "child-smart": (["sequence", "{ckpt}", "--child", "smart", "--posture", "4"], ["child"], True),
+    "no-command": ([], ["COMMAND"], True),
+    # the command's own checks
+    "config-missing": (EXP + ["--config", "{tmp}/missing.toml"], ["missing.toml", "no such"], False),
+    "config-syntax": (EXP + ["--config", "{tmp}/syntax.toml"], ["syntax.toml", "TOML"], False),
+    "config-unknown-field": (EXP + ["--config", "{tmp}/unknown.toml"], ["development.epoch"], False),
+    "config-wrong-type": (EXP + ["--config", "{tmp}/wrongtype.toml"], ["infants", "integer"], False),
+    "config-nested-type": (EXP + ["--config", "{tmp}/nested-type.toml"], ["infant.table.toy_radius"], False),
+    "config-invalid-value": (EXP + ["--config", "{tmp}/negative.toml"], ["toy_radius"], False),
+    "config-infants-0": (EXP + ["--config", "{tmp}/zero.toml"], ["infants"], False),
+    "config-bad-age": (EXP + ["--config", "{tmp}/ages.toml"], ["ages"], False),
+    "infant-config-unknown-field": (INF + ["--out", "{tmp}/i.safetensors", "--config", "{tmp}/unknown.toml"], ["development.epoch"], False),
+    "quick-and-config": (EXP + ["--quick", "--config", "{tmp}/zero.toml"], ["--quick", "--config"], False),
+    "out-under-a-file": (EXP + ["--quick", "--out", "{tmp}/afile/x"], ["afile"], False),
+    "out-is-a-file": (EXP + ["--quick", "--out", "{tmp}/afile"], ["afile", "not a folder"], False),
+    "out-in-proc": (EXP + ["--quick", "--out", "/proc/nonexistent/x"], ["/proc/nonexistent/x"], False),
+    "infant-out-under-a-file": (INF + ["--out", "{tmp}/afile/i.safetensors"], ["afile"], False),
+    "infant-out-is-a-folder": (INF + ["--out", "{tmp}/adir"], ["adir", "folder"], False),
+    "inspect-missing": (["inspect", "{tmp}/missing.safetensors"], ["missing.safetensors", "no such"], False),
+    "inspect-folder": (["inspect", "{tmp}/adir"], ["adir"], False),
+    "inspect-empty": (["inspect", "{tmp}/empty.safetensors"], ["empty.safetensors"], False),
+    "inspect-pickle": (["inspect", "{tmp}/pickle.pkl"], ["pickle.pkl", "not a safetensors"], False),
+    "inspect-torch-save": (["inspect", "{tmp}/torch.pt"], ["torch.pt", "not a safetensors"], False),
+    "inspect-random-bytes": (["inspect", "{tmp}/random.safetensors"], ["random.safetensors"], False),
+    "inspect-truncated-8": (["inspect", "{tmp}/cut-8.safetensors"], ["cut-8.safetensors"], False),
+    "inspect-truncated-100": (["inspect", "{tmp}/cut-100.safetensors"], ["cut-100.safetensors"], False),
+    "inspect-truncated-half": (["inspect", "{tmp}/cut-half.safetensors"], ["cut-half.safetensors"], False),
+    "inspect-truncated-last-byte": (["inspect", "{tmp}/cut-last.safetensors"], ["cut-last.safetensors"], False),
+    "inspect-tampered": (["inspect", "{tmp}/tampered.safetensors"], ["tampered.safetensors", "hash"], False),
+    "inspect-foreign-safetensors": (["inspect", "{tmp}/foreign.safetensors"], ["foreign.safetensors", "not an imagery checkpoint"], False),
+    "sequence-random-bytes": (["sequence", "{tmp}/random.safetensors", "--child", "reactive", "--posture", "1"], ["random.safetensors"], False),
+}
+ARGPARSE = sorted(name for name, (_, _, by_argparse) in CASES.items() if by_argparse)
+
+
+@pytest.fixture(scope="module")
+def bad_files(made, tmp_path_factory):
+    """A folder of bad inputs; its contents (and those of the copy each test gets) must not change."""
+    path, done = made
+    assert done.returncode == 0, done.stderr
+    folder = tmp_path_factory.mktemp("bad-inputs")
+    for name, text in TOML.items():
+        (folder / name).write_text(text)
+    (folder / "afile").write_text("a file, not a folder\n")
+    (folder / "adir").mkdir()
+    (folder / "empty.safetensors").write_bytes(b"")
+    (folder / "pickle.pkl").write_bytes(pickle.dumps({"theta": [1.0, 2.0], "age_months": 22}))
+    torch.save({"theta": torch.zeros(10, 35)}, folder / "torch.pt")
+    (folder / "random.safetensors").write_bytes(random.Random(0).randbytes(4096))
+    good = path.read_bytes()
+    for tag, size in (("8", 8), ("100", 100), ("half", len(good) // 2), ("last", len(good) - 1)):
+        (folder / f"cut-{tag}.safetensors").write_bytes(good[:size])
+    tampered = bytearray(good)
+    tampered[-5] ^= 0x40  # a bit of the last tensor's data
+    (folder / "tampered.safetensors").write_bytes(bytes(tampered))
+    save_file({"theta": torch.zeros(10, 35)}, folder / "foreign.safetensors")
+    shutil.copy(path, folder / "good.safetensors")
+    return folder
+
+
+@pytest.fixture
+def bad_case(request, bad_files, tmp_path, monkeypatch):
+    """(argv, words) of a case, run in a private copy of the bad inputs (also the cwd)."""
+    folder = Path(shutil.copytree(bad_files, tmp_path / "in"))
+    monkeypatch.chdir(folder)
+    argv, words, _ = CASES[request.param]
+    fill = lambda s: s.replace("{tmp}", str(folder)).replace("{ckpt}", str(folder / "good.safetensors"))
+    return [fill(a) for a in argv], words, folder
+
+
+@pytest.mark.parametrize("bad_case", sorted(CASES), indirect=True)
+def test_bad_input_is_refused_without_traceback_or_output(bad_case, capsys):
+    argv, words, folder = bad_case
+    before = _runs.snapshot(folder)
+    code, out, err = cli(argv, capsys)
+    assert code == 2, (code, out, err)
+    assert "Traceback" not in err + out
+    lines = error_lines(err)
+    assert lines and "error: " in lines[-1], err
+    for word in words:
+        assert word in lines[-1], (word, lines[-1])
+    assert _runs.snapshot(folder) == before, "something was written"
+    assert not (folder / "exp").exists() and not (folder / "i.safetensors").exists()
+    assert not Path("/proc/nonexistent").exists()
+
+
+@pytest.mark.parametrize("bad_case", [
+    pytest.param(name, marks=pytest.mark.xfail(
+        strict=True,
+        reason="BUG imagery/cli.py _parser(): argparse's default error() prints a usage block plus "
+               "'imagery <command>: error: ...' (several lines), not cli.py's documented one-line "
+               "'imagery: error: ...'; fix: an ArgumentParser subclass whose error() does "
+               "self.exit(2, f'imagery: error: {message}\\n') (subparsers inherit the class)"))
+    if name in ARGPARSE else name
+    for name in sorted(CASES)
+], indirect=True)
+def test_bad_input_error_is_one_line(bad_case, capsys):
+    argv, words, _ = bad_case
+    code, _, err = cli(argv, capsys)
+    assert code == 2
+    assert_one_line_error(err, *words)
+
+
+@pytest.mark.parametrize("name", [
+    "config-unknown-field",
+    "inspect-random-bytes",
+    pytest.param("age-13", marks=pytest.mark.xfail(strict=True, reason="BUG imagery/cli.py _parser(): argparse errors are several lines (see above)")),
+])
+def test_bad_input_end_to_end(name, bad_files, tmp_path):
+    """The installed script in its own process: status 2, one line, no traceback, nothing written."""
+    folder = Path(shutil.copytree(bad_files, tmp_path / "in"))
+    argv, words, _ = CASES[name]
+    argv = [a.replace("{tmp}", str(folder)).replace("{ckpt}", str(folder / "good.safetensors")) for a in argv]
+    before = _runs.snapshot(folder)
+    done = shell(argv, cwd=folder, timeout=120)
+    assert done.returncode == 2, done
+    assert "Traceback" not in done.stderr + done.stdout
+    assert_one_line_error(done.stderr, *words)
+    assert _runs.snapshot(folder) == before
+
+
+# -- an output folder that already holds an experiment ----------------------------------------
+
+
+@pytest.fixture
+def existing(tmp_path):
+    """A copy of a finished (reduced) experiment, and the config file it was run with."""
+    out = _runs.copy(tmp_path / "exp")
+    config = tmp_path / "reduced.toml"
+    config.write_text(experiment.dump_toml(_runs.REDUCED))
+    return out, config
+
+
+def test_experiment_refuses_a_folder_holding_an_experiment(existing, capsys):
+    out, config = existing
+    before = _runs.snapshot(out)
+    code, stdout, err = cli(["experiment", "--config", config, "--out", out, "--workers", "1", "--no-progress"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "already holds an experiment", "--resume")
+    assert _runs.snapshot(out) == before
+
+
+def test_experiment_refuses_a_folder_holding_only_results(existing, capsys):
+    """Even without its config.toml, a folder with results is somebody's experiment."""
+    out, config = existing
+    (out / "config.toml").unlink()
+    before = _runs.snapshot(out)
+    code, _, err = cli(["experiment", "--config", config, "--out", out, "--workers", "1", "--no-progress"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "already holds an experiment")
+    assert _runs.snapshot(out) == before
+
+
+@pytest.mark.parametrize("change", [["--seed", "1"], ["--infants", "2"], ["--quick"]])
+def test_resume_refuses_another_config(existing, capsys, change):
+    out, config = existing
+    before = _runs.snapshot(out)
+    argv = ["experiment", "--out", out, "--workers", "1", "--no-progress", "--resume"] + change
+    if change != ["--quick"]:
+        argv += ["--config", config]
+    code, _, err = cli(argv, capsys)
+    assert code == 2
+    assert_one_line_error(err, "--resume", "another configuration")
+    assert _runs.snapshot(out) == before
+
+
+def test_resume_of_a_finished_experiment_keeps_everything(existing, capsys):
+    out, config = existing
+    before = _runs.snapshot(out)
+    code, stdout, err = cli(["experiment", "--config", config, "--out", out, "--workers", "1", "--no-progress", "--resume"], capsys)
+    assert code == 0, err
+    assert "(0 infants run, 3 kept)" in stdout
+    after = _runs.snapshot(out)
+    assert set(after) == set(before)
+    for name, (mtime, data) in before.items():
+        if name.startswith(("checkpoints/", "results/")):
+            assert after[name] == (mtime, data), name  # not rewritten
+    assert after["summary.csv"][1] == before["summary.csv"][1]

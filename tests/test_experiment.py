@@ -1,0 +1,261 @@
+"""The two simulations at population scale (MODEL.md "The two simulations").
+
+* ``imagery experiment --quick`` (the real CLI, in-process, two local workers) writes
+  every condition of both simulations: summary.csv with its exact columns, a PNG
+  figure, one loadable checkpoint and one results file per simulated infant, and the
+  config it ran (read back equal to :func:`~imagery.experiment.quick_config`).
+* The results do not depend on how the work is spread: the reduced config of
+  ``tests/_runs.py`` on one local worker, on two, and on a Dask cluster (loopback)
+  give byte-identical summaries and results and identical checkpoint tensors.
+* :func:`~imagery.experiment.wilson` and :func:`~imagery.experiment.summarise` on
+  hand-made numbers.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import random
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+import _runs
+from imagery import experiment
+from imagery.cli import main
+from imagery.config import AGES
+from imagery.events import EVENTS
+from imagery.experiment import TRIALS_AGE, load_config, quick_config, summarise, wilson
+from imagery.infant import Infant
+
+COLUMNS = ["simulation", "age_months", "im_detectors", "training_trials", "child", "posture",
+           "n_infants", "success_rate", "ci_low", "ci_high"]
+CHILDREN = ("reactive", "planning")
+POSTURES = (1, 4)
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _rows(path: Path) -> tuple[list[str], list[dict]]:
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        return list(reader.fieldnames), list(reader)
+
+
+def _expected_conditions(config) -> set[tuple]:
+    """(simulation, age, detectors, training trials, child, posture) of every condition."""
+    im = {("im", age, AGES[age], config.im_training_trials, c, p) for age in config.ages for c in CHILDREN for p in POSTURES}
+    planning = {("planning", TRIALS_AGE[t], 6, t, c, p) for t in config.training_levels for c in CHILDREN for p in POSTURES}
+    return im | planning
+
+
+def _condition(row: dict) -> tuple:
+    return (row["simulation"], int(row["age_months"]), int(row["im_detectors"]), int(row["training_trials"]), row["child"], int(row["posture"]))
+
+
+# -- the real quick run ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """``imagery experiment --quick`` run once: (its output folder, its exit code)."""
+    out = tmp_path_factory.mktemp("quick") / "run"
+    code = main(["experiment", "--quick", "--out", str(out), "--workers", "2", "--no-progress"])
+    return out, code
+
+
+def test_quick_run_succeeds_and_writes_its_files(quick):
+    out, code = quick
+    assert code == 0
+    for name in ("summary.csv", "figure.png", "config.toml"):
+        assert (out / name).is_file(), name
+    assert (out / "checkpoints").is_dir() and (out / "results").is_dir()
+    leftovers = [str(p.relative_to(out)) for p in out.rglob(".*")]
+    assert leftovers == [], f"temporary files left behind: {leftovers}"
+
+
+def test_quick_summary_has_exactly_the_columns_and_every_condition(quick):
+    out, _ = quick
+    config = quick_config()
+    header, rows = _rows(out / "summary.csv")
+    assert header == COLUMNS
+    conditions = [_condition(r) for r in rows]
+    assert len(conditions) == len(set(conditions)), "a condition appears twice"
+    assert set(conditions) == _expected_conditions(config)
+    assert len(rows) == len(config.ages) * 4 + len(config.training_levels) * 4 == 44
+    # Simulation 2: training trials 0, 2, ..., 10 standing for 12..22 months.
+    planning = {(int(r["training_trials"]), int(r["age_months"])) for r in rows if r["simulation"] == "planning"}
+    assert planning == {(t, 12 + t) for t in range(0, 11, 2)}
+
+
+def test_quick_summary_rates_and_intervals(quick):
+    out, _ = quick
+    config = quick_config()
+    _, rows = _rows(out / "summary.csv")
+    for row in rows:
+        assert int(row["n_infants"]) == config.infants
+        rate, low, high = float(row["success_rate"]), float(row["ci_low"]), float(row["ci_high"])
+        assert 0.0 <= low <= rate <= high <= 1.0, row
+        # Pooled over the condition's infants: a whole number of successes out of n_infants x tests.
+        n = config.infants * config.tests
+        successes = round(rate * n)
+        assert successes == pytest.approx(rate * n, abs=1e-3), row
+        expected = wilson(successes, n)
+        assert (low, high) == pytest.approx(expected, abs=1e-4), row
+
+
+def test_quick_figure_is_a_png(quick):
+    out, _ = quick
+    data = (out / "figure.png").read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    assert data[12:16] == b"IHDR" and data[-8:-4] == b"IEND"
+    from PIL import Image
+
+    with Image.open(out / "figure.png") as image:
+        image.verify()
+    with Image.open(out / "figure.png") as image:
+        width, height = image.size
+    assert width > 300 and height > 200
+
+
+def test_quick_checkpoints_one_loadable_infant_each(quick):
+    out, _ = quick
+    config = quick_config()
+    jobs = {job.name: job for job in experiment.jobs(config)}
+    assert len(jobs) == len(config.ages) * config.infants + config.infants
+    files = {p.name for p in (out / "checkpoints").iterdir()}
+    assert files == {f"{name}.safetensors" for name in jobs}
+    assert {p.name for p in (out / "results").iterdir()} == {f"{name}.json" for name in jobs}
+    for name, job in jobs.items():
+        infant = Infant.load(out / "checkpoints" / f"{name}.safetensors")
+        simulation, age, index = name.split("-")
+        assert (simulation, f"{infant.age_months}m", int(index)) == (job.simulation, age, job.index)
+        assert infant.age_months == job.age_months
+        assert infant.seed == job.seed
+        assert infant.developed
+        assert len(infant.im_detectors) == AGES[job.age_months]
+        record = json.loads((out / "results" / f"{name}.json").read_text())
+        assert (record["job"], record["seed"], record["im_detectors"]) == (name, job.seed, len(infant.im_detectors))
+        assert record["skills"] == [s.event for s in infant.skills]
+        assert set(record["skills"]) <= set(EVENTS)
+        levels = config.training_levels if simulation == "planning" else (config.im_training_trials,)
+        assert sorted((r["training_trials"], r["child"], r["posture"]) for r in record["results"]) == sorted(
+            (t, c, p) for t in levels for c in CHILDREN for p in POSTURES)
+        assert all(r["tests"] == config.tests and 0 <= r["successes"] <= r["tests"] for r in record["results"])
+
+
+def test_quick_config_is_written_and_reads_back(quick):
+    out, _ = quick
+    assert load_config(out / "config.toml") == quick_config()
+
+
+# -- the same results whatever the workers ----------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def two_workers(tmp_path_factory):
+    out = tmp_path_factory.mktemp("workers2") / "run"
+    outcome = experiment.run(_runs.REDUCED, out, workers=2, progress=False)
+    return out, outcome
+
+
+@pytest.fixture(scope="module")
+def on_dask(tmp_path_factory):
+    from dask.distributed import LocalCluster
+
+    out = tmp_path_factory.mktemp("dask") / "run"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+        outcome = experiment.run(_runs.REDUCED, out, scheduler=cluster.scheduler_address, progress=False)
+    return out, outcome
+
+
+@pytest.fixture(scope="module", params=["workers=2", "dask"])
+def other_run(request):
+    return request.getfixturevalue({"workers=2": "two_workers", "dask": "on_dask"}[request.param])
+
+
+def test_reduced_run_completes(other_run):
+    out, outcome = other_run
+    jobs = experiment.jobs(_runs.REDUCED)
+    assert outcome["failed"] == {}
+    assert (outcome["done"], outcome["skipped"]) == (len(jobs), 0) == (3, 0)
+    assert {_condition({k: str(v) for k, v in r.items()}) for r in outcome["table"]} == _expected_conditions(_runs.REDUCED)
+
+
+def test_same_summary_and_results_whatever_the_workers(other_run):
+    out, _ = other_run
+    reference = _runs.reference()
+    assert (out / "summary.csv").read_bytes() == (reference / "summary.csv").read_bytes()
+    assert (out / "config.toml").read_bytes() == (reference / "config.toml").read_bytes()
+    names = sorted(p.name for p in (reference / "results").iterdir())
+    assert sorted(p.name for p in (out / "results").iterdir()) == names
+    for name in names:
+        assert (out / "results" / name).read_bytes() == (reference / "results" / name).read_bytes(), name
+
+
+def test_same_checkpoint_tensors_whatever_the_workers(other_run):
+    out, _ = other_run
+    reference = _runs.reference()
+    names = sorted(p.name for p in (reference / "checkpoints").iterdir())
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == names
+    for name in names:
+        expected = load_file(reference / "checkpoints" / name)
+        got = load_file(out / "checkpoints" / name)
+        assert set(got) == set(expected), name
+        for key in expected:
+            assert torch.equal(got[key], expected[key]), f"{name}: {key}"
+
+
+# -- wilson and summarise -----------------------------------------------------------------
+
+
+def test_wilson_bounds_and_symmetry():
+    assert wilson(0, 10)[0] == 0.0
+    assert wilson(10, 10)[1] == 1.0
+    low, high = wilson(5, 10)
+    assert low + high == pytest.approx(1.0, abs=1e-12)
+    assert (low, high) == pytest.approx((0.2366, 0.7634), abs=1e-4)  # the textbook value
+    assert wilson(0, 0) == (0.0, 1.0)
+    for n in (1, 4, 10, 40):
+        for k in range(n + 1):
+            lo, hi = wilson(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0
+            # mirror image: k successes out of n <-> n - k failures
+            assert (lo, hi) == pytest.approx(tuple(1 - x for x in reversed(wilson(n - k, n))), abs=1e-12)
+    # more trials, narrower interval
+    assert wilson(20, 40)[1] - wilson(20, 40)[0] < high - low
+
+
+def _record(simulation, age, index, detectors, results):
+    return {"job": f"{simulation}-{age}m-{index:03d}", "simulation": simulation, "age_months": age, "index": index,
+            "seed": index, "im_detectors": detectors, "skills": [],
+            "results": [{"training_trials": t, "child": c, "posture": p, "successes": s, "tests": n} for t, c, p, s, n in results]}
+
+
+def test_summarise_pools_successes_across_infants():
+    config = _runs.REDUCED
+    records = [
+        _record("im", 14, 0, 2, [(10, "reactive", 1, 1, 2), (10, "planning", 4, 0, 2)]),
+        _record("im", 14, 1, 2, [(10, "reactive", 1, 2, 2), (10, "planning", 4, 1, 2)]),
+        _record("planning", 22, 0, 6, [(0, "reactive", 1, 0, 2), (10, "reactive", 1, 2, 2)]),
+        _record("planning", 22, 1, 6, [(0, "reactive", 1, 1, 2), (10, "reactive", 1, 2, 2)]),
+    ]
+    table = summarise(config, records)
+    rows = {(r["simulation"], r["age_months"], r["training_trials"], r["child"], r["posture"]): r for r in table}
+    assert len(rows) == len(table) == 4
+    pooled = rows["im", 14, 10, "reactive", 1]
+    assert (pooled["n_infants"], pooled["success_rate"], pooled["im_detectors"]) == (2, 0.75, 2)
+    assert (pooled["ci_low"], pooled["ci_high"]) == pytest.approx(wilson(3, 4), abs=1e-4)
+    assert rows["im", 14, 10, "planning", 4]["success_rate"] == 0.25
+    # simulation 2: training trials stand for age (0 -> 12 months, 10 -> 22), all six detectors
+    assert rows["planning", 12, 0, "reactive", 1]["success_rate"] == 0.5
+    assert rows["planning", 22, 10, "reactive", 1]["success_rate"] == 1.0
+    assert {r["im_detectors"] for r in table if r["simulation"] == "planning"} == {6}
+    assert set(table[0]) == set(COLUMNS)
+    # the order of the records does not matter
+    shuffled = records[:]
+    random.Random(0).shuffle(shuffled)
+    assert summarise(config, shuffled) == table

@@ -1,0 +1,94 @@
+"""The Infant: age -> detectors, argument checks, developing once, its JSON summary."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+import _infants
+from imagery.config import AGES, DevelopmentConfig, InfantConfig, from_dict, to_dict
+from imagery.events import EVENTS
+from imagery.infant import Infant
+
+
+@pytest.mark.parametrize("age, n", [(14, 2), (16, 3), (18, 4), (20, 5), (22, 6)])
+def test_age_sets_the_number_of_enabled_detectors(age, n):
+    assert AGES[age] == n
+    for seed in (0, 1, 2):
+        infant = Infant(age, seed)
+        assert int(infant.enabled.sum()) == n
+        assert len(infant.im_detectors) == n == len(set(infant.im_detectors))
+        assert set(infant.im_detectors) <= set(EVENTS)
+        assert infant.im_detectors == [e for i, e in enumerate(EVENTS) if infant.enabled[i]]
+        assert not infant.developed and infant.skills == [] and not bool(infant.taken.any())
+
+
+def test_which_detectors_depends_on_the_seed():
+    subsets = {tuple(Infant(18, seed).im_detectors) for seed in range(8)}
+    assert len(subsets) > 1
+    assert Infant(18, 5).im_detectors == Infant(18, 5).im_detectors
+
+
+@pytest.mark.parametrize("age", [13, 24, 0, -22, "22", 22.0, True, None])
+def test_impossible_ages_are_refused(age):
+    with pytest.raises(ValueError, match=r"age must be one of 14, 16, 18, 20, 22 months") as error:
+        Infant(age, 0)
+    assert repr(age) in str(error.value)
+
+
+@pytest.mark.parametrize("seed", [-1, -(2**40), 2**63, "0", 1.0, True, None])
+def test_bad_seeds_are_refused(seed):
+    with pytest.raises(ValueError, match=r"seed must be an integer") as error:
+        Infant(22, seed)
+    assert repr(seed) in str(error.value)
+
+
+def test_the_largest_seed_is_accepted():
+    assert Infant(14, 2**63 - 1).seed == 2**63 - 1
+
+
+def test_developing_twice_is_refused():
+    infant = _infants.fresh()
+    skills, theta = list(infant.skills), infant.theta.clone()
+    with pytest.raises(RuntimeError, match="already developed"):
+        infant.develop()
+    assert infant.skills == skills and torch.equal(infant.theta, theta)
+
+
+def test_developing_twice_is_refused_right_after_developing():
+    config = InfantConfig(development=DevelopmentConfig(exploration_batch=4, max_exploration_batches=1, epochs=1, min_epochs=1, competence_rollouts=1))
+    infant = Infant(14, 1, config).develop()
+    with pytest.raises(RuntimeError):
+        infant.develop()
+
+
+def test_summary_is_json_with_what_was_learnt():
+    infant = _infants.fresh()
+    summary = json.loads(json.dumps(infant.summary()))
+    assert summary["age_months"] == 22 and summary["seed"] == 0
+    assert summary["im_detectors"] == infant.im_detectors
+    assert [(s["dmp"], s["event"], s["competence"]) for s in summary["skills"]] == [
+        (s.dmp, s.event, s.competence) for s in infant.skills
+    ]
+    assert all(len(s["by_posture"]) == 4 for s in summary["skills"])
+    assert summary["missing_skills"] == infant.missing
+    assert summary["rollouts"] == infant.rollouts > 0
+    # C1 and C2 read at the four postures, as shown to a user.
+    with torch.no_grad():
+        c1 = infant.affordance(infant.playground.posture_view(torch.arange(1, 5)))
+    assert sorted(summary["affordance"]) == ["1", "2", "3", "4"]
+    assert summary["affordance"]["1"] == pytest.approx(c1[0].tolist(), abs=1e-4)
+    assert all(sorted(goals) == sorted(EVENTS) for goals in summary["goals"].values())
+
+
+def test_summary_of_an_undeveloped_infant_is_json_too():
+    summary = json.loads(json.dumps(Infant(14, 3).summary()))
+    assert summary["skills"] == [] and len(summary["im_detectors"]) == 2
+
+
+def test_config_round_trips_through_plain_dicts():
+    config = InfantConfig(development=DevelopmentConfig(epochs=3, min_epochs=2, execution_noise=0.0))
+    data = json.loads(json.dumps(to_dict(config)))
+    assert from_dict(InfantConfig, data) == config

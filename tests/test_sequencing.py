@@ -1,0 +1,331 @@
+"""Stage B (MODEL.md "Stage B"): training and testing the reactive and planning child.
+
+Every test works on its own copy of the developed seed-0 infant (``_infants.fresh``).
+Stage B executes skills without execution noise, so its physics is deterministic:
+what a sequence of skills does from a posture can be checked exactly.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import pytest
+import torch
+
+import _infants
+from imagery import sequencing
+from imagery.brain import ImagerySOM
+from imagery.infant import Infant
+from imagery.sequencing import _Mind
+
+ATTEMPTS = 5
+
+
+def run(infant, child: str, posture: int, trials: int, tests: int):
+    sequencing.train(infant, child, posture, trials)
+    return sequencing.test(infant, child, posture, tests)
+
+
+def maps(infant) -> dict[str, torch.Tensor]:
+    state = {"theta": infant.theta.clone()}
+    for name in ("affordance", "goals", "imagery", "q"):
+        state |= {f"{name}.{k}": v.clone() for k, v in getattr(infant, name).state_dict().items()}
+    return state
+
+
+def by_trial(result) -> dict[int, list]:
+    trials: dict[int, list] = {}
+    for a in result.attempts:
+        trials.setdefault(a.trial, []).append(a)
+    return trials
+
+
+def chain(infant, dmps, start_q, start_toy):
+    """Perform skills ``dmps`` one after the other, exactly as stage B does; the outcomes."""
+    pg, q, toy, outcomes = infant.playground, start_q, start_toy, []
+    for d in dmps:
+        outcome = pg.perform(infant.theta[d].expand(q.shape[0], -1), q, toy)
+        q, toy = outcome.q_end, outcome.toy_end
+        outcomes.append(outcome)
+    return outcomes
+
+
+# -- posture 1: the tool is behind the toy ---------------------------------------------------
+
+
+@pytest.mark.parametrize("child", ["reactive", "planning"])
+def test_an_infant_with_a_pull_skill_solves_posture_1(child):
+    infant = _infants.fresh()
+    assert infant.skill("pull") is not None
+    result = run(infant, child, 1, 10, 10)
+    assert result.successes >= 9, f"{child}: {result.successes}/10"
+
+
+# -- posture 4: the tool is far from the toy -------------------------------------------------
+
+
+def test_training_teaches_the_reactive_child_to_solve_posture_4():
+    infant = _infants.fresh()
+    pg = infant.playground
+    pull = infant.skill("pull")
+    assert pull is not None
+    q4, toy0 = pg.posture(4)[None], pg.toy_start[None]
+    # No single skill solves posture 4 ...
+    for s in infant.skills:
+        assert not bool(pg.retrieved(chain(infant, [s.dmp], q4, toy0)[-1].toy_end)), s.event
+    # ... but an interaction skill makes the toy retrievable by a second movement.
+    two_steps = [
+        (a.event, b.event)
+        for a, b in itertools.product(infant.skills, repeat=2)
+        if a.event != "pull" and bool(pg.retrieved(chain(infant, [a.dmp, b.dmp], q4, toy0)[-1].toy_end))
+    ]
+    assert two_steps, "the seed-0 infant no longer has a two-step solution from posture 4"
+
+    after0 = sequencing.test(_infants.fresh(), "reactive", 4, 20).success_rate
+    after10 = run(infant, "reactive", 4, 10, 20).success_rate
+    assert after10 >= after0 + 0.5, f"after 0 trials {after0}, after 10 {after10}; two-step solutions {two_steps}"
+
+
+def _never_touching(infant) -> list:
+    """The skills that, from posture 4, chained up to 5 times in any order, never move the toy."""
+    pg = infant.playground
+    kept = list(infant.skills)
+    while True:
+        culprit = None
+        for length in range(1, ATTEMPTS + 1):
+            sequences = list(itertools.product([s.dmp for s in kept], repeat=length))
+            q = pg.posture(4).expand(len(sequences), 7)
+            toy = pg.toy_start.expand(len(sequences), 2)
+            for step, outcome in enumerate(chain_batch(infant, sequences, q, toy)):
+                moved = outcome.rollout.touched | (outcome.toy_end - pg.toy_start).norm(dim=-1).gt(1e-6)
+                if bool(moved.any()):
+                    culprit = sequences[int(moved.nonzero()[0])][step]
+                    break
+            if culprit is not None:
+                break
+        if culprit is None:
+            return kept
+        kept = [s for s in kept if s.dmp != culprit]
+
+
+def chain_batch(infant, sequences, q, toy):
+    """Like :func:`chain` for many sequences of one length at once."""
+    pg = infant.playground
+    for step in range(len(sequences[0])):
+        dmps = torch.tensor([s[step] for s in sequences])
+        outcome = pg.perform(infant.theta[dmps], q, toy)
+        q, toy = outcome.q_end, outcome.toy_end
+        yield outcome
+
+
+@pytest.mark.parametrize("child", ["reactive", "planning"])
+def test_an_infant_without_interaction_skills_never_solves_posture_4(child):
+    infant = _infants.fresh()
+    kept = _never_touching(infant)
+    assert [s.event for s in kept] == ["pull"], f"kept {[s.event for s in kept]}"
+    for s in infant.skills:
+        if s not in kept:
+            infant.taken[s.dmp] = False
+    infant.skills = kept
+    result = run(infant, child, 4, 10, 20)
+    assert result.successes == 0
+    assert all(not a.retrieved for a in result.attempts)
+    assert {a.event for a in result.attempts} == {"pull"}
+
+
+# -- the planning child thinks with C3 -------------------------------------------------------
+
+
+def _retrieved_view(infant) -> torch.Tensor:
+    """A real situation with the toy retrieved: pull performed from posture 1."""
+    pg = infant.playground
+    outcome = pg.perform(infant.theta[infant.skill("pull").dmp][None], pg.posture(1)[None])
+    assert bool(pg.retrieved(outcome.toy_end))
+    return outcome.seen_after[0]
+
+
+def _first_attempts(result) -> list:
+    return [t[0] for t in by_trial(result).values()]
+
+
+def _target(infant):
+    """Among the planner's candidates at posture 4, the least probable one that C3 knows there."""
+    mind = _Mind(infant)
+    x4 = infant.playground.posture_view(4)[None]
+    k = min(infant.config.sequencing.planning_candidates, len(infant.skills))
+    candidates = mind.probabilities(x4).topk(k, dim=-1).indices[0].tolist()
+    with torch.no_grad():
+        familiar = [d for d in candidates if float(infant.imagery.match_distance(x4, torch.tensor([d]))) <= mind.config.familiarity]
+    assert len(familiar) >= 2 and familiar[-1] != candidates[0], (candidates, familiar)
+    return familiar[-1], candidates
+
+
+@pytest.mark.parametrize("imagined_after", ["retrieved", "posture 1"])
+def test_the_planning_childs_choices_follow_c3s_predictions(imagined_after):
+    """Overwrite what C3 predicts for one skill at posture 4 and the planner acts on it:
+    directly (the imagined outcome looks retrieved) or through its look-ahead (the imagined
+    outcome looks like posture 1, from which pulling is imagined to retrieve the toy)."""
+    infant = _infants.fresh()
+    pg = infant.playground
+    target, candidates = _target(infant)
+    pull = infant.skill("pull").dmp
+
+    before = _first_attempts(sequencing.test(_infants.fresh(), "planning", 4, 20))
+    for a in before:
+        entry = next(e for e in a.imagined if e["dmp"] == target)
+        assert not entry["rewarding"]
+    assert not all(a.dmp == target for a in before)
+
+    x4 = pg.posture_view(4)[None]
+    som = infant.imagery
+    unit = int(som.bmu(x4, torch.tensor([target])))
+    som.prototypes[unit, som.n_cue :] = _retrieved_view(infant) if imagined_after == "retrieved" else pg.posture_view(1)
+    chosen, thoughts = _Mind(infant).plan(x4)
+    assert int(chosen) == target
+    after = _first_attempts(sequencing.test(infant, "planning", 4, 20))
+    for a in after:
+        assert a.dmp == target and a.performed == "real"
+        assert [e["dmp"] for e in a.imagined] == candidates
+        entry = next(e for e in a.imagined if e["dmp"] == target)
+        assert entry["rewarding"]
+        assert entry["via"] == (None if imagined_after == "retrieved" else pull)
+        # The more probable candidates were imagined first and found wanting.
+        assert not any(e["rewarding"] for e in a.imagined[: candidates.index(target)])
+
+
+def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
+    infant = _infants.fresh()
+    x1 = infant.playground.posture_view(1)[None]
+    pull = infant.skill("pull").dmp
+    _, thoughts = _Mind(infant).plan(x1)
+    assert any(e["dmp"] == pull and e["rewarding"] for e in thoughts[0])
+    infant.imagery = ImagerySOM(infant.playground.n_pc, 10, infant.config.imagery, torch.Generator().manual_seed(0))
+    _, thoughts = _Mind(infant).plan(x1)
+    assert thoughts[0] and not any(e["rewarding"] for e in thoughts[0])
+    # With nothing known in mind, training in mind teaches C4 nothing.
+    q = infant.q.weight.clone()
+    sequencing.train(infant, "planning", 1, 5)
+    assert torch.equal(infant.q.weight, q)
+
+
+# -- records ---------------------------------------------------------------------------------
+
+
+def check_records(infant, result, mode, child, posture, trials, performed):
+    assert (result.mode, result.child, result.posture, result.trials) == (mode, child, posture, trials)
+    events = {s.dmp: s.event for s in infant.skills}
+    trial_list = by_trial(result)
+    assert sorted(trial_list) == list(range(1, trials + 1))
+    wins = 0
+    for n, attempts in trial_list.items():
+        assert [a.attempt for a in attempts] == list(range(1, len(attempts) + 1))
+        assert len(attempts) <= ATTEMPTS
+        for i, a in enumerate(attempts):
+            assert (a.mode, a.child, a.posture, a.trial) == (mode, child, posture, n)
+            assert a.performed == performed
+            assert events[a.dmp] == a.event
+            assert a.reward in (0.0, 1.0)
+            if performed == "imagined":
+                assert a.retrieved is None and a.toy is None
+                finished = a.reward > 0
+            else:
+                assert isinstance(a.retrieved, bool) and len(a.toy) == 2
+                assert a.retrieved == bool(infant.playground.retrieved(torch.tensor([a.toy]))[0])
+                finished = a.reward > 0 or a.retrieved
+            # A trial stops at its first success, else after 5 attempts.
+            if i < len(attempts) - 1:
+                assert not finished
+            else:
+                assert finished or len(attempts) == ATTEMPTS
+        if performed == "real":
+            wins += any(a.retrieved for a in attempts)
+        else:
+            wins += any(a.reward > 0 for a in attempts)
+    assert result.successes == wins
+    assert result.success_rate == wins / trials
+    json.dumps(result.to_dict())
+
+
+def test_training_and_test_records_of_the_reactive_child():
+    infant = _infants.fresh()
+    before = maps(infant)
+    trained = sequencing.train(infant, "reactive", 4, 6)
+    check_records(infant, trained, "train", "reactive", 4, 6, "real")
+    assert not torch.equal(infant.q.weight, before["q.weight"]), "training must change C4"
+    assert infant.training == [{"child": "reactive", "posture": 4, "trials": 6}]
+    after_training = maps(infant)
+    tested = sequencing.test(infant, "reactive", 4, 8)
+    check_records(infant, tested, "test", "reactive", 4, 8, "real")
+    for name, value in maps(infant).items():
+        assert torch.equal(value, after_training[name]), f"testing changed {name}"
+    assert infant.training == [{"child": "reactive", "posture": 4, "trials": 6}]
+
+
+def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
+    infant = _infants.fresh()
+    q = infant.q.weight.clone()
+
+    def nothing_moves(*args, **kwargs):
+        raise AssertionError("the planning child moved while training in mind")
+
+    monkeypatch.setattr(infant.playground, "perform", nothing_moves)
+    trained = sequencing.train(infant, "planning", 1, 6)
+    monkeypatch.undo()
+    check_records(infant, trained, "train", "planning", 1, 6, "imagined")
+    assert all(a.imagined == [] for a in trained.attempts)
+    assert not torch.equal(infant.q.weight, q), "imagined rewards train C4"
+    sequencing.train(infant, "planning", 4, 3)
+    state = maps(infant)
+    for posture in (1, 4):
+        tested = sequencing.test(infant, "planning", posture, 6)
+        check_records(infant, tested, "test", "planning", posture, 6, "real")
+        assert all(a.imagined and all(set(e) == {"dmp", "event", "rewarding", "via"} for e in a.imagined) for a in tested.attempts)
+    for name, value in maps(infant).items():
+        assert torch.equal(value, state[name]), f"testing changed {name}"
+    assert [t["trials"] for t in infant.training] == [6, 3]
+
+
+def test_zero_trials():
+    infant = _infants.fresh()
+    q = infant.q.weight.clone()
+    result = sequencing.train(infant, "reactive", 1, 0)
+    assert (result.trials, result.successes, result.attempts, result.success_rate) == (0, 0, [], 0.0)
+    assert infant.training == [] and torch.equal(infant.q.weight, q)
+
+
+@pytest.mark.parametrize("child", ["reactive", "planning"])
+def test_zero_tests(child):
+    result = sequencing.test(_infants.fresh(), child, 4, 0)
+    assert (result.trials, result.successes, result.attempts, result.success_rate) == (0, 0, [], 0.0)
+
+
+# -- bad input -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "child, posture, n, match",
+    [
+        ("smart", 1, 2, "child must be one of"),
+        ("Reactive", 1, 2, "child must be one of"),
+        ("reactive", 2, 2, "posture must be 1"),
+        ("planning", 3, 2, "posture must be 1"),
+        ("reactive", "1", 2, "posture must be 1"),
+        ("reactive", 1, -1, "must be an integer >= 0"),
+        ("reactive", 1, 2.0, "must be an integer >= 0"),
+        ("planning", 4, True, "must be an integer >= 0"),
+    ],
+)
+def test_bad_input_is_refused(child, posture, n, match):
+    infant = _infants.fresh()
+    for function in (sequencing.train, sequencing.test):
+        with pytest.raises(ValueError, match=match):
+            function(infant, child, posture, n)
+    assert infant.training == []
+
+
+def test_an_undeveloped_infant_is_refused():
+    infant = Infant(22, 0)
+    for function in (sequencing.train, sequencing.test):
+        with pytest.raises(ValueError, match="develop it first"):
+            function(infant, "reactive", 1, 1)
