@@ -35,6 +35,12 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable, of the wrong kind or inconsistent; the message names the file."""
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _digest(tensors: dict[str, torch.Tensor], metadata: dict) -> str:
     h = hashlib.sha256()
     for name in sorted(tensors):
@@ -54,6 +60,7 @@ def write(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict, ve
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     os.close(fd)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600: give the file the usual mode
         save_file(tensors, tmp, metadata={"imagery": json.dumps(header, sort_keys=True)})
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())

@@ -141,8 +141,9 @@ def _experiment(args) -> int:
         print(f"imagery: interrupted; finished infants are kept in {args.out}. Continue with: imagery experiment --resume --out {args.out} (same options)", file=sys.stderr)
         return 130
     out = Path(args.out)
-    print(f"wrote {out / 'summary.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
-    _print_table(outcome["table"])
+    if outcome["table"]:
+        print(f"wrote {out / 'summary.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
+        _print_table(outcome["table"])
     if outcome["failed"]:
         for name, why in sorted(outcome["failed"].items()):
             print(f"imagery: infant {name} failed: {why}", file=sys.stderr)

@@ -33,6 +33,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .checkpoint import _umask
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
 
 __all__ = ["ExperimentConfig", "ExperimentInterrupted", "Job", "jobs", "load_config", "quick_config", "run", "run_job", "summarise", "TRIALS_AGE"]
@@ -169,6 +170,7 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename: never half a file."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600: give the file the usual mode
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -240,7 +242,10 @@ def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     p = successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # The bounds are exactly 0 and 1 at the ends (rounding would leave 1e-16 off).
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == n else min(1.0, centre + half)
+    return low, high
 
 
 def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
@@ -425,6 +430,8 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
             failed = _local(config, todo, workers, on_done)
     finally:
         bar.close()
+    if not records:  # nothing finished: no summary to write, say why instead
+        return {"table": [], "failed": failed, "done": 0, "skipped": 0}
     table = summarise(config, list(records.values()))
     write_summary(out, table)
     fig = figure(table)

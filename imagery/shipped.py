@@ -11,8 +11,9 @@ stage B training.  They are regenerated, bit for bit, by::
 (``FOLDER`` defaults to the repository's ``checkpoints/``, :data:`FOLDER`), or
 from Python with :func:`regenerate`.  :data:`FOLDER` is found next to the package,
 so it is the repository's folder for an editable install (``pip install -e .``);
-with a regular install pass the folder explicitly (``path(22, "checkpoints")``).  Development runs with one torch thread, so the result does
-not depend on the machine's core count; it takes about 5-10 s per infant.
+with a regular install pass the folder explicitly (``path(22, "checkpoints")``).
+Development runs with one torch thread, so the result does not depend on the
+machine's core count; it takes about 5-10 s per infant.
 Regenerate them whenever a change to the model changes what an infant learns
 (``tests/test_shipped.py`` says when: it re-develops the 14-month infant and
 compares it with the shipped file, tensor by tensor).

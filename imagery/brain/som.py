@@ -173,6 +173,8 @@ class ImagerySOM(nn.Module):
         """The cue [before / ||before||, action_weight * one_hot(action)], shape (..., n_pc + n_actions)."""
         before = self._situation(before, "before")
         action = torch.as_tensor(action, dtype=torch.long, device=self.prototypes.device)
+        if action.dim() == 0:  # one action for every situation of the batch
+            action = action.expand(before.shape[:-1])
         if action.shape != before.shape[:-1]:
             raise ValueError(f"action must have shape {tuple(before.shape[:-1])}, got {tuple(action.shape)}")
         if action.numel() and (int(action.min()) < 0 or int(action.max()) >= self.n_actions):

@@ -1,0 +1,334 @@
+"""Reliability: killed and interrupted runs, dying workers, determinism, bad numbers, tunnelling.
+
+* SIGKILL at any moment loses nothing finished: every result on disk is whole and its
+  checkpoint loads, and ``--resume`` keeps those infants (files untouched) and ends
+  with the summary of an uninterrupted run, byte for byte.
+* Ctrl-C (SIGINT to the process group, as a terminal sends it) stops cleanly with
+  status 130 and a one-line hint to ``--resume``.
+* A worker process that dies costs only its own infant (``tests/_dying.py``).
+* The same seed gives the same infant, tensor for tensor; another seed another one.
+* Numbers: NaN parameters are refused by name; a sample whose integration overflows
+  is rejected alone; joint limits hold; the rake cannot tunnel through the toy.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+import _dying
+import _runs
+from imagery import experiment
+from imagery.cli import main
+from imagery.config import DevelopmentConfig, InfantConfig
+from imagery.body import RAKE
+from imagery.infant import Infant
+from imagery.playground import shared_playground
+from imagery.world import POSTURES, place_rake
+
+ENV = dict(os.environ, PYTHONWARNINGS="ignore")
+TIMEOUT = 240  # seconds: generous for a loaded 2-core machine
+
+
+def _start(config_file: Path, out: Path, *extra: str) -> subprocess.Popen:
+    """``imagery experiment`` on one worker, in its own session (so its whole group can be signalled)."""
+    argv = [sys.executable, "-m", "imagery.cli", "experiment", "--config", str(config_file), "--workers", "1",
+            "--no-progress", "--out", str(out), *extra]
+    return subprocess.Popen(argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _wait_for_results(process: subprocess.Popen, out: Path, count: int = 1) -> None:
+    deadline = time.monotonic() + TIMEOUT
+    while len(list((out / "results").glob("*.json"))) < count:
+        if process.poll() is not None:
+            raise AssertionError(f"the run ended (status {process.returncode}) before {count} result(s): {process.communicate()}")
+        if time.monotonic() > deadline:
+            os.killpg(process.pid, signal.SIGKILL)
+            raise AssertionError("no result in time")
+        time.sleep(0.05)
+
+
+@pytest.fixture
+def config_file(tmp_path):
+    path = tmp_path / "reduced.toml"
+    path.write_text(experiment.dump_toml(_runs.REDUCED))
+    return path
+
+
+# -- SIGKILL, then --resume -------------------------------------------------------------------
+
+
+def test_sigkill_loses_nothing_finished_and_resume_completes(tmp_path, config_file, capsys):
+    reference = _runs.reference()
+    out = tmp_path / "run"
+    process = _start(config_file, out)
+    _wait_for_results(process, out)
+    os.killpg(process.pid, signal.SIGKILL)  # the parent and its worker, at once
+    process.communicate(timeout=60)
+    assert process.returncode == -signal.SIGKILL
+
+    results = sorted((out / "results").glob("*.json"))
+    assert results, "the first result vanished"
+    kept = {}
+    for path in results:
+        record = json.loads(path.read_text())  # whole, valid JSON
+        assert record["job"] == path.stem
+        checkpoint = out / "checkpoints" / f"{path.stem}.safetensors"
+        infant = Infant.load(checkpoint)  # whole, valid checkpoint, written before its results
+        assert infant.seed == record["seed"] and infant.developed
+        assert path.read_bytes() == (reference / "results" / path.name).read_bytes()
+        kept[path] = path.stat().st_mtime_ns
+        kept[checkpoint] = checkpoint.stat().st_mtime_ns
+    # No half-written file under a real name: whatever is not a dot-prefixed temporary is whole.
+    for path in (out / "checkpoints").iterdir():
+        if not path.name.startswith("."):
+            Infant.load(path)
+    for path in (out / "results").iterdir():
+        if not path.name.startswith("."):
+            json.loads(path.read_text())
+    assert not (out / "summary.csv").exists() or (out / "summary.csv").read_text().startswith("simulation,")
+
+    capsys.readouterr()
+    code = main(["experiment", "--config", str(config_file), "--workers", "1", "--no-progress", "--out", str(out), "--resume"])
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    finished = len(results)
+    assert f"({3 - finished} infants run, {finished} kept)" in stdout
+    assert (out / "summary.csv").read_bytes() == (reference / "summary.csv").read_bytes()
+    for path in sorted((reference / "results").iterdir()):
+        assert (out / "results" / path.name).read_bytes() == path.read_bytes(), path.name
+    for path in sorted((reference / "checkpoints").iterdir()):
+        got, expected = load_file(out / "checkpoints" / path.name), load_file(path)
+        assert all(torch.equal(got[k], expected[k]) for k in expected), path.name
+    for path, mtime in kept.items():
+        assert path.stat().st_mtime_ns == mtime, f"{path.name} was rewritten on resume"
+
+
+# -- Ctrl-C ------------------------------------------------------------------------------------
+
+
+def test_ctrl_c_stops_cleanly(tmp_path, config_file):
+    out = tmp_path / "run"
+    process = _start(config_file, out)
+    _wait_for_results(process, out)
+    os.killpg(process.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole foreground group
+    start = time.monotonic()
+    try:
+        stdout, stderr = process.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.communicate()
+        raise AssertionError("still running 30 s after Ctrl-C")
+    assert time.monotonic() - start < 30
+    assert process.returncode == 130, (stdout, stderr)
+    assert "Traceback" not in stderr + stdout
+    assert "--resume" in stderr
+    assert len([line for line in stderr.splitlines() if line.strip()]) == 1, stderr
+    for path in (out / "results").glob("*.json"):
+        Infant.load(out / "checkpoints" / f"{path.stem}.safetensors")
+        json.loads(path.read_text())
+
+
+# -- a worker that dies -------------------------------------------------------------------------
+
+#: Two infants (one per simulation), one condition level, one test: the cheapest experiment.
+TINY = replace(_runs.REDUCED, ages=(14,), training_levels=(0,), tests=1)
+VICTIM = "im-14m-000"
+
+
+def _dying_run(monkeypatch, tmp_path, once: bool):
+    monkeypatch.setattr(experiment, "run_job", _dying.run_job)  # pickled by reference: workers import tests/_dying.py
+    monkeypatch.setenv("IMAGERY_TEST_DIE", VICTIM)
+    started = tmp_path / "started"
+    started.mkdir()
+    monkeypatch.setenv("IMAGERY_TEST_STARTED", str(started))
+    if once:
+        monkeypatch.setenv("IMAGERY_TEST_DIE_ONCE", str(tmp_path / "died-once"))
+    out = tmp_path / "run"
+    return out, experiment.run(TINY, out, workers=2, progress=False)
+
+
+def test_a_worker_that_dies_once_is_retried(monkeypatch, tmp_path):
+    out, outcome = _dying_run(monkeypatch, tmp_path, once=True)
+    assert (tmp_path / "died-once").read_text() == VICTIM  # it really died
+    assert outcome["failed"] == {}
+    assert outcome["done"] == 2
+    for job in experiment.jobs(TINY):
+        assert experiment.finished(out, job) is not None, job.name
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG imagery/experiment.py _local(): when a worker dies, ProcessPoolExecutor breaks and every "
+    "unfinished future of the pool raises BrokenProcessPool; _local charges a try to all of them, so "
+    "infants that merely shared the pool with a crashing one exhaust their retries and are reported "
+    "failed too. Fix: charge the death only to a job known to cause it, e.g. after a break rerun the "
+    "broken jobs each in a pool of its own (max_workers=1) and count tries there only"))
+def test_a_worker_that_always_dies_costs_only_its_own_infant(monkeypatch, tmp_path):
+    out, outcome = _dying_run(monkeypatch, tmp_path, once=False)
+    assert set(outcome["failed"]) == {VICTIM}
+    assert "died" in outcome["failed"][VICTIM]
+    assert outcome["done"] == 1
+    others = [job for job in experiment.jobs(TINY) if job.name != VICTIM]
+    for job in others:
+        assert experiment.finished(out, job) is not None, job.name
+    assert {r["simulation"] for r in outcome["table"]} == {"planning"}
+
+
+# -- determinism ---------------------------------------------------------------------------------
+
+SMALL = InfantConfig(development=DevelopmentConfig(max_exploration_batches=6, epochs=2, min_epochs=1, competence_rollouts=3))
+
+
+@pytest.fixture(scope="module")
+def small_infants():
+    return [Infant(22, seed, SMALL).develop() for seed in (5, 5, 6)]
+
+
+def test_same_seed_same_tensors(small_infants):
+    a, b, _ = small_infants
+    assert torch.equal(a.theta, b.theta)
+    assert torch.equal(a.imagery.prototypes, b.imagery.prototypes)
+    ta, tb = a._tensors(), b._tensors()
+    assert set(ta) == set(tb)
+    for key in ta:
+        assert torch.equal(ta[key], tb[key]), key
+    assert [s.to_dict() for s in a.skills] == [s.to_dict() for s in b.skills]
+    assert a.rollouts == b.rollouts
+
+
+def test_different_seeds_differ(small_infants):
+    a, _, c = small_infants
+    assert not torch.equal(a.theta, c.theta)
+    assert not torch.equal(a.imagery.prototypes, c.imagery.prototypes)
+
+
+# -- numbers ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def playground():
+    return shared_playground()
+
+
+@pytest.fixture(scope="module")
+def skills(playground):
+    """Three smart-move skills from postures 1, 1 and 4, and what they do alone."""
+    theta = Infant(22, 0).theta[:3].clone()
+    start = playground.posture(torch.tensor([1, 1, 4]))
+    return theta, start, playground.perform(theta, start)
+
+
+def test_nan_parameters_are_refused_by_name(playground, skills):
+    theta, start, _ = skills
+    for bad in (float("nan"), float("inf")):
+        broken = theta.clone()
+        broken[0, 3] = bad
+        with pytest.raises(ValueError, match="NaN or infinite"):
+            playground.perform(broken, start)
+
+
+def _same_as_alone(outcome, alone, keep):
+    assert torch.equal(outcome.q_end[keep], alone.q_end[keep])
+    assert torch.equal(outcome.toy_end[keep], alone.toy_end[keep])
+    assert torch.equal(outcome.seen_after[keep], alone.seen_after[keep])
+    assert torch.equal(outcome.rollout.q[keep], alone.rollout.q[keep])
+
+
+def test_an_overflowing_sample_is_rejected_alone(playground, skills):
+    """Finite parameters whose integration overflows float32 (huge goal offset x huge weights)."""
+    theta, start, alone = skills
+    wild = theta.clone()
+    wild[1, :7] = 1e20
+    wild[1, 7:] = 1e20
+    assert not torch.isfinite(playground.trajectories(wild, start)[1]).all()  # the premise
+    outcome = playground.perform(wild, start)
+    assert outcome.rejected.tolist() == [False, True, False]
+    # the rejected one holds still: the arm and the toy stay where they were
+    assert torch.equal(outcome.q_end[1], start[1])
+    assert torch.equal(outcome.toy_end[1], playground.toy_start)
+    assert torch.isfinite(outcome.rollout.q).all() and torch.isfinite(outcome.seen_after).all()
+    _same_as_alone(outcome, alone, [0, 2])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG imagery/playground.py Playground.perform(): only non-finite trajectories are rejected, but shape "
+    "weights of 1e30 (or even 3e38) integrate to a finite trajectory of ~1e27 rad which arm.clamp turns "
+    "into bang-bang jumps between joint limits in one 10 ms step; the rake then launches the toy some "
+    "220 m across the 'table' (toy_end ~ (-212, -63)) and the sample counts as a real event. Fix: also "
+    "reject samples whose raw trajectory leaves the joint limits by more than a sane margin (e.g. "
+    "(q - arm.clamp(q)).abs().amax((1, 2)) > math.pi)"))
+def test_absurd_but_finite_weights_are_rejected(playground, skills):
+    theta, start, alone = skills
+    wild = theta.clone()
+    wild[1, 7:] = 1e30
+    outcome = playground.perform(wild, start)
+    _same_as_alone(outcome, alone, [0, 2])
+    assert outcome.rejected.tolist() == [False, True, False]
+
+
+def test_trajectories_are_clamped_to_the_joint_limits(playground, skills):
+    theta, start, _ = skills
+    far = theta.clone()
+    far[0, :7] = 10.0  # goal offsets far beyond every limit, both ways
+    far[2, :7] = -10.0
+    assert (playground.trajectories(far, start).abs() > 4).any()  # the premise: the DMP itself goes beyond
+    outcome = playground.perform(far, start)
+    lower, upper = (x.to(outcome.rollout.q.dtype) for x in playground.arm.limits)
+    q = outcome.rollout.q
+    assert torch.isfinite(q).all()
+    assert ((q >= lower) & (q <= upper)).all()
+    assert ((outcome.q_end >= lower) & (outcome.q_end <= upper)).all()
+    # and they do reach the limits (clamped, not rejected)
+    assert not outcome.rejected.any()
+    assert torch.isclose(outcome.q_end[0], upper, atol=1e-5).any() and torch.isclose(outcome.q_end[2], lower, atol=1e-5).any()
+
+
+@pytest.fixture(scope="module")
+def jumps(playground):
+    """Low rake-head configurations by inverse kinematics: {name: (before, after)}."""
+    targets = {"across": ((0.43, -0.25), (0.43, 0.05)), "pull": ((0.55, -0.10), (0.30, -0.10))}
+    points = torch.tensor([p for pair in targets.values() for p in pair], dtype=torch.float64)
+    starts = torch.tensor([POSTURES[k] for k in (1, 2, 3, 4)], dtype=torch.float64)[None].expand(len(points), 4, 7)
+    q = place_rake(points, starts.clone(), playground.arm, iterations=300)
+    pose, height = playground.table.rake_pose(q)
+    # the premise: the head is where it was asked to be, low enough to touch the toy
+    assert (pose[:, :2] - points).norm(dim=-1).max() < 0.03, pose
+    assert (height < playground.table.config.contact_height).all(), height
+    return {name: (q[2 * i], q[2 * i + 1]) for i, name in enumerate(targets)}
+
+
+@pytest.mark.parametrize("name", ["across", "pull"])
+def test_the_rake_cannot_tunnel_through_the_toy(playground, jumps, name):
+    """The head jumps across the toy (0.43, -0.10) within ONE control step; it still pushes it."""
+    before, after = jumps[name]
+    hold = 8
+    q = torch.cat([before.expand(hold, 7), after.expand(hold, 7)])[None].float()
+    toy = playground.toy_start[None]
+    rollout = playground.table.rollout(q, playground.dmp.dt, toy)
+    pose_before, pose_after = rollout.rake[0, hold - 1], rollout.rake[0, hold]
+    # nothing happens while the rake holds still, away from the toy
+    assert not rollout.contact[0, :hold].any()
+    assert torch.equal(rollout.toy[0, hold - 1], toy[0])
+    # the jump itself touches and moves the toy, in the direction of the jump
+    assert rollout.contact[0, hold], "the rake passed through the toy without touching it"
+    jump = (pose_after[:2] - pose_before[:2]).double()
+    moved = (rollout.toy[0, -1] - toy[0]).double()
+    assert float(moved @ jump / jump.norm()) > 0.05, moved
+    # and the toy does not end up inside the head bar
+    end = rollout.rake[0, -1].double()
+    axis = torch.stack([-torch.sin(end[2]), torch.cos(end[2])])
+    rel = rollout.toy[0, -1].double() - end[:2]
+    along = (rel @ axis).clamp(-RAKE.head_width / 2, RAKE.head_width / 2)
+    gap = (rel - along * axis).norm()
+    assert gap > playground.table.config.toy_radius + RAKE.head_radius - 2e-3
