@@ -64,7 +64,6 @@ _RAKE_RGB = RAKE.colour[:3]
 _TOY_RGB = (0.86, 0.10, 0.12)
 _TABLE_RGB = (0.80, 0.68, 0.50)
 _MESH_CELL = 0.009  # metres: vertex-clustering cell of the mesh decimation
-_YES, _NO = "\u2713", "\u2717"  # check and ballot marks (DejaVu Sans has both)
 _LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])
 
 
@@ -412,8 +411,9 @@ def skills_figure(infant) -> Figure:
         if p == 0:
             handles = lines
         _table_axes(ax, view, ylabel=(p == 0))
-        verdict = ", ".join(f"{s.event} {_YES if bool(retrieved[j, p]) else _NO}" for j, s in enumerate(skills)) if n else "no skills yet"
-        ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nretrieved: {verdict}", fontsize=9)
+        won = [s.event for j, s in enumerate(skills) if bool(retrieved[j, p])]
+        verdict = (", ".join(won) if won else "none") if n else "no skills yet"
+        ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nretrieved by: {verdict}", fontsize=9, wrap=True)
     legend = [Line2D([], [], color=c, lw=2, label=f"{s.event} (DMP {s.dmp}, competence {s.competence:.2f})") for s, c in zip(skills, colours)]
     legend += [
         Line2D([], [], color="0.3", marker="o", ls="none", label="head path start"),

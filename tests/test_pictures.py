@@ -138,8 +138,8 @@ def test_skills_figure(infant, tmp_path):
         np.testing.assert_allclose(paths[0].get_ydata(), head[:, 0], atol=1e-6)
         title = ax.get_title()
         assert pictures.POSTURE_NAMES[p + 1] in title
-        mark = pictures._YES if bool(retrieved[p]) else pictures._NO
-        assert f"{skill.event} {mark}" in title
+        verdict = title.split("retrieved by: ")[1]
+        assert (skill.event in verdict.split(", ")) == bool(retrieved[p])
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
     assert all(any(s.event in text for text in legend) for s in infant.skills)
 

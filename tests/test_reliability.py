@@ -147,20 +147,17 @@ TINY = replace(_runs.REDUCED, ages=(14,), training_levels=(0,), tests=1)
 VICTIM = "im-14m-000"
 
 
-def _dying_run(monkeypatch, tmp_path, once: bool):
+def _dying_run(monkeypatch, tmp_path, once: bool, workers: int):
     monkeypatch.setattr(experiment, "run_job", _dying.run_job)  # pickled by reference: workers import tests/_dying.py
     monkeypatch.setenv("IMAGERY_TEST_DIE", VICTIM)
-    started = tmp_path / "started"
-    started.mkdir()
-    monkeypatch.setenv("IMAGERY_TEST_STARTED", str(started))
     if once:
         monkeypatch.setenv("IMAGERY_TEST_DIE_ONCE", str(tmp_path / "died-once"))
     out = tmp_path / "run"
-    return out, experiment.run(TINY, out, workers=2, progress=False)
+    return out, experiment.run(TINY, out, workers=workers, progress=False)
 
 
 def test_a_worker_that_dies_once_is_retried(monkeypatch, tmp_path):
-    out, outcome = _dying_run(monkeypatch, tmp_path, once=True)
+    out, outcome = _dying_run(monkeypatch, tmp_path, once=True, workers=2)
     assert (tmp_path / "died-once").read_text() == VICTIM  # it really died
     assert outcome["failed"] == {}
     assert outcome["done"] == 2
@@ -170,12 +167,16 @@ def test_a_worker_that_dies_once_is_retried(monkeypatch, tmp_path):
 
 @pytest.mark.xfail(strict=True, reason=(
     "BUG imagery/experiment.py _local(): when a worker dies, ProcessPoolExecutor breaks and every "
-    "unfinished future of the pool raises BrokenProcessPool; _local charges a try to all of them, so "
-    "infants that merely shared the pool with a crashing one exhaust their retries and are reported "
-    "failed too. Fix: charge the death only to a job known to cause it, e.g. after a break rerun the "
-    "broken jobs each in a pool of its own (max_workers=1) and count tries there only"))
+    "unfinished future of the pool (running or still queued) raises BrokenProcessPool; _local charges a "
+    "try to all of them, so an infant that merely shared the pool with one that always crashes uses up "
+    "its retries and is reported failed too (here, with one worker, the queued planning infant never "
+    "even starts). Fix: charge the death only to a job known to cause it, e.g. after a break rerun the "
+    "broken jobs each in a pool of its own (max_workers=1) and count tries only there"))
 def test_a_worker_that_always_dies_costs_only_its_own_infant(monkeypatch, tmp_path):
-    out, outcome = _dying_run(monkeypatch, tmp_path, once=False)
+    # One worker: the victim (first in job order) dies while the other infant waits in the queue.
+    # (With several workers the outcome is a race: CPython's pool may notice a worker spawned after
+    # its manager thread started waiting only once another result arrives.)
+    out, outcome = _dying_run(monkeypatch, tmp_path, once=False, workers=1)
     assert set(outcome["failed"]) == {VICTIM}
     assert "died" in outcome["failed"][VICTIM]
     assert outcome["done"] == 1
