@@ -29,6 +29,7 @@ import json
 import math
 import os
 import tempfile
+import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -312,7 +313,10 @@ def figure(table: list[dict]):
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate (95% CI)")
-    axes[1].legend(fontsize=7, loc="center right")
+    for ax in axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="center right")
+            break
     fig.tight_layout()
     return fig
 
@@ -344,39 +348,59 @@ def prepare(config: ExperimentConfig, out: Path, resume: bool) -> list[Job]:
     return jobs(config)
 
 
+def _exit_with_parent() -> None:
+    """Worker initializer: end this worker if the run that started it dies (SIGKILL, OOM).
+
+    A killed parent cannot shut its pool down; without this its workers would go on
+    computing infants nobody will store.
+    """
+    import threading
+
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="imagery-exit-with-parent").start()
+
+
 def _local(config, todo, workers, on_done, retries=1):
-    """Run jobs on local worker processes; a dead worker costs only its jobs, retried ``retries`` times."""
+    """Run jobs on local worker processes; a worker that dies costs only its own infant.
+
+    A dead worker breaks the whole pool, so every unfinished job comes back broken;
+    those are rerun one at a time in a pool of their own, where a death can only be
+    their own (retried ``retries`` times, then reported).
+    """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    failed: dict[str, str] = {}
-    tries = {job.name: 0 for job in todo}
-    pending = list(todo)
     context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has started threads
-    while pending:
+
+    def pool_run(jobs_, size):
         broken = []
-        with ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=context) as pool:
-            futures = {pool.submit(run_job, config, job): job for job in pending}
+        with ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_exit_with_parent) as pool:
+            futures = {pool.submit(run_job, config, job): job for job in jobs_}
             try:
                 for future in as_completed(futures):
-                    job = futures[future]
                     try:
                         on_done(*future.result())
                     except BrokenProcessPool:
-                        broken.append(job)
+                        broken.append(futures[future])
             except KeyboardInterrupt:
-                for future in futures:
-                    future.cancel()
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise ExperimentInterrupted() from None
-        pending = []
-        for job in broken:
-            tries[job.name] += 1
-            if tries[job.name] > retries:
-                failed[job.name] = "its worker process died"
-            else:
-                pending.append(job)
+        return broken
+
+    failed: dict[str, str] = {}
+    for job in pool_run(todo, min(workers, len(todo))):
+        for _ in range(retries + 1):
+            if not pool_run([job], 1):
+                break
+        else:
+            failed[job.name] = "its worker process died"
     return failed
 
 

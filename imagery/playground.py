@@ -15,6 +15,7 @@ the retrieved toy) is decided elsewhere (:mod:`imagery.events`, :mod:`imagery.se
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -28,6 +29,8 @@ from .world import POSTURES, Rollout, Table, TableConfig
 __all__ = ["Playground", "Outcome", "N_PARAMS", "shared_playground"]
 
 N_JOINTS, N_BASIS = 7, 4
+#: A trajectory asking for more than this beyond a joint limit (rad) is rejected.
+_MAX_BEYOND_LIMITS = math.pi
 N_PARAMS = N_JOINTS * (1 + N_BASIS)
 
 
@@ -39,8 +42,9 @@ class Outcome:
     q_end: torch.Tensor  # (B, 7) where the arm ends
     toy_end: torch.Tensor  # (B, 2) where the toy ends
     seen_after: torch.Tensor  # (B, n_pc) the PC input after the movement
-    #: (B,) bool: samples whose trajectory was not finite (overflowing shape
-    #: weights): rejected, executed as holding still, and counted by the caller.
+    #: (B,) bool: samples whose trajectory was not finite or went more than pi rad
+    #: beyond a joint limit (absurd shape weights): rejected, executed as holding
+    #: still, and counted by the caller.
     rejected: torch.Tensor
 
 
@@ -87,12 +91,16 @@ class Playground:
             raise ValueError("skill parameters hold NaN or infinite values")
         toy = self.toy_start.expand(theta.shape[0], 2) if toy is None else toy
         q = self.trajectories(theta, start)
-        # Finite parameters can still overflow float32 in the integration: such a
-        # sample is caught here, where it arises, rather than failing the batch.
-        rejected = ~torch.isfinite(q).flatten(1).all(dim=1)
+        # Finite parameters can still overflow float32 in the integration, or ask for
+        # a trajectory far beyond the joints' range (absurd shape weights): such a
+        # sample is caught here, where it arises, rather than failing the batch or
+        # being clamped into jumps between the limits.
+        clamped = self.arm.clamp(q)  # the arm stops at its joint limits
+        beyond = (q - clamped).abs().flatten(1).amax(dim=1)
+        rejected = ~(beyond <= _MAX_BEYOND_LIMITS)  # NaN compares False: rejected too
         if bool(rejected.any()):
-            q = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), q)
-        q = self.arm.clamp(q)  # the arm stops at its joint limits
+            clamped = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), clamped)
+        q = self.arm.clamp(clamped)
         rollout = self.table.rollout(q, self.dmp.dt, toy)
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()

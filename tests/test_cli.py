@@ -163,7 +163,7 @@ def test_sequence_json(checkpoint, capsys):
 # -- bad input -------------------------------------------------------------------------------
 
 # Each case: argv (with {tmp} and {ckpt} placeholders), words its error message must hold,
-# and whether argparse handles it (argparse prints a usage block: see the xfail below).
+# and whether argparse itself refuses it (cli._Parser makes those one line too).
 TOML = {
     "syntax.toml": "infants = [1, 2\n",
     "unknown.toml": "[infant.development]\nepoch = 3\n",
@@ -219,7 +219,6 @@ CASES = {
     "inspect-foreign-safetensors": (["inspect", "{tmp}/foreign.safetensors"], ["foreign.safetensors", "not an imagery checkpoint"], False),
     "sequence-random-bytes": (["sequence", "{tmp}/random.safetensors", "--child", "reactive", "--posture", "1"], ["random.safetensors"], False),
 }
-ARGPARSE = sorted(name for name, (_, _, by_argparse) in CASES.items() if by_argparse)
 
 
 @pytest.fixture(scope="module")
@@ -258,42 +257,23 @@ def bad_case(request, bad_files, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("bad_case", sorted(CASES), indirect=True)
-def test_bad_input_is_refused_without_traceback_or_output(bad_case, capsys):
+def test_bad_input_is_refused(bad_case, capsys):
+    """Status 2, one line naming the problem, no traceback, nothing written (nor any output folder)."""
     argv, words, folder = bad_case
     before = _runs.snapshot(folder)
     code, out, err = cli(argv, capsys)
     assert code == 2, (code, out, err)
     assert "Traceback" not in err + out
-    lines = error_lines(err)
-    assert lines and "error: " in lines[-1], err
-    for word in words:
-        assert word in lines[-1], (word, lines[-1])
+    assert_one_line_error(err, *words)
     assert _runs.snapshot(folder) == before, "something was written"
     assert not (folder / "exp").exists() and not (folder / "i.safetensors").exists()
     assert not Path("/proc/nonexistent").exists()
 
 
-@pytest.mark.parametrize("bad_case", [
-    pytest.param(name, marks=pytest.mark.xfail(
-        strict=True,
-        reason="BUG imagery/cli.py _parser(): argparse's default error() prints a usage block plus "
-               "'imagery <command>: error: ...' (several lines), not cli.py's documented one-line "
-               "'imagery: error: ...'; fix: an ArgumentParser subclass whose error() does "
-               "self.exit(2, f'imagery: error: {message}\\n') (subparsers inherit the class)"))
-    if name in ARGPARSE else name
-    for name in sorted(CASES)
-], indirect=True)
-def test_bad_input_error_is_one_line(bad_case, capsys):
-    argv, words, _ = bad_case
-    code, _, err = cli(argv, capsys)
-    assert code == 2
-    assert_one_line_error(err, *words)
-
-
 @pytest.mark.parametrize("name", [
     "config-unknown-field",
     "inspect-random-bytes",
-    pytest.param("age-13", marks=pytest.mark.xfail(strict=True, reason="BUG imagery/cli.py _parser(): argparse errors are several lines (see above)")),
+    "age-13",
 ])
 def test_bad_input_end_to_end(name, bad_files, tmp_path):
     """The installed script in its own process: status 2, one line, no traceback, nothing written."""

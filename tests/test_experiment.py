@@ -212,10 +212,6 @@ def test_same_checkpoint_tensors_whatever_the_workers(other_run):
 # -- wilson and summarise -----------------------------------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG imagery/experiment.py wilson(): the interval's end at an observed proportion of 0 or 1 is "
-    "computed as centre -/+ half and lands one ulp off (wilson(10, 10)[1] == 0.9999999999999999); "
-    "fix: low = 0.0 when successes == 0 and high = 1.0 when successes == n"))
 def test_wilson_is_exact_at_zero_and_all():
     for n in (1, 4, 10, 40):
         assert wilson(0, n)[0] == 0.0
@@ -223,8 +219,8 @@ def test_wilson_is_exact_at_zero_and_all():
 
 
 def test_wilson_bounds_and_symmetry():
-    assert wilson(0, 10)[0] == pytest.approx(0.0, abs=1e-12)
-    assert wilson(10, 10)[1] == pytest.approx(1.0, abs=1e-12)
+    assert wilson(0, 10)[0] == 0.0
+    assert wilson(10, 10)[1] == 1.0
     low, high = wilson(5, 10)
     assert low + high == pytest.approx(1.0, abs=1e-12)
     assert (low, high) == pytest.approx((0.2366, 0.7634), abs=1e-4)  # the textbook value
@@ -232,7 +228,7 @@ def test_wilson_bounds_and_symmetry():
     for n in (1, 4, 10, 40):
         for k in range(n + 1):
             lo, hi = wilson(k, n)
-            assert 0.0 <= lo <= k / n + 1e-12 and k / n - 1e-12 <= hi <= 1.0  # exactness: see above
+            assert 0.0 <= lo <= k / n <= hi <= 1.0
             # mirror image: k successes out of n <-> n - k failures
             assert (lo, hi) == pytest.approx(tuple(1 - x for x in reversed(wilson(n - k, n))), abs=1e-12)
     # more trials, narrower interval

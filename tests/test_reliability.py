@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -144,46 +143,44 @@ def test_ctrl_c_stops_cleanly(tmp_path, config_file):
 
 #: Two infants (one per simulation), one condition level, one test: the cheapest experiment.
 TINY = replace(_runs.REDUCED, ages=(14,), training_levels=(0,), tests=1)
-VICTIM = "im-14m-000"
 
 
 def _dying_run(monkeypatch, tmp_path, once: bool, workers: int):
+    """Run TINY with the first infant started killing its worker; (output folder, outcome, victim)."""
     monkeypatch.setattr(experiment, "run_job", _dying.run_job)  # pickled by reference: workers import tests/_dying.py
-    monkeypatch.setenv("IMAGERY_TEST_DIE", VICTIM)
+    folder = tmp_path / "dying"
+    folder.mkdir()
+    monkeypatch.setenv("IMAGERY_TEST_DIE_DIR", str(folder))
     if once:
-        monkeypatch.setenv("IMAGERY_TEST_DIE_ONCE", str(tmp_path / "died-once"))
+        monkeypatch.setenv("IMAGERY_TEST_DIE_ONCE", "1")
     out = tmp_path / "run"
-    return out, experiment.run(TINY, out, workers=workers, progress=False)
+    outcome = experiment.run(TINY, out, workers=workers, progress=False)
+    victim = (folder / "victim").read_text()
+    assert (folder / "died").read_text() == victim  # it really died
+    return out, outcome, victim
 
 
 def test_a_worker_that_dies_once_is_retried(monkeypatch, tmp_path):
-    out, outcome = _dying_run(monkeypatch, tmp_path, once=True, workers=2)
-    assert (tmp_path / "died-once").read_text() == VICTIM  # it really died
+    out, outcome, victim = _dying_run(monkeypatch, tmp_path, once=True, workers=2)
     assert outcome["failed"] == {}
     assert outcome["done"] == 2
     for job in experiment.jobs(TINY):
         assert experiment.finished(out, job) is not None, job.name
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG imagery/experiment.py _local(): when a worker dies, ProcessPoolExecutor breaks and every "
-    "unfinished future of the pool (running or still queued) raises BrokenProcessPool; _local charges a "
-    "try to all of them, so an infant that merely shared the pool with one that always crashes uses up "
-    "its retries and is reported failed too (here, with one worker, the queued planning infant never "
-    "even starts). Fix: charge the death only to a job known to cause it, e.g. after a break rerun the "
-    "broken jobs each in a pool of its own (max_workers=1) and count tries only there"))
 def test_a_worker_that_always_dies_costs_only_its_own_infant(monkeypatch, tmp_path):
-    # One worker: the victim (first in job order) dies while the other infant waits in the queue.
-    # (With several workers the outcome is a race: CPython's pool may notice a worker spawned after
-    # its manager thread started waiting only once another result arrives.)
-    out, outcome = _dying_run(monkeypatch, tmp_path, once=False, workers=1)
-    assert set(outcome["failed"]) == {VICTIM}
-    assert "died" in outcome["failed"][VICTIM]
+    # One worker: the victim (the first infant started) dies while the other waits in the queue.
+    # (With several workers the outcome is a race: CPython's pool notices the death of a worker
+    # spawned after its manager thread started waiting only once another result arrives.)
+    out, outcome, victim = _dying_run(monkeypatch, tmp_path, once=False, workers=1)
+    assert set(outcome["failed"]) == {victim}
+    assert "died" in outcome["failed"][victim]
     assert outcome["done"] == 1
-    others = [job for job in experiment.jobs(TINY) if job.name != VICTIM]
+    others = [job for job in experiment.jobs(TINY) if job.name != victim]
+    assert len(others) == 1
     for job in others:
         assert experiment.finished(out, job) is not None, job.name
-    assert {r["simulation"] for r in outcome["table"]} == {"planning"}
+    assert {r["simulation"] for r in outcome["table"]} == {job.simulation for job in others}
 
 
 # -- determinism ---------------------------------------------------------------------------------
@@ -262,13 +259,6 @@ def test_an_overflowing_sample_is_rejected_alone(playground, skills):
     _same_as_alone(outcome, alone, [0, 2])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG imagery/playground.py Playground.perform(): only non-finite trajectories are rejected, but shape "
-    "weights of 1e30 (or even 3e38) integrate to a finite trajectory of ~1e27 rad which arm.clamp turns "
-    "into bang-bang jumps between joint limits in one 10 ms step; the rake then launches the toy some "
-    "220 m across the 'table' (toy_end ~ (-212, -63)) and the sample counts as a real event. Fix: also "
-    "reject samples whose raw trajectory leaves the joint limits by more than a sane margin (e.g. "
-    "(q - arm.clamp(q)).abs().amax((1, 2)) > math.pi)"))
 def test_absurd_but_finite_weights_are_rejected(playground, skills):
     theta, start, alone = skills
     wild = theta.clone()
