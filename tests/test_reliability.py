@@ -271,9 +271,12 @@ def test_absurd_but_finite_weights_are_rejected(playground, skills):
 def test_trajectories_are_clamped_to_the_joint_limits(playground, skills):
     theta, start, _ = skills
     far = theta.clone()
-    far[0, :7] = 10.0  # goal offsets far beyond every limit, both ways
-    far[2, :7] = -10.0
-    assert (playground.trajectories(far, start).abs() > 4).any()  # the premise: the DMP itself goes beyond
+    far[0, :7] = 2.5  # goal offsets beyond every limit, both ways (but within pi of them:
+    far[2, :7] = -2.5  # farther is rejected, see test_absurd_but_finite_weights_are_rejected)
+    far[[0, 2], 7:] = 0.0  # plain reaches: no shape weights to overshoot further
+    lower, upper = (x.float() for x in playground.arm.limits)
+    raw = playground.trajectories(far, start)
+    assert (raw[0] > upper).any() and (raw[2] < lower).any()  # the premise: the DMP itself goes beyond
     outcome = playground.perform(far, start)
     lower, upper = (x.to(outcome.rollout.q.dtype) for x in playground.arm.limits)
     q = outcome.rollout.q
