@@ -8,6 +8,7 @@ body (arm + rake, forward kinematics) -> world (table physics) -> vision (camera
 
 from .body import JOINT_NAMES, RAKE, Arm
 from .events import EVENTS, EventConfig
+from .infant import Infant
 from .motor import DMP, PIBB, PIBBConfig
 from .vision import Camera, CameraConfig
 from .world import POSTURES, Rollout, Table, TableConfig
@@ -20,4 +21,5 @@ __all__ = [
     "Camera", "CameraConfig",
     "EVENTS", "EventConfig",
     "DMP", "PIBB", "PIBBConfig",
+    "Infant",
 ]

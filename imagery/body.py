@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 from xml.dom import minidom
 
@@ -168,8 +167,6 @@ class Arm:
     joint_names: tuple[str, ...] = JOINT_NAMES
 
     def __init__(self, urdf_path: str | Path = URDF_PATH, device: str | torch.device = "cpu"):
-        import pytorch_kinematics as pk
-
         self.urdf_path = Path(urdf_path)
         self._urdf = self.urdf_path.read_bytes()
         self.device = torch.device(device)
@@ -180,7 +177,6 @@ class Arm:
         lower, upper = chain.get_joint_limits()
         self.lower = torch.tensor(lower, dtype=torch.float64, device=self.device)
         self.upper = torch.tensor(upper, dtype=torch.float64, device=self.device)
-        self._pk = pk
         self._chains: dict[tuple[str, torch.dtype], object] = {}
 
     def _serial_chain(self, link: str):
@@ -194,11 +190,8 @@ class Arm:
         """Lower and upper joint limits (radians), float64 tensors of shape (7,)."""
         return self.lower, self.upper
 
-    @cached_property
-    def middle(self) -> torch.Tensor:
-        return (self.lower + self.upper) / 2
-
     def to(self, device: str | torch.device) -> "Arm":
+        """The same arm with its limits on ``device`` (FK follows the device of ``q``)."""
         return Arm(self.urdf_path, device)
 
     def _check(self, q: torch.Tensor) -> None:
