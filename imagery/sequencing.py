@@ -27,7 +27,7 @@ Planning child (MODEL.md's reading of "in mind")
     (:attr:`~imagery.config.SequencingConfig.familiarity`).
 Training
     C4 learns by Q-learning on every attempt (seed Eq. 7.1, TD form; a rewarded
-    attempt ends the trial and is terminal).  Testing never changes the infant's maps.
+    attempt and the trial's last attempt are terminal: no future value after them).  Testing never changes the infant's maps.
 """
 
 from __future__ import annotations
@@ -208,7 +208,9 @@ def _run(infant, mode: str, child: str, posture: int, trials: int) -> TrialResul
                 retrieved = pg.retrieved(outcome.toy_end)
             reward = mind.rewarding(x1).float()
             if training:
-                infant.q.update(x0, action, reward, x1, reward > 0, mask=mind.mask)
+                # The trial ends with a reward or with its last attempt: no future after either.
+                terminal = (reward > 0) | (attempt == c.attempts)
+                infant.q.update(x0, action, reward, x1, terminal, mask=mind.mask)
             x[live] = x1
             finished = reward > 0 if retrieved is None else (reward > 0) | retrieved
             for i, b in enumerate(live.tolist()):

@@ -329,3 +329,47 @@ def test_an_undeveloped_infant_is_refused():
     for function in (sequencing.train, sequencing.test):
         with pytest.raises(ValueError, match="develop it first"):
             function(infant, "reactive", 1, 1)
+
+
+def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_posture_4(tmp_path):
+    """The mechanism of MODEL.md: from posture 4 an interaction skill brings the rake behind
+    the toy (a situation that looks like posture 1), then the pull retrieves it.
+
+    The interaction skill is built by inverse kinematics (a plain reach from posture 4 to
+    the rake-head position of posture 1) and given to the seed-0 infant as stage A would:
+    C1 learns that it works from posture 4, C3 what it does there.
+    """
+    from imagery.development import Skill
+    from imagery.world import place_rake
+
+    infant = _infants.fresh()
+    pg = infant.playground
+    q4 = pg.posture(4).double()
+    behind = place_rake(torch.tensor([[0.48, -0.10]], dtype=torch.float64), q4[None, None], pg.arm, anchor=q4[None], iterations=300)[0]
+    dmp = int((~infant.taken).nonzero()[0])
+    infant.theta[dmp] = 0.0
+    infant.theta[dmp, :7] = (behind - q4).float()
+    infant.taken[dmp] = True
+    pull = infant.skill("pull")
+    infant.skills = [pull, Skill(dmp, "towards-left", 1.0, 1, 0, (0.0, 0.0, 0.0, 1.0))]
+    outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
+    # It looks like posture 1: much nearer posture 1's view than posture 4's is, toy untouched.
+    assert (outcome.seen_after[0] - pg.posture_view(1)).norm() < 0.3 * (pg.posture_view(4) - pg.posture_view(1)).norm()
+    assert not bool(pg.retrieved(outcome.toy_end)[0])
+    for _ in range(10):
+        for p in range(1, 5):
+            infant.affordance.train_step(pg.posture_view(p), dmp, 1.0 if p == 4 else 0.0)
+    infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
+    only_pull = _infants.fresh()
+    only_pull.skills = [only_pull.skill("pull")]
+    for child in ("reactive", "planning"):
+        trained = Infant.load(infant.save(tmp_path / f"with-{child}.safetensors"))
+        sequencing.train(trained, child, 4, 10)
+        result = sequencing.test(trained, child, 4, 10)
+        assert result.success_rate >= 0.9, (child, result.success_rate)
+        first = [a for a in result.attempts if a.attempt == 1]
+        assert all(a.dmp == dmp for a in first)  # the interaction skill first, then the pull
+        assert all(a.event == "pull" for a in result.attempts if a.attempt == 2)
+        without = Infant.load(only_pull.save(tmp_path / f"without-{child}.safetensors"))
+        sequencing.train(without, child, 4, 10)
+        assert sequencing.test(without, child, 4, 10).success_rate == 0.0
