@@ -5,7 +5,8 @@ reported with its number of repeats and its spread (min, median, max):
 
 ``overhead_vs_bound``
     One PI^BB batch of 40 rollouts end to end (DMP, forward kinematics, physics,
-    events, the camera's view after) divided by its floor measured alongside: the
+    events) divided by its floor measured alongside (``pibb_batch_40_with_camera``
+    adds the camera's view of each end state, as stage A does): the
     same number of configurations through pytorch-kinematics in one call plus the
     same number of pymunk steps on bare scenes (a toy and a rake, nothing touching).
 ``dmp_speedup_vs_movement_primitives``
@@ -66,9 +67,14 @@ def _pibb_batch():
     starts = pg.posture(torch.arange(1, 5).repeat_interleave(10))
 
     def batch():
-        detect(pg.perform(samples, starts).rollout)
+        # The end to end: DMP, forward kinematics, physics, events.
+        detect(pg.table.rollout(pg.trajectories(samples, starts), pg.dmp.dt))
 
-    return pg, samples, starts, batch
+    def seen():
+        # What stage A adds on top: the camera's view of each end state.
+        pg.perform(samples, starts)
+
+    return pg, samples, starts, batch, seen
 
 
 def _floor(pg, samples, starts):
@@ -170,9 +176,10 @@ def measure(quick: bool = False, progress=print) -> dict:
         "quick": quick,
     }
     progress("rollout batch against its floor ...")
-    pg, samples, starts, batch = _pibb_batch()
+    pg, samples, starts, batch, seen = _pibb_batch()
     fk, physics = _floor(pg, samples, starts)
     end_to_end, fk_time, physics_time = _timed(batch, repeats), _timed(fk, repeats), _timed(physics, repeats)
+    report["pibb_batch_40_with_camera"] = _timed(seen, repeats)
     floor = fk_time["median_s"] + physics_time["median_s"]
     report["pibb_batch_40"] = end_to_end
     report["floor_fk"] = fk_time
@@ -217,6 +224,7 @@ def main(quick: bool = False, json_path: str | None = None) -> int:
         ("overhead_vs_bound (40-rollout PI^BB batch / floor)", f"{report['overhead_vs_bound']:.2f}"),
         ("  batch, median [min, max] s", f"{report['pibb_batch_40']['median_s']:.3f} [{report['pibb_batch_40']['min_s']:.3f}, {report['pibb_batch_40']['max_s']:.3f}]"),
         ("  floor: FK + bare pymunk, s", f"{report['floor_fk']['median_s']:.3f} + {report['floor_physics']['median_s']:.3f}"),
+        ("  with the camera's views, s", f"{report['pibb_batch_40_with_camera']['median_s']:.3f}"),
         ("dmp_speedup_vs_movement_primitives", "n/a" if report["dmp_speedup_vs_movement_primitives"] is None else f"{report['dmp_speedup_vs_movement_primitives']:.0f}x"),
         ("infant_seconds (22 months, seed 0)", f"{report['infant_seconds']:.2f} ({report['infant']['rollouts']} rollouts)"),
         ("rollouts_per_second", f"{report['rollouts_per_second']:.0f}"),
