@@ -19,13 +19,14 @@ import json
 import os
 import struct
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-__all__ = ["CheckpointError", "write", "read", "FORMAT"]
+__all__ = ["CheckpointError", "atomic_path", "write", "read", "FORMAT"]
 
 FORMAT = "imagery-checkpoint"
 _HEADER_LIMIT = 100 * 1024 * 1024  # safetensors' own bound on the JSON header
@@ -35,10 +36,24 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable, of the wrong kind or inconsistent; the message names the file."""
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+@contextmanager
+def atomic_path(path: str | Path):
+    """A temporary path next to ``path`` to write into; on success it is flushed to
+    disk and renamed over ``path`` (readers never see half a file), on failure removed."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
+    os.close(fd)
+    try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600: give the file the usual mode
+        yield tmp
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _digest(tensors: dict[str, torch.Tensor], metadata: dict) -> str:
@@ -56,18 +71,8 @@ def write(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict, ve
     path = Path(path)
     tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     header = {"format": FORMAT, "version": version, "metadata": metadata, "sha256": _digest(tensors, metadata)}
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600: give the file the usual mode
+    with atomic_path(path) as tmp:
         save_file(tensors, tmp, metadata={"imagery": json.dumps(header, sort_keys=True)})
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

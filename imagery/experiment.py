@@ -34,7 +34,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .checkpoint import _umask
+from .checkpoint import atomic_path
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
 
 __all__ = ["ExperimentConfig", "ExperimentInterrupted", "Job", "jobs", "load_config", "quick_config", "run", "run_job", "summarise", "TRIALS_AGE"]
@@ -169,17 +169,8 @@ def conditions(config: ExperimentConfig, job: Job) -> list[tuple[int, str, int]]
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename: never half a file."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600: give the file the usual mode
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(data)
 
 
 def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
@@ -458,8 +449,6 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     table = summarise(config, list(records.values()))
     write_summary(out, table)
     fig = figure(table)
-    fd, tmp = tempfile.mkstemp(prefix=".figure.png.", suffix=".tmp", dir=out)
-    os.close(fd)
-    fig.savefig(tmp, dpi=120, format="png")
-    os.replace(tmp, out / "figure.png")
+    with atomic_path(out / "figure.png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped}

@@ -95,13 +95,11 @@ class Playground:
         # a trajectory far beyond the joints' range (absurd shape weights): such a
         # sample is caught here, where it arises, rather than failing the batch or
         # being clamped into jumps between the limits.
-        clamped = self.arm.clamp(q)  # the arm stops at its joint limits
-        beyond = (q - clamped).abs().flatten(1).amax(dim=1)
+        beyond = (q - self.arm.clamp(q)).abs().flatten(1).amax(dim=1)
         rejected = ~(beyond <= _MAX_BEYOND_LIMITS)  # NaN compares False: rejected too
         if bool(rejected.any()):
-            clamped = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), clamped)
-        q = self.arm.clamp(clamped)
-        rollout = self.table.rollout(q, self.dmp.dt, toy)
+            q = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), q)
+        rollout = self.table.rollout(q, self.dmp.dt, toy)  # the arm stops at its joint limits
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
         return Outcome(rollout, q_end, toy_end, self.camera.see(q_end, toy_end), rejected)

@@ -68,9 +68,7 @@ def regenerate(folder: str | Path = FOLDER, seed: int = SEED, ages=tuple(AGES), 
         paths = []
         for age in ages:
             infant = Infant(_age(age), seed, InfantConfig()).develop()
-            written = infant.save(path(age, folder))
-            written.chmod(0o644)  # save() writes through mkstemp (0600): shipped files are for everyone to read
-            paths.append(written)
+            paths.append(infant.save(path(age, folder)))
             if progress is not None:
                 progress(age, paths[-1])
         return paths
