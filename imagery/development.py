@@ -119,10 +119,15 @@ class _Stage:
         outcome = self.perform(theta, postures)
         success = detect(outcome.rollout, self.infant.config.events) == event
         infant, view = self.infant, self.playground.posture_view
-        for k in success.nonzero().flatten().tolist():
-            before = view(int(postures[k]))
-            infant.goals.learn(before, event, 1.0, repeats=c.c2_repeats)
-            infant.imagery.learn(before, dmp, outcome.seen_after[k], repeats=c.som_repeats)
+        for p in range(1, N_POSTURES + 1):
+            hits = success & (postures == p)
+            if not bool(hits.any()):
+                continue
+            before = view(p)
+            # C2 learns the same sample for every success; C3 learns the successes'
+            # outcomes interleaved, so that it imagines their average, not the last one.
+            infant.goals.learn(before, event, 1.0, repeats=c.c2_repeats * int(hits.sum()))
+            infant.imagery.learn_outcomes(before, dmp, outcome.seen_after[hits], repeats=c.som_repeats)
         by_posture = tuple(round(float(success[postures == p].float().mean()), 4) for p in range(1, N_POSTURES + 1))
         return float(success.float().mean()), by_posture
 

@@ -10,12 +10,26 @@ forward kinematics of the handle and the head bar) and the red toy, drawn last
 :meth:`Camera.perceive` is what the model sees: colour detection of red and green
 pixels only (so nothing else in the image changes the input), each mask
 average-pooled onto a coarse retinotopic grid (:attr:`CameraConfig.grid` squared
-cells per colour) with overlapping receptive fields (a 3x3 binomial blur), and each colour's population vector scaled to the same fixed
-norm.  The PC vector therefore has ``2 * grid**2`` firing rates and norm
-:attr:`CameraConfig.pc_norm`: a constant total activity, with toy and rake
-weighted equally whatever their sizes.  The norm is chosen so that the seed's
-Q-learning rate (1e-4) makes useful steps: ``lr * ||x||**2 = 0.5``, i.e. one
-update closes half of the temporal-difference error of the seen situation.
+cells per colour) with overlapping receptive fields (a 3x3 binomial blur), and each
+colour's population vector scaled to a fixed norm whatever the blob's size.  The
+PC vector therefore has ``2 * grid**2`` firing rates and, with both colours in
+view, norm :attr:`CameraConfig.pc_norm`: a constant total activity.
+
+The norm is chosen so that the seed's Q-learning rate (1e-4) makes useful steps:
+``lr * ||x||**2 = 0.5``, i.e. one update closes half of the temporal-difference
+error of the seen situation.
+
+The toy gets :attr:`CameraConfig.toy_share` (0.2) of that activity, the rake the
+rest.  Every trial starts with the toy at the same place, so the toy's half is
+the same in postures 1 to 4 and only the rake tells them apart; C1 and C4 are
+linear in PC, and what they learn about one posture carries over to another in
+proportion to the overlap of the two PC vectors.  At equal shares (0.5) postures 1
+and 4 overlapped by 0.56 (cosine) and a pull's value, learnt behind the toy,
+carried over to posture 4, where pulling fails: the reactive child kept pulling
+(0.34 -> 0.53 success on posture 4 after 10 training trials, infant with only a
+pull and an interaction skill, 10 generator seeds).  At 0.2 the same infant went
+0.42 -> 0.76.  The toy's position is still read back from the red half alone
+(:meth:`Camera.locate_toy`), whatever its share.
 """
 
 from __future__ import annotations
@@ -45,6 +59,9 @@ class CameraConfig:
     resolution: int = 64
     grid: int = 8
     pc_norm: float = math.sqrt(0.5 / 1e-4)
+    #: Share of the PC's activity (its squared norm) that goes to the toy (red); the
+    #: rake (green) gets the rest.  See the module doc for why the rake gets more.
+    toy_share: float = 0.2
     #: A pixel is red (green) when its red (green) channel exceeds both others by this much.
     colour_margin: float = 0.3
     arm_radius: float = 0.025
@@ -57,6 +74,8 @@ class CameraConfig:
             raise ValueError(f"CameraConfig.resolution ({self.resolution}) must be >= 8 and a multiple of grid ({self.grid})")
         if not (math.isfinite(self.pc_norm) and self.pc_norm > 0):
             raise ValueError(f"CameraConfig.pc_norm must be positive, got {self.pc_norm!r}")
+        if not 0.0 < self.toy_share < 1.0:
+            raise ValueError(f"CameraConfig.toy_share must be in (0, 1), got {self.toy_share!r}")
 
     @property
     def n_pc(self) -> int:
@@ -143,7 +162,8 @@ class Camera:
         # Overlapping receptive fields: neighbouring cells share a blob, so nearby
         # situations get similar codes (what lets a skill's outcome "look like" posture 1).
         pooled = F.conv2d(pooled, self._blur, padding=1, groups=2).flatten(2)  # (B, 2, grid**2)
-        share = self.config.pc_norm / math.sqrt(2)
+        c = self.config
+        share = c.pc_norm * torch.tensor([math.sqrt(c.toy_share), math.sqrt(1.0 - c.toy_share)])[:, None]
         pooled = pooled * (share / pooled.norm(dim=-1, keepdim=True).clamp_min(1e-9))
         return pooled.flatten(1)
 

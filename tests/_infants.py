@@ -34,6 +34,8 @@ class Reference:
     seconds: float  # how long develop() took
     #: dmp -> (event index, parameters when the event was discovered), in acquisition order.
     discovered: dict[int, tuple[int, torch.Tensor]]
+    #: dmp -> C3's prototypes of that skill's band as they were when the skill was acquired.
+    band_when_acquired: dict[int, torch.Tensor]
 
 
 @lru_cache(maxsize=None)
@@ -48,15 +50,20 @@ def reference() -> Reference:
         discovered[dmp] = (event, theta.detach().clone())
         return learn(stage, dmp, event, theta)
 
+    bands: dict[int, torch.Tensor] = {}
+
+    def acquired(skill):
+        bands[skill.dmp] = infant.imagery.prototypes[infant.imagery.band == skill.dmp].clone()
+
     start = time.perf_counter()
     # Only for the duration of this one develop() call; restored on exit.
     with mock.patch.object(development._Stage, "learn", recording):
-        infant.develop()
+        infant.develop(progress=acquired)
     seconds = time.perf_counter() - start
     folder = Path(tempfile.mkdtemp(prefix="imagery-tests-"))
     atexit.register(shutil.rmtree, folder, ignore_errors=True)
     path = infant.save(folder / f"infant-{AGE}-{SEED}.safetensors")
-    return Reference(path, seconds, discovered)
+    return Reference(path, seconds, discovered, bands)
 
 
 def fresh() -> Infant:

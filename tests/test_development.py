@@ -197,15 +197,17 @@ def test_c3_imagines_outcomes_closer_to_reality_than_no_change(infant):
 
 
 def test_c3_keeps_every_learnt_outcome_after_later_skills(infant):
+    """Later skills never touch an earlier skill's units (learning stays in the action's band),
+    and every (posture, skill) pair that works is still familiar to C3 at the end."""
     pg, som = infant.playground, infant.imagery
-    lost = []
+    for dmp, band in _infants.reference().band_when_acquired.items():
+        assert torch.equal(som.prototypes[som.band == dmp], band), f"dmp {dmp}'s units changed after it was acquired"
+    familiarity = infant.config.sequencing.familiarity
     for skill in infant.skills:
         for p in range(1, 5):
             if skill.by_posture[p - 1] >= 0.8:
                 d = float(som.match_distance(pg.posture_view(p), torch.tensor(skill.dmp)))
-                if d > 0.1:
-                    lost.append(f"{skill.event}@p{p}: match distance {d:.3f}")
-    assert not lost, "; ".join(lost)
+                assert d < familiarity / 2, f"{skill.event}@p{p}: match distance {d:.3f}"
 
 
 # -- exploration is bounded, development is reproducible ---------------------------------

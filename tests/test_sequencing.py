@@ -17,7 +17,7 @@ import _infants
 from imagery import sequencing
 from imagery.brain import ImagerySOM
 from imagery.infant import Infant
-from imagery.sequencing import _Mind
+from imagery.sequencing import CHILDREN, _Mind
 
 ATTEMPTS = 5
 
@@ -331,13 +331,13 @@ def test_an_undeveloped_infant_is_refused():
             function(infant, "reactive", 1, 1)
 
 
-def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_posture_4(tmp_path):
-    """The mechanism of MODEL.md: from posture 4 an interaction skill brings the rake behind
-    the toy (a situation that looks like posture 1), then the pull retrieves it.
+def _pull_and_interaction_skill():
+    """The seed-0 infant reduced to its pull plus an interaction skill: a plain reach, built by
+    inverse kinematics, from posture 4 to the rake-head position of posture 1 (behind the toy).
 
-    The interaction skill is built by inverse kinematics (a plain reach from posture 4 to
-    the rake-head position of posture 1) and given to the seed-0 infant as stage A would:
-    C1 learns that it works from posture 4, C3 what it does there.
+    The interaction skill moves no toy, so stage A never made it reliable: C1 does not
+    afford it anywhere (like a young infant's skill found once and never again), and
+    only C3 was taught, once, what it does from posture 4.  Returns (infant, its dmp).
     """
     from imagery.development import Skill
     from imagery.world import place_rake
@@ -350,26 +350,62 @@ def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_postu
     infant.theta[dmp] = 0.0
     infant.theta[dmp, :7] = (behind - q4).float()
     infant.taken[dmp] = True
-    pull = infant.skill("pull")
-    infant.skills = [pull, Skill(dmp, "towards-left", 1.0, 1, 0, (0.0, 0.0, 0.0, 1.0))]
+    infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))]
+    outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
+    infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
+    return infant, dmp
+
+
+GENERATOR_SEEDS = range(10)
+
+
+def _success_over_seeds(path, child: str, trials: int) -> tuple[float, list]:
+    """Mean success on 10 tests of posture 4 after ``trials`` training trials, over generator seeds."""
+    rates, results = [], []
+    for seed in GENERATOR_SEEDS:
+        infant = Infant.load(path)
+        infant.generator.manual_seed(seed)
+        sequencing.train(infant, child, 4, trials)
+        results.append(sequencing.test(infant, child, 4, 10))
+        rates.append(results[-1].success_rate)
+    return sum(rates) / len(rates), results
+
+
+def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_posture_4(tmp_path):
+    """MODEL.md's mechanism: from posture 4 an interaction skill brings the rake behind the toy
+    (a situation that looks like posture 1), then the pull retrieves it.  Untrained, the
+    reactive child has no reason to prefer the interaction skill; Q-learning teaches it."""
+    infant, dmp = _pull_and_interaction_skill()
+    pg = infant.playground
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     # It looks like posture 1: much nearer posture 1's view than posture 4's is, toy untouched.
     assert (outcome.seen_after[0] - pg.posture_view(1)).norm() < 0.3 * (pg.posture_view(4) - pg.posture_view(1)).norm()
-    assert not bool(pg.retrieved(outcome.toy_end)[0])
-    for _ in range(10):
-        for p in range(1, 5):
-            infant.affordance.train_step(pg.posture_view(p), dmp, 1.0 if p == 4 else 0.0)
-    infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
+    assert torch.equal(outcome.toy_end, pg.toy_start[None])
+    path = infant.save(tmp_path / "pull-and-interaction.safetensors")
+
+    after0, _ = _success_over_seeds(path, "reactive", 0)
+    after10, results = _success_over_seeds(path, "reactive", 10)
+    assert after0 <= 0.5 and after10 >= after0 + 0.3, (after0, after10)
+    for result in results:
+        for attempts in by_trial(result).values():
+            if any(a.retrieved for a in attempts):  # a retrieval is always the interaction skill, then the pull
+                assert [a.dmp for a in attempts] == [dmp, infant.skill("pull").dmp]
+
+
+def test_the_planning_child_sees_the_sequence_in_mind_without_training(tmp_path):
+    """The planning hypothesis: imagining the interaction skill's outcome (posture 1, from which
+    a pull is imagined to retrieve the toy), the planning child solves posture 4 untrained;
+    without the interaction skill it never does, trained or not."""
+    infant, dmp = _pull_and_interaction_skill()
+    path = infant.save(tmp_path / "pull-and-interaction.safetensors")
+    untrained, results = _success_over_seeds(path, "planning", 0)
+    assert untrained >= 0.9
+    for result in results:
+        for a in result.attempts:
+            if a.attempt == 1:
+                assert a.dmp == dmp and any(e["dmp"] == dmp and e["via"] == infant.skill("pull").dmp for e in a.imagined)
     only_pull = _infants.fresh()
     only_pull.skills = [only_pull.skill("pull")]
-    for child in ("reactive", "planning"):
-        trained = Infant.load(infant.save(tmp_path / f"with-{child}.safetensors"))
-        sequencing.train(trained, child, 4, 10)
-        result = sequencing.test(trained, child, 4, 10)
-        assert result.success_rate >= 0.9, (child, result.success_rate)
-        first = [a for a in result.attempts if a.attempt == 1]
-        assert all(a.dmp == dmp for a in first)  # the interaction skill first, then the pull
-        assert all(a.event == "pull" for a in result.attempts if a.attempt == 2)
-        without = Infant.load(only_pull.save(tmp_path / f"without-{child}.safetensors"))
-        sequencing.train(without, child, 4, 10)
-        assert sequencing.test(without, child, 4, 10).success_rate == 0.0
+    for child in CHILDREN:
+        for trials in (0, 10):
+            assert run(Infant.load(only_pull.save(tmp_path / f"only-pull-{child}-{trials}.safetensors")), child, 4, trials, 10).successes == 0

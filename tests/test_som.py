@@ -167,3 +167,54 @@ def test_learn_equals_repeated_train_steps():
             slow.train_step(before, action, after)
     torch.testing.assert_close(fast.prototypes, slow.prototypes, rtol=1e-4, atol=1e-4)
     assert int(fast.steps) == int(slow.steps) == 250
+
+
+def test_learn_outcomes_equals_interleaved_train_steps():
+    """Several outcomes of one cue, each ``repeats`` times, round after round: exactly the online steps."""
+    g = torch.Generator().manual_seed(5)
+    fast = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(6)).double()
+    slow = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(6)).double()
+    for k in (1, 4, 7):
+        before = torch.rand(N_PC, generator=g, dtype=torch.float64) * 10
+        afters = torch.rand(k, N_PC, generator=g, dtype=torch.float64) * 10
+        action = int(torch.randint(10, (1,), generator=g))
+        winner = fast.learn_outcomes(before, action, afters, repeats=30)
+        for _ in range(30):
+            for after in afters:
+                assert int(slow.train_step(before, action, after)) == int(winner)
+    torch.testing.assert_close(fast.prototypes, slow.prototypes, rtol=1e-12, atol=1e-12)
+    assert int(fast.steps) == int(slow.steps) == 30 * 12
+
+
+def test_learn_outcomes_imagines_their_average_where_blocks_keep_the_last():
+    """Stage A's competence test gives C3 several noisy outcomes of one (posture, skill): learnt
+    interleaved, C3 imagines near their mean; one block after the other, it keeps the last one."""
+    g = torch.Generator().manual_seed(7)
+    toys = 0.5 + 0.1 * torch.randn(10, generator=g)
+    before, afters = scene(torch.tensor(0.5), torch.tensor(0.1)), scene(toys, torch.full((10,), 0.3))
+    mean = afters.mean(0)
+    interleaved = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(8))
+    blocks = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(8))
+    for som in (interleaved, blocks):
+        som.steps += 5000  # a late skill: the map learns at lr_end
+    interleaved.learn_outcomes(before, 2, afters, repeats=50)
+    for after in afters:
+        blocks.learn(before, 2, after, repeats=50)
+    torch.testing.assert_close(blocks.imagine(before, 2), afters[-1], rtol=0, atol=0.05 * PC_NORM)
+    spread = (afters - mean).norm(dim=-1).mean()
+    assert (interleaved.imagine(before, 2) - mean).norm() < 0.2 * spread
+    assert (blocks.imagine(before, 2) - mean).norm() > 0.5 * spread
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda m: m.learn_outcomes(torch.zeros(N_PC), 0, torch.zeros(0, N_PC)),
+        lambda m: m.learn_outcomes(torch.zeros(2, N_PC), 0, torch.zeros(2, N_PC)),
+        lambda m: m.learn_outcomes(torch.zeros(N_PC), 0, torch.zeros(N_PC)),
+        lambda m: m.learn_outcomes(torch.zeros(N_PC), 0, torch.zeros(3, N_PC), repeats=0),
+    ],
+)
+def test_learn_outcomes_refuses_bad_arguments(call):
+    with pytest.raises(ValueError):
+        call(ImagerySOM(N_PC, 10))

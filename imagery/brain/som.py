@@ -247,9 +247,50 @@ class ImagerySOM(nn.Module):
             d2 = (self.grid - self.grid[winner]).square().sum(-1)
             # Only the action's own band learns: a new skill's experience never
             # overwrites the units that hold another skill's outcomes.
-            own = (self.band == actions[i]).to(self.prototypes.dtype)
-            keep = torch.prod(1.0 - lr * own * torch.exp(-d2 / (2.0 * sigma**2)), dim=0)
-            self.prototypes.copy_(v + keep.unsqueeze(-1) * (self.prototypes - v))
+            own = self.band == actions[i]
+            keep = torch.prod(1.0 - lr * torch.exp(-d2[own] / (2.0 * sigma**2)), dim=0)
+            self.prototypes[own] = v + keep.unsqueeze(-1) * (self.prototypes[own] - v)
             self.steps += repeats
             winners[i] = winner
         return winners.reshape(cue.shape[:-1])
+
+    @torch.no_grad()
+    def learn_outcomes(self, before: torch.Tensor, action: int, afters: torch.Tensor, repeats: int = 50) -> torch.Tensor:
+        """Several outcomes (k, n_pc) of one cue (``before`` (n_pc,), ``action``), each presented
+        ``repeats`` times, interleaved: round after round, the k outcomes in order.
+
+        This is how stage A's competence test teaches C3 (the seed's "train the SOM 50
+        times" on each success): the successes from one posture share their cue, and
+        presented one after the other in blocks the winner would keep only the last
+        noisy outcome; interleaved, its ``after`` part becomes their average (weights
+        lr (1 - lr)^j over the last presentations), the expected situation after.
+
+        Equal to ``repeats`` rounds of :meth:`train_step` over ``afters``, in closed
+        form: the cue is the same at every step, so the winner stays the winner (see
+        :meth:`learn`) and each unit's ``after`` part follows a linear recurrence.
+        Returns the winner, shape ().
+        """
+        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+            raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
+        afters = self._situation(afters, "afters")
+        cue = self.cue(before, action)
+        if cue.dim() != 1 or afters.dim() != 2 or len(afters) < 1:
+            raise ValueError(f"learn_outcomes takes one cue and (k >= 1, {self.n_pc}) outcomes, got {tuple(cue.shape)} and {tuple(afters.shape)}")
+        k = len(afters)
+        start = int(self.steps)
+        schedule = torch.tensor([self.schedule(t) for t in range(start, start + repeats * k)], dtype=self.prototypes.dtype)
+        lr, sigma = schedule[:, 0, None], schedule[:, 1, None]  # (T, 1)
+        winner = (self.prototypes[:, : self.n_cue] - cue).square().sum(-1).argmin()
+        own = self.band == int(action)  # learning stays in the action's band (see learn)
+        d2 = (self.grid[own] - self.grid[winner]).square().sum(-1)
+        keep = 1.0 - lr * torch.exp(-d2 / (2.0 * sigma**2))  # (T, band units): p <- v_t + keep_t (p - v_t)
+        # after_T = prod_t keep_t * after_0 + sum_t (1 - keep_t) prod_{s > t} keep_s * v_t
+        later = torch.cat([torch.flip(torch.cumprod(torch.flip(keep[1:], [0]), 0), [0]), torch.ones_like(keep[:1])])
+        weights = ((1.0 - keep) * later).reshape(repeats, k, -1).sum(0)  # (k, band units): per outcome
+        total = torch.prod(keep, dim=0)[:, None]  # (band units, 1)
+        units = self.prototypes[own]
+        units[:, : self.n_cue] = cue + total * (units[:, : self.n_cue] - cue)
+        units[:, self.n_cue :] = total * units[:, self.n_cue :] + weights.T @ afters
+        self.prototypes[own] = units
+        self.steps += repeats * k
+        return winner
