@@ -22,7 +22,10 @@ Choices the seed leaves open:
 - The best-matching unit is found on the cue (before, action) only, in training
   as in imagining, so a unit's ``after`` part becomes the running average of the
   outcomes seen for its cue: the expected situation after, which is what
-  imagining reads out.
+  imagining reads out. That holds when a cue's outcomes are interleaved
+  (:meth:`ImagerySOM.learn_outcomes`, what stage A uses); presented in blocks of
+  50 (:meth:`ImagerySOM.learn`), the last block wins (0.9^50 = 0.5 % is left of
+  the earlier ones at the final rate 0.1).
 - The situation in the cue is unit-normalised (the PC population vector has a
   fixed norm anyway, about 70), so the cue lives on a known scale; ``after`` is
   stored as seen (updates are convex combinations, no rescaling needed) and
