@@ -112,6 +112,8 @@ class Camera:
         self.pixels = torch.stack(torch.meshgrid(u, v, indexing="ij"), dim=-1)
         kernel = torch.tensor([0.25, 0.5, 0.25])
         self._blur = (kernel[:, None] * kernel[None, :]).expand(2, 1, 3, 3).contiguous()
+        # Each colour's population norm: the toy's share of the PC's activity, the rake the rest.
+        self._colour_norms = config.pc_norm * torch.tensor([math.sqrt(config.toy_share), math.sqrt(1.0 - config.toy_share)])[:, None]
 
     def render(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
         """RGB images (B, 3, H, W) in [0, 1] of the arm at ``q`` (B, 7) and the toy at ``toy`` (B, 2)."""
@@ -162,9 +164,7 @@ class Camera:
         # Overlapping receptive fields: neighbouring cells share a blob, so nearby
         # situations get similar codes (what lets a skill's outcome "look like" posture 1).
         pooled = F.conv2d(pooled, self._blur, padding=1, groups=2).flatten(2)  # (B, 2, grid**2)
-        c = self.config
-        share = c.pc_norm * torch.tensor([math.sqrt(c.toy_share), math.sqrt(1.0 - c.toy_share)])[:, None]
-        pooled = pooled * (share / pooled.norm(dim=-1, keepdim=True).clamp_min(1e-9))
+        pooled = pooled * (self._colour_norms / pooled.norm(dim=-1, keepdim=True).clamp_min(1e-9))
         return pooled.flatten(1)
 
     def locate_toy(self, pc: torch.Tensor) -> torch.Tensor:

@@ -224,38 +224,21 @@ class ImagerySOM(nn.Module):
         """Each sample presented ``repeats`` times in a row (the seed trains C3 "50 times" per success).
 
         Equal to ``repeats`` successive :meth:`train_step` calls per sample, computed
-        in closed form: with the sample v fixed every step moves each prototype
-        straight towards v, p_u <- v + (1 - lr_k h_k(u)) (p_u - v), so all
-        distances to v shrink by factors that are largest for the winner, which
-        therefore stays the winner, and the n steps compose into one product.
+        in closed form (see :meth:`_present`).
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
         Returns the BMU(s), shape () or (B,).
         """
-        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-            raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
+        _check_repeats(repeats)
         after = self._situation(after, "after")
         cue = self.cue(before, action)
         if cue.dim() > 2 or after.shape[:-1] != cue.shape[:-1]:
             raise ValueError(
                 f"before, action and after must describe one () or (B,) batch, got {tuple(cue.shape[:-1])} and {tuple(after.shape[:-1])}"
             )
-        samples = torch.cat([cue, after], dim=-1).reshape(-1, self.prototypes.shape[1])
-        winners = torch.empty(samples.shape[0], dtype=torch.long, device=samples.device)
-        actions = torch.as_tensor(action, dtype=torch.long, device=samples.device).reshape(-1).expand(samples.shape[0])
-        for i, v in enumerate(samples):
-            start = int(self.steps)
-            schedule = torch.tensor([self.schedule(k) for k in range(start, start + repeats)], dtype=self.prototypes.dtype)
-            lr, sigma = schedule[:, 0, None], schedule[:, 1, None]
-            winner = (self.prototypes[:, : self.n_cue] - v[: self.n_cue]).square().sum(-1).argmin()
-            d2 = (self.grid - self.grid[winner]).square().sum(-1)
-            # Only the action's own band learns: a new skill's experience never
-            # overwrites the units that hold another skill's outcomes.
-            own = self.band == actions[i]
-            keep = torch.prod(1.0 - lr * torch.exp(-d2[own] / (2.0 * sigma**2)), dim=0)
-            self.prototypes[own] = v + keep.unsqueeze(-1) * (self.prototypes[own] - v)
-            self.steps += repeats
-            winners[i] = winner
-        return winners.reshape(cue.shape[:-1])
+        cues, afters = cue.reshape(-1, self.n_cue), after.reshape(-1, self.n_pc)
+        actions = torch.as_tensor(action, dtype=torch.long, device=cues.device).reshape(-1).expand(cues.shape[0])
+        winners = [self._present(c, int(a), x[None], repeats) for c, a, x in zip(cues, actions, afters)]
+        return torch.stack(winners).reshape(cue.shape[:-1]) if winners else torch.empty(cue.shape[:-1], dtype=torch.long)
 
     @torch.no_grad()
     def learn_outcomes(self, before: torch.Tensor, action: int, afters: torch.Tensor, repeats: int = 50) -> torch.Tensor:
@@ -269,22 +252,33 @@ class ImagerySOM(nn.Module):
         lr (1 - lr)^j over the last presentations), the expected situation after.
 
         Equal to ``repeats`` rounds of :meth:`train_step` over ``afters``, in closed
-        form: the cue is the same at every step, so the winner stays the winner (see
-        :meth:`learn`) and each unit's ``after`` part follows a linear recurrence.
-        Returns the winner, shape ().
+        form (see :meth:`_present`). Returns the winner, shape ().
         """
-        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-            raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
+        _check_repeats(repeats)
         afters = self._situation(afters, "afters")
         cue = self.cue(before, action)
         if cue.dim() != 1 or afters.dim() != 2 or len(afters) < 1:
             raise ValueError(f"learn_outcomes takes one cue and (k >= 1, {self.n_pc}) outcomes, got {tuple(cue.shape)} and {tuple(afters.shape)}")
+        return self._present(cue, int(action), afters, repeats)
+
+    def _present(self, cue: torch.Tensor, action: int, afters: torch.Tensor, repeats: int) -> torch.Tensor:
+        """``repeats`` rounds of online steps over samples [cue, afters[j]] (one cue, k outcomes).
+
+        Closed form: the cue is the same at every step, so every step moves each
+        unit's cue part straight towards it, p_u <- v + (1 - lr_t h_t(u)) (p_u - v);
+        all distances to the cue shrink by factors that are largest for the winner,
+        which therefore stays the winner, and the steps compose into one product.
+        Each unit's ``after`` part follows the same linear recurrence with the
+        outcome of its step as target. Only the action's own band learns: a new
+        skill's experience never overwrites the units that hold another skill's
+        outcomes. Returns the winner, shape ().
+        """
         k = len(afters)
         start = int(self.steps)
         schedule = torch.tensor([self.schedule(t) for t in range(start, start + repeats * k)], dtype=self.prototypes.dtype)
         lr, sigma = schedule[:, 0, None], schedule[:, 1, None]  # (T, 1)
         winner = (self.prototypes[:, : self.n_cue] - cue).square().sum(-1).argmin()
-        own = self.band == int(action)  # learning stays in the action's band (see learn)
+        own = self.band == action
         d2 = (self.grid[own] - self.grid[winner]).square().sum(-1)
         keep = 1.0 - lr * torch.exp(-d2 / (2.0 * sigma**2))  # (T, band units): p <- v_t + keep_t (p - v_t)
         # after_T = prod_t keep_t * after_0 + sum_t (1 - keep_t) prod_{s > t} keep_s * v_t
@@ -297,3 +291,8 @@ class ImagerySOM(nn.Module):
         self.prototypes[own] = units
         self.steps += repeats * k
         return winner
+
+
+def _check_repeats(repeats) -> None:
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
