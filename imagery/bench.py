@@ -7,7 +7,7 @@ reported with its number of repeats and its spread (min, median, max):
     One PI^BB batch of 40 rollouts end to end (DMP, forward kinematics, physics,
     events) divided by its floor measured alongside (``pibb_batch_40_with_camera``
     adds the camera's view of each end state, as stage A does): the
-    same number of configurations through pytorch-kinematics in one call plus the
+    same number of configurations through the forward kinematics in one call plus the
     same number of pymunk steps on bare scenes (a toy and a rake, nothing touching).
 ``dmp_speedup_vs_movement_primitives``
     The batched DMP (7 joints, 4 basis functions, 200 steps, 40 samples) against

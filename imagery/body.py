@@ -13,9 +13,20 @@ adds the rake as two fixed links on the hand:
 
 The composed description is committed as ``urdf/icub_right_arm_rake.urdf``;
 ``python -m imagery.body`` regenerates it and a test checks the committed file
-equals a fresh generation.  :class:`Arm` runs forward kinematics on it through
-``pytorch-kinematics``: batched over any leading shape, differentiable,
-float32 or float64, in the frame of the ``chest`` link.
+equals a fresh generation.  :class:`Arm` runs forward kinematics on it in the
+frame of the ``chest`` link: batched over any leading shape, differentiable,
+float32 or float64, on the device of the joint angles.
+
+Forward kinematics is the inner loop of the model (every time step of every
+rollout, and the camera), so :class:`Arm` does not run it through
+``pytorch-kinematics``, which composes all eleven frames as 4x4 matrices every
+call, but through :class:`FoldedChain`: the same serial chain, read from
+``pytorch-kinematics`` once, with every run of fixed transforms multiplied into
+one matrix and every joint's rotation split into a cosine, a sine and a constant
+part, so that a link costs one small matrix product and two multiply-adds per
+joint (about 20 times faster on one CPU thread).  ``pytorch-kinematics`` stays
+the reference, and the tool for the rest (Jacobians):
+:meth:`Arm.reference_forward_kinematics`, :meth:`Arm.reference_chain`.
 
 The chest frame of this model: ``x`` points to the robot's left, ``y`` up,
 ``z`` forward.
@@ -31,7 +42,7 @@ from xml.dom import minidom
 import numpy as np
 import torch
 
-__all__ = ["Arm", "RAKE", "RakeGeometry", "JOINT_NAMES", "URDF_PATH", "compose_urdf"]
+__all__ = ["Arm", "FoldedChain", "RAKE", "RakeGeometry", "JOINT_NAMES", "URDF_PATH", "compose_urdf"]
 
 #: The seven joints of the right arm, in the order of every ``q`` of this package.
 JOINT_NAMES = (
@@ -157,11 +168,133 @@ def write_urdf(path: Path = URDF_PATH) -> Path:
     return path
 
 
+def _matrix(transform) -> torch.Tensor:
+    """A pytorch-kinematics offset (a ``Transform3d`` or ``None`` for none) as a float64 4x4 matrix."""
+    if transform is None:
+        return torch.eye(4, dtype=torch.float64)
+    return transform.get_matrix()[0].to(torch.float64)
+
+
+def _rotation_parts(axis: torch.Tensor) -> torch.Tensor:
+    """The joint rotation about ``axis`` by ``q`` as ``cos q A + sin q B + C``: [A | B | C], (4, 12).
+
+    pytorch-kinematics rotates a revolute joint by ``cos q I + sin q [k]x +
+    (1 - cos q) k k^T`` (``axis_and_angle_to_matrix_33``), which is ``cos q (I -
+    k k^T) + sin q [k]x + k k^T``: linear in (cos q, sin q, 1) with constant
+    matrices.  Splitting it this way rather than turning each axis onto z keeps
+    pytorch-kinematics' arithmetic exactly: it normalises joint axes in float32, so
+    in float64 its ``k`` is not a unit vector and its rotation is not one about a
+    unit axis (turning onto z would differ from it by about 2e-7).
+    """
+    k = axis.to(torch.float64)
+    kx, ky, kz = k.tolist()
+    outer = torch.outer(k, k)
+    parts = torch.zeros(4, 12, dtype=torch.float64)
+    parts[:3, 0:3] = torch.eye(3, dtype=torch.float64) - outer
+    parts[:3, 4:7] = torch.tensor([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]], dtype=torch.float64)
+    parts[:3, 8:11] = outer
+    parts[3, 11] = 1.0
+    return parts
+
+
+class FoldedChain:
+    """Forward kinematics of a pytorch-kinematics serial chain of revolute and fixed joints, folded.
+
+    Built once from the chain's own numbers (each frame's link and joint offsets,
+    each joint's axis), so it computes what the chain computes.  pytorch-kinematics
+    parses a URDF into float32 whatever the chain's dtype, so those numbers are
+    float32 values: its poses, and these, differ from the URDF's exact ones by up to
+    about 2e-7 even in float64 (measured against yourdfpy on this arm).  Folded:
+
+    * the fixed transforms between two joints (and after the last) are multiplied
+      together at construction, and each joint's are multiplied into its rotation
+      parts (:func:`_rotation_parts`): joint ``j`` is one constant (4, 12) block
+      ``K_j``, and the pose of its frame is ``T_j = T_{j-1} K_j`` combined as
+      ``cos q_j X + sin q_j Y + Z`` from the three (4, 4) parts of the product;
+    * the bottom row (0, 0, 0, 1) of every pose is never computed, and the batch
+      is the last dimension inside: a pose is kept as its four columns (three
+      axes and the origin), each of three coordinates for every configuration,
+      so ``T_{j-1} K_j`` is one matrix product (12, 4) x (4, 3 N) and the
+      combination two multiply-adds over contiguous memory.
+
+    Pure torch operations: batched over any leading shape of ``q``, differentiable
+    by autograd (higher orders included; the gradient is the derivative of these
+    poses), float32 or float64, on the device of ``q``; the constants, folded in
+    float64, are cast and moved once per dtype and device.  The ``j``-th joint
+    down the chain reads ``q[..., j]`` (pytorch-kinematics orders a serial chain's
+    joint parameters down the chain).  On this arm, against pytorch-kinematics
+    (tests/test_body.py): float64 poses equal its to rounding (below 1e-15);
+    float32 ones differ by a few float32 steps (below 5e-7), its unfolded float32
+    products rounding differently from these folded constants rounded once.
+    """
+
+    def __init__(self, chain) -> None:
+        eye = torch.eye(4, dtype=torch.float64)
+        #: For each frame of the chain, how many joints lie above it (its own included).
+        self.joints_above: dict[str, int] = {}
+        # Both kept transposed: they multiply a pose's columns from the left.
+        self._blocks: list[torch.Tensor] = []
+        self._offsets: dict[str, torch.Tensor] = {}  # fixed offset from the last joint's frame, where not the identity
+        fixed = eye
+        for name in chain.get_frame_names(exclude_fixed=False):
+            frame = chain.find_frame(name)
+            fixed = fixed @ _matrix(frame.link.offset) @ _matrix(frame.joint.offset)
+            if frame.joint.joint_type == "revolute":
+                self._blocks.append((fixed @ _rotation_parts(frame.joint.axis)).T.contiguous())
+                fixed = eye
+            elif frame.joint.joint_type != "fixed":
+                raise ValueError(f"frame {name!r}: {frame.joint.joint_type} joints are not supported, only revolute and fixed")
+            self.joints_above[name] = len(self._blocks)
+            if not torch.equal(fixed, eye):
+                self._offsets[name] = fixed.T.contiguous()
+        self._cast: dict[tuple[torch.dtype, torch.device], tuple] = {}
+
+    def _constants(self, dtype: torch.dtype, device: torch.device) -> tuple:
+        key = (dtype, device)
+        if key not in self._cast:
+            blocks = [b.to(dtype=dtype, device=device) for b in self._blocks]
+            offsets = {name: m.to(dtype=dtype, device=device) for name, m in self._offsets.items()}
+            # The root's pose (the identity) as columns (4, 3, 1), and the bottom row of every pose.
+            root = torch.eye(4, dtype=dtype, device=device)[:, :3, None]
+            bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype, device=device)
+            self._cast[key] = (blocks, offsets, root, bottom)
+        return self._cast[key]
+
+    def poses(self, q: torch.Tensor, links: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """Poses of ``links`` for joint angles ``q`` (..., >= joints above them): {link: (..., 4, 4)}.
+
+        Only the joints above the deepest of ``links`` are computed.  ``q`` is not
+        checked here (:class:`Arm` does); a name outside :attr:`joints_above` raises KeyError.
+        """
+        blocks, offsets, root, bottom = self._constants(q.dtype, q.device)
+        batch = q.shape[:-1]
+        flat = q.reshape(-1, q.shape[-1])
+        n = flat.shape[0]
+        depth = max((self.joints_above[link] for link in links), default=0)
+        angles = flat[:, :depth].T
+        cos, sin = torch.cos(angles), torch.sin(angles)
+        frames = [root]  # the pose of each joint's frame as columns (4, 3, N); the root's broadcasts
+        for j in range(depth):
+            parts = torch.mm(blocks[j], frames[-1].reshape(4, -1)).view(12, 3, -1)
+            frames.append(torch.addcmul(torch.addcmul(parts[8:], parts[:4], cos[j]), parts[4:8], sin[j]))
+        poses = {}
+        for link in links:
+            columns = frames[self.joints_above[link]]
+            if link in offsets:
+                columns = torch.mm(offsets[link], columns.reshape(4, -1)).view(4, 3, -1)
+            rows = columns.expand(4, 3, n).permute(2, 1, 0)  # (N, 3, 4): the top three rows of each pose
+            poses[link] = torch.cat([rows, bottom.expand(n, 1, 4)], dim=1).reshape(*batch, 4, 4)
+        return poses
+
+
 class Arm:
     """The iCub right arm with the rake: joint names, limits and batched forward kinematics.
 
     ``Arm()`` reads ``urdf/icub_right_arm_rake.urdf``.  Valid ``link`` names are the
     links of the chain ``chest`` -> ``rake_head`` (:attr:`link_names`).
+    :meth:`forward_kinematics` and :meth:`frames` run the :class:`FoldedChain` of
+    that chain; :meth:`reference_forward_kinematics` runs pytorch-kinematics on it,
+    as the reference they are tested against.
     """
 
     joint_names: tuple[str, ...] = JOINT_NAMES
@@ -177,7 +310,8 @@ class Arm:
         lower, upper = chain.get_joint_limits()
         self.lower = torch.tensor(lower, dtype=torch.float64, device=self.device)
         self.upper = torch.tensor(upper, dtype=torch.float64, device=self.device)
-        self._chains: dict[tuple[str, torch.dtype], object] = {}
+        self._folded = FoldedChain(chain)
+        self._chains: dict[tuple[str, torch.dtype, torch.device], object] = {}
 
     def _serial_chain(self, link: str):
         import pytorch_kinematics as pk
@@ -204,35 +338,49 @@ class Arm:
         if not bool(torch.isfinite(q).all()):
             raise ValueError("q holds NaN or infinite joint angles")
 
-    def _chain(self, link: str, q: torch.Tensor):
+    def _check_link(self, link: str) -> None:
         if link not in self.link_names:
             raise ValueError(f"unknown link {link!r}; valid links: {', '.join(self.link_names)}")
-        key = (link, q.dtype, q.device)
-        chain = self._chains.get(key)
-        if chain is None:
-            chain = self._serial_chain(link).to(dtype=q.dtype, device=q.device)
-            self._chains[key] = chain
-        return chain
 
     def forward_kinematics(self, q: torch.Tensor, link: str = HAND_LINK) -> torch.Tensor:
         """Pose of ``link`` in the chest frame: ``q`` (..., 7) -> (..., 4, 4)."""
-        self._check(q)
-        chain = self._chain(link, q)
-        batch = q.shape[:-1]
-        # A link up the arm depends on the first joints only, in JOINT_NAMES order.
-        flat = q.reshape(-1, len(JOINT_NAMES))[:, : chain.n_joints]
-        return chain.forward_kinematics(flat).get_matrix().expand(flat.shape[0], 4, 4).reshape(*batch, 4, 4)
+        return self.frames(q, (link,))[link]
 
     def frames(self, q: torch.Tensor, links: tuple[str, ...]) -> dict[str, torch.Tensor]:
         """Poses of several ``links`` in one pass down the chain: {link: (..., 4, 4)}."""
         self._check(q)
         for link in links:
-            if link not in self.link_names:
-                raise ValueError(f"unknown link {link!r}; valid links: {', '.join(self.link_names)}")
-        chain = self._chain("rake_head", q)
+            self._check_link(link)
+        return self._folded.poses(q, links)
+
+    def reference_chain(self, link: str = HAND_LINK, dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu"):
+        """The pytorch-kinematics ``SerialChain`` chest -> ``link`` (built once per dtype and device).
+
+        For what :class:`FoldedChain` does not do: Jacobians (``jacobian``), the
+        chain's own forward kinematics (``forward_kinematics`` takes the joints of
+        the chain only, the first ones of ``q``).
+        """
+        self._check_link(link)
+        key = (link, dtype, torch.device(device))
+        chain = self._chains.get(key)
+        if chain is None:
+            chain = self._serial_chain(link).to(dtype=dtype, device=torch.device(device))
+            self._chains[key] = chain
+        return chain
+
+    def reference_forward_kinematics(self, q: torch.Tensor, link: str = HAND_LINK) -> torch.Tensor:
+        """:meth:`forward_kinematics` through pytorch-kinematics: the reference, some 20 times slower.
+
+        Its gradient is pytorch-kinematics' analytical one (the geometric Jacobian),
+        which takes the joint axes for unit vectors; they are normalised in float32,
+        so in float64 it is off the derivative of the poses by up to about 7e-7.
+        """
+        self._check(q)
+        chain = self.reference_chain(link, q.dtype, q.device)
         batch = q.shape[:-1]
-        poses = chain.forward_kinematics(q.reshape(-1, len(JOINT_NAMES)), end_only=False)
-        return {link: poses[link].get_matrix().reshape(*batch, 4, 4) for link in links}
+        # A link up the arm depends on the first joints only, in JOINT_NAMES order.
+        flat = q.reshape(-1, len(JOINT_NAMES))[:, : chain.n_joints]
+        return chain.forward_kinematics(flat).get_matrix().expand(flat.shape[0], 4, 4).reshape(*batch, 4, 4)
 
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
         """Joint angles held inside the limits (an infant's arm stops at its joint limits)."""

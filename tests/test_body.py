@@ -1,5 +1,6 @@
 """The body: the committed URDF, joint names and limits, forward kinematics against the
-official iCub model (read independently with yourdfpy), batching, gradients, the rake."""
+official iCub model (read independently with yourdfpy) and against pytorch-kinematics
+(the reference the folded chain is built from), batching, devices, gradients, the rake."""
 
 import logging
 from pathlib import Path
@@ -11,7 +12,7 @@ import torch
 import yourdfpy
 
 import imagery
-from imagery.body import RAKE, URDF_PATH, compose_urdf
+from imagery.body import RAKE, URDF_PATH, FoldedChain, compose_urdf
 
 REPO = Path(__file__).resolve().parents[1]
 OFFICIAL = "iCubGazeboV2_7"
@@ -138,6 +139,87 @@ def test_rake_is_a_valid_t_on_the_hand(arm):
     torch.testing.assert_close(relative, relative[:1].expand_as(relative), rtol=0, atol=1e-7)
 
 
+# -- the folded chain against pytorch-kinematics ----------------------------------------------
+
+# Measured over these 3000 configurations: float64 differs by at most 9e-16, float32 by at
+# most 2.4e-7 on positions and 4.8e-7 on rotations (pytorch-kinematics' own float32 rounding
+# and the folded constants' differ by a few float32 steps).
+FOLDED_ATOL = {torch.float64: 1e-12, torch.float32: 1e-6}
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_folded_chain_equals_pytorch_kinematics_on_every_link(arm, dtype):
+    q = arm.random_configurations(3000, torch.Generator().manual_seed(21)).to(dtype)
+    every = arm.frames(q, arm.link_names)
+    for link in arm.link_names:
+        ours = arm.forward_kinematics(q, link)
+        assert ours.dtype == dtype and ours.shape == (3000, 4, 4) and ours.is_contiguous()
+        assert torch.equal(ours, every[link]), link
+        reference = arm.reference_forward_kinematics(q, link)
+        torch.testing.assert_close(ours, reference, rtol=0, atol=FOLDED_ATOL[dtype], msg=link)
+        assert torch.equal(ours[:, 3], reference[:, 3])
+
+
+@pytest.mark.parametrize("shape", [(7,), (0, 7), (2, 3, 7), (2, 1, 3, 7)])
+def test_folded_chain_keeps_any_leading_shape(arm, shape):
+    q = arm.random_configurations(int(np.prod(shape[:-1])), torch.Generator().manual_seed(4)).reshape(shape)
+    for link in ("chest", "r_shoulder_2", "r_upper_arm", "rake_head"):
+        ours = arm.forward_kinematics(q, link)
+        assert ours.shape == shape[:-1] + (4, 4)
+        torch.testing.assert_close(ours, arm.reference_forward_kinematics(q, link), rtol=0, atol=1e-12)
+    poses = arm.frames(q, ("rake_head", "r_hand"))
+    assert set(poses) == {"rake_head", "r_hand"} and poses["r_hand"].shape == shape[:-1] + (4, 4)
+    assert arm.frames(q, ()) == {}
+
+
+def test_folded_chain_gradients_agree_with_pytorch_kinematics(arm):
+    q = arm.random_configurations(3, torch.Generator().manual_seed(8))
+    for link in ("r_shoulder_2", "r_elbow_1", "rake_head"):
+        assert torch.autograd.gradcheck(lambda qq: arm.forward_kinematics(qq, link), (q.clone().requires_grad_(),))
+    assert torch.autograd.gradgradcheck(lambda qq: arm.forward_kinematics(qq, "rake_head"), (q.clone().requires_grad_(),))
+    weights = torch.randn(3, 4, 4, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    chain = arm.reference_chain("rake_head")
+    head = chain.frame_to_idx["rake_head"]
+
+    def gradient(pose):
+        qq = q.clone().requires_grad_()
+        (grad,) = torch.autograd.grad((pose(qq) * weights).sum(), qq)
+        return grad
+
+    ours = gradient(lambda qq: arm.forward_kinematics(qq, "rake_head"))
+    # Autograd through pytorch-kinematics' own arithmetic: the derivative of its poses.
+    torch.testing.assert_close(ours, gradient(lambda qq: chain.forward_kinematics_tensor(qq, analytical_grad=False)[head]), rtol=0, atol=1e-12)
+    # Its analytical backward (the default) and its geometric Jacobian assume unit joint axes,
+    # but it normalises them in float32, so in float64 they are off the derivative of its own
+    # poses by up to 7e-7 (measured over 200 configurations); ours is that derivative.
+    torch.testing.assert_close(ours, gradient(lambda qq: arm.reference_forward_kinematics(qq, "rake_head")), rtol=0, atol=1e-6)
+    position = torch.autograd.functional.jacobian(lambda qq: arm.forward_kinematics(qq, "rake_head")[:, :3, 3].sum(0), q)
+    linear = chain.jacobian(q)[:, :3]  # (3, 3, 7): d position / dq
+    torch.testing.assert_close(position.permute(1, 0, 2), linear, rtol=0, atol=1e-6)
+
+
+def test_folded_chain_follows_the_device_and_dtype_of_q(arm):
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    q = arm.random_configurations(50, torch.Generator().manual_seed(6))
+    expected = arm.forward_kinematics(q, "rake_head")
+    for device in devices:
+        for dtype in (torch.float64, torch.float32):
+            ours = arm.forward_kinematics(q.to(device=device, dtype=dtype), "rake_head")
+            assert ours.device.type == device and ours.dtype == dtype
+            torch.testing.assert_close(ours.cpu().double(), expected, rtol=0, atol=FOLDED_ATOL[dtype])
+
+
+def test_folded_chain_refuses_joints_it_does_not_model():
+    import pytorch_kinematics as pk
+
+    urdf = """<robot name="slider"><link name="base"/><link name="carriage"/>
+      <joint name="slide" type="prismatic"><parent link="base"/><child link="carriage"/>
+        <axis xyz="1 0 0"/><limit lower="0" upper="1" effort="1" velocity="1"/></joint></robot>"""
+    chain = pk.build_serial_chain_from_urdf(urdf, end_link_name="carriage", root_link_name="base")
+    with pytest.raises(ValueError, match="prismatic"):
+        FoldedChain(chain)
+
+
 # -- bad input --------------------------------------------------------------------------------
 
 
@@ -154,3 +236,23 @@ def test_bad_input_is_refused(arm):
         arm.forward_kinematics([0.0] * 7)
     with pytest.raises(TypeError):
         arm.forward_kinematics(np.zeros(7))
+    with pytest.raises(ValueError, match="float32 or float64"):
+        arm.forward_kinematics(torch.zeros(7, dtype=torch.float16))
+
+
+@pytest.mark.parametrize("fk", ["frames", "reference_forward_kinematics"])
+def test_bad_input_is_refused_by_every_path(arm, fk):
+    run = {
+        "frames": lambda q, link="r_hand": arm.frames(q, ("rake_head", link)),
+        "reference_forward_kinematics": lambda q, link="r_hand": arm.reference_forward_kinematics(q, link),
+    }[fk]
+    with pytest.raises(ValueError, match=r"\(\.\.\., 7\)"):
+        run(torch.zeros(3, 6, dtype=torch.float64))
+    with pytest.raises(ValueError, match="no_such_link"):
+        run(torch.zeros(7, dtype=torch.float64), "no_such_link")
+    with pytest.raises(ValueError, match="NaN"):
+        run(torch.tensor([0.0, 0.0, float("inf"), 0.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(TypeError):
+        run([0.0] * 7)
+    with pytest.raises(ValueError, match="no_such_link"):
+        arm.reference_chain("no_such_link")
