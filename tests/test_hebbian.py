@@ -60,6 +60,19 @@ def test_batched_step_equals_the_rows_updated_together():
     assert batched(x).shape == (2, 6)
 
 
+def test_learn_is_repeated_train_steps_bit_for_bit():
+    g = torch.Generator().manual_seed(5)
+    single = situation(g)
+    batch = torch.stack([situation(g) for _ in range(3)])
+    for x, unit, target in ((single, 4, 0.7), (batch, torch.tensor([2, 2, 5]), torch.tensor([1.0, 0.3, 0.6]))):
+        learnt, stepped = DeltaRuleMap(128, 6), DeltaRuleMap(128, 6)
+        error = learnt.learn(x, unit, target, repeats=7)
+        for _ in range(7):
+            last = stepped.train_step(x, unit, target)
+        assert torch.equal(learnt.weight, stepped.weight)
+        assert torch.equal(error, last)
+
+
 def test_zero_input_reads_zero_and_learns_nothing():
     c2 = GoalMap(128)
     c2.learn(torch.zeros(128), 0, 1.0)
@@ -94,6 +107,8 @@ def test_seed_sizes():
         lambda m: m.train_step(torch.zeros(2, 128), torch.tensor([0, 1, 2]), 1.0),
         lambda m: m.train_step(torch.zeros(2, 2, 128), 0, 1.0),
         lambda m: m.learn(torch.zeros(128), 0, 1.0, repeats=0),
+        lambda m: m.learn(torch.zeros(128), 10, 1.0),
+        lambda m: m.learn(torch.zeros(3, 128), 0, torch.zeros(2)),
     ],
 )
 def test_bad_arguments_raise_value_error(call):

@@ -93,15 +93,8 @@ class DeltaRuleMap(nn.Module):
         """Activation ``W (x / ||x||)`` of shape (..., n_out) for inputs (..., n_in)."""
         return self._unit_normalise(self._input(x)) @ self.weight.T
 
-    @torch.no_grad()
-    def train_step(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor) -> torch.Tensor:
-        """One NLMS step moving output neuron(s) ``unit`` towards ``target`` on ``x``.
-
-        x: (n_in,) or (B, n_in); unit: int or (B,) indices; target: float or (B,)
-        teaching signal(s). A batch is computed from the same pre-update weights
-        and the row updates are summed (rows hit twice get both corrections).
-        Returns the error ``target - y`` before the update, shape () or (B,).
-        """
+    def _prepared(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """:meth:`train_step`'s arguments checked and shaped for :meth:`_step`: (x_hat, unit, target)."""
         x = self._input(x)
         if x.dim() > 2:
             raise ValueError(f"x must have shape (n_in,) or (B, n_in), got {tuple(x.shape)}")
@@ -114,22 +107,42 @@ class DeltaRuleMap(nn.Module):
         target = torch.as_tensor(target, dtype=self.weight.dtype, device=self.weight.device)
         if target.shape not in (batch_shape, torch.Size()):
             raise ValueError(f"target must be a float or have shape {tuple(batch_shape)}, got {tuple(target.shape)}")
-        unit = unit.expand(batch_shape)
-        x_hat = self._unit_normalise(x)
-        error = target.expand(batch_shape) - (self.weight[unit] * x_hat).sum(-1)
+        return self._unit_normalise(x), unit.expand(batch_shape), target.expand(batch_shape)
+
+    def _step(self, x_hat: torch.Tensor, unit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """One NLMS step on :meth:`_prepared` arguments; returns the error before the update."""
+        error = target - (self.weight[unit] * x_hat).sum(-1)
         self.weight.index_add_(0, unit.reshape(-1), (self.config.lr * error.unsqueeze(-1) * x_hat).reshape(-1, self.n_in))
         return error
 
+    @torch.no_grad()
+    def train_step(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor) -> torch.Tensor:
+        """One NLMS step moving output neuron(s) ``unit`` towards ``target`` on ``x``.
+
+        x: (n_in,) or (B, n_in); unit: int or (B,) indices; target: float or (B,)
+        teaching signal(s). A batch is computed from the same pre-update weights
+        and the row updates are summed (rows hit twice get both corrections).
+        Returns the error ``target - y`` before the update, shape () or (B,).
+        """
+        return self._step(*self._prepared(x, unit, target))
+
+    @torch.no_grad()
     def learn(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor, repeats: int = 10) -> torch.Tensor:
         """``repeats`` successive :meth:`train_step` calls (the seed trains C1 and C2 "10 times").
 
+        The arguments are checked and ``x`` normalised once, not once per step: the
+        same arithmetic as calling :meth:`train_step` ``repeats`` times (bit for bit),
+        without its checks, which cost more than the step itself.  Not a closed form:
+        ``(1 - lr)**repeats`` of the error is what a step-by-step run leaves only up
+        to rounding, and a batch that trains one row twice couples its steps.
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
         Returns the error of the last step, before its update.
         """
         if repeats < 1:
             raise ValueError(f"repeats must be >= 1, got {repeats}")
+        prepared = self._prepared(x, unit, target)
         for _ in range(repeats):
-            error = self.train_step(x, unit, target)
+            error = self._step(*prepared)
         return error
 
 
