@@ -188,7 +188,8 @@ def test_folded_chain_gradients_agree_with_pytorch_kinematics(arm):
 
     ours = gradient(lambda qq: arm.forward_kinematics(qq, "rake_head"))
     # Autograd through pytorch-kinematics' own arithmetic: the derivative of its poses.
-    torch.testing.assert_close(ours, gradient(lambda qq: chain.forward_kinematics_tensor(qq, analytical_grad=False)[head]), rtol=0, atol=1e-12)
+    theirs = gradient(lambda qq: chain.forward_kinematics_tensor(qq, analytical_grad=False)[head])
+    torch.testing.assert_close(ours, theirs, rtol=0, atol=1e-12)
     # Its analytical backward (the default) and its geometric Jacobian assume unit joint axes,
     # but it normalises them in float32, so in float64 they are off the derivative of its own
     # poses by up to 7e-7 (measured over 200 configurations); ours is that derivative.
