@@ -88,6 +88,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_int(0), help="experiment seed (overrides the config)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    p = sub.add_parser("ablation", help="the experiment with each change of the model switched on and off (README table)")
+    p.add_argument("--out", default="runs/ablation", metavar="DIR", help="output folder (default: runs/ablation)")
+    p.add_argument("--infants", type=_int(1), default=12, metavar="N", help="infants per condition (default 12)")
+    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
+    p.add_argument("--resume", action="store_true", help="keep the rows and infants already finished in DIR")
+
     p = sub.add_parser("infant", help="develop one infant (stage A) and save it")
     p.add_argument("--age", type=_age, required=True, metavar="MONTHS", help="14, 16, 18, 20 or 22 (2..6 IM detectors)")
     p.add_argument("--seed", type=_int(0), required=True)
@@ -152,6 +158,15 @@ def _experiment(args) -> int:
     return 0
 
 
+def _ablation(args) -> int:
+    from . import ablation
+
+    path = ablation.run(args.out, infants=args.infants, workers=args.workers or os.cpu_count() or 1, resume=args.resume)
+    print(path.read_text(), end="")
+    print(f"wrote {path}")
+    return 0
+
+
 def _print_table(table) -> None:
     print(f"{'simulation':10} {'age':>4} {'IMs':>3} {'trials':>6} {'child':9} {'posture':>7} {'n':>3} {'success':>7}  95% CI")
     for r in table:
@@ -179,10 +194,11 @@ def _infant(args) -> int:
 
 
 def _inspect(args) -> int:
+    from .abilities import abilities
     from .infant import Infant
 
     infant = Infant.load(args.checkpoint)
-    summary = infant.summary()
+    summary = infant.summary() | {"abilities": abilities(infant)}
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
@@ -191,9 +207,24 @@ def _inspect(args) -> int:
     print(f"  skills ({len(summary['skills'])}, {summary['rollouts']} rollouts of play):")
     for s in summary["skills"]:
         postures = " ".join(f"{p}:{r:.1f}" for p, r in zip((1, 2, 3, 4), s["by_posture"]))
-        print(f"    DMP {s['dmp']}: {s['event']:14} competence {s['competence']:.2f}  by posture {postures}  ({s['epochs']} epochs)")
+        where = "" if len(s["learnt_at"]) == 4 else f", extra DMP learnt at posture {','.join(map(str, s['learnt_at']))}"
+        print(f"    DMP {s['dmp']}: {s['event']:14} competence {s['competence']:.2f}  by posture {postures}  ({s['epochs']} epochs{where})")
     if summary["missing_skills"]:
         print(f"  not found: {', '.join(summary['missing_skills'])}")
+    for d in summary["discarded_skills"]:
+        print(f"  discarded: an extra DMP for {d['event']} (postures {','.join(map(str, d['learnt_at']))}): {d['reason']}")
+    can = summary["abilities"]
+    print("  what each skill does (event; R = toy within reach; P = a pull then retrieves it):")
+    for s in can["skills"]:
+        cells = []
+        for p, o in s["postures"].items():
+            marks = ("R" if o["retrieved"] else "") + ("P" if o["then_pull_retrieves"] else "")
+            cells.append(f"{p}: {o['event'] or '-'}{' ' + marks if marks else ''}")
+        print(f"    DMP {s['dmp']} ({s['event']}): " + "; ".join(cells))
+    four = can["posture4"]
+    print(f"  posture 4 in one move: {', '.join(f'DMP {d}' for d in four['one_move']) or 'none'}")
+    print(f"  posture 4 in two moves: {', '.join(f'DMP {a} then {b}' for a, b in four['two_moves']) or 'none'}")
+    print(f"  hook (then pull): {'yes' if can['has_hook'] else 'no'}")
     for entry in summary["training"]:
         print(f"  trained: {entry['trials']} trials on posture {entry['posture']} as a {entry['child']} child")
     return 0
@@ -235,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = _parser().parse_args(argv)
     torch.set_num_threads(1)  # tiny tensors: threads only contend; parallelism is by processes
-    commands = {"experiment": _experiment, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
+    commands = {"experiment": _experiment, "ablation": _ablation, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
     try:
         return commands[args.command](args)
     except (UsageError, ConfigError, CheckpointError, ValueError, OSError) as error:

@@ -24,6 +24,7 @@ from .world import TableConfig
 __all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError", "from_dict", "to_dict"]
 
 AGES = {14: 2, 16: 3, 18: 4, 20: 5, 22: 6}  # months -> number of IM detectors (MODEL.md)
+DETECTOR_CHOICES = ("pull-first", "random")
 
 
 class ConfigError(ValueError):
@@ -67,6 +68,23 @@ class DevelopmentConfig:
     c1_repeats: int = 10
     c2_repeats: int = 10
     som_repeats: int = 50
+    #: HIP reads "this goal is reachable from here" above this activation (C2 learns a
+    #: target of 1 on each success, so 0.5 is half-way to "known").
+    hip_threshold: float = 0.5
+    #: The seed's 4 extra DMPs: an enabled event already acquired whose HIP stays low
+    #: at a posture may be learnt again, by a free DMP, from the postures where it is
+    #: low.  False: an acquired event is never learnt again (the earlier reading).
+    extra_dmps: bool = True
+    #: MODEL.md's guard on the extra DMPs: they serve interaction goals only, never
+    #: pull (pulling derives from grasping the tool-toy composite, the seed) and never
+    #: a movement that brings the toy within reach from where it was learnt (that is
+    #: retrieving, whatever the toy's direction): either would be a one-move solution
+    #: of situation 4.  A guarded relearn is discarded and recorded (Infant.discarded).
+    guard_extra_dmps: bool = True
+    #: What C3 learns from a competence test: "all" its rollouts (what the skill really
+    #: does from each posture, MODEL.md "C3 learns what really happened"), or only the
+    #: "successes" (the seed's pseudocode, the earlier reading).
+    c3_learns: str = "all"
 
     def __post_init__(self):
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
@@ -75,6 +93,10 @@ class DevelopmentConfig:
             _positive("development", name, getattr(self, name))
         for name in ("smart_move_bend", "exploration_goal_std", "execution_noise", "min_competence_change"):
             _positive("development", name, getattr(self, name), allow_zero=True)
+        if not (math.isfinite(self.hip_threshold) and 0.0 < self.hip_threshold < 1.0):
+            raise ConfigError(f"development.hip_threshold must be in (0, 1), got {self.hip_threshold!r}")
+        if self.c3_learns not in ("all", "successes"):
+            raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
         if self.min_epochs > self.epochs:
             raise ConfigError(f"development.min_epochs ({self.min_epochs}) must be <= development.epochs ({self.epochs})")
 
@@ -109,6 +131,17 @@ class SequencingConfig:
 class InfantConfig:
     """Everything an infant is made of, saved in its checkpoint."""
 
+    #: Which IM detectors an age enables: "pull-first" (MODEL.md: pull develops first,
+    #: so it is always enabled, plus a random subset of the 5 interaction detectors) or
+    #: "random" (a random subset of all 6, the earlier reading).
+    detectors: str = "pull-first"
+    #: How a skill's 7 goal parameters are read (:data:`imagery.playground.SKILL_GOALS`):
+    #: "absolute" joint angles (the seed's words) or "offset"s from the start posture.
+    #: Offsets by default: a pull repeated from where the last one ended pulls further
+    #: (an absolute goal is already reached), and with the handle colliding, the solid
+    #: table and the extra DMPs the two readings gave hooks in 0 and 1 of 4 22-month
+    #: infants (seeds 0-3), too few to prefer the seed's; the ablation compares them.
+    skill_goals: str = "offset"
     table: TableConfig = field(default_factory=TableConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     events: EventConfig = field(default_factory=EventConfig)
@@ -118,6 +151,12 @@ class InfantConfig:
     goals: DeltaRuleConfig = field(default_factory=DeltaRuleConfig)
     imagery: SOMConfig = field(default_factory=SOMConfig)
     q: QConfig = field(default_factory=QConfig)
+
+    def __post_init__(self):
+        if self.detectors not in DETECTOR_CHOICES:
+            raise ConfigError(f"detectors must be one of {', '.join(DETECTOR_CHOICES)}, got {self.detectors!r}")
+        if self.skill_goals not in ("absolute", "offset"):
+            raise ConfigError(f"skill_goals must be 'absolute' or 'offset', got {self.skill_goals!r}")
 
 
 def to_dict(config) -> dict:

@@ -50,6 +50,7 @@ INFANT_ONSET_MONTHS = 18
 SUMMARY_COLUMNS = (
     "simulation", "age_months", "im_detectors", "training_trials", "child", "posture",
     "n_infants", "success_rate", "ci_low", "ci_high",
+    "hook_share", "one_move_share", "one_move", "hook_then_pull", "other_sequence",
 )
 
 
@@ -183,10 +184,12 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
     import torch
 
     from . import sequencing
+    from .abilities import abilities
     from .infant import Infant
 
     torch.set_num_threads(1)  # small tensors: one thread per worker process is fastest
     infant = Infant(job.age_months, job.seed, config.infant).develop()
+    can = abilities(infant)
     with tempfile.TemporaryDirectory(prefix="imagery-") as scratch:
         checkpoint = infant.save(Path(scratch) / f"{job.name}.safetensors")
         results = []
@@ -194,11 +197,18 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
             subject = Infant.load(checkpoint)  # every condition starts from the developed infant
             sequencing.train(subject, child, posture, trials)
             outcome = sequencing.test(subject, child, posture, config.tests)
-            results.append({"training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials})
+            results.append({
+                "training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials,
+                "paths": outcome.paths(),
+            })
         data = checkpoint.read_bytes()
     record = {
         "job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed,
         "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "results": results,
+        "abilities": {
+            "has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"],
+            "posture4": can["posture4"], "discarded": len(infant.discarded),
+        },
     }
     return record, data
 
@@ -244,7 +254,14 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
     """One row per condition: success rate over all test trials of its infants, with a Wilson 95% CI.
 
     The interval pools the test trials of the condition's infants (n_infants x tests).
+    ``hook_share`` and ``one_move_share`` are the shares of its infants that own a hook
+    (a skill that leaves the toy, from posture 4, where their pull retrieves it) and
+    a single skill that solves posture 4 (:mod:`imagery.abilities`); ``one_move``,
+    ``hook_then_pull`` and ``other_sequence`` count its successful test trials by the
+    path that reached the toy (:meth:`imagery.sequencing.TrialResult.paths`).
     """
+    from .sequencing import PATHS
+
     rows: dict[tuple, dict] = {}
     for record in sorted(records, key=lambda r: r["job"]):
         for result in record["results"]:
@@ -253,10 +270,14 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
             else:
                 age, detectors = TRIALS_AGE[result["training_trials"]], 6
             key = (record["simulation"], age, result["training_trials"], result["child"], result["posture"])
-            row = rows.setdefault(key, {"detectors": detectors, "infants": 0, "successes": 0, "tests": 0})
+            row = rows.setdefault(key, {"detectors": detectors, "infants": 0, "successes": 0, "tests": 0, "hooks": 0, "one_moves": 0, "paths": {}})
             row["infants"] += 1
             row["successes"] += result["successes"]
             row["tests"] += result["tests"]
+            row["hooks"] += bool(record["abilities"]["has_hook"])
+            row["one_moves"] += bool(record["abilities"]["one_move_posture4"])
+            for path, n in result["paths"].items():
+                row["paths"][path] = row["paths"].get(path, 0) + n
     table = []
     order = {s: i for i, s in enumerate(SIMULATIONS)}
     for key in sorted(rows, key=lambda k: (order[k[0]], k[1], k[3], k[4])):
@@ -267,6 +288,8 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
             "simulation": simulation, "age_months": age, "im_detectors": AGES.get(age, 6) if simulation == "im" else 6,
             "training_trials": trials, "child": child, "posture": posture, "n_infants": row["infants"],
             "success_rate": round(row["successes"] / row["tests"], 4), "ci_low": round(low, 4), "ci_high": round(high, 4),
+            "hook_share": round(row["hooks"] / row["infants"], 4), "one_move_share": round(row["one_moves"] / row["infants"], 4),
+            **{path.replace(" ", "_"): row["paths"].get(path, 0) for path in PATHS},
         })
     return table
 

@@ -30,7 +30,7 @@ from .playground import shared_playground
 __all__ = ["Infant", "AGES", "N_DMPS", "FORMAT_VERSION"]
 
 N_DMPS = 10
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _MAX_SEED = 2**63 - 1
 
 
@@ -53,14 +53,22 @@ class Infant:
         self.age_months = check_age(age_months)
         self.seed = check_seed(seed)
         self.config = config
-        self.playground = shared_playground(config.table, config.camera)
+        self.playground = shared_playground(config.table, config.camera, config.skill_goals)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
-        chosen = torch.randperm(len(EVENTS), generator=self.generator)[: AGES[age_months]]
+        n = AGES[age_months]
+        if config.detectors == "pull-first":  # pull (event 0) plus n - 1 interaction detectors
+            chosen = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.randperm(len(EVENTS) - 1, generator=self.generator)[: n - 1]])
+        else:
+            chosen = torch.randperm(len(EVENTS), generator=self.generator)[:n]
         self.enabled = torch.zeros(len(EVENTS), dtype=torch.bool)
         self.enabled[chosen] = True
         dev = config.development
-        self.theta = smart_moves(self.playground.dmp, N_DMPS, dev.smart_move_std, dev.smart_move_bend, self.generator)
+        # Absolute goals: each smart move is a reach from one of the postures.
+        home = None
+        if config.skill_goals == "absolute":
+            home = self.playground.postures[torch.randint(len(self.playground.postures), (N_DMPS,), generator=self.generator)]
+        self.theta = smart_moves(self.playground.dmp, N_DMPS, dev.smart_move_std, dev.smart_move_bend, self.generator, home)
         self.taken = torch.zeros(N_DMPS, dtype=torch.bool)
         self.affordance = AffordanceMap(n_pc, N_DMPS, config.affordance)
         self.goals = GoalMap(n_pc, len(EVENTS), config.goals)
@@ -71,6 +79,9 @@ class Infant:
         self.rollouts = 0
         #: Movements rejected because their trajectory was not finite (see Playground.perform).
         self.rejected = 0
+        #: Extra-DMP skills learnt and then discarded in stage A, with the reason
+        #: (:attr:`~imagery.config.DevelopmentConfig.guard_extra_dmps`).
+        self.discarded: list[dict] = []
         self.developed = False
         #: Stage B training so far: one {"child", "posture", "trials"} entry per call.
         self.training: list[dict] = []
@@ -119,6 +130,7 @@ class Infant:
             "missing_skills": list(self.missing),
             "rollouts": self.rollouts,
             "rejected_movements": self.rejected,
+            "discarded_skills": list(self.discarded),
             "training": list(self.training),
             "affordance": {str(p + 1): [round(float(a), 4) for a in affordance[p]] for p in range(4)},
             "goals": {str(p + 1): {EVENTS[g]: round(float(goals[p, g]), 4) for g in range(len(EVENTS))} for p in range(4)},
@@ -141,6 +153,7 @@ class Infant:
             "missing": list(self.missing),
             "rollouts": self.rollouts,
             "rejected": self.rejected,
+            "discarded": list(self.discarded),
             "developed": self.developed,
             "training": list(self.training),
         }
@@ -157,10 +170,11 @@ class Infant:
         try:
             config = from_dict(InfantConfig, meta["config"])
             infant = cls(meta["age_months"], meta["seed"], config)
-            infant.skills = [Skill(**(s | {"by_posture": tuple(s["by_posture"])})) for s in meta["skills"]]
+            infant.skills = [Skill(**(s | {"by_posture": tuple(s["by_posture"]), "learnt_at": tuple(s["learnt_at"])})) for s in meta["skills"]]
             infant.missing = [str(e) for e in meta["missing"]]
             infant.rollouts = int(meta["rollouts"])
             infant.rejected = int(meta["rejected"])
+            infant.discarded = [dict(d) for d in meta["discarded"]]
             infant.developed = bool(meta["developed"])
             infant.training = list(meta["training"])
         except (KeyError, TypeError, ValueError, ConfigError) as error:

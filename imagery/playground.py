@@ -1,11 +1,15 @@
 """The playground: what moves (a skill's DMP, the arm, the table) and what is seen (the camera).
 
-A *skill* is a DMP whose 35 parameters are, per joint, a goal **offset** from the
-posture the movement starts in (7) and 4 shape weights (28): an infant's skill is
-a movement, not a place.  Executed from start configuration ``y0``, its goal is
-``y0 + offset``; the forcing term scales with ``goal - y0 = offset``, so a skill
-has the same joint-space shape from every posture.  This is what lets "pull"
-retrieve the toy from posture 1 and miss it from posture 4.
+A *skill* is a DMP whose 35 parameters are, per joint, a goal (7) and 4 shape
+weights (28).  The goal is read one of two ways (:data:`SKILL_GOALS`):
+
+``"absolute"`` (the seed: "goal parameters (joints' angle)")
+    the joint angles the movement ends at, from whatever posture it starts: a
+    skill is a place to go, so a pull ends near the body from anywhere, and an
+    interaction that ends behind the toy does so from posture 4 as well.
+``"offset"`` (an earlier reading, kept for the ablation)
+    an offset from the start configuration ``y0``: the goal is ``y0 + offset``
+    and the skill has the same joint-space shape from every posture.
 
 :meth:`Playground.perform` executes a batch of skills from a batch of start
 states (arm configuration and toy position) in one rollout and returns what
@@ -26,7 +30,9 @@ from .motor import DMP, unpack_parameters
 from .vision import Camera, CameraConfig
 from .world import POSTURES, Rollout, Table, TableConfig
 
-__all__ = ["Playground", "Outcome", "N_PARAMS", "shared_playground"]
+__all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "shared_playground"]
+
+SKILL_GOALS = ("absolute", "offset")
 
 N_JOINTS, N_BASIS = 7, 4
 #: A trajectory asking for more than this beyond a joint limit (rad) is rejected.
@@ -57,7 +63,11 @@ class Playground:
         camera: CameraConfig = CameraConfig(),
         dmp: DMP | None = None,
         arm: Arm | None = None,
+        goals: str = "absolute",
     ):
+        if goals not in SKILL_GOALS:
+            raise ValueError(f"goals must be one of {', '.join(SKILL_GOALS)}, got {goals!r}")
+        self.goals = goals
         self.arm = arm if arm is not None else Arm()
         self.table = Table(self.arm, table)
         self.camera = Camera(self.arm, camera, table)
@@ -80,8 +90,8 @@ class Playground:
 
     def trajectories(self, theta: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
         """Joint trajectories (B, T, 7) of skills ``theta`` (B, 35) started at ``start`` (B, 7)."""
-        offset, weights = unpack_parameters(theta, N_JOINTS, N_BASIS)
-        return self.dmp.rollout(start, start + offset, weights)
+        goal, weights = unpack_parameters(theta, N_JOINTS, N_BASIS)
+        return self.dmp.rollout(start, goal if self.goals == "absolute" else start + goal, weights)
 
     def perform(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor | None = None) -> Outcome:
         """Execute skills ``theta`` (B, 35) from arm configurations ``start`` (B, 7), toy at ``toy`` (B, 2)."""
@@ -112,6 +122,6 @@ class Playground:
 
 
 @lru_cache(maxsize=4)
-def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig()) -> Playground:
+def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig(), goals: str = "absolute") -> Playground:
     """One playground per configuration and process: building the arm and the posture views costs ~1 s."""
-    return Playground(table, camera)
+    return Playground(table, camera, goals=goals)

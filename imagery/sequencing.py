@@ -38,10 +38,11 @@ import torch
 
 from .brain import softmax_probabilities
 
-__all__ = ["Attempt", "TrialResult", "train", "test", "CHILDREN", "TEST_POSTURES"]
+__all__ = ["Attempt", "TrialResult", "train", "test", "CHILDREN", "PATHS", "TEST_POSTURES"]
 
 CHILDREN = ("reactive", "planning")
 TEST_POSTURES = (1, 4)
+PATHS = ("one move", "hook then pull", "other sequence")
 
 
 @dataclass
@@ -82,6 +83,27 @@ class TrialResult:
     @property
     def success_rate(self) -> float:
         return self.successes / self.trials if self.trials else 0.0
+
+    def paths(self) -> dict[str, int]:
+        """How each successful trial got there (:data:`PATHS`): the retrieving attempt
+        alone ("one move"), a non-pull skill then a pull ("hook then pull", the
+        thesis's two-step solution), or any other sequence.  Scored on the physics."""
+        counts = dict.fromkeys(PATHS, 0)
+        trials: dict[int, list[Attempt]] = {}
+        for a in self.attempts:
+            trials.setdefault(a.trial, []).append(a)
+        for attempts in trials.values():
+            attempts.sort(key=lambda a: a.attempt)
+            if not attempts[-1].retrieved:
+                continue
+            events = [a.event for a in attempts]
+            if len(events) == 1:
+                counts["one move"] += 1
+            elif len(events) == 2 and events[0] != "pull" and events[1] == "pull":
+                counts["hook then pull"] += 1
+            else:
+                counts["other sequence"] += 1
+        return counts
 
     def to_dict(self) -> dict:
         return {

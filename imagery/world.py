@@ -10,13 +10,22 @@ Physics
     Each sample of a batch is its own scene, integrated on its own (its outcome
     does not depend on the rest of the batch); steps in which the rake cannot
     reach the resting toy are skipped, exactly.
-    The rake is a kinematic body whose head bar touches the toy (the handle
-    rises from the head to the hand and passes over the toy).  Its planar pose comes from forward kinematics of ``rake_head``
+    The rake is a kinematic body with two colliding parts: the head bar and
+    the handle.  Its planar pose comes from forward kinematics of ``rake_head``
     projected on the table; it is driven by setting its velocity each step
-    (teleporting a kinematic body barely pushes anything).  It touches the toy
-    only while the lower end of its head is within
-    :attr:`TableConfig.contact_height` of the table (otherwise its shapes are
-    filtered out of collisions: the raised rake passes over the toy).  The toy is a dynamic disc held by top-down Coulomb
+    (teleporting a kinematic body barely pushes anything).  A part touches the
+    toy where it is lower than the top of the toy
+    (:attr:`TableConfig.contact_height`, from the same forward kinematics): the
+    head bar while its lowest end is, the handle along the stretch from the
+    head up to where it rises above the toy (a handle passing 2 cm above the
+    table where the toy is goes into the toy and pushes it).  Raised parts are
+    filtered out of collisions: they pass over the toy.
+Solid table
+    No part of the rake goes below the surface: a movement stops where the rake
+    meets the table (:attr:`TableConfig.solid_table`, the arm holds the last
+    configuration above it, as it holds at a joint limit), so pressing the rake
+    into the table never sweeps under the toy.
+    The toy is a dynamic disc held by top-down Coulomb
     friction (a pivot and a gear joint to the table with bounded force, the
     classic top-down friction of Chipmunk), so it stops soon after the rake stops.
     Sub-steps are chosen per call so that nothing travels more than a fraction
@@ -34,7 +43,7 @@ import torch
 
 from .body import RAKE, Arm
 
-__all__ = ["TableConfig", "Table", "Rollout", "POSTURES", "POSTURE_TARGETS", "place_rake", "solve_postures", "to_table"]
+__all__ = ["TableConfig", "Table", "Rollout", "RakeState", "POSTURES", "POSTURE_TARGETS", "place_rake", "solve_postures", "table_direction", "to_table"]
 
 _TOY, _RAKE = 1, 2  # pymunk collision types
 _GRAVITY = 9.81
@@ -50,11 +59,27 @@ class TableConfig:
     toy_mass: float = 0.05
     table_friction: float = 0.6
     rake_friction: float = 0.4
+    #: The top of the toy above the table: a part of the rake lower than this touches it.
     contact_height: float = 0.03
+    #: The handle collides along its low stretch (MODEL.md); False: the head bar only
+    #: (the earlier reading, in which the handle passed through the toy).
+    handle_contact: bool = True
+    #: The table is solid: a movement stops where the rake would go below the surface
+    #: by more than :attr:`table_tolerance` (MODEL.md); False: no floor (earlier reading).
+    solid_table: bool = True
+    #: How far (m) the rake may press into the table before the movement stops: the
+    #: compliance of the infant's grip and wrist, within which the rake slides on the
+    #: surface (and touches the toy, never passes under it).  Measured on 22-month
+    #: infants, seeds 0-3: at 0.005 only 2 of 4 found a pull skill, at 0.03 all 4.
+    table_tolerance: float = 0.03
     #: The toy is retrieved once it is within this distance of the right shoulder's
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
+    #: The toy starts 0.43 m away, one pull event (5 cm, :mod:`imagery.events`) out of
+    #: reach: the pull an infant acquires from its own event retrieves the toy behind
+    #: the rake, as 14-month infants do (MODEL.md).  At 0.32 (11 cm to pull) no pull
+    #: skill of 8 22-month infants retrieved from posture 1; at 0.38, 6 of 8 did.
     reach_centre: tuple[float, float] = (0.0, -0.12)
-    reach_radius: float = 0.32
+    reach_radius: float = 0.38
     max_substep: float = 1 / 100
     #: Sub-steps keep any point of the rake from moving more than this fraction of
     #: the thinnest part (head bar radius) per physics step.
@@ -65,7 +90,7 @@ class TableConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"TableConfig.{name} must be a positive number, got {value!r}")
-        for name in ("table_friction", "rake_friction"):
+        for name in ("table_friction", "rake_friction", "table_tolerance"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"TableConfig.{name} must be >= 0, got {value!r}")
@@ -82,7 +107,9 @@ class Rollout:
     toy: torch.Tensor  # (B, T, 2) toy centre (u, v)
     rake: torch.Tensor  # (B, T, 3) rake head pose (u, v, angle)
     head_height: torch.Tensor  # (B, T) lowest point of the head above the table
+    handle_reach: torch.Tensor  # (B, T) table length of the handle's low stretch, from the head
     contact: torch.Tensor  # (B, T) bool: rake and toy touched during the step ending at t
+    met_table: torch.Tensor  # (B,) bool: the movement stopped where the rake met the table
     q: torch.Tensor = field(repr=False)  # (B, T, 7) the joint trajectory that was executed
 
     @property
@@ -101,6 +128,11 @@ def to_table(points: torch.Tensor, config: TableConfig) -> torch.Tensor:
     return torch.stack([points[..., 2], points[..., 0], points[..., 1] - config.surface_height], dim=-1)
 
 
+def table_direction(vectors: torch.Tensor) -> torch.Tensor:
+    """Chest-frame directions (..., 3) -> table axes (u, v, h) (..., 3): :func:`to_table` without the offset."""
+    return torch.stack([vectors[..., 2], vectors[..., 0], vectors[..., 1]], dim=-1)
+
+
 class Table:
     """Batched rollouts of joint trajectories on the table."""
 
@@ -109,34 +141,54 @@ class Table:
         self.config = config
 
     # -- kinematics -> planar pose -------------------------------------------------
+    def rake_state(self, q: torch.Tensor) -> "RakeState":
+        """Where the rake is over the table for joints ``q`` (..., 7): pose and heights (:class:`RakeState`)."""
+        c = self.config
+        frame = self.arm.forward_kinematics(q, link="rake_head")
+        centre = to_table(frame[..., :3, 3], c)
+        handle = table_direction(frame[..., :3, 0])  # head frame x: along the handle, hand -> head
+        across = table_direction(frame[..., :3, 2])  # head frame z: along the head bar
+        angle = torch.atan2(handle[..., 1], handle[..., 0])
+        half = RAKE.head_width / 2
+        head = torch.minimum(centre[..., 2] + half * across[..., 2], centre[..., 2] - half * across[..., 2]) - RAKE.head_radius
+        # The handle runs from the head centre up to the hand: centre - s * handle, s in [0, L].
+        hand = centre[..., 2] - RAKE.handle_length * handle[..., 2]
+        lowest = torch.minimum(head, torch.minimum(centre[..., 2], hand) - RAKE.handle_radius)
+        if c.handle_contact:
+            # Its stretch from the head that is lower than the toy's top: s < room / rise.
+            rise = -handle[..., 2]  # height gained per metre from the head towards the hand
+            room = c.contact_height - (centre[..., 2] - RAKE.handle_radius)
+            whole = torch.where(room > 0, RAKE.handle_length, 0.0).to(room)
+            low = torch.where(rise > 0, (room / rise.clamp_min(1e-12)).clamp(0.0, RAKE.handle_length), whole)
+            reach = low * torch.hypot(handle[..., 0], handle[..., 1])
+        else:
+            reach = torch.zeros_like(head)
+        return RakeState(torch.cat([centre[..., :2], angle[..., None]], dim=-1), head, reach, lowest)
+
     def rake_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Planar rake pose (..., 3) and the head's lowest height (...,) for joints ``q`` (..., 7).
 
         The pose's angle is the direction of the handle projected on the table
         (from the hand to the head); the head bar lies across it.
         """
-        frame = self.arm.forward_kinematics(q, link="rake_head")
-        centre = to_table(frame[..., :3, 3], self.config)
-        handle = to_table(frame[..., :3, 0], self.config)  # head frame x: along the handle
-        across = to_table(frame[..., :3, 2], self.config)  # head frame z: along the head bar
-        angle = torch.atan2(handle[..., 1], handle[..., 0])
-        half = RAKE.head_width / 2
-        lowest = torch.minimum(centre[..., 2] + half * across[..., 2], centre[..., 2] - half * across[..., 2])
-        return torch.cat([centre[..., :2], angle[..., None]], dim=-1), lowest - RAKE.head_radius
+        state = self.rake_state(q)
+        return state.pose, state.head_height
 
     # -- physics --------------------------------------------------------------------
-    def _substeps(self, pose: np.ndarray, dt: float) -> np.ndarray:
+    def _substeps(self, pose: np.ndarray, reach: np.ndarray, dt: float) -> np.ndarray:
         """Physics sub-steps per scene and control step (B, T-1): no point of the rake jumps over the toy."""
         delta = np.diff(pose, axis=1)
         turn = np.abs(np.angle(np.exp(1j * delta[..., 2])))
-        # The pose is the head bar's centre and only the bar collides: its ends move most.
-        travel = np.hypot(delta[..., 0], delta[..., 1]) + turn * RAKE.head_width / 2
-        by_travel = np.ceil(travel / (self.config.max_travel_fraction * RAKE.head_radius))
+        # The pose is the head bar's centre: the bar's ends and the handle's low end move most.
+        arm = np.maximum(RAKE.head_width / 2, np.maximum(reach[:, 1:], reach[:, :-1]))
+        travel = np.hypot(delta[..., 0], delta[..., 1]) + turn * arm + np.abs(np.diff(reach, axis=1))
+        thinnest = min(RAKE.head_radius, RAKE.handle_radius) if self.config.handle_contact else RAKE.head_radius
+        by_travel = np.ceil(travel / (self.config.max_travel_fraction * thinnest))
         by_time = math.ceil(dt / self.config.max_substep - 1e-9)
         return np.maximum(by_travel, by_time).astype(np.int64)
 
     def _scene(self, pose0: np.ndarray, toy0: np.ndarray):
-        """One scene's space: the toy held by table friction, the rake's head bar."""
+        """One scene's space: the toy held by table friction, the rake's head bar and handle."""
         c = self.config
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
@@ -155,41 +207,50 @@ class Table:
         rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         rake.position = tuple(pose0[:2])
         rake.angle = float(pose0[2])
-        # Body x runs along the handle towards the head; the head bar lies along y.
-        # Only the head touches the toy: the handle rises from it to the hand.
+        # Body x runs along the handle towards the head; the head bar lies along y, the
+        # handle's low stretch along -x from the head (its length is set every step).
         half = RAKE.head_width / 2
         head = pymunk.Segment(rake, (0, -half), (0, half), RAKE.head_radius)
-        head.friction = c.rake_friction
-        head.collision_type = _RAKE
-        space.add(toy, disc, slide, spin, rake, head)
-        return space, rake, toy, head
-
-    def _bar_distance(self, pose: np.ndarray, point: np.ndarray) -> np.ndarray:
-        """Distance (...,) from ``point`` (2,) to the head bar's centre line at poses (..., 3)."""
-        half = RAKE.head_width / 2
-        axis = np.stack([-np.sin(pose[..., 2]), np.cos(pose[..., 2])], -1)
-        rel = point - pose[..., :2]
-        along = np.clip((rel * axis).sum(-1), -half, half)
-        return np.linalg.norm(rel - along[..., None] * axis, axis=-1)
+        handle = pymunk.Segment(rake, (0, 0), (0, 0), RAKE.handle_radius)
+        for part in (head, handle):
+            part.friction = c.rake_friction
+            part.collision_type = _RAKE
+        space.add(toy, disc, slide, spin, rake, head, handle)
+        return space, rake, toy, head, handle
 
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
 
         ``toy_start`` (B, 2) places each scene's toy (default: :attr:`TableConfig.toy_start`).
-        Deterministic: the same input gives the same output.
+        The executed trajectory (:attr:`Rollout.q`) is ``q`` within the joint limits,
+        stopped where the rake meets a solid table.  Deterministic: the same input
+        gives the same output.
         """
         if q.ndim != 3 or q.shape[-1] != 7:
             raise ValueError(f"q must have shape (B, T, 7), got {tuple(q.shape)}")
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number, got {dt!r}")
+        c = self.config
         q = self.arm.clamp(q)
         n, steps = q.shape[0], q.shape[1]
-        pose_t, height_t = self.rake_pose(q)
-        pose = pose_t.detach().cpu().double().numpy()
+        state = self.rake_state(q)
+        if c.solid_table:
+            # The movement stops at the last step before the rake goes into the table.
+            below = state.lowest < -c.table_tolerance
+            first = torch.where(below.any(dim=1), below.int().argmax(dim=1), steps)
+            time = torch.arange(steps)
+            index = torch.where(time >= first[:, None], (first - 1).clamp(min=0)[:, None], time)
+            q = q.gather(1, index[..., None].expand(-1, -1, 7))
+            state = state.at(index)
+            met_table = first < steps
+        else:
+            met_table = torch.zeros(n, dtype=torch.bool)
+        pose = state.pose.detach().cpu().double().numpy()
         pose[..., 2] = np.unwrap(pose[..., 2], axis=1)
-        low = (height_t.detach().cpu().numpy() < self.config.contact_height)
+        reach = state.handle_reach.detach().cpu().double().numpy()
+        low = state.head_height.detach().cpu().numpy() < c.contact_height
         if toy_start is None:
-            toy0 = np.tile(np.asarray(self.config.toy_start, dtype=np.float64), (n, 1))
+            toy0 = np.tile(np.asarray(c.toy_start, dtype=np.float64), (n, 1))
         else:
             toy0 = toy_start.detach().cpu().double().numpy().reshape(n, 2)
             if not np.isfinite(toy0).all():
@@ -198,31 +259,31 @@ class Table:
         toy[:, 0] = toy0
         contact = np.zeros((n, steps), dtype=bool)
         if steps > 1 and n > 0:
-            self._simulate(pose, low, toy0, dt, toy, contact)
+            substeps = self._substeps(pose, reach, dt)
+            for b in range(n):
+                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], toy[b], contact[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
-            rake=pose_t.detach().clone(),
-            head_height=height_t.detach().clone(),
+            rake=state.pose.detach().clone(),
+            head_height=state.head_height.detach().clone(),
+            handle_reach=state.handle_reach.detach().clone(),
             contact=torch.from_numpy(contact),
+            met_table=met_table,
             q=q,
         )
 
-    def _simulate(self, pose, low, toy0, dt, toy_out, contact_out):
-        substeps = self._substeps(pose, dt)
-        for b in range(pose.shape[0]):
-            self._simulate_scene(pose[b], low[b], toy0[b], dt, substeps[b], toy_out[b], contact_out[b])
-
-    def _simulate_scene(self, pose, low, toy0, dt, substeps, toy_out, contact_out):
+    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, toy_out, contact_out):
         """One scene, stepped only where something can happen.
 
-        While the toy rests, a step can change nothing unless the head bar comes
-        within reach of the toy during it (its travel plus both radii); those steps
-        are found in one vectorised test and skipped, exactly.  Every scene is
-        integrated on its own, so a sample's outcome does not depend on its batch.
+        While the toy rests, a step can change nothing unless a colliding part of
+        the rake comes within reach of the toy during it (its travel plus both
+        radii); those steps are found in one vectorised test and skipped, exactly.
+        Every scene is integrated on its own, so a sample's outcome does not
+        depend on its batch.
         """
         c = self.config
         steps = pose.shape[0]
-        space, rake, toy, head = self._scene(pose[0], toy0)
+        space, rake, toy, head, handle = self._scene(pose[0], toy0)
         touching = [0]  # open rake-toy contacts
 
         # Callbacks fire only when a contact starts or ends, not every step.
@@ -234,16 +295,17 @@ class Table:
 
         space.on_collision(_TOY, _RAKE, begin=begin, separate=separate)
         passes_over, collides = pymunk.ShapeFilter(mask=0), pymunk.ShapeFilter()
-        # How far any point of the bar moves in a step, and so how near the toy a
-        # step must start to possibly touch it.
-        reach = RAKE.head_width / 2
-        travel = np.hypot(*np.diff(pose[:, :2], axis=0).T) + np.abs(np.diff(pose[:, 2])) * reach
-        margin = travel + c.toy_radius + RAKE.head_radius + 0.005
+        # How far any colliding point moves in a step, and so how near the toy a step
+        # must start to possibly touch it.
+        arm = np.maximum(RAKE.head_width / 2, np.maximum(reach[1:], reach[:-1]))
+        travel = np.hypot(*np.diff(pose[:, :2], axis=0).T) + np.abs(np.diff(pose[:, 2])) * arm + np.abs(np.diff(reach))
+        margin = travel + c.toy_radius + max(RAKE.head_radius, RAKE.handle_radius) + 0.005
         velocity = np.diff(pose, axis=0) / dt
         here = np.asarray(toy0, dtype=np.float64)
         t = 0
         while t < steps - 1:
-            near = (self._bar_distance(pose[t:-1], here) < margin[t:]) & low[t:-1]
+            bar, stick = _part_distances(pose[t:-1], reach[t:-1], here)
+            near = ((bar < margin[t:]) & low[t:-1]) | ((stick < margin[t:]) & (reach[t:-1] > 0))
             ahead = np.flatnonzero(near)
             skip = steps - 1 - t if len(ahead) == 0 else int(ahead[0])
             toy_out[t + 1 : t + 1 + skip] = here
@@ -256,6 +318,8 @@ class Table:
             space.reindex_shapes_for_body(rake)
             while t < steps - 1:
                 head.filter = collides if low[t] else passes_over
+                handle.unsafe_set_endpoints((-float(reach[t]), 0.0), (0.0, 0.0))
+                handle.filter = collides if reach[t] > 0 else passes_over
                 vu, vv, w = velocity[t]
                 rake.velocity, rake.angular_velocity = (vu, vv), w
                 seen = touching[0] > 0
@@ -268,45 +332,78 @@ class Table:
                 toy_out[t + 1] = here
                 t += 1
                 resting = toy.velocity.length < 1e-6 and abs(toy.angular_velocity) < 1e-4
-                if resting and touching[0] == 0 and (t >= steps - 1 or not (low[t] and _point_to_bar(pose[t], here) < margin[t])):
+                if resting and touching[0] == 0 and (t >= steps - 1 or not _near(pose[t], low[t], reach[t], here, margin[t])):
                     break
         # Tearing the space down separates every contact: no one is listening any more.
         space.on_collision(_TOY, _RAKE)
 
 
-def _point_to_bar(pose, point) -> float:
-    """:meth:`Table._bar_distance` for one pose, in plain floats (it runs once per active step)."""
+@dataclass
+class RakeState:
+    """The rake over the table for a batch of joint configurations (leading shape ``S``)."""
+
+    pose: torch.Tensor  # (*S, 3) head-bar centre (u, v) and handle direction (angle)
+    head_height: torch.Tensor  # (*S,) lowest point of the head bar above the table
+    #: (*S,) table length of the handle's stretch from the head that is lower than
+    #: the toy's top (what of the handle can touch the toy); 0 without handle contact.
+    handle_reach: torch.Tensor
+    lowest: torch.Tensor  # (*S,) lowest point of the whole rake above the table
+
+    def at(self, index: torch.Tensor) -> "RakeState":
+        """The states at time steps ``index`` (B, T) of a (B, T) batch."""
+        return RakeState(
+            self.pose.gather(1, index[..., None].expand(-1, -1, 3)),
+            *(x.gather(1, index) for x in (self.head_height, self.handle_reach, self.lowest)),
+        )
+
+
+def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (...,) from ``point`` (2,) to the head bar's and to the low handle's centre lines."""
     half = RAKE.head_width / 2
-    au, av = -math.sin(pose[2]), math.cos(pose[2])
-    ru, rv = point[0] - pose[0], point[1] - pose[1]
-    along = min(max(ru * au + rv * av, -half), half)
-    return math.hypot(ru - along * au, rv - along * av)
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    ru, rv = point[0] - pose[..., 0], point[1] - pose[..., 1]
+    across = np.clip(-s * ru + c * rv, -half, half)  # along the bar (body y)
+    bar = np.hypot(ru + across * s, rv - across * c)
+    along = np.clip(c * ru + s * rv, -reach, 0.0)  # along the handle (body -x)
+    stick = np.hypot(ru - along * c, rv - along * s)
+    return bar, stick
+
+
+def _near(pose, low, reach, point, margin) -> bool:
+    """Whether a colliding part of the rake at ``pose`` is within ``margin`` of ``point`` (one step)."""
+    bar, stick = _part_distances(pose, np.asarray(reach), point)
+    return bool((low and bar < margin) or (reach > 0 and stick < margin))
 
 
 # -- the four tool-use situations -------------------------------------------------------
 
 #: Where each initial posture puts the centre of the rake head (u, v) on the table, with
 #: the toy at its start (0.43, -0.10), radius 0.03, and the head bar 0.20 wide, lying
-#: across the forward direction just above the table:
-#: 1 tool behind toy (head beyond the toy, centred: pulling drags it in);
-#: 2 tool behind toy, off-centre by 7 cm (the toy sits near the head's left end);
-#: 3 tool behind toy, off-centre by 7 cm the other way (the toy near the head's right end);
-#: 4 tool far from toy (23 cm to the toy's right: a lateral gap of 10 cm, pulling misses).
+#: across the forward direction just above the table.  The handle lies low for its
+#: first 10-13 cm from the head and collides, so no posture puts it through the toy:
+#: 1 tool behind toy: the head beyond the toy, the handle 1.2 cm to the toy's right:
+#:   the toy sits in the pocket between handle and head (pulling drags it in);
+#: 2 tool behind toy, the handle 6 cm further right (the toy near the head's left end);
+#: 3 tool behind toy, the handle on the toy's left (the toy in the other pocket);
+#: 4 tool far from toy: the IK gets the head's centre to (0.454, -0.358), its left end
+#:   12 cm to the right of the toy, as far right as the arm reaches; pulling misses.  With a 10 cm gap (-0.33) 1 of 10
+#:   22-month infants (seeds 100-109) could solve it in one move, here none of them.
 POSTURE_TARGETS = {
-    1: (0.48, -0.10),
-    2: (0.48, -0.17),
-    3: (0.48, -0.03),
-    4: (0.46, -0.33),
+    1: (0.48, -0.15),
+    2: (0.48, -0.20),
+    3: (0.48, -0.05),
+    4: (0.48, -0.38),
 }
 POSTURE_HEAD_HEIGHT = 0.012
+_POSTURE_CLEARANCE = 0.002
 
 #: Joint configurations (radians, JOINT_NAMES order) solved by :func:`solve_postures`
 #: from the official kinematics; a test checks they still put the head on its target.
 POSTURES: dict[int, tuple[float, ...]] = {
-    1: (-0.58857, 0.27892, 1.14026, 0.44804, 0.88196, -0.49313, 0.18842),
-    2: (-0.55167, 0.44889, 1.08009, 0.44455, 0.80152, -0.51116, 0.04124),
-    3: (-0.66809, 0.10232, 1.18208, 0.44345, 0.91139, -0.36151, 0.29425),
-    4: (-0.55282, 0.82254, 0.97649, 0.41467, 0.64617, -0.25504, -0.26857),
+    1: (-0.44803, 0.52741, 0.86949, 0.70884, 0.71271, -0.36082, -0.08877),
+    2: (-0.44677, 0.64332, 0.82091, 0.66733, 0.639, -0.30717, -0.20786),
+    3: (-0.52842, 0.26942, 0.93308, 0.70086, 0.87878, -0.32495, 0.10125),
+    4: (-0.61679, 0.8774, 0.82745, 0.4369, 0.5825, -0.04597, -0.27506),
 }
 
 
@@ -324,9 +421,9 @@ def place_rake(
 
     ``targets`` (N, 2) table points; ``starts`` (N, S, 7) initial guesses (S per
     target, within the limits); returns (N, 7), the best of each target's starts.
-    Minimises the head-centre error while keeping the head bar level and across
-    the forward direction, the handle pointing forward and the hand above the
-    table, with a weak pull towards ``anchor`` (N, 7) when given; gradient descent
+    Minimises the head-centre error while keeping the head bar level, clear of
+    the table and across the forward direction, the handle pointing forward and
+    the hand above the table, with a weak pull towards ``anchor`` (N, 7) when given; gradient descent
     through the differentiable forward kinematics, the limits enforced by a
     sigmoid change of variables.
     """
@@ -341,15 +438,18 @@ def place_rake(
         q = lower + span * torch.sigmoid(z)
         frame = arm.forward_kinematics(q, link="rake_head")
         centre = to_table(frame[..., :3, 3], config)
-        handle = to_table(frame[..., :3, 0], config)
-        across = to_table(frame[..., :3, 2], config)
+        handle = table_direction(frame[..., :3, 0])
+        across = table_direction(frame[..., :3, 2])
         hand = to_table(arm.forward_kinematics(q, link="r_hand")[..., :3, 3], config)
+        bar_lowest = centre[..., 2] - RAKE.head_width / 2 * across[..., 2].abs() - RAKE.head_radius
         error = (
             (centre[..., :2] - goal).pow(2).sum(-1)
             + (centre[..., 2] - height).pow(2)
             + 0.01 * (across[..., 0].pow(2) + across[..., 2].pow(2))
             + 0.002 * handle[..., 1].pow(2)
             + torch.relu(0.04 - hand[..., 2]).pow(2)
+            # Both ends of the bar clear the solid table (2 mm), whatever the arm's twist.
+            + 10.0 * torch.relu(_POSTURE_CLEARANCE - bar_lowest).pow(2)
         )
         if anchor is not None:
             error = error + anchor_weight * (q - anchor.double()[:, None, :]).pow(2).sum(-1)

@@ -46,9 +46,9 @@ def reference() -> Reference:
     discovered: dict[int, tuple[int, torch.Tensor]] = {}
     learn = development._Stage.learn
 
-    def recording(stage, dmp, event, theta):
+    def recording(stage, dmp, event, theta, where):
         discovered[dmp] = (event, theta.detach().clone())
-        return learn(stage, dmp, event, theta)
+        return learn(stage, dmp, event, theta, where)
 
     bands: dict[int, torch.Tensor] = {}
 

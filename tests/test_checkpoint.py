@@ -30,13 +30,14 @@ MODULES = ("affordance", "goals", "imagery", "q")
 def saved(tmp_path_factory) -> Path:
     """A developed, stage-B-trained infant saved once (tests read it, never write it)."""
     infant = _infants.fresh()
-    sequencing.train(infant, "reactive", 4, 2)
+    sequencing.train(infant, "reactive", 1, 2)  # posture 1: its pull retrieves, so C4 learns
     return infant.save(tmp_path_factory.mktemp("saved") / "infant.safetensors")
 
 
 def assert_same_infant(a: Infant, b: Infant) -> None:
     assert (a.age_months, a.seed, a.config) == (b.age_months, b.seed, b.config)
     assert (a.skills, a.missing, a.rollouts, a.developed, a.training) == (b.skills, b.missing, b.rollouts, b.developed, b.training)
+    assert a.discarded == b.discarded
     assert a.im_detectors == b.im_detectors
     for name in ("theta", "taken", "enabled"):
         x, y = getattr(a, name), getattr(b, name)
@@ -65,7 +66,7 @@ def assert_same_behaviour(a: Infant, b: Infant) -> None:
 
 def test_a_developed_infant_round_trips_exactly(saved, tmp_path):
     a = Infant.load(saved)
-    assert a.developed and a.skills and a.training == [{"child": "reactive", "posture": 4, "trials": 2}]
+    assert a.developed and a.skills and a.training == [{"child": "reactive", "posture": 1, "trials": 2}]
     assert bool(a.q.weight.ne(0).any())
     b = Infant.load(a.save(tmp_path / "again.safetensors"))
     assert_same_infant(a, b)

@@ -59,9 +59,10 @@ def sweeps(arm, table, dmp):
     """Six head sweeps of ~10 cm, one along each sector centre, and a toy in each one's way.
 
     The head bar lies across the forward direction: the pull and the push drive the toy
-    with its flat side; the four diagonal sectors with its end (the left end for the
-    left sectors, the right end for the right ones), the toy placed just ahead of that
-    end along the end's actual path.
+    with its flat side (the pull's toy 5 cm left of the handle, in the pocket, since the
+    low handle collides too); the four diagonal sectors with its end (the left end for
+    the left sectors, the right end for the right ones), the toy placed just ahead of
+    that end along the end's actual path.
     """
     q1 = torch.tensor(POSTURES[1], dtype=F64)
     centre = torch.tensor([0.40, -0.12], dtype=F64)
@@ -75,7 +76,9 @@ def sweeps(arm, table, dmp):
     toys = []
     for b, name in enumerate(EVENTS):
         pusher = pose[b, :, :2]
-        if name not in ("pull", "push"):
+        if name == "pull":
+            pusher = pusher + 0.05 * across[b]
+        elif name != "push":
             side = 1.0 if "left" in name else -1.0
             pusher = pusher + side * (RAKE.head_width / 2) * across[b]
         path = pusher[-1] - pusher[0]

@@ -32,7 +32,8 @@ from imagery.experiment import TRIALS_AGE, load_config, quick_config, summarise,
 from imagery.infant import Infant
 
 COLUMNS = ["simulation", "age_months", "im_detectors", "training_trials", "child", "posture",
-           "n_infants", "success_rate", "ci_low", "ci_high"]
+           "n_infants", "success_rate", "ci_low", "ci_high",
+           "hook_share", "one_move_share", "one_move", "hook_then_pull", "other_sequence"]
 CHILDREN = ("reactive", "planning")
 POSTURES = (1, 4)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -238,7 +239,10 @@ def test_wilson_bounds_and_symmetry():
 def _record(simulation, age, index, detectors, results):
     return {"job": f"{simulation}-{age}m-{index:03d}", "simulation": simulation, "age_months": age, "index": index,
             "seed": index, "im_detectors": detectors, "skills": [],
-            "results": [{"training_trials": t, "child": c, "posture": p, "successes": s, "tests": n} for t, c, p, s, n in results]}
+            "abilities": {"has_hook": index == 1, "one_move_posture4": False},
+            "results": [{"training_trials": t, "child": c, "posture": p, "successes": s, "tests": n,
+                         "paths": {"one move": s if p == 1 else 0, "hook then pull": 0 if p == 1 else s, "other sequence": 0}}
+                        for t, c, p, s, n in results]}
 
 
 def test_summarise_pools_successes_across_infants():
@@ -256,6 +260,9 @@ def test_summarise_pools_successes_across_infants():
     assert (pooled["n_infants"], pooled["success_rate"], pooled["im_detectors"]) == (2, 0.75, 2)
     assert (pooled["ci_low"], pooled["ci_high"]) == pytest.approx(wilson(3, 4), abs=1e-4)
     assert rows["im", 14, 10, "planning", 4]["success_rate"] == 0.25
+    # one of the two infants has a hook; successes are counted by the path that got there
+    assert (pooled["hook_share"], pooled["one_move_share"], pooled["one_move"], pooled["hook_then_pull"]) == (0.5, 0.0, 3, 0)
+    assert rows["im", 14, 10, "planning", 4]["hook_then_pull"] == 1
     # simulation 2: training trials stand for age (0 -> 12 months, 10 -> 22), all six detectors
     assert rows["planning", 12, 0, "reactive", 1]["success_rate"] == 0.25
     assert rows["planning", 22, 10, "reactive", 1]["success_rate"] == 1.0

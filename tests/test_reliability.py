@@ -34,7 +34,7 @@ from imagery.config import DevelopmentConfig, InfantConfig
 from imagery.body import RAKE
 from imagery.infant import Infant
 from imagery.playground import shared_playground
-from imagery.world import POSTURES, place_rake
+from imagery.world import POSTURES, TableConfig, place_rake
 
 ENV = dict(os.environ, PYTHONWARNINGS="ignore")
 TIMEOUT = 240  # seconds: generous for a loaded 2-core machine
@@ -268,7 +268,9 @@ def test_absurd_but_finite_weights_are_rejected(playground, skills):
     assert outcome.rejected.tolist() == [False, True, False]
 
 
-def test_trajectories_are_clamped_to_the_joint_limits(playground, skills):
+def test_trajectories_are_clamped_to_the_joint_limits(skills):
+    # Above a floorless table: these reaches would meet a solid one before the limits.
+    playground = shared_playground(TableConfig(solid_table=False))
     theta, start, _ = skills
     far = theta.clone()
     far[0, :7] = 2.5  # goal offsets beyond every limit, both ways (but within pi of them:

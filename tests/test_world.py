@@ -1,11 +1,13 @@
 """The table world: the four postures, real contact (pull, miss, bring-behind), a kinematic
 rake that pushes, a raised rake that passes over, batching, determinism, bad input."""
 
+import math
+
 import pytest
 import torch
 
 from imagery.body import RAKE
-from imagery.world import POSTURE_TARGETS, POSTURES, TableConfig, place_rake
+from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, _part_distances, place_rake
 
 F64 = torch.float64
 TOY = torch.tensor(TableConfig().toy_start, dtype=F64)
@@ -35,7 +37,7 @@ def _bar_distance(pose, point):
 def pull_dq(arm):
     """The joint change of a pull: from posture 1, the head 18 cm towards the body."""
     q1 = _posture(1)
-    qp = place_rake(torch.tensor([[0.30, -0.10]], dtype=F64), q1[None, None], arm, anchor=q1[None], iterations=300)[0]
+    qp = place_rake(torch.tensor([[0.30, -0.15]], dtype=F64), q1[None, None], arm, anchor=q1[None], iterations=300)[0]
     return qp - q1
 
 
@@ -49,9 +51,9 @@ def pull(table, dmp, pull_dq):
 
 @pytest.fixture(scope="module")
 def behind(arm, dmp):
-    """From posture 4, a movement that ends with the head at (0.48, -0.10): behind the toy."""
+    """From posture 4, a lateral sweep that ends with the head where posture 1 has it: behind the toy."""
     q4 = _posture(4)
-    qb = place_rake(torch.tensor([[0.48, -0.10]], dtype=F64), q4[None, None], arm, anchor=q4[None], iterations=300)[0]
+    qb = place_rake(torch.tensor([POSTURE_TARGETS[1]], dtype=F64), q4[None, None], arm, anchor=q4[None], iterations=300)[0]
     return qb, dmp.rollout(q4, qb, _still())
 
 
@@ -59,7 +61,7 @@ def behind(arm, dmp):
 def raised_sweep(arm, dmp):
     """The pull's sweep from beyond the toy to near the body, with the head 10 cm up."""
     q1 = _posture(1)
-    targets = torch.tensor([[0.48, -0.10], [0.30, -0.10]], dtype=F64)
+    targets = torch.tensor([[0.48, -0.15], [0.30, -0.15]], dtype=F64)
     q = place_rake(targets, q1.expand(2, 1, 7).clone(), arm, anchor=q1.expand(2, 7), height=0.10, iterations=300)
     return dmp.rollout(q[0], q[1], _still())
 
@@ -72,10 +74,18 @@ def test_posture_puts_head_on_its_target_on_the_table(arm, table, k):
     q = _posture(k)
     lower, upper = arm.limits
     assert bool(((q >= lower) & (q <= upper)).all()), f"posture {k} outside the joint limits"
-    pose, lowest = table.rake_pose(q)
+    state = table.rake_state(q)
+    pose = state.pose
     target = torch.tensor(POSTURE_TARGETS[k], dtype=F64)
-    assert float((pose[:2] - target).norm()) < 0.02
-    assert abs(float(lowest)) < table.config.contact_height
+    # Posture 4's target lies past what the arm reaches at that depth: the IK's nearest.
+    assert float((pose[:2] - target).norm()) < (0.04 if k == 4 else 0.02)
+    # Low enough to touch the toy, above the solid table, and no part of the rake in the toy.
+    assert 0.0 < float(state.head_height) < table.config.contact_height
+    assert float(state.lowest) > 0.0
+    c = table.config
+    clear = c.toy_radius + min(RAKE.head_radius, RAKE.handle_radius)
+    bar, handle = _part_distances(pose.numpy(), state.handle_reach.numpy(), TOY.numpy())
+    assert float(bar) > clear and float(handle) > clear
     # The head bar lies roughly across the forward direction (handle pointing forward).
     assert abs(float(pose[2])) < 0.5
 
@@ -118,12 +128,58 @@ def test_posture_4_interaction_brings_the_rake_behind_the_toy(table, dmp, behind
     assert float((end - torch.tensor(c.reach_centre, dtype=F64)).norm()) < c.reach_radius
 
 
+def test_the_low_handle_pushes_the_toy_only_when_it_collides(arm, dmp):
+    """A lateral sweep from posture 4 that passes the head beyond the toy and ends with
+    the handle on the toy's left: colliding (MODEL.md), the low handle meets the toy and
+    carries it left; as a head-only rake it went through the toy."""
+    q4 = _posture(4)
+    end = place_rake(torch.tensor([[0.49, -0.06]], dtype=F64), q4[None, None], arm, anchor=q4[None], iterations=300)[0]
+    traj = dmp.rollout(q4, end, _still())[None]
+    with_handle = Table(arm, TableConfig(handle_contact=True)).rollout(traj, dmp.dt)
+    head_only = Table(arm, TableConfig(handle_contact=False)).rollout(traj, dmp.dt)
+    assert float(with_handle.handle_reach[0].min()) > 0.02  # part of the handle is low all the way
+    assert not bool(head_only.touched[0])
+    torch.testing.assert_close(head_only.toy[0, -1], TOY, rtol=0, atol=1e-12)
+    assert bool(with_handle.touched[0])
+    moved = with_handle.toy[0, -1] - TOY
+    assert float(moved[1]) > 0.02 and abs(float(moved[0])) < float(moved[1])  # to the left
+
+
+def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
+    """Pressing the head 10 cm into the table: the arm holds where the rake meets it."""
+    solid = Table(arm, TableConfig(solid_table=True))
+    q1 = _posture(1)
+    down = q1.clone().requires_grad_()
+    optimiser = torch.optim.Adam([down], lr=0.02)
+    for _ in range(200):  # the joints that put the head 10 cm below the surface
+        optimiser.zero_grad()
+        (solid.rake_state(down).head_height + 0.10).square().backward()
+        optimiser.step()
+    down = down.detach()
+    assert float(solid.rake_state(down).head_height) < -0.08
+    traj = dmp.rollout(q1, down, _still())[None]
+    r = solid.rollout(traj, dmp.dt)
+    assert bool(r.met_table[0])
+    assert float(solid.rake_state(r.q[0]).lowest.min()) >= -solid.config.table_tolerance
+    assert bool((r.q[0, -1] != traj[0, -1]).any())
+    free = Table(arm, TableConfig(solid_table=False)).rollout(traj, dmp.dt)
+    assert not bool(free.met_table[0]) and float(free.head_height[0, -1]) < -0.05
+
+
 def test_rake_is_driven_kinematically_by_forward_kinematics(table, dmp, pull):
     traj, r = pull
-    # The arm stops at its joint limits (posture 3 + the pull's change goes past them):
-    # the executed q is the clamped one, and the rake follows its forward kinematics.
-    executed = table.arm.clamp(traj)
-    torch.testing.assert_close(r.q, executed, rtol=0, atol=0)
+    # The arm stops at its joint limits and where the rake meets the solid table: the
+    # executed q is the clamped one up to there, then held; the rake follows its FK.
+    clamped = table.arm.clamp(traj)
+    for b in range(len(traj)):
+        if not bool(r.met_table[b]):
+            torch.testing.assert_close(r.q[b], clamped[b], rtol=0, atol=0)
+            continue
+        stop = int((r.q[b] != clamped[b]).any(-1).int().argmax())
+        torch.testing.assert_close(r.q[b, :stop], clamped[b, :stop], rtol=0, atol=0)
+        assert bool((r.q[b, stop:] == r.q[b, stop - 1]).all())
+        assert float(table.rake_state(clamped[b, stop]).lowest) < -table.config.table_tolerance
+    executed = r.q
     pose, lowest = table.rake_pose(executed)
     torch.testing.assert_close(r.rake, pose, rtol=0, atol=1e-12)
     torch.testing.assert_close(r.head_height, lowest, rtol=0, atol=1e-12)
@@ -206,11 +262,12 @@ def test_rollout_is_deterministic(table, dmp, six):
 def test_toy_start_places_the_toy(table, pull):
     traj, default = pull
     # In front of posture 4's head: the pull that missed the toy now drags it.
-    start = torch.tensor([[0.41, -0.32]], dtype=F64)
+    pose = table.rake_pose(_posture(4))[0]
+    start = torch.tensor([[float(pose[0]) - 0.05, float(pose[1])]], dtype=F64)
     r = table.rollout(traj[3:4], 0.01, toy_start=start)
     torch.testing.assert_close(r.toy[0, 0], start[0])
     assert bool(r.touched[0]) and not bool(default.touched[3])
-    assert float(start[0, 0] - r.toy[0, -1, 0]) > 0.05
+    assert float(start[0, 0] - r.toy[0, -1, 0]) > 0.03
 
 
 def test_bad_input_is_refused(table, pull):

@@ -1,0 +1,111 @@
+"""What an infant's skills do: per posture, and chained from the tool-far posture.
+
+The question of the seed's Figure 7.8: does the infant own an *interaction* skill
+whose outcome from situation 4 is a tool-behind situation, from which pulling
+retrieves the toy (a "hook"), and does any single skill solve situation 4 alone
+(MODEL.md: none should)?  Each skill is executed as learnt (its mean parameters,
+no motor noise: the physics is deterministic, so this is what the skill *does*).
+
+- :func:`skill_outcomes`: per skill and posture, the event it causes, where the toy
+  ends, whether that is within reach, and whether the infant's pull then retrieves
+  it (the toy "ends where pull retrieves it").
+- :func:`posture4_solutions`: every one-move and two-move (a then b) solution of
+  situation 4 among the infant's skills.
+- :func:`abilities`: both, and the infant-level verdicts (has a hook, has a
+  one-move solution) recorded by the experiment.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .events import EVENTS, NO_EVENT, detect
+
+__all__ = ["skill_outcomes", "posture4_solutions", "abilities", "TOOL_FAR"]
+
+TOOL_FAR = 4
+
+
+def _perform(infant, dmps: list[int], q: torch.Tensor, toy: torch.Tensor):
+    return infant.playground.perform(infant.theta[torch.tensor(dmps, dtype=torch.long)], q, toy)
+
+
+def _pulls(infant) -> list[int]:
+    return [s.dmp for s in infant.skills if s.event == "pull"]
+
+
+def skill_outcomes(infant) -> list[dict]:
+    """One entry per skill: for each posture 1..4, {event, toy, retrieved, then_pull_retrieves}.
+
+    ``then_pull_retrieves`` is None when the infant has no pull skill; otherwise
+    True when one of its pull skills, performed next, brings the toy within reach.
+    """
+    pg = infant.playground
+    skills = infant.skills
+    if not skills:
+        return []
+    n = len(skills)
+    postures = torch.arange(1, 5).repeat(n)  # skill-major: skill i, postures 1..4
+    dmps = [s.dmp for s in skills for _ in range(4)]
+    toy0 = pg.toy_start.expand(len(dmps), 2)
+    first = _perform(infant, dmps, pg.posture(postures), toy0)
+    events = detect(first.rollout, infant.config.events)
+    retrieved = pg.retrieved(first.toy_end)
+    pulls = _pulls(infant)
+    then = None
+    if pulls:
+        k = len(dmps)
+        second = _perform(infant, [p for p in pulls for _ in range(k)], first.q_end.repeat(len(pulls), 1), first.toy_end.repeat(len(pulls), 1))
+        then = pg.retrieved(second.toy_end).view(len(pulls), k).any(dim=0)
+    out = []
+    for i, skill in enumerate(skills):
+        per = {}
+        for j in range(4):
+            b = 4 * i + j
+            e = int(events[b])
+            per[str(j + 1)] = {
+                "event": None if e == NO_EVENT else EVENTS[e],
+                "toy": [round(float(x), 4) for x in first.toy_end[b]],
+                "retrieved": bool(retrieved[b]),
+                "then_pull_retrieves": None if then is None else bool(then[b]),
+            }
+        out.append({"dmp": skill.dmp, "event": skill.event, "postures": per})
+    return out
+
+
+def posture4_solutions(infant) -> dict:
+    """Solutions of situation 4 by the infant's skills: {"one_move": [dmp], "two_moves": [[a, b]]}.
+
+    A two-move solution is a skill ``a`` that does not retrieve the toy alone from
+    posture 4, then a skill ``b`` that retrieves it from where ``a`` left the arm
+    and the toy.
+    """
+    pg = infant.playground
+    dmps = [s.dmp for s in infant.skills]
+    if not dmps:
+        return {"one_move": [], "two_moves": []}
+    n = len(dmps)
+    q4 = pg.posture(TOOL_FAR).expand(n, 7)
+    first = _perform(infant, dmps, q4, pg.toy_start.expand(n, 2))
+    alone = pg.retrieved(first.toy_end)
+    second = _perform(infant, [b for _ in dmps for b in dmps], first.q_end.repeat_interleave(n, 0), first.toy_end.repeat_interleave(n, 0))
+    both = pg.retrieved(second.toy_end).view(n, n)
+    pairs = [[a, b] for i, a in enumerate(dmps) for j, b in enumerate(dmps) if not bool(alone[i]) and bool(both[i, j])]
+    return {"one_move": [a for i, a in enumerate(dmps) if bool(alone[i])], "two_moves": pairs}
+
+
+def abilities(infant) -> dict:
+    """What the infant can do (JSON-able): its skills' outcomes, the solutions of situation 4, and
+
+    ``has_hook``: some skill leaves the toy, from posture 4, where one of its pull
+    skills then retrieves it (the two-step "hook, then retrieve" of the thesis);
+    ``one_move_posture4``: some single skill retrieves the toy from posture 4.
+    """
+    solutions = posture4_solutions(infant)
+    pulls = set(_pulls(infant))
+    return {
+        "skills": skill_outcomes(infant),
+        "posture4": solutions,
+        "has_hook": any(b in pulls and a not in pulls for a, b in solutions["two_moves"]),
+        "one_move_posture4": bool(solutions["one_move"]),
+    }

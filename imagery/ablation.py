@@ -1,0 +1,126 @@
+"""Which ingredient makes the onset: the model with each change of MODEL.md switched on and off.
+
+Each :data:`INGREDIENTS` entry is one config switch that separates the earlier
+reading of the model from the current one (MODEL.md's sections on the study of the
+model).  :func:`variants` gives the rows of the ablation: the earlier readings,
+each change alone on top of them, all together (the defaults), all but one, and
+the seed's absolute goals as an alternative reading.  Each row is a small
+experiment (:func:`ablation_config`: simulation 1 at 14, 18 and 22 months,
+simulation 2 at 0 and 10 training trials) run with :func:`imagery.experiment.run`;
+:func:`table` reads their summaries into one Markdown table.
+
+    imagery ablation --out runs/ablation [--infants 12] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from .config import InfantConfig, from_dict, to_dict
+
+__all__ = ["INGREDIENTS", "ALTERNATIVES", "variants", "ablation_config", "run", "table"]
+
+#: name -> (what the change is, the earlier reading as an infant-config override).
+INGREDIENTS: dict[str, tuple[str, dict]] = {
+    "handle": ("the handle collides where it is lower than the toy", {"table": {"handle_contact": False}}),
+    "floor": ("the table is solid (3 cm of compliance)", {"table": {"solid_table": False}}),
+    "pull-first": ("pull always enabled, interaction detectors mature", {"detectors": "random"}),
+    "extra-dmps": ("HIP-gated extra DMPs, guarded", {"development": {"extra_dmps": False}}),
+    "c3-all": ("C3 learns every competence rollout", {"development": {"c3_learns": "successes"}}),
+    "reach": ("toy one pull event out of reach (0.38 m)", {"table": {"reach_radius": 0.32}}),
+}
+#: Alternative readings compared against the defaults (not part of the earlier model).
+ALTERNATIVES: dict[str, tuple[str, dict]] = {
+    "absolute-goals": ("the seed's absolute joint goals", {"skill_goals": "absolute"}),
+}
+AGES = (14, 18, 22)
+LEVELS = (0, 10)
+
+
+def _merge(*overrides: dict) -> dict:
+    out: dict = {}
+    for override in overrides:
+        for key, value in override.items():
+            out[key] = _merge(out.get(key, {}), value) if isinstance(value, dict) else value
+    return out
+
+
+def variants() -> dict[str, tuple[str, dict]]:
+    """Row name -> (description, infant-config override), in the table's order."""
+    earlier = {name: o for name, (_, o) in INGREDIENTS.items()}
+    rows = {"earlier": ("all earlier readings", _merge(*earlier.values()))}
+    for name, (what, _) in INGREDIENTS.items():
+        rows[f"+{name}"] = (f"earlier + {what}", _merge(*(o for n, o in earlier.items() if n != name)))
+    rows["all"] = ("every change (the defaults)", {})
+    for name, (what, override) in INGREDIENTS.items():
+        rows[f"-{name}"] = (f"all but: {what}", override)
+    for name, (what, override) in ALTERNATIVES.items():
+        rows[f"all, {name}"] = (f"all, with {what}", override)
+    return rows
+
+
+def ablation_config(override: dict, infants: int = 12, seed: int = 0):
+    """The experiment of one row: both simulations at the ablation's ages and levels."""
+    from .experiment import ExperimentConfig
+
+    infant = from_dict(InfantConfig, _merge(to_dict(InfantConfig()), override))
+    return replace(ExperimentConfig(), seed=seed, infants=infants, ages=AGES, training_levels=LEVELS, infant=infant)
+
+
+def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = False, progress: bool = True) -> Path:
+    """Run every row into ``out/<row>`` and write ``out/ablation.md``; returns its path."""
+    from . import experiment
+    from .checkpoint import atomic_path
+
+    out = Path(out)
+    rows = variants()
+    for name, (_, override) in rows.items():
+        experiment.run(ablation_config(override, infants), out / _folder(name), workers=workers, resume=resume, progress=progress)
+    text = table(out)
+    with atomic_path(out / "ablation.md") as tmp:
+        Path(tmp).write_text(text)
+    return out / "ablation.md"
+
+
+def _folder(name: str) -> str:
+    """A row's run folder: "+handle" -> "plus-handle", "-handle" -> "minus-handle", "all, x" -> "all-x"."""
+    if name[0] in "+-":
+        return ("plus-" if name[0] == "+" else "minus-") + name[1:]
+    return name.replace(", ", "-")
+
+
+def _rate(rows, **key) -> str:
+    row = next((r for r in rows if all(str(r[k]) == str(v) for k, v in key.items())), None)
+    return "" if row is None else f"{float(row['success_rate']):.2f}"
+
+
+def table(out: str | Path) -> str:
+    """The ablation as a Markdown table, from the summaries under ``out``."""
+    out = Path(out)
+    head = ["row"]
+    for posture in (1, 4):
+        head += [f"sim 1 P{posture} {age}m r/p" for age in AGES]
+        head += [f"sim 2 P{posture} {t} trials r/p" for t in LEVELS]
+    head += [f"hook share {age}m" for age in AGES] + ["one-move P4 share (all infants)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for name in variants():
+        path = out / _folder(name) / "summary.csv"
+        if not path.exists():
+            continue
+        rows = list(csv.DictReader(path.open()))
+        cells = [name]
+        for posture in (1, 4):
+            for age in AGES:
+                cells.append("/".join(_rate(rows, simulation="im", age_months=age, child=c, posture=posture) for c in ("reactive", "planning")))
+            for t in LEVELS:
+                cells.append("/".join(_rate(rows, simulation="planning", training_trials=t, child=c, posture=posture) for c in ("reactive", "planning")))
+        records = [json.loads(f.read_text()) for f in sorted((out / _folder(name) / "results").glob("*.json"))]
+        for age in AGES:
+            group = [r for r in records if r["simulation"] == "im" and r["age_months"] == age]
+            cells.append(f"{sum(r['abilities']['has_hook'] for r in group) / max(len(group), 1):.2f}")
+        cells.append(f"{sum(r['abilities']['one_move_posture4'] for r in records) / max(len(records), 1):.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

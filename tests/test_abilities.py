@@ -1,0 +1,68 @@
+"""What an infant's skills do (imagery.abilities): outcomes per posture, hooks, solutions of situation 4."""
+
+from __future__ import annotations
+
+import torch
+
+import _infants
+from imagery.abilities import abilities, posture4_solutions, skill_outcomes
+from imagery.development import Skill
+from imagery.world import POSTURE_TARGETS, place_rake
+
+
+def _with_hook():
+    """The seed-0 infant reduced to its pull plus a constructed hook: a plain reach, by
+    inverse kinematics, from posture 4 to where posture 1 has the rake (behind the toy)."""
+    infant = _infants.fresh()
+    pg = infant.playground
+    q4 = pg.posture(4).double()
+    behind = place_rake(torch.tensor([POSTURE_TARGETS[1]], dtype=torch.float64), q4[None, None], pg.arm, anchor=q4[None], iterations=300)[0]
+    dmp = int((~infant.taken).nonzero()[0])
+    infant.theta[dmp] = 0.0
+    infant.theta[dmp, :7] = (behind - q4).float()
+    infant.taken[dmp] = True
+    infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0)]
+    return infant, dmp
+
+
+def test_a_hook_then_pull_is_found_and_named():
+    infant, hook = _with_hook()
+    pull = infant.skill("pull").dmp
+    found = abilities(infant)
+    assert found["has_hook"] and not found["one_move_posture4"]
+    assert found["posture4"] == {"one_move": [], "two_moves": [[hook, pull]]}
+    by_dmp = {s["dmp"]: s for s in found["skills"]}
+    # The hook moves no toy from posture 4 but leaves it where the pull retrieves it.
+    four = by_dmp[hook]["postures"]["4"]
+    assert four["event"] is None and not four["retrieved"] and four["then_pull_retrieves"]
+    torch.testing.assert_close(torch.tensor(four["toy"]), infant.playground.toy_start, rtol=0, atol=1e-4)
+    # The pull retrieves from posture 1 and misses from posture 4.
+    assert by_dmp[pull]["postures"]["1"]["retrieved"] and by_dmp[pull]["postures"]["1"]["event"] == "pull"
+    assert not by_dmp[pull]["postures"]["4"]["retrieved"]
+
+
+def test_without_the_hook_nothing_solves_posture_4():
+    infant = _infants.fresh()
+    infant.skills = [infant.skill("pull")]
+    assert posture4_solutions(infant) == {"one_move": [], "two_moves": []}
+    assert not abilities(infant)["has_hook"]
+
+
+def test_outcomes_match_the_physics_of_each_posture():
+    infant = _infants.fresh()
+    pg = infant.playground
+    outcomes = skill_outcomes(infant)
+    assert [o["dmp"] for o in outcomes] == [s.dmp for s in infant.skills]
+    for o in outcomes:
+        for p, seen in o["postures"].items():
+            real = pg.perform(infant.theta[o["dmp"]][None], pg.posture(int(p))[None])
+            assert seen["retrieved"] == bool(pg.retrieved(real.toy_end)[0])
+            torch.testing.assert_close(torch.tensor(seen["toy"]), real.toy_end[0], rtol=0, atol=1e-4)
+
+
+def test_an_infant_without_a_pull_has_no_then_pull_verdicts():
+    infant = _infants.fresh()
+    infant.skills = [s for s in infant.skills if s.event != "pull"]
+    for o in skill_outcomes(infant):
+        assert all(v["then_pull_retrieves"] is None for v in o["postures"].values())
+    assert not abilities(infant)["has_hook"]
