@@ -27,10 +27,12 @@ __all__ = ["INGREDIENTS", "ALTERNATIVES", "variants", "ablation_config", "run", 
 INGREDIENTS: dict[str, tuple[str, dict]] = {
     "handle": ("the handle collides where it is lower than the toy", {"table": {"handle_contact": False}}),
     "floor": ("the table is solid (3 cm of compliance)", {"table": {"solid_table": False}}),
+    "quasi-static": ("quasi-static pushing (table friction 3)", {"table": {"table_friction": 0.6}}),
     "pull-first": ("pull always enabled, interaction detectors mature", {"detectors": "random"}),
     "extra-dmps": ("HIP-gated extra DMPs, guarded", {"development": {"extra_dmps": False}}),
     "c3-all": ("C3 learns every competence rollout", {"development": {"c3_learns": "successes"}}),
-    "reach": ("toy one pull event out of reach (0.38 m)", {"table": {"reach_radius": 0.32}}),
+    "reach": ("toy one pull event out of reach (0.39 m)", {"table": {"reach_radius": 0.32}}),
+    "familiarity": ("C3 trusts only close likeness (0.3)", {"sequencing": {"familiarity": 0.6}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {

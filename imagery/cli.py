@@ -148,8 +148,13 @@ def _experiment(args) -> int:
         return 130
     out = Path(args.out)
     if outcome["table"]:
-        print(f"wrote {out / 'summary.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
+        print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
         _print_table(outcome["table"])
+        from .experiment import onset_steps
+
+        print("simulation 1, posture 4: step in success from one age to the next (95% bootstrap interval over infants)")
+        for r in onset_steps(outcome["records"]):
+            print(f"  {r['child']:9} {r['from_months']}->{r['to_months']} months: {r['step']:+.2f}  [{r['ci_low']:+.2f}, {r['ci_high']:+.2f}]")
     if outcome["failed"]:
         for name, why in sorted(outcome["failed"].items()):
             print(f"imagery: infant {name} failed: {why}", file=sys.stderr)

@@ -303,6 +303,54 @@ def write_summary(out: Path, table: list[dict]) -> Path:
     return out / "summary.csv"
 
 
+STEP_COLUMNS = ("child", "posture", "from_months", "to_months", "step", "ci_low", "ci_high", "n_from", "n_to")
+
+
+def onset_steps(records: list[dict], posture: int = 4, draws: int = 2000, seed: int = 0) -> list[dict]:
+    """Simulation 1's step in success between consecutive ages, per child, with a 95% interval.
+
+    The step is the difference of the two ages' success rates (every infant has the
+    same number of tests, so the rate is the mean of its infants' rates).  The
+    interval is a percentile bootstrap over infants, resampled within each age: test
+    trials of one infant are not independent (they share its skills), so infants are
+    the unit, not trials.
+    """
+    import random
+
+    by_age: dict[tuple[str, int], list[float]] = {}
+    for record in records:
+        if record["simulation"] != "im":
+            continue
+        for result in record["results"]:
+            if result["posture"] == posture:
+                by_age.setdefault((result["child"], record["age_months"]), []).append(result["successes"] / result["tests"])
+    rng = random.Random(seed)
+    rows = []
+    for child in CHILDREN:
+        ages = sorted(age for c, age in by_age if c == child)
+        for a, b in zip(ages, ages[1:]):
+            x, y = by_age[child, a], by_age[child, b]
+            boot = sorted(
+                sum(rng.choices(y, k=len(y))) / len(y) - sum(rng.choices(x, k=len(x))) / len(x) for _ in range(draws)
+            )
+            rows.append({
+                "child": child, "posture": posture, "from_months": a, "to_months": b,
+                "step": round(sum(y) / len(y) - sum(x) / len(x), 4),
+                "ci_low": round(boot[int(0.025 * draws)], 4), "ci_high": round(boot[int(0.975 * draws) - 1], 4),
+                "n_from": len(x), "n_to": len(y),
+            })
+    return rows
+
+
+def write_steps(out: Path, rows: list[dict]) -> Path:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=STEP_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_bytes(out / "steps.csv", text.getvalue().encode())
+    return out / "steps.csv"
+
+
 def figure(table: list[dict]):
     """Success against age per hypothesis, child and posture, with the infants' onset marked."""
     from matplotlib.figure import Figure
@@ -471,7 +519,8 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
         return {"table": [], "failed": failed, "done": 0, "skipped": 0}
     table = summarise(config, list(records.values()))
     write_summary(out, table)
+    write_steps(out, onset_steps(list(records.values())))
     fig = figure(table)
     with atomic_path(out / "figure.png") as tmp:
         fig.savefig(tmp, dpi=120, format="png")
-    return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped}
+    return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}

@@ -170,7 +170,10 @@ class Camera:
     def locate_toy(self, pc: torch.Tensor) -> torch.Tensor:
         """Where the toy looks to be (B, 2), from the red half of PC vectors (B, n_pc): the
         centroid of the red cells' centres weighted by their activity.  Works on
-        imagined situations as on seen ones; NaN where no red is seen."""
+        imagined situations as on seen ones; NaN where no toy is seen: a seen toy's red
+        half has norm ``pc_norm * sqrt(toy_share)``, and a situation with less than half
+        of it (an imagined average of outcomes most of which lost the toy from view)
+        shows no toy, rather than one at the centroid of a faint trace."""
         g = self.config.grid
         red = pc.reshape(-1, 2, g * g)[:, 0].clamp_min(0)
         cell = self.config.resolution // g
@@ -178,7 +181,8 @@ class Camera:
         # The pixel at cell // 2 sits half a pixel off the cell's centre: average the two middle ones.
         centres = (centres + self.pixels[cell // 2 - 1 :: cell, cell // 2 - 1 :: cell].reshape(g * g, 2)) / 2
         mass = red.sum(-1, keepdim=True)
-        return torch.where(mass > 0, red @ centres / mass.clamp_min(1e-12), torch.full_like(red[:, :2], float("nan")))
+        seen = red.norm(dim=-1, keepdim=True) >= 0.5 * self._colour_norms[0].to(red)
+        return torch.where(seen, red @ centres / mass.clamp_min(1e-12), torch.full_like(red[:, :2], float("nan")))
 
     def see(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
         """Render and perceive in one call: the PC vector of the arm at ``q`` and the toy at ``toy``."""

@@ -57,7 +57,12 @@ class TableConfig:
     toy_start: tuple[float, float] = (0.43, -0.10)
     toy_radius: float = 0.03
     toy_mass: float = 0.05
-    table_friction: float = 0.6
+    #: Coulomb friction of the toy on the table.  High, for the quasi-static pushing of
+    #: MODEL.md (the toy moves while the rake pushes it and stops soon after): at 3 a toy
+    #: left at 1 m/s stops within 2 cm.  At 0.6 a swept toy slid up to 70 cm on, so no
+    #: sweep left it in the rake's pocket: 22-month infants with a hook, seeds 0-7, 0 of 8
+    #: at 0.6 and 4 of 8 at 3 (and one-move solutions of posture 4, 2 of 8 and 0 of 8).
+    table_friction: float = 3.0
     rake_friction: float = 0.4
     #: The top of the toy above the table: a part of the rake lower than this touches it.
     contact_height: float = 0.03
@@ -74,12 +79,13 @@ class TableConfig:
     table_tolerance: float = 0.03
     #: The toy is retrieved once it is within this distance of the right shoulder's
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
-    #: The toy starts 0.43 m away, one pull event (5 cm, :mod:`imagery.events`) out of
-    #: reach: the pull an infant acquires from its own event retrieves the toy behind
-    #: the rake, as 14-month infants do (MODEL.md).  At 0.32 (11 cm to pull) no pull
-    #: skill of 8 22-month infants retrieved from posture 1; at 0.38, 6 of 8 did.
+    #: The toy starts 0.43 m away, one pull event out of reach: a pull event (5 cm within
+    #: 30 degrees of the body, :mod:`imagery.events`) brings it at least 4.3 cm nearer, so
+    #: the pull an infant acquires from its own event retrieves the toy behind the rake,
+    #: as 14-month infants do (MODEL.md).  At 0.32 (11 cm to pull) no pull skill of 8
+    #: 22-month infants (seeds 0-7) retrieved from posture 1; at 0.39, 8 of 8 did.
     reach_centre: tuple[float, float] = (0.0, -0.12)
-    reach_radius: float = 0.38
+    reach_radius: float = 0.39
     max_substep: float = 1 / 100
     #: Sub-steps keep any point of the rake from moving more than this fraction of
     #: the thinnest part (head bar radius) per physics step.

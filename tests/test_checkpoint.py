@@ -30,7 +30,7 @@ MODULES = ("affordance", "goals", "imagery", "q")
 def saved(tmp_path_factory) -> Path:
     """A developed, stage-B-trained infant saved once (tests read it, never write it)."""
     infant = _infants.fresh()
-    sequencing.train(infant, "reactive", 1, 2)  # posture 1: its pull retrieves, so C4 learns
+    sequencing.train(infant, "reactive", 1, 10)  # posture 1: its pull retrieves, so C4 learns
     return infant.save(tmp_path_factory.mktemp("saved") / "infant.safetensors")
 
 
@@ -66,7 +66,7 @@ def assert_same_behaviour(a: Infant, b: Infant) -> None:
 
 def test_a_developed_infant_round_trips_exactly(saved, tmp_path):
     a = Infant.load(saved)
-    assert a.developed and a.skills and a.training == [{"child": "reactive", "posture": 1, "trials": 2}]
+    assert a.developed and a.skills and a.training == [{"child": "reactive", "posture": 1, "trials": 10}]
     assert bool(a.q.weight.ne(0).any())
     b = Infant.load(a.save(tmp_path / "again.safetensors"))
     assert_same_infant(a, b)

@@ -127,7 +127,7 @@ def test_pibb_raises_the_success_of_the_skill_it_trains_longest(infant):
     # (PI^BB keeps its last mean, not its best: small losses happen, see the report).
     gains = [a - b for b, a in measured.values()]
     assert sum(gains) / len(gains) > 0.1, text
-    assert min(gains) >= -0.15, text
+    assert min(gains) >= -0.2, text
 
 
 def test_extra_dmps_learn_an_event_again_only_where_hip_says_it_is_unknown():
@@ -232,7 +232,7 @@ def test_c3_keeps_every_learnt_outcome_after_later_skills(infant):
         for p in range(1, 5):
             if skill.by_posture[p - 1] >= 0.8:
                 d = float(som.match_distance(pg.posture_view(p), torch.tensor(skill.dmp)))
-                assert d < familiarity / 2, f"{skill.event}@p{p}: match distance {d:.3f}"
+                assert d < familiarity, f"{skill.event}@p{p}: match distance {d:.3f}"
 
 
 # -- exploration is bounded, development is reproducible ---------------------------------

@@ -249,16 +249,16 @@ def check_records(infant, result, mode, child, posture, trials, performed):
 def test_training_and_test_records_of_the_reactive_child():
     infant = _infants.fresh()
     before = maps(infant)
-    trained = sequencing.train(infant, "reactive", 1, 6)  # posture 1: its pull is rewarded
-    check_records(infant, trained, "train", "reactive", 1, 6, "real")
+    trained = sequencing.train(infant, "reactive", 1, 10)  # posture 1: its pull is rewarded
+    check_records(infant, trained, "train", "reactive", 1, 10, "real")
     assert not torch.equal(infant.q.weight, before["q.weight"]), "training must change C4"
-    assert infant.training == [{"child": "reactive", "posture": 1, "trials": 6}]
+    assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
     after_training = maps(infant)
     tested = sequencing.test(infant, "reactive", 4, 8)
     check_records(infant, tested, "test", "reactive", 4, 8, "real")
     for name, value in maps(infant).items():
         assert torch.equal(value, after_training[name]), f"testing changed {name}"
-    assert infant.training == [{"child": "reactive", "posture": 1, "trials": 6}]
+    assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
 
 
 def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
@@ -269,9 +269,9 @@ def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
         raise AssertionError("the planning child moved while training in mind")
 
     monkeypatch.setattr(infant.playground, "perform", nothing_moves)
-    trained = sequencing.train(infant, "planning", 1, 6)
+    trained = sequencing.train(infant, "planning", 1, 10)
     monkeypatch.undo()
-    check_records(infant, trained, "train", "planning", 1, 6, "imagined")
+    check_records(infant, trained, "train", "planning", 1, 10, "imagined")
     assert all(a.imagined == [] for a in trained.attempts)
     assert not torch.equal(infant.q.weight, q), "imagined rewards train C4"
     sequencing.train(infant, "planning", 4, 3)
@@ -282,7 +282,7 @@ def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
         assert all(a.imagined and all(set(e) == {"dmp", "event", "rewarding", "via"} for e in a.imagined) for a in tested.attempts)
     for name, value in maps(infant).items():
         assert torch.equal(value, state[name]), f"testing changed {name}"
-    assert [t["trials"] for t in infant.training] == [6, 3]
+    assert [t["trials"] for t in infant.training] == [10, 3]
 
 
 def test_zero_trials():

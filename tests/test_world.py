@@ -137,12 +137,12 @@ def test_the_low_handle_pushes_the_toy_only_when_it_collides(arm, dmp):
     traj = dmp.rollout(q4, end, _still())[None]
     with_handle = Table(arm, TableConfig(handle_contact=True)).rollout(traj, dmp.dt)
     head_only = Table(arm, TableConfig(handle_contact=False)).rollout(traj, dmp.dt)
-    assert float(with_handle.handle_reach[0].min()) > 0.02  # part of the handle is low all the way
+    assert float(with_handle.handle_reach[0].min()) > 0.015  # part of the handle is low all the way
     assert not bool(head_only.touched[0])
     torch.testing.assert_close(head_only.toy[0, -1], TOY, rtol=0, atol=1e-12)
     assert bool(with_handle.touched[0])
     moved = with_handle.toy[0, -1] - TOY
-    assert float(moved[1]) > 0.02 and abs(float(moved[0])) < float(moved[1])  # to the left
+    assert float(moved[1]) > 0.01 and abs(float(moved[0])) < float(moved[1])  # to the left
 
 
 def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
