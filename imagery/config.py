@@ -16,6 +16,7 @@ import typing
 from dataclasses import dataclass, field
 
 from .brain import DeltaRuleConfig, QConfig, SOMConfig
+from .limits import MAX_SHOWN, show
 from .events import EventConfig
 from .motor import PIBBConfig
 from .vision import CameraConfig
@@ -35,7 +36,7 @@ def _positive(owner: str, name: str, value, integer: bool = False, allow_zero: b
     if isinstance(value, bool) or not ok_type or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
         kind = "an integer" if integer else "a number"
         bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{owner}.{name} must be {kind} {bound}, got {value!r}")
+        raise ConfigError(f"{owner}.{name} must be {kind} {bound}, got {show(value)}")
 
 
 @dataclass(frozen=True)
@@ -136,7 +137,7 @@ def _convert(tp, value, where: str):
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ConfigError(f"{where} must be a table of options, got {value!r}")
+            raise ConfigError(f"{where} must be a table of options, got {show(value)}")
         return from_dict(tp, value, where)
     if origin in (typing.Union, types.UnionType):
         errors = []
@@ -149,11 +150,11 @@ def _convert(tp, value, where: str):
                 return _convert(option, value, where)
             except ConfigError as error:
                 errors.append(str(error))
-        raise ConfigError(errors[0] if errors else f"{where}: bad value {value!r}")
+        raise ConfigError(errors[0] if errors else f"{where}: bad value {show(value)}")
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where} must be a list, got {value!r}")
+            raise ConfigError(f"{where} must be a list, got {show(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
@@ -161,19 +162,25 @@ def _convert(tp, value, where: str):
         return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
+            raise ConfigError(f"{where} must be a number, got {show(value)}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond float range
+            raise ConfigError(f"{where} must be a finite number, got {show(value)}") from None
+        if not math.isfinite(value):  # no option of the model means anything at NaN or infinity
+            raise ConfigError(f"{where} must be a finite number, got {show(value)}")
+        return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
+            raise ConfigError(f"{where} must be an integer, got {show(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
+            raise ConfigError(f"{where} must be true or false, got {show(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
+            raise ConfigError(f"{where} must be a string, got {show(value)}")
         return value
     return value
 
@@ -182,14 +189,18 @@ def from_dict(cls, data: dict, where: str = ""):
     """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
     prefix = f"{where}." if where else ""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or cls.__name__} must be a table of options, got {show(data)}")
+    unknown = sorted(set(data) - names, key=str)
     if unknown:
-        raise ConfigError(f"unknown option {prefix}{unknown[0]} (valid: {', '.join(sorted(names))})")
+        name = str(unknown[0])
+        name = name if len(name) <= MAX_SHOWN else name[: MAX_SHOWN - 3] + "..."  # never echo a huge key in full
+        raise ConfigError(f"unknown option {prefix}{name} (valid: {', '.join(sorted(names))})")
     values = {name: _convert(hints[name], value, prefix + name) for name, value in data.items()}
     try:
         return cls(**values)
     except ConfigError:
         raise
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, ArithmeticError) as error:
         raise ConfigError(f"{where or cls.__name__}: {error}") from None

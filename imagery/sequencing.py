@@ -36,7 +36,9 @@ from dataclasses import asdict, dataclass, field
 
 import torch
 
+from . import limits
 from .brain import softmax_probabilities
+from .limits import show
 
 __all__ = ["Attempt", "TrialResult", "train", "test", "CHILDREN", "TEST_POSTURES"]
 
@@ -94,10 +96,14 @@ class TrialResult:
 def _check(infant, child: str, posture: int, n: int, what: str) -> None:
     if child not in CHILDREN:
         raise ValueError(f"child must be one of {', '.join(CHILDREN)}, got {child!r}")
-    if posture not in TEST_POSTURES:
-        raise ValueError(f"posture must be 1 (tool behind toy) or 4 (tool far from toy), got {posture!r}")
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        raise ValueError(f"{what} must be an integer >= 0, got {n!r}")
+    if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
+        raise ValueError(f"posture must be 1 (tool behind toy) or 4 (tool far from toy), got {show(posture)}")
+    # Test trials run as one batch (memory), training trials one after the other (time): both bounded.
+    low, high = (1, limits.MAX_TESTS) if what == "tests" else (0, limits.MAX_TRIALS)
+    if isinstance(n, bool) or not isinstance(n, int) or not low <= n <= high:
+        raise ValueError(f"{what} must be an integer >= {low} and <= {high} (imagery.limits), got {show(n)}")
+    if what == "tests":
+        limits.check_batch(what, n, infant.config.camera.resolution)
     if not infant.skills:
         raise ValueError("this infant has no skills: develop it first (stage A)")
 

@@ -41,6 +41,7 @@ import torch
 import torch.nn.functional as F
 
 from .body import RAKE, Arm
+from .limits import MAX_GRID, MAX_RESOLUTION, show
 from .world import TableConfig, to_table
 
 __all__ = ["CameraConfig", "Camera", "ARM_LINKS"]
@@ -68,9 +69,14 @@ class CameraConfig:
 
     def __post_init__(self):
         u0, u1, v0, v1 = self.view
-        if not (u1 > u0 and v1 > v0):
+        if not (all(math.isfinite(x) for x in self.view) and u1 > u0 and v1 > v0):
             raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max) with max > min, got {self.view}")
-        if self.resolution < 8 or self.resolution % self.grid:
+        # Sizes first (before the modulo below): an image is resolution**2 pixels per sample.
+        for name, low, high in (("resolution", 8, MAX_RESOLUTION), ("grid", 1, MAX_GRID)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+                raise ValueError(f"CameraConfig.{name} must be an integer in [{low}, {high}] (imagery.limits), got {show(value)}")
+        if self.resolution % self.grid:
             raise ValueError(f"CameraConfig.resolution ({self.resolution}) must be >= 8 and a multiple of grid ({self.grid})")
         if not (math.isfinite(self.pc_norm) and self.pc_norm > 0):
             raise ValueError(f"CameraConfig.pc_norm must be positive, got {self.pc_norm!r}")

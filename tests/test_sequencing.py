@@ -295,9 +295,10 @@ def test_zero_trials():
 
 
 @pytest.mark.parametrize("child", ["reactive", "planning"])
-def test_zero_tests(child):
-    result = sequencing.test(_infants.fresh(), child, 4, 0)
-    assert (result.trials, result.successes, result.attempts, result.success_rate) == (0, 0, [], 0.0)
+def test_zero_tests_are_refused(child):
+    """A success rate of no test trials means nothing (it used to be 0.0)."""
+    with pytest.raises(ValueError, match="tests must be an integer >= 1"):
+        sequencing.test(_infants.fresh(), child, 4, 0)
 
 
 # -- bad input -------------------------------------------------------------------------------
@@ -311,9 +312,12 @@ def test_zero_tests(child):
         ("reactive", 2, 2, "posture must be 1"),
         ("planning", 3, 2, "posture must be 1"),
         ("reactive", "1", 2, "posture must be 1"),
-        ("reactive", 1, -1, "must be an integer >= 0"),
-        ("reactive", 1, 2.0, "must be an integer >= 0"),
-        ("planning", 4, True, "must be an integer >= 0"),
+        ("reactive", 1, -1, "must be an integer >= "),
+        ("reactive", 1, 2.0, "must be an integer >= "),
+        ("planning", 4, True, "must be an integer >= "),
+        ("reactive", 1.0, 2, "posture must be 1"),
+        ("reactive", True, 2, "posture must be 1"),
+        ("planning", 4, 10**9, r"must be an integer >= \d+ and <= 1000"),
     ],
 )
 def test_bad_input_is_refused(child, posture, n, match):

@@ -33,6 +33,8 @@ from functools import cached_property
 import torch
 from torch import Tensor
 
+from ..limits import MAX_DMP_BASIS, MAX_DMP_JOINTS, MAX_DMP_STEPS
+
 # Phase value reached at the end of the movement when alpha_x is left to its default.
 FINAL_PHASE = 0.01
 
@@ -179,7 +181,18 @@ class DMP:
         _check_positive_float("duration", self.duration)
         _check_positive_float("dt", self.dt)
         _check_positive_float("alpha_y", self.alpha_y)
-        n_steps = round(self.duration / self.dt)
+        if self.n_joints > MAX_DMP_JOINTS or self.n_basis > MAX_DMP_BASIS:
+            raise ValueError(
+                f"n_joints must be <= {MAX_DMP_JOINTS} and n_basis <= {MAX_DMP_BASIS}, got {self.n_joints}, {self.n_basis}"
+            )
+        # Bounded before any allocation: the impulse matrix is n_steps**2 float64.
+        steps = self.duration / self.dt
+        if steps > MAX_DMP_STEPS + 0.5:
+            raise ValueError(
+                f"duration / dt = {steps:.6g} steps, at most {MAX_DMP_STEPS} (imagery.limits.MAX_DMP_STEPS: "
+                f"the exact integrator's impulse matrix is steps**2 float64); dt must be >= {self.duration / MAX_DMP_STEPS:.3g} s"
+            )
+        n_steps = round(steps)
         if n_steps < 2 or abs(n_steps * self.dt - self.duration) > 1e-9 * self.duration:
             raise ValueError(
                 f"duration ({self.duration}) must be a whole multiple (>= 2) of dt ({self.dt})"
