@@ -16,15 +16,18 @@ event and competence, and a content hash.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
 
 import torch
 
-from . import checkpoint
+from . import checkpoint, limits
 from .brain import AffordanceMap, GoalMap, ImagerySOM, QMap
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
 from .development import Skill, develop, smart_moves
 from .events import EVENTS
+from .limits import show
 from .playground import shared_playground
 
 __all__ = ["Infant", "AGES", "N_DMPS", "FORMAT_VERSION"]
@@ -32,6 +35,15 @@ __all__ = ["Infant", "AGES", "N_DMPS", "FORMAT_VERSION"]
 N_DMPS = 10
 FORMAT_VERSION = 1
 _MAX_SEED = 2**63 - 1
+#: Largest count a checkpoint may hold (rollouts, epochs, C3's steps): far beyond any
+#: run (a 22-month infant plays about 4,400 rollouts), small enough to stay exact in a float.
+MAX_COUNT = 2**53
+#: Largest magnitude of a learnt value: the largest in the shipped infants is 5.5e3
+#: (a DMP shape weight); at 1e9 every map's output stays far from float32's range.
+MAX_ABS_VALUE = 1e9
+#: Stage B calls one infant may record (``training``).
+MAX_TRAINING_ENTRIES = 10_000
+_RATES = ("competence", "by_posture")  # Skill fields that are success rates, in [0, 1]
 
 
 def check_age(age_months) -> int:
@@ -42,8 +54,19 @@ def check_age(age_months) -> int:
 
 def check_seed(seed) -> int:
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _MAX_SEED:
-        raise ValueError(f"seed must be an integer in [0, 2**63 - 1], got {seed!r}")
+        raise ValueError(f"seed must be an integer in [0, 2**63 - 1], got {show(seed)}")
     return seed
+
+
+def check_config(config) -> InfantConfig:
+    """An :class:`~imagery.config.InfantConfig` within the documented sizes (:mod:`imagery.limits`)."""
+    if not isinstance(config, InfantConfig):
+        raise TypeError(f"config must be an imagery.config.InfantConfig, got {type(config).__name__} {show(config)}")
+    try:
+        limits.check_infant(config, "config")
+    except limits.LimitError as error:
+        raise ConfigError(str(error)) from None
+    return config
 
 
 class Infant:
@@ -51,6 +74,7 @@ class Infant:
 
     def __init__(self, age_months: int, seed: int, config: InfantConfig = InfantConfig()):
         self.age_months = check_age(age_months)
+        check_config(config)  # before anything is allocated from it
         self.seed = check_seed(seed)
         self.config = config
         self.playground = shared_playground(config.table, config.camera)
@@ -151,34 +175,24 @@ class Infant:
 
     @classmethod
     def load(cls, path: str | Path) -> "Infant":
-        """Read an infant saved by :meth:`save`; a bad file raises :class:`~imagery.checkpoint.CheckpointError`."""
-        tensors, meta = checkpoint.read(path, FORMAT_VERSION)
-        bad = checkpoint.CheckpointError
-        try:
-            config = from_dict(InfantConfig, meta["config"])
-            infant = cls(meta["age_months"], meta["seed"], config)
-            infant.skills = [Skill(**(s | {"by_posture": tuple(s["by_posture"])})) for s in meta["skills"]]
-            infant.missing = [str(e) for e in meta["missing"]]
-            infant.rollouts = int(meta["rollouts"])
-            infant.rejected = int(meta["rejected"])
-            infant.developed = bool(meta["developed"])
-            infant.training = list(meta["training"])
-        except (KeyError, TypeError, ValueError, ConfigError) as error:
-            raise bad(f"{path}: invalid infant metadata ({error})") from None
-        expected = infant._tensors()
-        if set(tensors) != set(expected):
-            missing = sorted(set(expected) - set(tensors))
-            extra = sorted(set(tensors) - set(expected))
-            raise bad(f"{path}: unexpected tensors (missing {missing}, unknown {extra})")
-        for name, value in expected.items():
-            got = tensors[name]
-            if got.shape != value.shape or got.dtype != value.dtype:
-                raise bad(f"{path}: tensor {name} is {got.dtype}{tuple(got.shape)}, expected {value.dtype}{tuple(value.shape)}")
-            if got.is_floating_point() and not bool(torch.isfinite(got).all()):
-                raise bad(f"{path}: tensor {name} holds NaN or infinite values")
-        for skill in infant.skills:
-            if skill.event not in EVENTS or not 0 <= skill.dmp < N_DMPS:
-                raise bad(f"{path}: invalid skill {skill}")
+        """Read an infant saved by :meth:`save`; a bad file raises :class:`~imagery.checkpoint.CheckpointError`.
+
+        The hash only proves the file is whole (anyone can recompute it), so every
+        value is validated as if hostile, naming the field: the metadata by type,
+        range and consistency first (the config through its dataclasses and
+        :mod:`imagery.limits`, so nothing is allocated from an absurd size), then
+        the declared tensors against the ones this infant has (names, dtypes,
+        shapes) before any is read, then their values.
+        """
+        found: dict = {}
+
+        def expect(meta: dict):
+            found["infant"] = infant = _from_metadata(path, cls, meta)
+            return {name: (t.dtype, tuple(t.shape)) for name, t in infant._tensors().items()}
+
+        tensors, _ = checkpoint.read(path, FORMAT_VERSION, expect)
+        infant = found["infant"]
+        _check_tensors(path, infant, tensors)
         infant.theta.copy_(tensors["theta"])
         infant.taken.copy_(tensors["taken"])
         infant.enabled.copy_(tensors["enabled"])
@@ -186,3 +200,137 @@ class Infant:
         for prefix, module in (("c1", infant.affordance), ("c2", infant.goals), ("c3", infant.imagery), ("c4", infant.q)):
             module.load_state_dict({k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
         return infant
+
+
+def _invalid(path, field: str, why: str) -> checkpoint.CheckpointError:
+    return checkpoint.CheckpointError(f"{path}: invalid infant metadata: {field} {why}")
+
+
+def _count(path, field: str, value, maximum: int = MAX_COUNT) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= maximum:
+        raise _invalid(path, field, f"must be an integer in [0, {maximum}], got {show(value)}")
+    return value
+
+
+def _events(path, field: str, value) -> list[str]:
+    if not isinstance(value, list) or len(value) > len(EVENTS):
+        raise _invalid(path, field, f"must be a list of events, got {show(value)}")
+    for i, event in enumerate(value):
+        if not isinstance(event, str) or event not in EVENTS:
+            raise _invalid(path, f"{field}[{i}]", f"must be one of {', '.join(EVENTS)}, got {show(event)}")
+    if len(set(value)) != len(value):
+        raise _invalid(path, field, f"lists an event twice: {show(value)}")
+    return list(value)
+
+
+def _skill(path, where: str, data, config: InfantConfig) -> Skill:
+    """One skill, by the types of :class:`~imagery.development.Skill`'s fields, then their ranges."""
+    if not isinstance(data, dict):
+        raise _invalid(path, where, f"must be an object, got {show(data)}")
+    try:
+        skill = from_dict(Skill, data, where)  # unknown, missing or mistyped fields, by name
+    except ConfigError as error:
+        raise checkpoint.CheckpointError(f"{path}: invalid infant metadata: {error}") from None
+    for f in dataclasses.fields(skill):
+        value = getattr(skill, f.name)
+        for x in value if isinstance(value, tuple) else (value,):
+            if isinstance(x, int) and not isinstance(x, bool) and not 0 <= x <= MAX_COUNT:
+                raise _invalid(path, f"{where}.{f.name}", f"must be in [0, {MAX_COUNT}], got {show(value)}")
+            if isinstance(x, float) and not (math.isfinite(x) and (f.name not in _RATES or 0.0 <= x <= 1.0)):
+                raise _invalid(path, f"{where}.{f.name}", f"must be {'a rate in [0, 1]' if f.name in _RATES else 'finite'}, got {show(value)}")
+    if skill.dmp >= N_DMPS:
+        raise _invalid(path, f"{where}.dmp", f"must be in [0, {N_DMPS - 1}], got {skill.dmp}")
+    if skill.event not in EVENTS:
+        raise _invalid(path, f"{where}.event", f"must be one of {', '.join(EVENTS)}, got {show(skill.event)}")
+    if skill.epochs > config.development.epochs:
+        raise _invalid(path, f"{where}.epochs", f"is {skill.epochs}, more than development.epochs ({config.development.epochs})")
+    return skill
+
+
+def _training(path, value) -> list[dict]:
+    from .sequencing import CHILDREN, TEST_POSTURES
+
+    if not isinstance(value, list) or len(value) > MAX_TRAINING_ENTRIES:
+        raise _invalid(path, "training", f"must be a list of at most {MAX_TRAINING_ENTRIES} entries, got {show(value)}")
+    for i, entry in enumerate(value):
+        where = f"training[{i}]"
+        if not isinstance(entry, dict) or set(entry) != {"child", "posture", "trials"}:
+            raise _invalid(path, where, f"must be an object with child, posture and trials, got {show(entry)}")
+        if entry["child"] not in CHILDREN:
+            raise _invalid(path, f"{where}.child", f"must be one of {', '.join(CHILDREN)}, got {show(entry['child'])}")
+        posture = entry["posture"]
+        if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
+            raise _invalid(path, f"{where}.posture", f"must be one of {', '.join(map(str, TEST_POSTURES))}, got {show(posture)}")
+        _count(path, f"{where}.trials", entry["trials"], limits.MAX_TRIALS)
+    return [dict(entry) for entry in value]
+
+
+def _from_metadata(path, cls, meta: dict) -> "Infant":
+    """An infant (its initial tensors) from validated checkpoint metadata; nothing read from its tensors yet."""
+    for key in ("config", "age_months", "seed"):
+        if key not in meta:
+            raise _invalid(path, key, "is missing")
+    if not isinstance(meta["config"], dict):
+        raise _invalid(path, "config", f"must be an object, got {show(meta['config'])}")
+    try:
+        config = check_config(from_dict(InfantConfig, meta["config"], "config"))
+        infant = cls(check_age(meta["age_months"]), check_seed(meta["seed"]), config)
+    except (ConfigError, ValueError, TypeError) as error:
+        raise checkpoint.CheckpointError(f"{path}: invalid infant metadata: {str(error)[:300]}") from None
+    expected = set(infant._metadata())
+    if set(meta) != expected:
+        missing, extra = sorted(expected - set(meta)), sorted(map(show, set(meta) - expected))[:3]
+        raise _invalid(path, "fields", f"differ from an infant's (missing {missing}, unknown {extra})")
+    if not isinstance(meta["skills"], list) or len(meta["skills"]) > N_DMPS:
+        raise _invalid(path, "skills", f"must be a list of at most {N_DMPS} skills, got {show(meta['skills'])}")
+    infant.skills = [_skill(path, f"skills[{i}]", s, config) for i, s in enumerate(meta["skills"])]
+    infant.missing = _events(path, "missing", meta["missing"])
+    infant.rollouts = _count(path, "rollouts", meta["rollouts"])
+    infant.rejected = _count(path, "rejected", meta["rejected"], infant.rollouts)
+    if not isinstance(meta["developed"], bool):
+        raise _invalid(path, "developed", f"must be true or false, got {show(meta['developed'])}")
+    infant.developed = meta["developed"]
+    infant.training = _training(path, meta["training"])
+    # Consistency of what it did.
+    dmps = [s.dmp for s in infant.skills]
+    if len(set(dmps)) != len(dmps):
+        raise _invalid(path, "skills", f"give one DMP two skills (DMPs {dmps})")
+    if any(s.rollouts > infant.rollouts for s in infant.skills):
+        raise _invalid(path, "skills", f"spent more rollouts than the infant played ({infant.rollouts})")
+    if set(infant.missing) & {s.event for s in infant.skills}:
+        raise _invalid(path, "missing", "lists an event the infant has a skill for")
+    if not infant.developed and (infant.skills or infant.missing or infant.training or infant.rollouts):
+        raise _invalid(path, "developed", "is false, but the infant has played, learnt or trained")
+    if infant.training and not infant.skills:
+        raise _invalid(path, "training", "is recorded for an infant without skills")
+    return infant
+
+
+def _check_tensors(path, infant: Infant, tensors: dict[str, torch.Tensor]) -> None:
+    """The values of the tensors (their names, dtypes and shapes were checked before they were read)."""
+    bad = checkpoint.CheckpointError
+    for name, got in tensors.items():
+        if got.is_floating_point():
+            if not bool(torch.isfinite(got).all()):
+                raise bad(f"{path}: tensor {name} holds NaN or infinite values")
+            if got.numel() and float(got.abs().max()) > MAX_ABS_VALUE:
+                raise bad(f"{path}: tensor {name} holds values beyond +-{MAX_ABS_VALUE:g} (imagery.infant.MAX_ABS_VALUE)")
+        elif got.dtype == torch.bool and got.numel() and int(got.view(torch.uint8).max()) > 1:
+            raise bad(f"{path}: tensor {name} holds bytes that are not booleans")
+        elif got.dtype == torch.int64 and got.numel() and not 0 <= int(got.min()) <= int(got.max()) <= MAX_COUNT:
+            raise bad(f"{path}: tensor {name} must count in [0, {MAX_COUNT}]")
+    enabled, taken = tensors["enabled"], tensors["taken"]
+    if int(enabled.sum()) != AGES[infant.age_months]:
+        raise bad(f"{path}: tensor enabled has {int(enabled.sum())} IM detectors, a {infant.age_months}-month infant has {AGES[infant.age_months]}")
+    on = {EVENTS[i] for i in enabled.nonzero().flatten().tolist()}
+    for i, skill in enumerate(infant.skills):
+        if skill.event not in on:
+            raise bad(f"{path}: invalid infant metadata: skills[{i}].event {skill.event} is not among its IM detectors ({', '.join(sorted(on))})")
+    if not set(infant.missing) <= on:
+        raise bad(f"{path}: invalid infant metadata: missing lists events that are not among its IM detectors")
+    if sorted(taken.nonzero().flatten().tolist()) != sorted(s.dmp for s in infant.skills):
+        raise bad(f"{path}: tensor taken does not mark exactly the DMPs of its skills")
+    try:
+        torch.Generator().set_state(tensors["generator"])
+    except (RuntimeError, ValueError, TypeError) as error:
+        raise bad(f"{path}: tensor generator is not a valid generator state ({str(error)[:80]})") from None

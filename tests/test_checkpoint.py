@@ -271,3 +271,193 @@ def test_invalid_metadata_is_refused(saved, tmp_path):
         refused(checkpoint.write(tmp_path / f"{name}.safetensors", tensors, bad, FORMAT_VERSION))
     without = {k: v for k, v in meta.items() if k != "seed"}
     refused(checkpoint.write(tmp_path / "no-seed.safetensors", tensors, without, FORMAT_VERSION), "invalid infant metadata")
+
+
+# -- hostile files: every value validated, sizes bounded before anything is read ------------
+#
+# The content hash is an integrity check, not authentication: these files are crafted with a
+# recomputed hash (checkpoint.write, or by hand), so only validation can refuse them.
+
+
+def _meta(saved):
+    tensors, meta = checkpoint.read(saved, FORMAT_VERSION)
+    return tensors, json.loads(json.dumps(meta))
+
+
+def _skill0(meta, **change):
+    return {"skills": [meta["skills"][0] | change] + meta["skills"][1:]}
+
+
+def never_reads_tensors(monkeypatch) -> None:
+    """From now on, fail the test if any tensor data is read (a refusal must come from the header alone)."""
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a tensor was read before the header was validated")
+
+    monkeypatch.setattr(checkpoint, "safe_open", forbidden)
+
+
+HOSTILE_METADATA = {
+    # name: (change to the metadata, words the message must hold)
+    "huge-camera": (lambda m: {"config": m["config"] | {"camera": m["config"]["camera"] | {"resolution": 65536}}}, "resolution"),
+    "zero-grid": (lambda m: {"config": m["config"] | {"camera": m["config"]["camera"] | {"grid": 0}}}, "grid"),
+    "huge-batch": (lambda m: {"config": m["config"] | {"development": m["config"]["development"] | {"exploration_batch": 10**8}}}, "exploration_batch"),
+    "huge-som": (lambda m: {"config": m["config"] | {"imagery": m["config"]["imagery"] | {"rows": 10**4, "cols": 10**4}}}, "imagery"),
+    "config-not-a-table": (lambda m: {"config": "str"}, "config"),
+    "dmp-a-string": (lambda m: _skill0(m, dmp="x"), "skills[0].dmp"),
+    "dmp-a-bool": (lambda m: _skill0(m, dmp=True), "skills[0].dmp"),
+    "competence-above-1": (lambda m: _skill0(m, competence=1.5), "skills[0].competence"),
+    "competence-negative": (lambda m: _skill0(m, competence=-0.1), "skills[0].competence"),
+    "one-element-by-posture": (lambda m: _skill0(m, by_posture=[1.0]), "skills[0].by_posture"),
+    "by-posture-above-1": (lambda m: _skill0(m, by_posture=[0.0, 2.0, 0.0, 0.0]), "skills[0].by_posture"),
+    "skill-unknown-field": (lambda m: _skill0(m, colour="red"), "skills[0].colour"),
+    "skill-not-an-object": (lambda m: {"skills": ["pull"]}, "skills[0]"),
+    "negative-epochs": (lambda m: _skill0(m, epochs=-1), "skills[0].epochs"),
+    "too-many-epochs": (lambda m: _skill0(m, epochs=10**6), "skills[0].epochs"),
+    "duplicate-skills": (lambda m: {"skills": [m["skills"][0], m["skills"][0]]}, "two skills"),
+    "too-many-skills": (lambda m: {"skills": m["skills"] * 11}, "skills"),
+    "training-a-string": (lambda m: {"training": "str"}, "training"),
+    "training-bad-child": (lambda m: {"training": [{"child": "smart", "posture": 4, "trials": 2}]}, "training[0].child"),
+    "training-float-posture": (lambda m: {"training": [{"child": "reactive", "posture": 1.0, "trials": 2}]}, "training[0].posture"),
+    "training-huge": (lambda m: {"training": [{"child": "reactive", "posture": 4, "trials": 10**9}]}, "training[0].trials"),
+    "training-nested": (lambda m: {"training": [[[[[["deep"]]]]]]}, "training[0]"),
+    "developed-a-string": (lambda m: {"developed": "yes"}, "developed"),
+    "rollouts-negative": (lambda m: {"rollouts": -1}, "rollouts"),
+    "rejected-above-rollouts": (lambda m: {"rejected": m["rollouts"] + 1}, "rejected"),
+    "missing-unknown-event": (lambda m: {"missing": ["fly"]}, "missing[0]"),
+    "missing-and-learnt": (lambda m: {"missing": [m["skills"][0]["event"]]}, "missing"),
+    "unknown-field": (lambda m: {"extra": 1}, "unknown"),
+    "seed-negative": (lambda m: {"seed": -1}, "seed"),
+    "age-a-float": (lambda m: {"age_months": 22.0}, "age"),
+    # a 22-month infant's six detectors, claimed by a 14-month one
+    "six-detectors-at-14-months": (lambda m: {"age_months": 14}, "6 IM detectors"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE_METADATA))
+def test_hostile_metadata_is_refused_naming_the_field(saved, tmp_path, name):
+    tensors, meta = _meta(saved)
+    change, words = HOSTILE_METADATA[name]
+    path = checkpoint.write(tmp_path / f"{name}.safetensors", tensors, meta | change(meta), FORMAT_VERSION)  # a valid hash
+    checkpoint.read(path, FORMAT_VERSION)  # the file itself is whole...
+    error = refused(path)  # ...the infant in it is not
+    assert words in str(error), str(error)
+    assert len(str(error)) < 600 and "\n" not in str(error)
+
+
+def test_an_absurd_size_is_refused_before_anything_is_allocated(saved, tmp_path, monkeypatch):
+    """camera.resolution = 65536 used to render 34 GB of posture views while loading."""
+    import time
+
+    tensors, meta = _meta(saved)
+    meta["config"]["camera"]["resolution"] = 65536
+    path = tmp_path / "huge.safetensors"
+    save_file(tensors, str(path), metadata={"imagery": json.dumps(
+        {"format": checkpoint.FORMAT, "version": FORMAT_VERSION, "metadata": meta, "sha256": checkpoint._digest(tensors, meta)})})
+    never_reads_tensors(monkeypatch)
+    start = time.perf_counter()
+    refused(path, "resolution")
+    assert time.perf_counter() - start < 2.0
+
+
+HOSTILE_TENSORS = {
+    "bad-generator-state": (lambda t: {"generator": torch.zeros_like(t["generator"])}, "generator"),
+    "taken-not-its-skills": (lambda t: {"taken": torch.zeros_like(t["taken"])}, "taken"),
+    "bool-bytes": (lambda t: {"taken": t["taken"].view(torch.uint8).clone().fill_(2).view(torch.bool)}, "not booleans"),
+    "negative-steps": (lambda t: {"c3.steps": torch.tensor(-5)}, "c3.steps"),
+    "huge-weights": (lambda t: {"c4.weight": torch.full_like(t["c4.weight"], 1e20)}, "c4.weight"),
+    "wrong-detectors": (lambda t: {"enabled": torch.zeros_like(t["enabled"])}, "enabled"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE_TENSORS))
+def test_hostile_tensor_values_are_refused(saved, tmp_path, name):
+    tensors, meta = _meta(saved)
+    change, words = HOSTILE_TENSORS[name]
+    path = checkpoint.write(tmp_path / f"{name}.safetensors", tensors | change(tensors), meta, FORMAT_VERSION)
+    assert words in str(refused(path))
+
+
+def _raw_checkpoint(path: Path, header: dict, data: bytes) -> Path:
+    raw = json.dumps(header).encode()
+    raw += b" " * (-len(raw) % 8)
+    path.write_bytes(struct.pack("<Q", len(raw)) + raw + data)
+    return path
+
+
+def test_a_declared_giant_tensor_is_never_read(saved, tmp_path, monkeypatch):
+    """An extra 4 GB tensor in a sparse file: refused from the header, nothing read (it used to be
+    read in full before the key check: MemoryError under a memory limit)."""
+    data = saved.read_bytes()
+    start, header = _data_start_and_offsets(data)
+    end = len(data) - start
+    giant = 4 * 2**30
+    header["evil"] = {"dtype": "F32", "shape": [giant // 4], "data_offsets": [end, end + giant]}
+    path = _raw_checkpoint(tmp_path / "giant.safetensors", header, data[start:])
+    with open(path, "r+b") as f:
+        f.truncate(path.stat().st_size + giant)  # sparse: no disk, no memory
+    never_reads_tensors(monkeypatch)
+    refused(path, "MAX_TENSOR_BYTES")  # far more than any infant, whatever the names
+    # Declared beyond the end of the file: refused as well, whatever the reader expects.
+    short = _raw_checkpoint(tmp_path / "short.safetensors", header, data[start:])
+    refused(short, "outside the file")
+    with pytest.raises(CheckpointError, match="outside the file"):
+        checkpoint.read(short, FORMAT_VERSION)
+
+
+def test_a_misdeclared_tensor_is_refused_before_reading(saved, tmp_path, monkeypatch):
+    tensors, meta = _meta(saved)
+    never_reads_tensors(monkeypatch)  # writing never reads
+    for name, change, words in (
+        ("f64", {"theta": tensors["theta"].double()}, "tensor theta is F64[10, 35], expected F32[10, 35]"),
+        ("shape", {"c4.weight": torch.zeros(10, 3)}, "tensor c4.weight"),
+        ("extra", {"c9.weight": torch.zeros(1)}, "unknown ['c9.weight']"),
+    ):
+        path = checkpoint.write(tmp_path / f"{name}.safetensors", tensors | change, meta, FORMAT_VERSION)
+        assert words in str(refused(path)), name
+
+
+def test_deeply_nested_json_is_refused(saved, tmp_path):
+    """A deeply nested header used to raise RecursionError."""
+    deep = "[" * 100_000 + "]" * 100_000
+    raw = deep.encode()
+    path = tmp_path / "deep-header.safetensors"
+    path.write_bytes(struct.pack("<Q", len(raw)) + raw)
+    refused(path, "nested")
+    tensors, meta = _meta(saved)
+    inner = tmp_path / "deep-metadata.safetensors"
+    save_file(tensors, str(inner), metadata={"imagery": deep})
+    refused(inner, "nested")
+
+
+def test_nan_and_oversized_headers_are_refused(saved, tmp_path):
+    tensors, meta = _meta(saved)
+    meta["skills"][0]["competence"] = float("nan")
+    text = json.dumps({"format": checkpoint.FORMAT, "version": FORMAT_VERSION, "metadata": meta, "sha256": "0" * 64})
+    assert "NaN" in text  # the premise: Python writes it, JSON does not allow it
+    path = tmp_path / "nan.safetensors"
+    save_file(tensors, str(path), metadata={"imagery": text})
+    refused(path, "NaN")
+    data = saved.read_bytes()
+    start, header = _data_start_and_offsets(data)
+    header["__metadata__"]["padding"] = " " * (2 << 20)  # a 2 MB header (ours: about 10 kB)
+    refused(_raw_checkpoint(tmp_path / "big-header.safetensors", header, data[start:]), "at most")
+
+
+def test_saving_gives_the_usual_mode_and_follows_a_symlink(tmp_path):
+    """Infant.save wrote 0600 (safetensors replaces the temporary) and replaced a symlink by a file."""
+    import os
+
+    infant = Infant(14, 9)
+    mask = os.umask(0o022)
+    try:
+        path = infant.save(tmp_path / "mode.safetensors")
+    finally:
+        os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o644
+    target = tmp_path / "real.safetensors"
+    target.write_bytes(b"old")
+    link = tmp_path / "link.safetensors"
+    link.symlink_to(target)
+    infant.save(link)
+    assert link.is_symlink() and Infant.load(target).seed == 9
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.safetensors", "mode.safetensors", "real.safetensors"]
