@@ -1,15 +1,19 @@
 """The ``imagery`` command line.
 
     imagery experiment [--quick] [--config FILE.toml] [--infants N] [--workers K]
-                       [--scheduler ADDRESS] [--out DIR] [--resume]
+                       [--scheduler ADDRESS] [--out DIR] [--resume] [--only NAME]
     imagery infant --age 22 --seed 0 --out infant.safetensors
     imagery inspect infant.safetensors [--json]
     imagery sequence infant.safetensors --child planning --posture 4 --trials 6 --tests 10 [--json]
     imagery demo --out DIR
     imagery bench [--quick] [--json FILE]
 
-Every option is checked before any work starts; a bad one gets a one-line
-``imagery: error: ...`` and exit status 2, never a traceback.
+Every option is checked before any work starts (sizes against
+:mod:`imagery.limits`, ``--scheduler`` by connecting, output paths by writing a
+probe); a bad one gets a one-line ``imagery: error: ...`` and exit status 2, never
+a traceback.  ``experiment`` exits 1 when infants failed (the others are kept),
+and 130 / 143 on Ctrl-C / SIGTERM after stopping its workers and keeping what
+finished.
 """
 
 from __future__ import annotations
@@ -17,9 +21,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
+import signal
 import sys
+import tempfile
 from dataclasses import replace
 from pathlib import Path
+
+from . import limits
 
 __all__ = ["main"]
 
@@ -28,17 +37,36 @@ class UsageError(Exception):
     """A bad option or input, reported as one line."""
 
 
-def _int(minimum: int):
+#: Longest error line printed (a 10 MB bad value is not echoed in full).
+_MAX_MESSAGE = 400
+
+
+def _int(minimum: int, maximum: int | None = None):
     def parse(text: str) -> int:
         try:
-            value = int(text)
+            value = int(text) if len(text) <= 30 else None
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+            value = None
+        if value is None:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {_cut(repr(text), 40)}")
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"must be <= {maximum} (imagery.limits), got {value}")
         return value
 
     return parse
+
+
+def _cut(text: str, length: int = _MAX_MESSAGE) -> str:
+    return text if len(text) <= length else text[: length - 3] + "..."
+
+
+def _path(text: str) -> str:
+    """A path option: not empty (``--out ""`` would silently mean the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    return text
 
 
 def _age(text: str) -> int:
@@ -53,16 +81,21 @@ def _age(text: str) -> int:
     return value
 
 
-def _writable_file(path: str) -> Path:
-    """An output file whose folder exists and is writable (checked before the work)."""
+def _writable_file(path: str, flag: str = "--out") -> Path:
+    """An output file whose folder exists and can be written to: checked before the work, by
+    creating (and removing) a probe file there, which also catches read-only mounts."""
     target = Path(path)
     folder = target.parent if str(target.parent) else Path(".")
     if target.is_dir():
-        raise UsageError(f"--out {target}: is a folder, expected a file name")
+        raise UsageError(f"{flag} {target}: is a folder, expected a file name")
     if not folder.is_dir():
-        raise UsageError(f"--out {target}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise UsageError(f"--out {target}: folder {folder} is not writable")
+        raise UsageError(f"{flag} {target}: folder {folder} does not exist")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".imagery-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        raise UsageError(f"{flag} {target}: folder {folder} is not writable ({error.strerror or error})") from None
     return target
 
 
@@ -80,18 +113,19 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("experiment", help="run simulations 1 and 2 at population scale (the main job)")
     p.add_argument("--config", metavar="FILE.toml", help="experiment configuration (default: the thesis-scale run)")
     p.add_argument("--quick", action="store_true", help="a small configuration for tests and CI (a minute or two)")
-    p.add_argument("--infants", type=_int(1), metavar="N", help="infants per condition (overrides the config)")
-    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port)")
-    p.add_argument("--out", default="runs/experiment", metavar="DIR", help="output folder (default: runs/experiment)")
+    p.add_argument("--infants", type=_int(1, limits.MAX_INFANTS), metavar="N", help=f"infants per condition (overrides the config; at most {limits.MAX_INFANTS})")
+    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores; at most 4 per core, and what memory holds)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port); connected to before any work")
+    p.add_argument("--out", type=_path, default="runs/experiment", metavar="DIR", help="output folder (default: runs/experiment)")
     p.add_argument("--resume", action="store_true", help="keep the finished infants in DIR and do the rest")
+    p.add_argument("--only", action="append", metavar="NAME", help="run only this infant (e.g. im-14m-000; repeatable): how a failed infant is rerun")
     p.add_argument("--seed", type=_int(0), help="experiment seed (overrides the config)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = sub.add_parser("infant", help="develop one infant (stage A) and save it")
     p.add_argument("--age", type=_age, required=True, metavar="MONTHS", help="14, 16, 18, 20 or 22 (2..6 IM detectors)")
     p.add_argument("--seed", type=_int(0), required=True)
-    p.add_argument("--out", required=True, metavar="FILE", help="checkpoint to write (.safetensors)")
+    p.add_argument("--out", type=_path, required=True, metavar="FILE", help="checkpoint to write (.safetensors)")
     p.add_argument("--config", metavar="FILE.toml", help="an experiment config whose [infant] tables to use")
 
     p = sub.add_parser("inspect", help="print what an infant learnt")
@@ -102,16 +136,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("checkpoint")
     p.add_argument("--child", choices=("reactive", "planning"), required=True)
     p.add_argument("--posture", type=int, choices=(1, 4), required=True, help="1 tool behind toy, 4 tool far from toy")
-    p.add_argument("--trials", type=_int(0), default=10, help="training trials (default 10)")
-    p.add_argument("--tests", type=_int(1), default=10, help="test trials (default 10)")
+    p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")
+    p.add_argument("--tests", type=_int(1, limits.MAX_TESTS), default=10, help=f"test trials (default 10, at most {limits.MAX_TESTS})")
     p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
 
     p = sub.add_parser("demo", help="roll out movements and write pictures of the body, the camera and the postures")
-    p.add_argument("--out", default="runs/demo", metavar="DIR")
+    p.add_argument("--out", type=_path, default="runs/demo", metavar="DIR")
 
     p = sub.add_parser("bench", help="benchmark the rollout and the infant (speed targets)")
     p.add_argument("--quick", action="store_true", help="fewer repeats (under 5 minutes)")
-    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    p.add_argument("--json", type=_path, metavar="FILE", help="also write the figures as JSON")
     return parser
 
 
@@ -130,24 +164,35 @@ def _experiment(args) -> int:
     if args.seed is not None:
         config = replace(config, seed=args.seed)
     workers = args.workers or os.cpu_count() or 1
-    if args.scheduler:
+    if args.scheduler is None:
         try:
-            import dask.distributed  # noqa: F401  (checked before any work)
-        except ImportError:
-            raise UsageError("--scheduler needs Dask: pip install 'imagery[cluster]'") from None
-    try:
-        outcome = run(config, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume, progress=not args.no_progress)
-    except ExperimentInterrupted:
-        print(f"imagery: interrupted; finished infants are kept in {args.out}. Continue with: imagery experiment --resume --out {args.out} (same options)", file=sys.stderr)
-        return 130
+            workers = limits.check_workers(workers) if args.workers else min(workers, limits.max_workers())
+        except limits.LimitError as error:
+            raise UsageError(str(error)) from None
     out = Path(args.out)
+    # The commands printed on failure or interrupt: the run's own config.toml reproduces any of
+    # --quick / --config / --infants / --seed.
+    base = ["imagery", "experiment", "--config", str(out / "config.toml"), "--out", str(out), "--resume"]
+    backend = ["--scheduler", args.scheduler] if args.scheduler else (["--workers", str(args.workers)] if args.workers else [])
+    again = base + backend
+    try:
+        outcome = run(config, out, workers=workers, scheduler=args.scheduler, resume=args.resume,
+                      progress=not args.no_progress, only=args.only)
+    except ExperimentInterrupted as stop:
+        name = signal.Signals(stop.signum).name
+        kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
+        print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
+        return 128 + stop.signum
     if outcome["table"]:
         print(f"wrote {out / 'summary.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
         _print_table(outcome["table"])
     if outcome["failed"]:
         for name, why in sorted(outcome["failed"].items()):
-            print(f"imagery: infant {name} failed: {why}", file=sys.stderr)
-        print(f"imagery: {len(outcome['failed'])} infants failed; rerun with --resume to retry them", file=sys.stderr)
+            alone = shlex.join(base + ["--only", name] + (backend if args.scheduler else ["--workers", "1"]))
+            print(f"imagery: infant {name} failed: {_cut(why, 300)}; rerun it alone: {alone}", file=sys.stderr)
+        n = len(outcome["failed"])
+        print(f"imagery: {n} infant{'s' if n != 1 else ''} failed, {outcome['done'] + outcome['skipped']} finished and kept; "
+              f"rerun the failed ones with: {shlex.join(again)}", file=sys.stderr)
         return 1
     return 0
 
@@ -215,7 +260,9 @@ def _sequence(args) -> int:
 
 def _demo(args) -> int:
     from .demo import demo
+    from .experiment import check_output_folder
 
+    check_output_folder(Path(args.out), "--out")  # before rendering anything
     for path in demo(Path(args.out)):
         print(f"wrote {path}")
     return 0
@@ -224,6 +271,8 @@ def _demo(args) -> int:
 def _bench(args) -> int:
     from .bench import main as bench
 
+    if args.json is not None:
+        _writable_file(args.json, "--json")  # before minutes of measuring
     return bench(quick=args.quick, json_path=args.json)
 
 
@@ -238,9 +287,18 @@ def main(argv: list[str] | None = None) -> int:
     commands = {"experiment": _experiment, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
     try:
         return commands[args.command](args)
+    except BrokenPipeError:
+        # The reader went away (``imagery inspect | head``): not an error of ours. Point stdout
+        # at /dev/null so that the interpreter's final flush does not complain either.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass
+        return 128 + signal.SIGPIPE
     except (UsageError, ConfigError, CheckpointError, ValueError, OSError) as error:
         message = str(error).splitlines()[0] if str(error) else type(error).__name__
-        print(f"imagery: error: {message}", file=sys.stderr)
+        print(f"imagery: error: {_cut(message)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("imagery: interrupted", file=sys.stderr)

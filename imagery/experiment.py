@@ -18,6 +18,15 @@ Each infant's seed derives from the experiment's seed, its simulation, age and
 index, so results are identical whatever the number of workers, their order or
 the backend (local processes or a Dask cluster), and ``--resume`` can keep every
 finished infant.
+
+A run folder describes itself: ``config.toml`` (with the imagery version that
+wrote it), and in every results file the whole config, the version and the
+SHA-256 of the infant's checkpoint.  ``--resume`` keeps a finished infant only if
+all of it matches this run and its checkpoint is the infant its name says (loaded
+and validated); anything else is refused, naming the file, before anything is
+written.  An infant that fails is reported (its error, the command that reruns
+it) while the others go on; Ctrl-C or SIGTERM stops the workers at once and keeps
+every infant that finished.
 """
 
 from __future__ import annotations
@@ -28,16 +37,22 @@ import io
 import json
 import math
 import os
+import re
+import signal
 import tempfile
+import threading
 import time
 import tomllib
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import limits
 from .checkpoint import atomic_path
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
+from .limits import show
 
-__all__ = ["ExperimentConfig", "ExperimentInterrupted", "Job", "jobs", "load_config", "quick_config", "run", "run_job", "summarise", "TRIALS_AGE"]
+__all__ = ["ExperimentConfig", "ExperimentInterrupted", "Job", "ResumeError", "jobs", "load_config", "quick_config", "run", "run_job", "summarise", "TRIALS_AGE"]
 
 SIMULATIONS = ("im", "planning")
 CHILDREN = ("reactive", "planning")
@@ -71,15 +86,29 @@ class ExperimentConfig:
         for name in ("seed", "im_training_trials", "tests"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ConfigError(f"experiment.{name} must be an integer >= 0, got {value!r}")
+                raise ConfigError(f"experiment.{name} must be an integer >= 0, got {show(value)}")
         if isinstance(self.infants, bool) or not isinstance(self.infants, int) or self.infants < 1:
-            raise ConfigError(f"experiment.infants must be an integer >= 1, got {self.infants!r}")
+            raise ConfigError(f"experiment.infants must be an integer >= 1, got {show(self.infants)}")
         if self.tests < 1:
             raise ConfigError("experiment.tests must be >= 1")
-        if not self.ages or any(a not in AGES for a in self.ages) or len(set(self.ages)) != len(self.ages):
-            raise ConfigError(f"experiment.ages must be distinct ages among {', '.join(map(str, AGES))}, got {list(self.ages)}")
-        if not self.training_levels or any(t not in TRIALS_AGE for t in self.training_levels) or len(set(self.training_levels)) != len(self.training_levels):
-            raise ConfigError(f"experiment.training_levels must be distinct values among {', '.join(map(str, TRIALS_AGE))}, got {list(self.training_levels)}")
+        for name in ("ages", "training_levels"):  # lists from Python callers (TOML gives tuples)
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
+        # The documented maxima (imagery.limits), before a job list or a folder exists.
+        for name, bound in (("seed", 2**63 - 1), ("infants", limits.MAX_INFANTS), ("tests", limits.MAX_TESTS), ("im_training_trials", limits.MAX_TRIALS)):
+            if getattr(self, name) > bound:
+                raise ConfigError(f"experiment.{name} must be <= {bound} (imagery.limits), got {getattr(self, name)}")
+        if not isinstance(self.ages, tuple) or not self.ages or any(a not in AGES for a in self.ages) or len(set(self.ages)) != len(self.ages):
+            raise ConfigError(f"experiment.ages must be distinct ages among {', '.join(map(str, AGES))}, got {show(self.ages)}")
+        if not isinstance(self.training_levels, tuple) or not self.training_levels or any(t not in TRIALS_AGE for t in self.training_levels) or len(set(self.training_levels)) != len(self.training_levels):
+            raise ConfigError(f"experiment.training_levels must be distinct values among {', '.join(map(str, TRIALS_AGE))}, got {show(self.training_levels)}")
+        if not isinstance(self.infant, InfantConfig):
+            raise ConfigError(f"experiment.infant must be an InfantConfig, got {show(self.infant)}")
+        try:
+            limits.check_infant(self.infant, "infant")
+            limits.check_batch("tests (one batch per condition)", self.tests, self.infant.camera.resolution)
+        except limits.LimitError as error:
+            raise ConfigError(str(error)) from None
 
 
 def quick_config(seed: int = 0) -> ExperimentConfig:
@@ -94,13 +123,17 @@ def load_config(path: str | Path) -> ExperimentConfig:
     """Read an experiment config from TOML (keys as :class:`ExperimentConfig`; ``[infant.development]`` etc.)."""
     path = Path(path)
     try:
+        if path.stat().st_size > limits.MAX_CONFIG_BYTES:
+            raise ConfigError(f"{path}: {path.stat().st_size} bytes, more than any config (at most {limits.MAX_CONFIG_BYTES})")
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{path}: not valid TOML ({error})") from None
     except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(f"{path}: cannot read config ({error})") from None
+        raise ConfigError(f"{path}: cannot read config ({getattr(error, 'strerror', None) or error})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (nested too deep)") from None
     try:
         return from_dict(ExperimentConfig, data)
     except ConfigError as error:
@@ -203,32 +236,153 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
     return record, data
 
 
+def identify(config: ExperimentConfig, record: dict, data: bytes) -> dict:
+    """``record`` with what makes the run folder self-describing: the config and the imagery
+    version that produced the infant, and its checkpoint's SHA-256 (added by the caller, so
+    every backend records the same)."""
+    from . import __version__
+
+    return record | {"config": to_dict(config), "imagery_version": __version__, "checkpoint_sha256": hashlib.sha256(data).hexdigest()}
+
+
 def store(out: Path, record: dict, data: bytes) -> None:
     """Write one finished infant: its checkpoint, then its results (each atomically)."""
     name = record["job"]
     _atomic_bytes(out / "checkpoints" / f"{name}.safetensors", data)
-    _atomic_bytes(out / "results" / f"{name}.json", json.dumps(record, sort_keys=True).encode())
+    _atomic_bytes(out / "results" / f"{name}.json", json.dumps(record, sort_keys=True, allow_nan=False).encode())
 
 
-def finished(out: Path, job: Job) -> dict | None:
-    """The saved results of ``job`` if it finished and its files are valid, else None."""
+class ResumeError(ConfigError):
+    """``--resume`` found a file it must not keep (another config, another version, damaged, not the
+    infant its name says); nothing was written.  The message names the file and the reason."""
+
+
+def _first_difference(theirs, ours, where: str = ""):
+    """(dotted field, their value, our value) of the first difference between two plain configs."""
+    if isinstance(theirs, dict) and isinstance(ours, dict):
+        for key in sorted(set(theirs) | set(ours), key=str):
+            a, b = theirs.get(key, "(absent)"), ours.get(key, "(absent)")
+            if a != b:
+                return _first_difference(a, b, f"{where}.{key}" if where else str(key))
+    return where or "config", theirs, ours
+
+
+def _integer(value, low: int, high: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
+
+
+def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict:
+    """A results file's record, validated as if hostile: every key the experiment uses, by type,
+    range and consistency with ``job`` and ``config``.  Extra keys are allowed (and kept).
+    Raises :class:`ResumeError` naming the file and the field."""
+    from . import __version__
+    from .events import EVENTS
+    from .infant import N_DMPS
+
+    def bad(why: str) -> ResumeError:
+        return ResumeError(f"--resume: {path}: {why}")
+
+    if not isinstance(record, dict):
+        raise bad(f"not a results record (a JSON {type(record).__name__})")
+    for key in ("job", "simulation", "age_months", "index", "seed", "im_detectors", "skills", "results", "config", "imagery_version", "checkpoint_sha256"):
+        if key not in record:
+            hint = " (a run from before runs recorded their config and version?)" if key in ("config", "imagery_version", "checkpoint_sha256") else ""
+            raise bad(f"no '{key}' field{hint}")
+    if record["imagery_version"] != __version__:
+        raise bad(f"produced by imagery {show(record['imagery_version'])}, this is imagery {__version__}; finish that run with that version, or use another --out")
+    if record["config"] != to_dict(config):
+        field, theirs, ours = _first_difference(record["config"], to_dict(config))
+        raise bad(f"produced by another configuration ({field} = {show(theirs)} there, {show(ours)} here); resume with the same options, or use another --out")
+    identity = {"job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed}
+    for key, value in identity.items():
+        if record[key] != value or isinstance(record[key], bool):
+            raise bad(f"{key} is {show(record[key])}, but this file is for {job.name} ({key} {value!r})")
+    if record["im_detectors"] != AGES[job.age_months] or isinstance(record["im_detectors"], bool):
+        raise bad(f"im_detectors is {show(record['im_detectors'])}, a {job.age_months}-month infant has {AGES[job.age_months]}")
+    skills = record["skills"]
+    if not isinstance(skills, list) or len(skills) > N_DMPS or not all(isinstance(e, str) and e in EVENTS for e in skills):
+        raise bad(f"skills must be a list of at most {N_DMPS} events, got {show(skills)}")
+    if not isinstance(record["checkpoint_sha256"], str) or not re.fullmatch(r"[0-9a-f]{64}", record["checkpoint_sha256"]):
+        raise bad(f"checkpoint_sha256 is not a SHA-256, got {show(record['checkpoint_sha256'])}")
+    results = record["results"]
+    wanted = conditions(config, job)
+    if not isinstance(results, list) or len(results) != len(wanted):
+        raise bad(f"results must be a list of {len(wanted)} conditions, got {show(results)}")
+    seen = set()
+    for i, result in enumerate(results):
+        where = f"results[{i}]"
+        if not isinstance(result, dict):
+            raise bad(f"{where} must be an object, got {show(result)}")
+        for key in ("training_trials", "child", "posture", "successes", "tests"):
+            if key not in result:
+                raise bad(f"{where} has no '{key}' field")
+        condition = (result["training_trials"], result["child"], result["posture"])
+        if condition not in wanted or any(isinstance(x, bool) for x in condition) or condition in seen:
+            raise bad(f"{where} is condition {show(condition)}, not one of this infant's (or twice)")
+        seen.add(condition)
+        if result["tests"] != config.tests or isinstance(result["tests"], bool):
+            raise bad(f"{where}.tests is {show(result['tests'])}, this run tests {config.tests} times")
+        if not _integer(result["successes"], 0, config.tests):
+            raise bad(f"{where}.successes must be an integer in [0, tests = {config.tests}], got {show(result['successes'])}")
+    return record
+
+
+def _read_record(path: Path):
+    from .checkpoint import parse_json
+
+    try:
+        size = path.stat().st_size
+        if size > limits.MAX_RESULTS_BYTES:
+            raise ResumeError(f"--resume: {path}: {size} bytes, more than any results file (at most {limits.MAX_RESULTS_BYTES})")
+        return parse_json(path.read_bytes(), "it")
+    except OSError as error:
+        raise ResumeError(f"--resume: {path}: cannot read it ({error.strerror or error})") from None
+    except UnicodeDecodeError:
+        raise ResumeError(f"--resume: {path}: not a results file (not UTF-8 JSON)") from None
+    except ResumeError:
+        raise
+    except ValueError as error:
+        raise ResumeError(f"--resume: {path}: {error} (damaged?)") from None
+
+
+def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
+    """The saved results of ``job`` if it finished (``results/<name>.json`` exists), else None.
+
+    A results file that exists must be whole and this run's: see :func:`check_record`;
+    its checkpoint must be the one it records (SHA-256), load and validate
+    (:meth:`~imagery.infant.Infant.load`), and be that infant (age, seed, config,
+    developed, skills).  Otherwise :class:`ResumeError`: delete the two files to
+    have the infant redone.
+    """
     from .checkpoint import CheckpointError
-    from .infant import FORMAT_VERSION
-    from . import checkpoint as ckpt
+    from .infant import Infant
 
     path = out / "results" / f"{job.name}.json"
+    if not path.exists() and not path.is_symlink():
+        return None
+    record = check_record(path, _read_record(path), config, job)
+    checkpoint = out / "checkpoints" / f"{job.name}.safetensors"
+    redo = f"delete {path} to have {job.name} redone"
     try:
-        record = json.loads(path.read_text())
-        ckpt.read(out / "checkpoints" / f"{job.name}.safetensors", FORMAT_VERSION)
-    except (OSError, ValueError, CheckpointError):
-        return None
-    if not isinstance(record, dict) or record.get("seed") != job.seed or record.get("job") != job.name:
-        return None
+        data = checkpoint.read_bytes()
+    except OSError as error:
+        raise ResumeError(f"--resume: {checkpoint}: cannot read the checkpoint of {path.name} ({error.strerror or error}); {redo}") from None
+    if hashlib.sha256(data).hexdigest() != record["checkpoint_sha256"]:
+        raise ResumeError(f"--resume: {checkpoint} is not the checkpoint {path.name} was written with (SHA-256 differs: replaced or damaged); {redo}")
+    try:
+        infant = Infant.load(checkpoint)
+    except CheckpointError as error:
+        raise ResumeError(f"--resume: {error}; {redo}") from None
+    identity = (infant.age_months, infant.seed, infant.config, infant.developed, [s.event for s in infant.skills])
+    if identity != (job.age_months, job.seed, config.infant, True, record["skills"]):
+        raise ResumeError(f"--resume: {checkpoint} is not the developed {job.name} (age, seed, config or skills differ); {redo}")
     return record
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     """95% Wilson score interval of a binomial proportion."""
+    if not 0 <= successes <= n:
+        raise ValueError(f"wilson: need 0 <= successes <= n, got {successes} of {n}")
     if n == 0:
         return 0.0, 1.0
     p = successes / n
@@ -312,138 +466,358 @@ def figure(table: list[dict]):
 
 
 class ExperimentInterrupted(Exception):
-    """Ctrl-C: the run stopped cleanly; every finished infant is kept."""
+    """Ctrl-C or SIGTERM: the run stopped its workers; every finished infant is kept.
+
+    ``signum`` is the signal (``signal.SIGINT`` or ``signal.SIGTERM``), ``kept`` the
+    number of finished infants in the output folder.
+    """
+
+    def __init__(self, signum: int = signal.SIGINT, kept: int = 0):
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum, self.kept = signum, kept
 
 
-def prepare(config: ExperimentConfig, out: Path, resume: bool) -> list[Job]:
-    """Check the output folder and the config before any work: the jobs still to do."""
-    config_path = out / "config.toml"
-    text = dump_toml(config)
+#: How long ``--scheduler`` may take to answer before the run is refused (seconds).
+SCHEDULER_TIMEOUT = 10.0
+#: How long stopped workers get to exit on SIGTERM before they are killed (seconds).
+STOP_GRACE = 1.0
+
+
+def _stale_temporaries(out: Path) -> list[Path]:
+    """Temporaries a killed run left (``atomic_path``'s ``.<name>.<random>.tmp`` and the write probe)."""
+    found = []
+    for folder in (out, out / "checkpoints", out / "results"):
+        if folder.is_dir():
+            found += [p for p in folder.iterdir() if p.name.startswith(".") and (p.name.endswith(".tmp") or p.name.startswith(".imagery-probe-"))]
+    return found
+
+
+def check_output_folder(out: Path, flag: str = "--out") -> None:
+    """``out`` can be created (or is a folder) and written to; creates nothing that stays."""
+    if str(out).strip() == "":
+        raise ConfigError(f"{flag}: empty path")
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
+        raise ConfigError(f"{flag} {out}: exists and is not a folder")
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"{flag} {out}: {existing} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".imagery-probe-", dir=existing)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        raise ConfigError(f"{flag} {out}: cannot write there ({error.strerror or error})") from None
+
+
+def _check_config_file(config_path: Path, config: ExperimentConfig) -> None:
+    if not config_path.exists():
+        return
+    try:
+        theirs = load_config(config_path)
+    except ConfigError as error:
+        raise ResumeError(f"--resume: {config_path} holds a configuration this imagery cannot read ({str(error)[:200]}); use another --out") from None
+    if theirs != config:
+        field, a, b = _first_difference(to_dict(theirs), to_dict(config))
+        raise ResumeError(f"--resume: {config_path} holds another configuration ({field} = {show(a)} there, {show(b)} here); resume with the same options or use another --out")
+
+
+def prepare(config: ExperimentConfig, out: Path, resume: bool) -> tuple[list[Job], dict[str, dict]]:
+    """Check the output folder, the config and (on resume) every finished infant, then create the
+    folder: (every job, the records kept).  Nothing is written before every check has passed."""
+    from . import __version__
+
+    config_path = out / "config.toml"
+    check_output_folder(out)
+    every = jobs(config)
+    records: dict[str, dict] = {}
     if resume:
-        if config_path.exists() and config_path.read_text() != text:
-            raise ConfigError(f"--resume: {config_path} holds another configuration; resume with the same options or use another --out")
+        _check_config_file(config_path, config)
+        names = {job.name for job in every}
+        if (out / "results").is_dir():
+            for path in sorted((out / "results").iterdir()):
+                if path.suffix == ".json" and not path.name.startswith(".") and path.stem not in names:
+                    raise ResumeError(f"--resume: {path} is not an infant of this configuration; resume with the same options, or use another --out")
+        for job in every:
+            record = finished(out, job, config)
+            if record is not None:
+                records[job.name] = record
     elif config_path.exists() or (out / "results").exists():
         raise ConfigError(f"--out {out}: already holds an experiment; add --resume to continue it or choose another folder")
     try:
         for folder in (out, out / "checkpoints", out / "results"):
             folder.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        for stale in _stale_temporaries(out) if resume else ():
+            stale.unlink(missing_ok=True)
+        _atomic_bytes(config_path, f"# imagery {__version__}\n{dump_toml(config)}".encode())
     except OSError as error:
         raise ConfigError(f"--out {out}: cannot write there ({error.strerror or error})") from None
-    _atomic_bytes(config_path, text.encode())
-    return jobs(config)
+    return every, records
 
 
-def _exit_with_parent() -> None:
-    """Worker initializer: end this worker if the run that started it dies (SIGKILL, OOM).
+# -- stopping: signals, workers -------------------------------------------------------------
 
-    A killed parent cannot shut its pool down; without this its workers would go on
-    computing infants nobody will store.
-    """
-    import threading
 
+class _Stop(BaseException):
+    """Raised in the main thread by SIGINT / SIGTERM while a run is in progress (a BaseException,
+    so that no ``except Exception`` on the way mistakes it for a failing infant)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _Signals:
+    """SIGINT and SIGTERM stop the run; while finished work is being written they wait until it is whole."""
+
+    def __init__(self):
+        self.deferring = 0
+        self.pending: int | None = None
+        self.previous = {}
+
+    def handle(self, signum, frame):
+        if self.deferring:
+            self.pending = self.pending or signum
+            return
+        raise _Stop(signum)
+
+    @contextmanager
+    def installed(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield self  # signals can only be handled in the main thread: leave them alone
+            return
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self.previous[signum] = signal.signal(signum, self.handle)
+        try:
+            yield self
+        finally:
+            for signum, handler in self.previous.items():
+                signal.signal(signum, handler)
+
+    @contextmanager
+    def deferred(self):
+        """Signals that arrive inside are raised on the way out, once the block is done."""
+        self.deferring += 1
+        try:
+            yield
+        finally:
+            self.deferring -= 1
+            if not self.deferring and self.pending is not None:
+                signum, self.pending = self.pending, None
+                raise _Stop(signum)
+
+
+def _worker_init() -> None:
+    """Worker initializer.  Ctrl-C reaches the whole process group: the parent handles it (it
+    stops the workers); a worker that took it would report it as the result of its infant and
+    go on to the next one.  And: end this worker if the run that started it dies (SIGKILL,
+    OOM): a killed parent cannot shut its pool down, and its workers would go on computing
+    infants nobody will store."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
 
     def watch():
         while os.getppid() == parent:
-            time.sleep(1.0)
+            time.sleep(0.5)
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="imagery-exit-with-parent").start()
 
 
-def _local(config, todo, workers, on_done, retries=1):
-    """Run jobs on local worker processes; a worker that dies costs only its own infant.
+def _stop_workers(pool) -> None:
+    """Stop a ProcessPoolExecutor's workers now (SIGTERM, then SIGKILL after :data:`STOP_GRACE`)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # CPython's pool keeps them there
+    for process in processes:
+        try:
+            process.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    deadline = time.monotonic() + STOP_GRACE
+    for process in processes:
+        try:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join(5.0)
+        except (OSError, ValueError, AttributeError, AssertionError):
+            pass
 
-    A dead worker breaks the whole pool, so every unfinished job comes back broken;
-    those are rerun one at a time in a pool of their own, where a death can only be
-    their own (retried ``retries`` times, then reported).
+
+def _reason(error: BaseException) -> str:
+    """An infant's error as one short line."""
+    text = " ".join(str(error).split()) or "(no message)"
+    text = text if len(text) <= 300 else text[:297] + "..."
+    return f"{type(error).__name__}: {text}"
+
+
+def _store_or_fail(on_done, result, job, failed: dict) -> None:
+    """Store a finished infant; results that cannot be stored (not JSON-able, NaN) fail that infant
+    alone.  A disk that cannot be written to (OSError) stops the run."""
+    try:
+        on_done(*result)
+    except (TypeError, ValueError) as error:
+        failed[job.name] = f"its results cannot be stored ({_reason(error)})"
+
+
+def _local(config, todo, workers, on_done, signals, retries=1):
+    """Run jobs on local worker processes; a failing infant or a dying worker costs only that infant.
+
+    A job that raises is recorded in ``failed`` and the others go on.  A dead worker
+    breaks the whole pool, so every unfinished job comes back broken; those are rerun
+    one at a time in a pool of their own, where a death can only be their own
+    (retried ``retries`` times, then reported).  On a signal the workers are stopped
+    at once and whatever finished is stored.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
     context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has started threads
+    failed: dict[str, str] = {}
 
     def pool_run(jobs_, size):
         broken = []
-        with ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_exit_with_parent) as pool:
-            futures = {pool.submit(run_job, config, job): job for job in jobs_}
-            try:
-                for future in as_completed(futures):
-                    try:
+        handled = set()
+        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init)
+        futures = {}
+        try:
+            for job in jobs_:
+                futures[pool.submit(run_job, config, job)] = job
+            for future in as_completed(futures):
+                job = futures[future]
+                handled.add(future)
+                try:
+                    result = future.result()
+                except BrokenProcessPool:
+                    broken.append(job)
+                    continue
+                except Exception as error:  # this infant failed; the others go on
+                    failed[job.name] = _reason(error)
+                    continue
+                _store_or_fail(on_done, result, job, failed)
+        except _Stop:
+            with signals.deferred():  # a second Ctrl-C waits for this
+                _stop_workers(pool)
+                for future, job in futures.items():  # finished, but not yet stored: keep them
+                    if future not in handled and future.done() and not future.cancelled() and future.exception() is None:
                         on_done(*future.result())
-                    except BrokenProcessPool:
-                        broken.append(futures[future])
-            except KeyboardInterrupt:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise ExperimentInterrupted() from None
+            raise
+        except BaseException:
+            _stop_workers(pool)
+            raise
+        finally:
+            with signals.deferred():  # a pool shut down half way would leak its semaphores
+                pool.shutdown(wait=True, cancel_futures=True)
         return broken
 
-    failed: dict[str, str] = {}
     for job in pool_run(todo, min(workers, len(todo))):
         for _ in range(retries + 1):
-            if not pool_run([job], 1):
+            if not pool_run([job], 1):  # finished, or failed with an error of its own
                 break
         else:
             failed[job.name] = "its worker process died"
     return failed
 
 
-def _dask(config, todo, scheduler, on_done, retries=1):
-    from dask.distributed import Client, as_completed
+def connect(scheduler: str):
+    """A Dask client for ``scheduler``, or :class:`ConfigError` within :data:`SCHEDULER_TIMEOUT` seconds."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ConfigError("--scheduler needs Dask: pip install 'imagery[cluster]'") from None
+    try:
+        return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT}s")
+    except Exception as error:  # malformed, unreachable, refused, timed out: all one-line refusals
+        raise ConfigError(f"--scheduler {show(scheduler)}: cannot connect ({_reason(error)[:200]})") from None
+
+
+def _dask(config, todo, client, on_done, signals, retries=1):
+    from dask.distributed import as_completed
 
     failed: dict[str, str] = {}
-    with Client(scheduler, timeout="30s") as client:
-        futures = {client.submit(run_job, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
-        try:
-            for future in as_completed(futures):
-                job = futures[future]
-                try:
-                    on_done(*future.result())
-                except Exception as error:  # a worker lost or a task error: only this infant is lost
-                    failed[job.name] = f"{type(error).__name__}: {error}"
-        except KeyboardInterrupt:
+    futures = {client.submit(run_job, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
+    handled = set()
+    try:
+        for future in as_completed(futures):
+            job = futures[future]
+            handled.add(future.key)
+            try:
+                result = future.result()
+            except Exception as error:  # a worker lost or a task error: only this infant is lost
+                failed[job.name] = _reason(error)
+                continue
+            _store_or_fail(on_done, result, job, failed)
+    except _Stop:
+        with signals.deferred():
+            for future, job in futures.items():
+                if future.key not in handled and future.status == "finished":
+                    try:
+                        on_done(*future.result(timeout=5))
+                    except Exception:
+                        pass
             client.cancel(list(futures))
-            raise ExperimentInterrupted() from None
+        raise
     return failed
 
 
 def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: str | None = None,
-        resume: bool = False, progress: bool = True) -> dict:
-    """Run (or resume) the experiment into ``out``; returns {"table", "failed", "done", "skipped"}."""
+        resume: bool = False, progress: bool = True, only: list[str] | None = None) -> dict:
+    """Run (or resume) the experiment into ``out``; returns {"table", "failed", "done", "skipped"}.
+
+    ``only``: names of the infants to run (the others are neither run nor required;
+    those already finished in ``out`` still count in the summary).  Every check
+    (config, workers, scheduler, output folder, the finished infants on resume)
+    comes before anything is written.  SIGINT and SIGTERM stop the workers and raise
+    :class:`ExperimentInterrupted` once every finished infant is stored.
+    """
     from tqdm import tqdm
 
     out = Path(out)
-    every = prepare(config, out, resume)
-    records = {}
-    for job in every:
-        record = finished(out, job) if resume else None
-        if record is not None:
-            records[job.name] = record
-    # Longest first (simulation 2's infants take part in 24 conditions): better load balance.
-    todo = sorted((job for job in every if job.name not in records), key=lambda job: job.simulation != "planning")
-    skipped = len(records)
-    bar = tqdm(total=len(every), initial=skipped, unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
-
-    def on_done(record, data):
-        store(out, record, data)
-        records[record["job"]] = record
-        bar.update(1)
-
+    if not isinstance(config, ExperimentConfig):
+        raise ConfigError(f"config must be an ExperimentConfig, got {show(config)}")
+    if scheduler is None:
+        try:
+            limits.check_workers(workers)
+        except limits.LimitError as error:
+            raise ConfigError(str(error)) from None
+    names = {job.name for job in jobs(config)}
+    for name in only or ():
+        if name not in names:
+            raise ConfigError(f"--only {show(name)}: not an infant of this experiment (names look like {min(names)})")
+    client = connect(scheduler) if scheduler else None  # reachable, before any output
     try:
-        if not todo:
-            failed = {}
-        elif scheduler:
-            failed = _dask(config, todo, scheduler, on_done)
-        else:
-            failed = _local(config, todo, workers, on_done)
+        every, records = prepare(config, out, resume)
+        selected = [job for job in every if only is None or job.name in only]
+        # Longest first (simulation 2's infants take part in 24 conditions): better load balance.
+        todo = sorted((job for job in selected if job.name not in records), key=lambda job: job.simulation != "planning")
+        skipped = len(records)
+        bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
+        signals = _Signals()
+
+        def on_done(record, data):
+            record = identify(config, record, data)
+            with signals.deferred():  # a signal now waits until both files are whole
+                store(out, record, data)
+                records[record["job"]] = record
+            bar.update(1)
+
+        try:
+            with signals.installed():
+                try:
+                    if not todo:
+                        failed = {}
+                    elif client is not None:
+                        failed = _dask(config, todo, client, on_done, signals)
+                    else:
+                        failed = _local(config, todo, workers, on_done, signals)
+                except _Stop as stop:
+                    raise ExperimentInterrupted(stop.signum, len(records)) from None
+        finally:
+            bar.close()
     finally:
-        bar.close()
+        if client is not None:
+            client.close()
     if not records:  # nothing finished: no summary to write, say why instead
         return {"table": [], "failed": failed, "done": 0, "skipped": 0}
     table = summarise(config, list(records.values()))

@@ -19,7 +19,7 @@ __all__ = [
     "MAX_INFANTS", "MAX_TESTS", "MAX_TRIALS", "MAX_EPOCHS", "MAX_EXPLORATION_BATCHES", "MAX_BATCH",
     "MAX_BATCH_BYTES", "MAX_REPEATS", "MAX_ATTEMPTS", "MAX_PLANNING_DEPTH", "MAX_RESOLUTION", "MAX_GRID",
     "MAX_SOM_UNITS", "MAX_DMP_STEPS", "MAX_DMP_BASIS", "MAX_DMP_JOINTS", "MIN_SUBSTEP", "MIN_TRAVEL_FRACTION",
-    "WORKER_BYTES", "MAX_HEADER_BYTES", "MAX_RESULTS_BYTES", "MAX_JSON_DEPTH",
+    "WORKER_BYTES", "MAX_HEADER_BYTES", "MAX_RESULTS_BYTES", "MAX_CONFIG_BYTES", "MAX_JSON_DEPTH",
     "batch_bytes", "check_batch", "check_count", "check_infant", "max_workers", "check_workers", "show",
 ]
 
@@ -76,9 +76,11 @@ MIN_TRAVEL_FRACTION = 0.01
 #: A worker process's peak resident memory with margin (measured 448 MB, README
 #: "Benchmarks"), for the estimate of ``--workers``.
 WORKER_BYTES = 600 << 20
-#: A checkpoint's JSON header (ours is about 10 kB) and a results file (about 5 kB).
+#: A checkpoint's JSON header (ours is about 10 kB), a results file (about 5 kB) and
+#: an experiment config (about 2 kB), read before anything else is done with them.
 MAX_HEADER_BYTES = 1 << 20
 MAX_RESULTS_BYTES = 1 << 20
+MAX_CONFIG_BYTES = 1 << 20
 #: Nesting of any JSON we read (ours is at most 5 deep): refused before Python's
 #: recursion limit is anywhere near.
 MAX_JSON_DEPTH = 32

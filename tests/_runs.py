@@ -18,8 +18,20 @@ from functools import lru_cache
 from pathlib import Path
 
 from imagery import experiment
+from imagery.config import DevelopmentConfig, InfantConfig
+from imagery.motor import PIBBConfig
 
 REDUCED = replace(experiment.quick_config(), infants=1, ages=(14, 22), training_levels=(0, 10), tests=2)
+
+#: The cheapest real experiment (about a second per infant): two infants (one per simulation),
+#: one condition level, one test, minimal play.  For the failure and interrupt tests, where
+#: what matters is that infants finish, not what they learn.
+CHEAP = experiment.ExperimentConfig(
+    infants=1, ages=(14,), training_levels=(0,), im_training_trials=0, tests=1,
+    infant=InfantConfig(development=DevelopmentConfig(
+        exploration_batch=8, max_exploration_batches=2, epochs=1, min_epochs=1, competence_rollouts=1,
+        c1_repeats=1, c2_repeats=1, som_repeats=1, pibb=PIBBConfig(n_samples=2))),
+)
 
 
 def scratch(prefix: str) -> Path:

@@ -17,6 +17,7 @@ import re
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -27,7 +28,7 @@ import _infants
 import _runs
 from imagery import experiment
 from imagery.cli import main
-from imagery.config import AGES
+from imagery.config import AGES, to_dict
 from imagery.events import EVENTS
 from imagery.infant import Infant
 
@@ -172,6 +173,16 @@ TOML = {
     "negative.toml": "[infant.table]\ntoy_radius = -1.0\n",
     "zero.toml": "infants = 0\n",
     "ages.toml": "ages = [13]\n",
+    "huge-infants.toml": "infants = 1000000000\n",
+    "huge-tests.toml": "tests = 1000000000\n",
+    "huge-epochs.toml": "[infant.development]\nepochs = 1000000\n",
+    "float-epochs.toml": "[infant.development]\nepochs = 1e6\n",
+    "huge-batch.toml": "[infant.development]\nexploration_batch = 100000000\n",
+    "huge-camera.toml": "[infant.camera]\nresolution = 65536\n",
+    "zero-grid.toml": "[infant.camera]\ngrid = 0\n",
+    "nan.toml": "[infant.q]\nlr = nan\n",
+    "inf.toml": "[infant.q]\nlr = inf\n",
+    "deep.toml": "infants = " + "[" * 5000 + "]" * 5000 + "\n",
 }
 EXP = ["experiment", "--out", "{tmp}/exp", "--workers", "1", "--no-progress"]
 INF = ["infant", "--age", "22", "--seed", "0"]
@@ -218,6 +229,34 @@ CASES = {
     "inspect-tampered": (["inspect", "{tmp}/tampered.safetensors"], ["tampered.safetensors", "hash"], False),
     "inspect-foreign-safetensors": (["inspect", "{tmp}/foreign.safetensors"], ["foreign.safetensors", "not an imagery checkpoint"], False),
     "sequence-random-bytes": (["sequence", "{tmp}/random.safetensors", "--child", "reactive", "--posture", "1"], ["random.safetensors"], False),
+    # issue 15: sizes bounded, every option checked before any work or output
+    "infants-huge": (EXP + ["--infants", "1000000000"], ["infants", "10000"], True),
+    "workers-huge": (EXP + ["--quick", "--workers", "100000"], ["--workers", "at most"], False),
+    "out-empty": (EXP + ["--quick", "--out", ""], ["--out", "empty"], True),
+    "infant-out-empty": (INF + ["--out", ""], ["--out", "empty"], True),
+    "demo-out-empty": (["demo", "--out", ""], ["--out", "empty"], True),
+    "bench-json-empty": (["bench", "--json", ""], ["--json", "empty"], True),
+    "scheduler-malformed": (EXP + ["--quick", "--scheduler", "not-an-address"], ["--scheduler", "not-an-address"], False),
+    "scheduler-bad-scheme": (EXP + ["--quick", "--scheduler", "xyz://host:1"], ["--scheduler", "xyz"], False),
+    "only-unknown": (EXP + ["--quick", "--only", "im-99m-000"], ["--only", "im-99m-000"], False),
+    "config-huge-infants": (EXP + ["--config", "{tmp}/huge-infants.toml"], ["infants", "10000"], False),
+    "config-huge-tests": (EXP + ["--config", "{tmp}/huge-tests.toml"], ["tests", "1000"], False),
+    "config-huge-epochs": (EXP + ["--config", "{tmp}/huge-epochs.toml"], ["infant.development.epochs"], False),
+    "config-float-epochs": (EXP + ["--config", "{tmp}/float-epochs.toml"], ["infant.development.epochs", "integer"], False),
+    "config-huge-batch": (EXP + ["--config", "{tmp}/huge-batch.toml"], ["infant.development.exploration_batch"], False),
+    "config-huge-camera": (EXP + ["--config", "{tmp}/huge-camera.toml"], ["infant.camera", "resolution"], False),
+    "config-zero-grid": (EXP + ["--config", "{tmp}/zero-grid.toml"], ["infant.camera", "grid"], False),
+    "config-nan": (EXP + ["--config", "{tmp}/nan.toml"], ["infant.q.lr", "finite"], False),
+    "config-inf": (EXP + ["--config", "{tmp}/inf.toml"], ["infant.q.lr", "finite"], False),
+    "config-deep": (EXP + ["--config", "{tmp}/deep.toml"], ["deep.toml"], False),
+    "sequence-tests-huge": (["sequence", "{ckpt}", "--child", "planning", "--posture", "4", "--tests", "1000000000"], ["--tests", "1000"], True),
+    "sequence-trials-huge": (["sequence", "{ckpt}", "--child", "planning", "--posture", "4", "--trials", "1000000000"], ["--trials", "1000"], True),
+    "sequence-tests-0": (["sequence", "{ckpt}", "--child", "planning", "--posture", "4", "--tests", "0"], ["--tests"], True),
+    "bench-json-under-a-file": (["bench", "--json", "{tmp}/afile/bench.json"], ["afile"], False),
+    "bench-json-read-only": (["bench", "--json", "/sys/imagery-bench.json"], ["/sys/imagery-bench.json", "not writable"], False),
+    "demo-out-under-a-file": (["demo", "--out", "{tmp}/afile/demo"], ["afile"], False),
+    "demo-out-read-only": (["demo", "--out", "/sys/imagery-demo"], ["/sys/imagery-demo", "cannot write"], False),
+    "experiment-out-read-only": (EXP + ["--quick", "--out", "/sys/imagery-run"], ["/sys/imagery-run", "cannot write"], False),
 }
 
 
@@ -268,6 +307,49 @@ def test_bad_input_is_refused(bad_case, capsys):
     assert _runs.snapshot(folder) == before, "something was written"
     assert not (folder / "exp").exists() and not (folder / "i.safetensors").exists()
     assert not Path("/proc/nonexistent").exists()
+    assert not Path("/sys/imagery-demo").exists() and not Path("/sys/imagery-run").exists()
+    assert len(err) < 600, "a bad value is echoed in full"
+
+
+def test_a_huge_bad_key_is_not_echoed(tmp_path, capsys):
+    """A 10 MB misspelt key used to be printed in full."""
+    path = tmp_path / "key.toml"
+    path.write_text("x" * 500_000 + " = 1\n")
+    code, out, err = cli(["experiment", "--config", path, "--out", tmp_path / "exp", "--no-progress"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "unknown option", "xxxx...")
+    assert len(err) < 600 and not (tmp_path / "exp").exists()
+    path.write_text("x" * 10_000_000 + " = 1\n")  # and a 10 MB config is not even parsed
+    code, out, err = cli(["experiment", "--config", path, "--out", tmp_path / "exp", "--no-progress"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "more than any config")
+
+
+def test_an_unreachable_scheduler_is_refused_before_any_output(tmp_path, capsys, monkeypatch):
+    """It used to create --out first, so that the rerun was refused without --resume."""
+    monkeypatch.setattr(experiment, "SCHEDULER_TIMEOUT", 1.0)
+    out = tmp_path / "exp"
+    code, _, err = cli(["experiment", "--quick", "--out", out, "--scheduler", "tcp://127.0.0.1:1", "--no-progress"], capsys)
+    assert code == 2
+    assert_one_line_error(err, "--scheduler", "cannot connect")
+    assert not out.exists()
+
+
+def test_inspect_into_a_closed_pipe_is_quiet(made):
+    """``imagery inspect F | head`` used to report "Broken pipe" as an error."""
+    path, _ = made
+    process = subprocess.Popen(COMMAND + ["inspect", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV)
+    process.stdout.close()  # the reader is gone before the first line is written
+    _, err = process.communicate(timeout=120)
+    assert err.decode() == "", err.decode()
+    assert process.returncode == 141  # 128 + SIGPIPE, as if killed by it
+
+
+def test_inspect_json_is_strict_json(checkpoint, capsys):
+    """No bare NaN or Infinity (validated checkpoints cannot hold them)."""
+    code, out, _ = cli(["inspect", checkpoint, "--json"], capsys)
+    assert code == 0
+    json.loads(out, parse_constant=lambda name: pytest.fail(f"{name} in inspect --json"))
 
 
 @pytest.mark.parametrize("name", [
@@ -345,3 +427,153 @@ def test_resume_of_a_finished_experiment_keeps_everything(existing, capsys):
         if name.startswith(("checkpoints/", "results/")):
             assert after[name] == (mtime, data), name  # not rewritten
     assert after["summary.csv"][1] == before["summary.csv"][1]
+
+
+# -- resume is safe: nothing kept that this run did not produce (issue 15) ------------------------
+
+
+def _resume(out, config, capsys, *extra):
+    return cli(["experiment", "--config", config, "--out", out, "--workers", "1", "--no-progress", "--resume", *extra], capsys)
+
+
+def _refused_untouched(out, config, capsys, *words):
+    before = _runs.snapshot(out)
+    code, _, err = _resume(out, config, capsys)
+    assert code == 2, err
+    assert "Traceback" not in err
+    assert_one_line_error(err, "--resume", *words)
+    assert _runs.snapshot(out) == before, "a refused resume wrote something"
+    return err
+
+
+def test_resume_without_config_toml_refuses_another_config(existing, capsys):
+    """The issue's worst case: config.toml gone, resumed with other tests: it mixed 2-test and
+    3-test infants in one summary and exited 0."""
+    out, config = existing
+    (out / "config.toml").unlink()
+    other = config.with_name("other.toml")
+    other.write_text(experiment.dump_toml(replace(_runs.REDUCED, tests=3)))
+    _refused_untouched(out, other, capsys, "results/", "another configuration", "tests = 2 there, 3 here")
+    other.write_text(experiment.dump_toml(replace(_runs.REDUCED, infant=replace(_runs.REDUCED.infant, q=replace(_runs.REDUCED.infant.q, lr=2e-4)))))
+    _refused_untouched(out, other, capsys, "another configuration", "infant.q.lr")
+
+
+def test_resume_without_config_toml_and_the_same_config_keeps_everything(existing, capsys):
+    out, config = existing
+    (out / "config.toml").unlink()
+    before = _runs.snapshot(out / "results")
+    code, stdout, err = _resume(out, config, capsys)
+    assert code == 0, err
+    assert "(0 infants run, 3 kept)" in stdout
+    assert _runs.snapshot(out / "results") == before
+    assert experiment.load_config(out / "config.toml") == _runs.REDUCED  # written back
+
+
+def test_resume_refuses_a_swapped_checkpoint(existing, capsys):
+    out, config = existing
+    ckpt = out / "checkpoints"
+    shutil.copy(ckpt / "im-22m-000.safetensors", ckpt / "im-14m-000.safetensors")  # another, valid infant
+    _refused_untouched(out, config, capsys, "im-14m-000.safetensors", "not the checkpoint")
+
+
+def test_resume_refuses_swapped_results_and_checkpoint(existing, capsys):
+    """Both files of one infant put in the place of another's: the record says whose it is."""
+    out, config = existing
+    for folder, suffix in (("checkpoints", ".safetensors"), ("results", ".json")):
+        shutil.copy(out / folder / f"im-22m-000{suffix}", out / folder / f"im-14m-000{suffix}")
+    _refused_untouched(out, config, capsys, "im-14m-000.json", "this file is for im-14m-000")
+
+
+def test_resume_refuses_a_checkpoint_of_another_config_with_its_hash_recorded(existing, capsys):
+    """A consistent pair (record hash = file) whose checkpoint is another infant's config."""
+    import hashlib
+
+    from imagery.infant import Infant
+
+    out, config = existing
+    ckpt = out / "checkpoints" / "im-14m-000.safetensors"
+    infant = Infant.load(ckpt)
+    infant.config = replace(infant.config, q=replace(infant.config.q, lr=2e-4))
+    infant.save(ckpt)
+    path = out / "results" / "im-14m-000.json"
+    record = json.loads(path.read_text())
+    record["checkpoint_sha256"] = hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    path.write_text(json.dumps(record))
+    _refused_untouched(out, config, capsys, "im-14m-000.safetensors", "not the developed im-14m-000")
+
+
+def _edit_record(out, name, change):
+    path = out / "results" / f"{name}.json"
+    record = json.loads(path.read_text())
+    change(record)
+    path.write_text(json.dumps(record))
+
+
+RECORD_DAMAGE = {
+    # name: (change to im-14m-000's record, words)
+    "no-results-key": (lambda r: r.pop("results"), "no 'results' field"),
+    "successes-above-tests": (lambda r: r["results"][0].update(successes=3), "results[0].successes"),
+    "negative-successes": (lambda r: r["results"][0].update(successes=-1), "results[0].successes"),
+    "bool-successes": (lambda r: r["results"][0].update(successes=True), "results[0].successes"),
+    "other-tests": (lambda r: r["results"][0].update(tests=5), "results[0].tests"),
+    "duplicate-condition": (lambda r: r["results"].__setitem__(1, r["results"][0]), "results[1]"),
+    "missing-condition": (lambda r: r["results"].pop(), "results must be a list of 4"),
+    "results-a-string": (lambda r: r.update(results="str"), "results must be a list"),
+    "other-seed": (lambda r: r.update(seed=r["seed"] + 1), "seed is"),
+    "other-version": (lambda r: r.update(imagery_version="0.0.1"), "produced by imagery '0.0.1'"),
+    "no-config": (lambda r: r.pop("config"), "no 'config' field"),
+    "bad-detectors": (lambda r: r.update(im_detectors=6), "im_detectors"),
+    "bad-skills": (lambda r: r.update(skills=["fly"]), "skills must be"),
+    "bad-hash": (lambda r: r.update(checkpoint_sha256="0" * 64), "not the checkpoint"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(RECORD_DAMAGE))
+def test_resume_refuses_an_invalid_results_file_naming_it(existing, capsys, name):
+    out, config = existing
+    change, words = RECORD_DAMAGE[name]
+    _edit_record(out, "im-14m-000", change)
+    _refused_untouched(out, config, capsys, "im-14m-000.json", words)
+
+
+def test_resume_refuses_unreadable_or_foreign_results(existing, capsys):
+    out, config = existing
+    path = out / "results" / "im-14m-000.json"
+    good = path.read_bytes()
+    path.write_bytes(good[: len(good) // 2])  # truncated: not JSON
+    _refused_untouched(out, config, capsys, "im-14m-000.json", "not valid JSON")
+    path.write_bytes(b"[" * 10_000 + b"]" * 10_000)
+    _refused_untouched(out, config, capsys, "im-14m-000.json", "nested")
+    path.write_bytes(good)
+    shutil.copy(path, out / "results" / "im-16m-000.json")  # an infant this config does not have
+    _refused_untouched(out, config, capsys, "im-16m-000.json", "not an infant of this configuration")
+
+
+def test_resume_keeps_extra_keys_and_cleans_stale_temporaries(existing, capsys):
+    """Extra keys (another version of run_job may add some) are kept; temporaries of a killed run go."""
+    out, config = existing
+    _edit_record(out, "im-14m-000", lambda r: r.update(abilities={"hook": True}))
+    stale = [out / "results" / ".im-14m-000.json.abc123.tmp", out / "checkpoints" / ".im-22m-000.safetensors.x.tmp", out / ".summary.csv.y.tmp"]
+    for path in stale:
+        path.write_bytes(b"half a file")
+    kept = (out / "results" / "im-14m-000.json").read_bytes()
+    code, stdout, err = _resume(out, config, capsys)
+    assert code == 0, err
+    assert "(0 infants run, 3 kept)" in stdout
+    assert (out / "results" / "im-14m-000.json").read_bytes() == kept
+    assert not any(path.exists() for path in stale)
+    assert [str(p.relative_to(out)) for p in out.rglob(".*")] == []
+
+
+def test_results_record_their_config_version_and_checkpoint():
+    import hashlib
+
+    import imagery
+
+    reference = _runs.reference()
+    for path in sorted((reference / "results").iterdir()):
+        record = json.loads(path.read_text())
+        assert record["config"] == to_dict(_runs.REDUCED)
+        assert record["imagery_version"] == imagery.__version__
+        assert record["checkpoint_sha256"] == hashlib.sha256((reference / "checkpoints" / f"{path.stem}.safetensors").read_bytes()).hexdigest()
+    assert (reference / "config.toml").read_text().startswith(f"# imagery {imagery.__version__}\n")

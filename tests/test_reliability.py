@@ -3,8 +3,11 @@
 * SIGKILL at any moment loses nothing finished: every result on disk is whole and its
   checkpoint loads, and ``--resume`` keeps those infants (files untouched) and ends
   with the summary of an uninterrupted run, byte for byte.
-* Ctrl-C (SIGINT to the process group, as a terminal sends it) stops cleanly with
-  status 130 and a one-line hint to ``--resume``.
+* Ctrl-C (SIGINT to the process group, as a terminal sends it), SIGINT or SIGTERM to
+  the main process stop the workers at once (under a few seconds, no process or
+  semaphore left), keep what finished, exit 130 / 143 with the resume command,
+  quoted.  An infant that fails is reported with the command that reruns it; the
+  others are kept (``tests/_faulty.py``).
 * A worker process that dies costs only its own infant (``tests/_dying.py``).
 * The same seed gives the same infant, tensor for tensor; another seed another one.
 * Numbers: NaN parameters are refused by name; a sample whose integration overflows
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -114,29 +118,149 @@ def test_sigkill_loses_nothing_finished_and_resume_completes(tmp_path, config_fi
         assert path.stat().st_mtime_ns == mtime, f"{path.name} was rewritten on resume"
 
 
-# -- Ctrl-C ------------------------------------------------------------------------------------
+# -- Ctrl-C, SIGTERM: the workers stop at once, what finished is kept ----------------------------
+
+#: Seconds an interrupted run may take to exit.  Measured: 0.3 s (2 cores, one of them busy);
+#: the bound leaves room for a loaded machine.  Before issue 15 it took 26-33 s.
+STOP_WITHIN = 5.0
 
 
-def test_ctrl_c_stops_cleanly(tmp_path, config_file):
-    out = tmp_path / "run"
-    process = _start(config_file, out)
-    _wait_for_results(process, out)
-    os.killpg(process.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole foreground group
+def _processes_in_group(group: int) -> list[int]:
+    """Live (not zombie) processes of a process group."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == group and fields[0] != "Z":
+                found.append(int(entry))
+    return found
+
+
+@pytest.fixture
+def cheap_file(tmp_path):
+    path = tmp_path / "cheap.toml"
+    path.write_text(experiment.dump_toml(_runs.CHEAP))
+    return path
+
+
+def _interrupt(tmp_path, config_file, how: str):
+    """Start a 2-worker run whose im infant never ends (tests/_faulty.py); once the planning infant
+    is stored and the other is running, signal it.  (seconds to exit, status, stdout, stderr, out)."""
+    out = tmp_path / "run with spaces"  # the printed resume command must quote it
+    stall = tmp_path / "stall"
+    stall.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}  # a leaked semaphore would warn
+    env |= {"IMAGERY_TEST_STALL": "im-14m-000", "IMAGERY_TEST_STALL_DIR": str(stall)}
+    argv = [sys.executable, str(Path(_runs.__file__).with_name("_faulty.py")), "experiment", "--config", str(config_file),
+            "--workers", "2", "--no-progress", "--out", str(out)]
+    process = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + TIMEOUT
+    while not ((out / "results" / "planning-22m-000.json").exists() and (stall / "started-im-14m-000").exists()):
+        if process.poll() is not None:
+            raise AssertionError(f"the run ended (status {process.returncode}) too soon: {process.communicate()}")
+        if time.monotonic() > deadline:
+            os.killpg(process.pid, signal.SIGKILL)
+            raise AssertionError("the run did not get going in time")
+        time.sleep(0.02)
+    sig = signal.SIGTERM if how == "sigterm" else signal.SIGINT
     start = time.monotonic()
+    if how == "ctrl-c":
+        os.killpg(process.pid, sig)  # what a terminal's Ctrl-C does: the whole foreground group
+    else:
+        os.kill(process.pid, sig)  # the main process only (kill -INT / kill -TERM PID)
     try:
-        stdout, stderr = process.communicate(timeout=30)
+        stdout, stderr = process.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         os.killpg(process.pid, signal.SIGKILL)
         process.communicate()
-        raise AssertionError("still running 30 s after Ctrl-C")
-    assert time.monotonic() - start < 30
-    assert process.returncode == 130, (stdout, stderr)
-    assert "Traceback" not in stderr + stdout
-    assert "--resume" in stderr
-    assert len([line for line in stderr.splitlines() if line.strip()]) == 1, stderr
-    for path in (out / "results").glob("*.json"):
-        Infant.load(out / "checkpoints" / f"{path.stem}.safetensors")
-        json.loads(path.read_text())
+        raise AssertionError(f"still running 60 s after {how}")
+    seconds = time.monotonic() - start
+    # No worker, resource tracker or anything else of the run is left behind.
+    deadline = time.monotonic() + STOP_WITHIN
+    while _processes_in_group(process.pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _processes_in_group(process.pid) == [], "processes of the run were left behind"
+    return seconds, process.returncode, stdout, stderr, out
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigint-to-main", "sigterm"])
+def test_an_interrupt_stops_at_once_and_keeps_what_finished(tmp_path, cheap_file, how):
+    seconds, code, stdout, stderr, out = _interrupt(tmp_path, cheap_file, how)
+    assert seconds < STOP_WITHIN, f"took {seconds:.1f} s to stop after {how}"
+    assert code == (143 if how == "sigterm" else 130), (stdout, stderr)
+    assert "Traceback" not in stderr + stdout and "leaked" not in stderr, stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, stderr
+    assert f"stopped by {'SIGTERM' if how == 'sigterm' else 'SIGINT'}" in lines[0]
+    assert "1 finished infant kept" in lines[0]
+    # The resume command is printed quoted: the shell gives back the very folder.
+    command = shlex.split(lines[0].split("Continue with: ", 1)[1])
+    assert command[:2] == ["imagery", "experiment"] and "--resume" in command
+    assert command[command.index("--out") + 1] == str(out)
+    # What finished is kept, whole; the infant that was running left nothing under a real name.
+    assert experiment.finished(out, experiment.jobs(_runs.CHEAP)[1], _runs.CHEAP) is not None
+    assert sorted(p.name for p in (out / "results").iterdir() if not p.name.startswith(".")) == ["planning-22m-000.json"]
+
+
+def test_ctrl_c_stops_cleanly(tmp_path, cheap_file, capsys):
+    """Ctrl-C in the middle of a run, then the printed command finishes it."""
+    seconds, code, stdout, stderr, out = _interrupt(tmp_path, cheap_file, "ctrl-c")
+    assert code == 130 and seconds < STOP_WITHIN, (seconds, stderr)
+    kept = out / "results" / "planning-22m-000.json"
+    mtime = kept.stat().st_mtime_ns
+    command = shlex.split(stderr.split("Continue with: ", 1)[1])
+    capsys.readouterr()
+    assert main(command[1:] + ["--no-progress"]) == 0
+    assert "(1 infants run, 1 kept)" in capsys.readouterr().out
+    assert kept.stat().st_mtime_ns == mtime
+    assert all(experiment.finished(out, job, _runs.CHEAP) is not None for job in experiment.jobs(_runs.CHEAP))
+
+
+# -- an infant that fails -------------------------------------------------------------------------
+
+
+def test_a_failing_infant_is_reported_and_the_others_kept(tmp_path, cheap_file, monkeypatch, capsys):
+    """It used to take the whole run down (traceback, exit 1, results/ empty) after the pool had
+    run every queued infant."""
+    import _faulty
+
+    monkeypatch.setattr(experiment, "run_job", _faulty.run_job)
+    monkeypatch.setenv("IMAGERY_TEST_FAIL", "planning-22m-000")  # the first one started
+    out = tmp_path / "run"
+    capsys.readouterr()
+    code = main(["experiment", "--config", str(cheap_file), "--out", str(out), "--workers", "1", "--no-progress"])
+    stdout, stderr = capsys.readouterr()
+    assert code == 1
+    assert "Traceback" not in stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 2, stderr
+    assert "infant planning-22m-000 failed: ValueError: injected failure of planning-22m-000" in lines[0]
+    assert "1 infant failed, 1 finished and kept" in lines[1]
+    assert experiment.finished(out, experiment.jobs(_runs.CHEAP)[0], _runs.CHEAP) is not None  # im-14m-000
+    assert not (out / "results" / "planning-22m-000.json").exists()
+    assert "(1 infants run, 0 kept)" in stdout  # a summary of what finished
+    # The printed command reruns just that infant.
+    alone = shlex.split(lines[0].split("rerun it alone: ", 1)[1])
+    assert alone[alone.index("--only") + 1] == "planning-22m-000"
+    monkeypatch.setenv("IMAGERY_TEST_FAIL", "")
+    assert main(alone[1:] + ["--no-progress"]) == 0
+    assert "(1 infants run, 1 kept)" in capsys.readouterr().out
+    assert all(experiment.finished(out, job, _runs.CHEAP) is not None for job in experiment.jobs(_runs.CHEAP))
+
+
+def test_values_the_validator_accepts_can_still_fail_an_infant(tmp_path, capsys):
+    """The issue's trigger: a softmax temperature of 1e-300 makes every choice NaN."""
+    config = replace(_runs.CHEAP, infant=replace(_runs.CHEAP.infant, sequencing=replace(_runs.CHEAP.infant.sequencing, temperature=1e-300)))
+    path = tmp_path / "cold.toml"
+    path.write_text(experiment.dump_toml(config))
+    capsys.readouterr()
+    code = main(["experiment", "--config", str(path), "--out", str(tmp_path / "run"), "--workers", "2", "--no-progress"])
+    _, stderr = capsys.readouterr()
+    assert code == 1 and "Traceback" not in stderr
+    assert stderr.count("failed: RuntimeError") == 2 and "2 infants failed" in stderr
 
 
 # -- a worker that dies -------------------------------------------------------------------------
@@ -165,7 +289,7 @@ def test_a_worker_that_dies_once_is_retried(monkeypatch, tmp_path):
     assert outcome["failed"] == {}
     assert outcome["done"] == 2
     for job in experiment.jobs(TINY):
-        assert experiment.finished(out, job) is not None, job.name
+        assert experiment.finished(out, job, TINY) is not None, job.name
 
 
 def test_a_worker_that_always_dies_costs_only_its_own_infant(monkeypatch, tmp_path):
@@ -179,7 +303,7 @@ def test_a_worker_that_always_dies_costs_only_its_own_infant(monkeypatch, tmp_pa
     others = [job for job in experiment.jobs(TINY) if job.name != victim]
     assert len(others) == 1
     for job in others:
-        assert experiment.finished(out, job) is not None, job.name
+        assert experiment.finished(out, job, TINY) is not None, job.name
     assert {r["simulation"] for r in outcome["table"]} == {job.simulation for job in others}
 
 
@@ -326,3 +450,62 @@ def test_the_rake_cannot_tunnel_through_the_toy(playground, jumps, name):
     along = (rel @ axis).clamp(-RAKE.head_width / 2, RAKE.head_width / 2)
     gap = (rel - along * axis).norm()
     assert gap > playground.table.config.toy_radius + RAKE.head_radius - 2e-3
+
+
+# -- bounds on work: refused in one line, before anything is allocated or written -------------
+
+
+def _refused_fast(function, error=ValueError, match=None, seconds=2.0):
+    start = time.perf_counter()
+    with pytest.raises(error, match=match):
+        function()
+    assert time.perf_counter() - start < seconds, "refused, but only after working on it"
+
+
+def test_population_and_work_sizes_are_bounded(tmp_path):
+    from imagery.config import ConfigError
+    from imagery import limits
+
+    # infants = 1e9 used to hang building the job list, then run out of memory.
+    _refused_fast(lambda: replace(_runs.CHEAP, infants=10**9), ConfigError, "infants must be <= 10000")
+    _refused_fast(lambda: replace(_runs.CHEAP, tests=10**9), ConfigError, "tests must be <= 1000")
+    _refused_fast(lambda: replace(_runs.CHEAP, im_training_trials=10**9), ConfigError, "im_training_trials")
+    dev = _runs.CHEAP.infant.development
+    for change, words in (({"epochs": 10**6}, "epochs"), ({"exploration_batch": 10**8}, "exploration_batch"),
+                          ({"max_exploration_batches": 10**9}, "max_exploration_batches"), ({"som_repeats": 10**9}, "som_repeats")):
+        infant = replace(_runs.CHEAP.infant, development=replace(dev, **change))
+        _refused_fast(lambda: replace(_runs.CHEAP, infant=infant), ConfigError, f"infant.development.{words}")
+    # The memory estimate: a batch the default camera could take is too much at 4x the resolution.
+    from imagery.vision import CameraConfig
+
+    big = replace(_runs.CHEAP.infant, camera=CameraConfig(resolution=256), development=replace(dev, exploration_batch=2000))
+    _refused_fast(lambda: replace(_runs.CHEAP, infant=big), ConfigError, "GB")
+    assert limits.batch_bytes(2048, 64) == limits.MAX_BATCH_BYTES  # the default camera's 2,048 just fit
+    # Workers: past the machine's bound, refused before the output folder exists.
+    out = tmp_path / "run"
+    _refused_fast(lambda: experiment.run(_runs.CHEAP, out, workers=limits.max_workers() + 1, progress=False), ConfigError, "--workers")
+    assert not out.exists()
+
+
+def test_model_sizes_are_bounded():
+    from imagery import DMP
+    from imagery.vision import CameraConfig
+
+    _refused_fast(lambda: DMP(dt=1e-5), ValueError, "at most 2000")  # its rollout asked for 320 GB
+    DMP(dt=0.001)  # the bound itself is fine
+    _refused_fast(lambda: CameraConfig(resolution=65536), ValueError, "resolution")
+    _refused_fast(lambda: CameraConfig(grid=0), ValueError, "grid")  # was ZeroDivisionError
+    _refused_fast(lambda: Infant(22, 0, {}), TypeError, "InfantConfig")  # was AttributeError
+
+
+def test_sequencing_arguments_are_refused(small_infants):
+    from imagery import sequencing
+
+    infant = small_infants[0]
+    for posture in (1.0, True, "1"):
+        with pytest.raises(ValueError, match="posture must be 1"):
+            sequencing.test(infant, "reactive", posture, 1)
+    with pytest.raises(ValueError, match="tests must be an integer >= 1"):
+        sequencing.test(infant, "reactive", 1, 0)
+    _refused_fast(lambda: sequencing.test(infant, "reactive", 1, 10**9), ValueError, "<= 1000")
+    _refused_fast(lambda: sequencing.train(infant, "reactive", 1, 10**9), ValueError, "<= 1000")
