@@ -17,6 +17,7 @@ event and competence, and a content hash.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -265,6 +266,21 @@ def _training(path, value) -> list[dict]:
     return [dict(entry) for entry in value]
 
 
+_VALIDATED = {"config", "age_months", "seed", "skills", "missing", "rollouts", "rejected", "developed", "training"}
+
+
+def _plain(path, field: str, value, initial):
+    """A metadata value with no validator of its own: the type of ``initial``, plain JSON, bounded."""
+    kind = type(initial)
+    if type(value) is not kind:
+        raise _invalid(path, field, f"must be a {kind.__name__}, got {show(value)}")
+    if isinstance(value, int) and not isinstance(value, bool) and not 0 <= value <= MAX_COUNT:
+        raise _invalid(path, field, f"must be in [0, {MAX_COUNT}], got {show(value)}")
+    if isinstance(value, (list, dict)) and len(value) > MAX_TRAINING_ENTRIES:
+        raise _invalid(path, field, f"holds more than {MAX_TRAINING_ENTRIES} entries")
+    return json.loads(json.dumps(value))  # a copy; the parser already refused NaN and deep nesting
+
+
 def _from_metadata(path, cls, meta: dict) -> "Infant":
     """An infant (its initial tensors) from validated checkpoint metadata; nothing read from its tensors yet."""
     for key in ("config", "age_months", "seed"):
@@ -291,6 +307,13 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
         raise _invalid(path, "developed", f"must be true or false, got {show(meta['developed'])}")
     infant.developed = meta["developed"]
     infant.training = _training(path, meta["training"])
+    # Fields this loader has no validator of its own for (added by a newer Infant): checked
+    # against the type of their initial value, bounded, and copied.  Give a new field that is
+    # read back into the model a validator above.
+    for key in sorted(expected - _VALIDATED):
+        if not hasattr(infant, key):
+            raise _invalid(path, key, "is not an attribute of Infant (no validator for it)")
+        setattr(infant, key, _plain(path, key, meta[key], getattr(infant, key)))
     # Consistency of what it did.
     dmps = [s.dmp for s in infant.skills]
     if len(set(dmps)) != len(dmps):

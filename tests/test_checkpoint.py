@@ -461,3 +461,26 @@ def test_saving_gives_the_usual_mode_and_follows_a_symlink(tmp_path):
     infant.save(link)
     assert link.is_symlink() and Infant.load(target).seed == 9
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link.safetensors", "mode.safetensors", "real.safetensors"]
+
+
+def test_a_metadata_field_without_a_validator_of_its_own_is_checked_by_type(tmp_path):
+    """A newer Infant may save more fields (say, a list of discarded skills): they round-trip,
+    checked against the type of their initial value; they are never dropped silently."""
+
+    class Newer(Infant):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.notes: list = []
+
+        def _metadata(self):
+            return super()._metadata() | {"notes": list(self.notes)}
+
+    infant = Newer(14, 3)
+    infant.notes = [{"event": "pull", "learnt_at": [1, 4]}]
+    loaded = Newer.load(infant.save(tmp_path / "newer.safetensors"))
+    assert loaded.notes == infant.notes
+    tensors, meta = _meta(tmp_path / "newer.safetensors")
+    for bad, words in (("str", "notes must be a list"), ([0] * 20_000, "more than")):
+        path = checkpoint.write(tmp_path / "bad-notes.safetensors", tensors, meta | {"notes": bad}, FORMAT_VERSION)
+        with pytest.raises(CheckpointError, match=words):
+            Newer.load(path)
