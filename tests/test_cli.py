@@ -525,6 +525,10 @@ RECORD_DAMAGE = {
     "bad-detectors": (lambda r: r.update(im_detectors=6), "im_detectors"),
     "bad-skills": (lambda r: r.update(skills=["fly"]), "skills must be"),
     "bad-hash": (lambda r: r.update(checkpoint_sha256="0" * 64), "not the checkpoint"),
+    # keys a newer run_job adds, checked when present
+    "abilities-a-list": (lambda r: r.update(abilities=[1]), "abilities must be"),
+    "hook-a-string": (lambda r: r.update(abilities={"has_hook": "yes"}), "abilities must be"),
+    "paths-beyond-successes": (lambda r: r["results"][0].update(paths={"one move": r["results"][0]["successes"] + 1}), "results[0].paths"),
 }
 
 
@@ -552,7 +556,11 @@ def test_resume_refuses_unreadable_or_foreign_results(existing, capsys):
 def test_resume_keeps_extra_keys_and_cleans_stale_temporaries(existing, capsys):
     """Extra keys (another version of run_job may add some) are kept; temporaries of a killed run go."""
     out, config = existing
-    _edit_record(out, "im-14m-000", lambda r: r.update(abilities={"hook": True}))
+    def annotate(record):  # keys this version does not use, at the top and in a condition
+        record["note"] = {"by": "a newer run_job"}
+        record["results"][0]["note"] = 1
+
+    _edit_record(out, "im-14m-000", annotate)
     stale = [out / "results" / ".im-14m-000.json.abc123.tmp", out / "checkpoints" / ".im-22m-000.safetensors.x.tmp", out / ".summary.csv.y.tmp"]
     for path in stale:
         path.write_bytes(b"half a file")
