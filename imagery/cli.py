@@ -122,6 +122,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_int(0), help="experiment seed (overrides the config)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    p = sub.add_parser("ablation", help="the experiment with each change of the model switched on and off (README table)")
+    p.add_argument("--out", default="runs/ablation", metavar="DIR", help="output folder (default: runs/ablation)")
+    p.add_argument("--infants", type=_int(1), default=12, metavar="N", help="infants per condition (default 12)")
+    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
+    p.add_argument("--resume", action="store_true", help="keep the rows and infants already finished in DIR")
+
     p = sub.add_parser("infant", help="develop one infant (stage A) and save it")
     p.add_argument("--age", type=_age, required=True, metavar="MONTHS", help="14, 16, 18, 20 or 22 (2..6 IM detectors)")
     p.add_argument("--seed", type=_int(0), required=True)
@@ -184,8 +190,13 @@ def _experiment(args) -> int:
         print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
         return 128 + stop.signum
     if outcome["table"]:
-        print(f"wrote {out / 'summary.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
+        print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
         _print_table(outcome["table"])
+        from .experiment import onset_steps
+
+        print("simulation 1, posture 4: step in success from one age to the next (95% bootstrap interval over infants)")
+        for r in onset_steps(outcome["records"]):
+            print(f"  {r['child']:9} {r['from_months']}->{r['to_months']} months: {r['step']:+.2f}  [{r['ci_low']:+.2f}, {r['ci_high']:+.2f}]")
     if outcome["failed"]:
         for name, why in sorted(outcome["failed"].items()):
             alone = shlex.join(base + ["--only", name] + (backend if args.scheduler else ["--workers", "1"]))
@@ -194,6 +205,15 @@ def _experiment(args) -> int:
         print(f"imagery: {n} infant{'s' if n != 1 else ''} failed, {outcome['done'] + outcome['skipped']} finished and kept; "
               f"rerun the failed ones with: {shlex.join(again)}", file=sys.stderr)
         return 1
+    return 0
+
+
+def _ablation(args) -> int:
+    from . import ablation
+
+    path = ablation.run(args.out, infants=args.infants, workers=args.workers or os.cpu_count() or 1, resume=args.resume)
+    print(path.read_text(), end="")
+    print(f"wrote {path}")
     return 0
 
 
@@ -224,10 +244,11 @@ def _infant(args) -> int:
 
 
 def _inspect(args) -> int:
+    from .abilities import abilities
     from .infant import Infant
 
     infant = Infant.load(args.checkpoint)
-    summary = infant.summary()
+    summary = infant.summary() | {"abilities": abilities(infant)}
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
@@ -236,9 +257,24 @@ def _inspect(args) -> int:
     print(f"  skills ({len(summary['skills'])}, {summary['rollouts']} rollouts of play):")
     for s in summary["skills"]:
         postures = " ".join(f"{p}:{r:.1f}" for p, r in zip((1, 2, 3, 4), s["by_posture"]))
-        print(f"    DMP {s['dmp']}: {s['event']:14} competence {s['competence']:.2f}  by posture {postures}  ({s['epochs']} epochs)")
+        where = "" if len(s["learnt_at"]) == 4 else f", extra DMP learnt at posture {','.join(map(str, s['learnt_at']))}"
+        print(f"    DMP {s['dmp']}: {s['event']:14} competence {s['competence']:.2f}  by posture {postures}  ({s['epochs']} epochs{where})")
     if summary["missing_skills"]:
         print(f"  not found: {', '.join(summary['missing_skills'])}")
+    for d in summary["discarded_skills"]:
+        print(f"  discarded: an extra DMP for {d['event']} (postures {','.join(map(str, d['learnt_at']))}): {d['reason']}")
+    can = summary["abilities"]
+    print("  what each skill does (event; R = toy within reach; P = a pull then retrieves it):")
+    for s in can["skills"]:
+        cells = []
+        for p, o in s["postures"].items():
+            marks = ("R" if o["retrieved"] else "") + ("P" if o["then_pull_retrieves"] else "")
+            cells.append(f"{p}: {o['event'] or '-'}{' ' + marks if marks else ''}")
+        print(f"    DMP {s['dmp']} ({s['event']}): " + "; ".join(cells))
+    four = can["posture4"]
+    print(f"  posture 4 in one move: {', '.join(f'DMP {d}' for d in four['one_move']) or 'none'}")
+    print(f"  posture 4 in two moves: {', '.join(f'DMP {a} then {b}' for a, b in four['two_moves']) or 'none'}")
+    print(f"  hook (then pull): {'yes' if can['has_hook'] else 'no'}")
     for entry in summary["training"]:
         print(f"  trained: {entry['trials']} trials on posture {entry['posture']} as a {entry['child']} child")
     return 0
@@ -284,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = _parser().parse_args(argv)
     torch.set_num_threads(1)  # tiny tensors: threads only contend; parallelism is by processes
-    commands = {"experiment": _experiment, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
+    commands = {"experiment": _experiment, "ablation": _ablation, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
     try:
         return commands[args.command](args)
     except BrokenPipeError:

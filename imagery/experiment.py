@@ -65,6 +65,7 @@ INFANT_ONSET_MONTHS = 18
 SUMMARY_COLUMNS = (
     "simulation", "age_months", "im_detectors", "training_trials", "child", "posture",
     "n_infants", "success_rate", "ci_low", "ci_high",
+    "hook_share", "one_move_share", "one_move", "hook_then_pull", "other_sequence",
 )
 
 
@@ -216,10 +217,12 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
     import torch
 
     from . import sequencing
+    from .abilities import abilities
     from .infant import Infant
 
     torch.set_num_threads(1)  # small tensors: one thread per worker process is fastest
     infant = Infant(job.age_months, job.seed, config.infant).develop()
+    can = abilities(infant)
     with tempfile.TemporaryDirectory(prefix="imagery-") as scratch:
         checkpoint = infant.save(Path(scratch) / f"{job.name}.safetensors")
         results = []
@@ -227,11 +230,18 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
             subject = Infant.load(checkpoint)  # every condition starts from the developed infant
             sequencing.train(subject, child, posture, trials)
             outcome = sequencing.test(subject, child, posture, config.tests)
-            results.append({"training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials})
+            results.append({
+                "training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials,
+                "paths": outcome.paths(),
+            })
         data = checkpoint.read_bytes()
     record = {
         "job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed,
         "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "results": results,
+        "abilities": {
+            "has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"],
+            "posture4": can["posture4"], "discarded": len(infant.discarded),
+        },
     }
     return record, data
 
@@ -407,7 +417,14 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
     """One row per condition: success rate over all test trials of its infants, with a Wilson 95% CI.
 
     The interval pools the test trials of the condition's infants (n_infants x tests).
+    ``hook_share`` and ``one_move_share`` are the shares of its infants that own a hook
+    (a skill that leaves the toy, from posture 4, where their pull retrieves it) and
+    a single skill that solves posture 4 (:mod:`imagery.abilities`); ``one_move``,
+    ``hook_then_pull`` and ``other_sequence`` count its successful test trials by the
+    path that reached the toy (:meth:`imagery.sequencing.TrialResult.paths`).
     """
+    from .sequencing import PATHS
+
     rows: dict[tuple, dict] = {}
     for record in sorted(records, key=lambda r: r["job"]):
         for result in record["results"]:
@@ -416,10 +433,14 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
             else:
                 age, detectors = TRIALS_AGE[result["training_trials"]], 6
             key = (record["simulation"], age, result["training_trials"], result["child"], result["posture"])
-            row = rows.setdefault(key, {"detectors": detectors, "infants": 0, "successes": 0, "tests": 0})
+            row = rows.setdefault(key, {"detectors": detectors, "infants": 0, "successes": 0, "tests": 0, "hooks": 0, "one_moves": 0, "paths": {}})
             row["infants"] += 1
             row["successes"] += result["successes"]
             row["tests"] += result["tests"]
+            row["hooks"] += bool(record["abilities"]["has_hook"])
+            row["one_moves"] += bool(record["abilities"]["one_move_posture4"])
+            for path, n in result["paths"].items():
+                row["paths"][path] = row["paths"].get(path, 0) + n
     table = []
     order = {s: i for i, s in enumerate(SIMULATIONS)}
     for key in sorted(rows, key=lambda k: (order[k[0]], k[1], k[3], k[4])):
@@ -430,6 +451,8 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
             "simulation": simulation, "age_months": age, "im_detectors": AGES.get(age, 6) if simulation == "im" else 6,
             "training_trials": trials, "child": child, "posture": posture, "n_infants": row["infants"],
             "success_rate": round(row["successes"] / row["tests"], 4), "ci_low": round(low, 4), "ci_high": round(high, 4),
+            "hook_share": round(row["hooks"] / row["infants"], 4), "one_move_share": round(row["one_moves"] / row["infants"], 4),
+            **{path.replace(" ", "_"): row["paths"].get(path, 0) for path in PATHS},
         })
     return table
 
@@ -441,6 +464,54 @@ def write_summary(out: Path, table: list[dict]) -> Path:
     writer.writerows(table)
     _atomic_bytes(out / "summary.csv", text.getvalue().encode())
     return out / "summary.csv"
+
+
+STEP_COLUMNS = ("child", "posture", "from_months", "to_months", "step", "ci_low", "ci_high", "n_from", "n_to")
+
+
+def onset_steps(records: list[dict], posture: int = 4, draws: int = 2000, seed: int = 0) -> list[dict]:
+    """Simulation 1's step in success between consecutive ages, per child, with a 95% interval.
+
+    The step is the difference of the two ages' success rates (every infant has the
+    same number of tests, so the rate is the mean of its infants' rates).  The
+    interval is a percentile bootstrap over infants, resampled within each age: test
+    trials of one infant are not independent (they share its skills), so infants are
+    the unit, not trials.
+    """
+    import random
+
+    by_age: dict[tuple[str, int], list[float]] = {}
+    for record in records:
+        if record["simulation"] != "im":
+            continue
+        for result in record["results"]:
+            if result["posture"] == posture:
+                by_age.setdefault((result["child"], record["age_months"]), []).append(result["successes"] / result["tests"])
+    rng = random.Random(seed)
+    rows = []
+    for child in CHILDREN:
+        ages = sorted(age for c, age in by_age if c == child)
+        for a, b in zip(ages, ages[1:]):
+            x, y = by_age[child, a], by_age[child, b]
+            boot = sorted(
+                sum(rng.choices(y, k=len(y))) / len(y) - sum(rng.choices(x, k=len(x))) / len(x) for _ in range(draws)
+            )
+            rows.append({
+                "child": child, "posture": posture, "from_months": a, "to_months": b,
+                "step": round(sum(y) / len(y) - sum(x) / len(x), 4),
+                "ci_low": round(boot[int(0.025 * draws)], 4), "ci_high": round(boot[int(0.975 * draws) - 1], 4),
+                "n_from": len(x), "n_to": len(y),
+            })
+    return rows
+
+
+def write_steps(out: Path, rows: list[dict]) -> Path:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=STEP_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_bytes(out / "steps.csv", text.getvalue().encode())
+    return out / "steps.csv"
 
 
 def figure(table: list[dict]):
@@ -831,7 +902,8 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
         return {"table": [], "failed": failed, "done": 0, "skipped": 0}
     table = summarise(config, list(records.values()))
     write_summary(out, table)
+    write_steps(out, onset_steps(list(records.values())))
     fig = figure(table)
     with atomic_path(out / "figure.png") as tmp:
         fig.savefig(tmp, dpi=120, format="png")
-    return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped}
+    return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}
