@@ -334,14 +334,13 @@ def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict
             raise bad(f"{where}.tests is {show(result['tests'])}, this run tests {config.tests} times")
         if not _integer(result["successes"], 0, config.tests):
             raise bad(f"{where}.successes must be an integer in [0, tests = {config.tests}], got {show(result['successes'])}")
-        # Keys a newer run_job adds (main's issue 11): checked when present.  Once summarise
-        # reads them, make them required here.
-        paths = result.get("paths", {})
+        # summarise counts successes by path and infants by ability: both are required.
+        paths = result.get("paths")
         if not (isinstance(paths, dict) and all(isinstance(k, str) and _integer(v, 0, config.tests) for k, v in paths.items())
                 and sum(paths.values()) <= result["successes"]):
             raise bad(f"{where}.paths must count at most its {result['successes']} successes by path, got {show(paths)}")
-    abilities = record.get("abilities", {})
-    if not isinstance(abilities, dict) or any(not isinstance(abilities[k], bool) for k in ("has_hook", "one_move_posture4") if k in abilities):
+    abilities = record.get("abilities")
+    if not isinstance(abilities, dict) or any(not isinstance(abilities.get(k), bool) for k in ("has_hook", "one_move_posture4")):
         raise bad(f"abilities must be an object whose has_hook and one_move_posture4 are true or false, got {show(abilities)}")
     return record
 

@@ -354,6 +354,7 @@ def _pull_and_interaction_skill():
     infant.theta[dmp, :7] = (behind - q4).float()
     infant.taken[dmp] = True
     infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))]
+    infant.taken.copy_(infant.skill_dmps)  # the other DMPs are free again
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
     return infant, dmp
@@ -409,6 +410,7 @@ def test_the_planning_child_sees_the_sequence_in_mind_without_training(tmp_path)
                 assert a.dmp == dmp and any(e["dmp"] == dmp and e["via"] == infant.skill("pull").dmp for e in a.imagined)
     only_pull = _infants.fresh()
     only_pull.skills = [only_pull.skill("pull")]
+    only_pull.taken.copy_(only_pull.skill_dmps)
     for child in CHILDREN:
         for trials in (0, 10):
             assert run(Infant.load(only_pull.save(tmp_path / f"only-pull-{child}-{trials}.safetensors")), child, 4, trials, 10).successes == 0
