@@ -294,9 +294,10 @@ def test_zero_trials():
 
 
 @pytest.mark.parametrize("child", ["reactive", "planning"])
-def test_zero_tests(child):
-    result = sequencing.test(_infants.fresh(), child, 4, 0)
-    assert (result.trials, result.successes, result.attempts, result.success_rate) == (0, 0, [], 0.0)
+def test_zero_tests_are_refused(child):
+    """A success rate of no test trials means nothing (it used to be 0.0)."""
+    with pytest.raises(ValueError, match="tests must be an integer >= 1"):
+        sequencing.test(_infants.fresh(), child, 4, 0)
 
 
 # -- bad input -------------------------------------------------------------------------------
@@ -310,9 +311,12 @@ def test_zero_tests(child):
         ("reactive", 2, 2, "posture must be 1"),
         ("planning", 3, 2, "posture must be 1"),
         ("reactive", "1", 2, "posture must be 1"),
-        ("reactive", 1, -1, "must be an integer >= 0"),
-        ("reactive", 1, 2.0, "must be an integer >= 0"),
-        ("planning", 4, True, "must be an integer >= 0"),
+        ("reactive", 1, -1, "must be an integer >= "),
+        ("reactive", 1, 2.0, "must be an integer >= "),
+        ("planning", 4, True, "must be an integer >= "),
+        ("reactive", 1.0, 2, "posture must be 1"),
+        ("reactive", True, 2, "posture must be 1"),
+        ("planning", 4, 10**9, r"must be an integer >= \d+ and <= 1000"),
     ],
 )
 def test_bad_input_is_refused(child, posture, n, match):
@@ -350,6 +354,7 @@ def _pull_and_interaction_skill():
     infant.theta[dmp, :7] = (behind - q4).float()
     infant.taken[dmp] = True
     infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))]
+    infant.taken.copy_(infant.skill_dmps)  # the other DMPs are free again
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
     return infant, dmp
@@ -405,6 +410,7 @@ def test_the_planning_child_sees_the_sequence_in_mind_without_training(tmp_path)
                 assert a.dmp == dmp and any(e["dmp"] == dmp and e["via"] == infant.skill("pull").dmp for e in a.imagined)
     only_pull = _infants.fresh()
     only_pull.skills = [only_pull.skill("pull")]
+    only_pull.taken.copy_(only_pull.skill_dmps)
     for child in CHILDREN:
         for trials in (0, 10):
             assert run(Infant.load(only_pull.save(tmp_path / f"only-pull-{child}-{trials}.safetensors")), child, 4, trials, 10).successes == 0
