@@ -55,12 +55,12 @@ def variants() -> dict[str, tuple[str, dict]]:
     earlier = {name: o for name, (_, o) in INGREDIENTS.items()}
     rows = {"earlier": ("all earlier readings", _merge(*earlier.values()))}
     for name, (what, _) in INGREDIENTS.items():
-        rows[f"+{name}"] = (f"earlier + {what}", _merge(*(o for n, o in earlier.items() if n != name)))
+        rows[f"earlier+{name}"] = (f"earlier + {what}", _merge(*(o for n, o in earlier.items() if n != name)))
     rows["all"] = ("every change (the defaults)", {})
     for name, (what, override) in INGREDIENTS.items():
-        rows[f"-{name}"] = (f"all but: {what}", override)
+        rows[f"all-{name}"] = (f"all but: {what}", override)
     for name, (what, override) in ALTERNATIVES.items():
-        rows[f"all, {name}"] = (f"all, with {what}", override)
+        rows[f"all+{name}"] = (f"all, with {what}", override)
     return rows
 
 
@@ -72,14 +72,20 @@ def ablation_config(override: dict, infants: int = 12, seed: int = 0):
     return replace(ExperimentConfig(), seed=seed, infants=infants, ages=AGES, training_levels=LEVELS, infant=infant)
 
 
-def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = False, progress: bool = True) -> Path:
-    """Run every row into ``out/<row>`` and write ``out/ablation.md``; returns its path."""
+def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = False, progress: bool = True,
+        rows: tuple[str, ...] | None = None) -> Path:
+    """Run every row (or the named ``rows``) into ``out/<row>`` and write ``out/ablation.md``; returns its path."""
     from . import experiment
     from .checkpoint import atomic_path
 
     out = Path(out)
-    rows = variants()
-    for name, (_, override) in rows.items():
+    every = variants()
+    unknown = sorted(set(rows or ()) - set(every))
+    if unknown:
+        raise ValueError(f"unknown ablation row {unknown[0]!r}; rows are {', '.join(every)}")
+    for name, (_, override) in every.items():
+        if rows is not None and name not in rows:
+            continue
         experiment.run(ablation_config(override, infants), out / _folder(name), workers=workers, resume=resume, progress=progress)
     text = table(out)
     with atomic_path(out / "ablation.md") as tmp:
@@ -88,10 +94,8 @@ def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = Fal
 
 
 def _folder(name: str) -> str:
-    """A row's run folder: "+handle" -> "plus-handle", "-handle" -> "minus-handle", "all, x" -> "all-x"."""
-    if name[0] in "+-":
-        return ("plus-" if name[0] == "+" else "minus-") + name[1:]
-    return name.replace(", ", "-")
+    """A row's run folder: "earlier+handle" -> "earlier-with-handle"."""
+    return name.replace("+", "-with-")
 
 
 def _rate(rows, **key) -> str:

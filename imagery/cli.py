@@ -127,6 +127,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--infants", type=_int(1), default=12, metavar="N", help="infants per condition (default 12)")
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
     p.add_argument("--resume", action="store_true", help="keep the rows and infants already finished in DIR")
+    p.add_argument("--rows", nargs="+", metavar="ROW", help="only these rows (earlier, earlier+handle, ..., all, all-handle, ..., all+absolute-goals; default: every row)")
 
     p = sub.add_parser("infant", help="develop one infant (stage A) and save it")
     p.add_argument("--age", type=_age, required=True, metavar="MONTHS", help="14, 16, 18, 20 or 22 (2..6 IM detectors)")
@@ -211,7 +212,8 @@ def _experiment(args) -> int:
 def _ablation(args) -> int:
     from . import ablation
 
-    path = ablation.run(args.out, infants=args.infants, workers=args.workers or os.cpu_count() or 1, resume=args.resume)
+    rows = tuple(args.rows) if args.rows else None
+    path = ablation.run(args.out, infants=args.infants, workers=args.workers or os.cpu_count() or 1, resume=args.resume, rows=rows)
     print(path.read_text(), end="")
     print(f"wrote {path}")
     return 0

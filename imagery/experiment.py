@@ -227,6 +227,12 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
         checkpoint = infant.save(Path(scratch) / f"{job.name}.safetensors")
         results = []
         for trials, child, posture in conditions(config, job):
+            if not infant.skills:  # play found no event: nothing to do but fail every test
+                results.append({
+                    "training_trials": trials, "child": child, "posture": posture, "successes": 0, "tests": config.tests,
+                    "paths": dict.fromkeys(sequencing.PATHS, 0),
+                })
+                continue
             subject = Infant.load(checkpoint)  # every condition starts from the developed infant
             sequencing.train(subject, child, posture, trials)
             outcome = sequencing.test(subject, child, posture, config.tests)

@@ -16,11 +16,11 @@ def test_rows_switch_exactly_their_ingredients():
     assert (earlier.table.handle_contact, earlier.table.solid_table, earlier.detectors) == (False, False, "random")
     assert (earlier.development.extra_dmps, earlier.development.c3_learns, earlier.table.reach_radius) == (False, "successes", 0.32)
     for name in ablation.INGREDIENTS:
-        alone = ablation.ablation_config(rows[f"+{name}"][1]).infant
-        without = ablation.ablation_config(rows[f"-{name}"][1]).infant
+        alone = ablation.ablation_config(rows[f"earlier+{name}"][1]).infant
+        without = ablation.ablation_config(rows[f"all-{name}"][1]).infant
         # "+x" differs from the earlier model, and "-x" from the defaults, in x only: the same fields.
         assert _diff(alone, earlier) == _diff(without, default) != set(), name
-    assert ablation.ablation_config(rows["all, absolute-goals"][1]).infant.skill_goals == "absolute"
+    assert ablation.ablation_config(rows["all+absolute-goals"][1]).infant.skill_goals == "absolute"
     config = ablation.ablation_config({}, infants=3)
     assert (config.infants, config.ages, config.training_levels) == (3, ablation.AGES, ablation.LEVELS)
 
