@@ -37,6 +37,9 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "absolute-goals": ("the seed's absolute joint goals", {"skill_goals": "absolute"}),
+    "temperature-0.3": ("a softmax temperature of 0.3 (default 0.1)", {"sequencing": {"temperature": 0.3}}),
+    "no-affordance": ("C1 left out of action selection (weight 0, default 1)", {"sequencing": {"affordance_weight": 0.0}}),
+    "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
 }
 AGES = (14, 18, 22)
 LEVELS = (0, 10)
