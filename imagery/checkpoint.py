@@ -61,6 +61,14 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable, of the wrong kind or inconsistent; the message names the file."""
 
 
+def probe_writable(folder: str | Path) -> None:
+    """Create and remove a file in ``folder``: raises OSError where it cannot be written
+    (permissions, a read-only mount), before any work that would write there."""
+    fd, probe = tempfile.mkstemp(prefix=".imagery-probe-", dir=folder)
+    os.close(fd)
+    os.unlink(probe)
+
+
 @contextmanager
 def atomic_path(path: str | Path):
     """A temporary path next to ``path`` to write into; on success it is flushed to

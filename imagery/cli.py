@@ -24,7 +24,6 @@ import os
 import shlex
 import signal
 import sys
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -90,10 +89,10 @@ def _writable_file(path: str, flag: str = "--out") -> Path:
         raise UsageError(f"{flag} {target}: is a folder, expected a file name")
     if not folder.is_dir():
         raise UsageError(f"{flag} {target}: folder {folder} does not exist")
+    from .checkpoint import probe_writable
+
     try:
-        fd, probe = tempfile.mkstemp(prefix=".imagery-probe-", dir=folder)
-        os.close(fd)
-        os.unlink(probe)
+        probe_writable(folder)
     except OSError as error:
         raise UsageError(f"{flag} {target}: folder {folder} is not writable ({error.strerror or error})") from None
     return target

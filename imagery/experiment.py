@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import limits
-from .checkpoint import atomic_path
+from .checkpoint import atomic_path, probe_writable
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
 from .limits import show
 
@@ -462,13 +462,17 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
     return table
 
 
-def write_summary(out: Path, table: list[dict]) -> Path:
+def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> Path:
     text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
+    writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
-    writer.writerows(table)
-    _atomic_bytes(out / "summary.csv", text.getvalue().encode())
-    return out / "summary.csv"
+    writer.writerows(rows)
+    _atomic_bytes(path, text.getvalue().encode())
+    return path
+
+
+def write_summary(out: Path, table: list[dict]) -> Path:
+    return _write_csv(out / "summary.csv", SUMMARY_COLUMNS, table)
 
 
 STEP_COLUMNS = ("child", "posture", "from_months", "to_months", "step", "ci_low", "ci_high", "n_from", "n_to")
@@ -511,12 +515,7 @@ def onset_steps(records: list[dict], posture: int = 4, draws: int = 2000, seed: 
 
 
 def write_steps(out: Path, rows: list[dict]) -> Path:
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=STEP_COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    _atomic_bytes(out / "steps.csv", text.getvalue().encode())
-    return out / "steps.csv"
+    return _write_csv(out / "steps.csv", STEP_COLUMNS, rows)
 
 
 def figure(table: list[dict]):
@@ -589,9 +588,7 @@ def check_output_folder(out: Path, flag: str = "--out") -> None:
     if not existing.is_dir():
         raise ConfigError(f"{flag} {out}: {existing} is not a folder")
     try:
-        fd, probe = tempfile.mkstemp(prefix=".imagery-probe-", dir=existing)
-        os.close(fd)
-        os.unlink(probe)
+        probe_writable(existing)
     except OSError as error:
         raise ConfigError(f"{flag} {out}: cannot write there ({error.strerror or error})") from None
 

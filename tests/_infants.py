@@ -69,3 +69,29 @@ def reference() -> Reference:
 def fresh() -> Infant:
     """A private copy of the developed reference infant."""
     return Infant.load(reference().path)
+
+
+def with_constructed_hook():
+    """The seed-0 infant reduced to its pull plus an interaction skill: a plain reach, built by
+    inverse kinematics, from posture 4 to the rake-head position of posture 1 (behind the toy).
+
+    The interaction skill moves no toy, so stage A never made it reliable: C1 does not
+    afford it anywhere (like a young infant's skill found once and never again), and
+    only C3 was taught, once, what it does from posture 4.  Returns (infant, its dmp).
+    """
+    from imagery.development import Skill
+    from imagery.world import POSTURE_TARGETS, place_rake
+
+    infant = fresh()
+    pg = infant.playground
+    q4 = pg.posture(4).double()
+    behind = place_rake(torch.tensor([POSTURE_TARGETS[1]], dtype=torch.float64), q4[None, None], pg.arm, anchor=q4[None], iterations=300)[0]
+    dmp = int((~infant.taken).nonzero()[0])
+    infant.theta[dmp] = 0.0
+    infant.theta[dmp, :7] = (behind - q4).float()
+    infant.taken[dmp] = True
+    infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))]
+    infant.taken.copy_(infant.skill_dmps)  # the other DMPs are free again
+    outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
+    infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
+    return infant, dmp

@@ -6,27 +6,10 @@ import torch
 
 import _infants
 from imagery.abilities import abilities, posture4_solutions, skill_outcomes
-from imagery.development import Skill
-from imagery.world import POSTURE_TARGETS, place_rake
-
-
-def _with_hook():
-    """The seed-0 infant reduced to its pull plus a constructed hook: a plain reach, by
-    inverse kinematics, from posture 4 to where posture 1 has the rake (behind the toy)."""
-    infant = _infants.fresh()
-    pg = infant.playground
-    q4 = pg.posture(4).double()
-    behind = place_rake(torch.tensor([POSTURE_TARGETS[1]], dtype=torch.float64), q4[None, None], pg.arm, anchor=q4[None], iterations=300)[0]
-    dmp = int((~infant.taken).nonzero()[0])
-    infant.theta[dmp] = 0.0
-    infant.theta[dmp, :7] = (behind - q4).float()
-    infant.taken[dmp] = True
-    infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0)]
-    return infant, dmp
 
 
 def test_a_hook_then_pull_is_found_and_named():
-    infant, hook = _with_hook()
+    infant, hook = _infants.with_constructed_hook()
     pull = infant.skill("pull").dmp
     found = abilities(infant)
     assert found["has_hook"] and not found["one_move_posture4"]

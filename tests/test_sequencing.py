@@ -334,32 +334,6 @@ def test_an_undeveloped_infant_is_refused():
             function(infant, "reactive", 1, 1)
 
 
-def _pull_and_interaction_skill():
-    """The seed-0 infant reduced to its pull plus an interaction skill: a plain reach, built by
-    inverse kinematics, from posture 4 to the rake-head position of posture 1 (behind the toy).
-
-    The interaction skill moves no toy, so stage A never made it reliable: C1 does not
-    afford it anywhere (like a young infant's skill found once and never again), and
-    only C3 was taught, once, what it does from posture 4.  Returns (infant, its dmp).
-    """
-    from imagery.development import Skill
-    from imagery.world import POSTURE_TARGETS, place_rake
-
-    infant = _infants.fresh()
-    pg = infant.playground
-    q4 = pg.posture(4).double()
-    behind = place_rake(torch.tensor([POSTURE_TARGETS[1]], dtype=torch.float64), q4[None, None], pg.arm, anchor=q4[None], iterations=300)[0]
-    dmp = int((~infant.taken).nonzero()[0])
-    infant.theta[dmp] = 0.0
-    infant.theta[dmp, :7] = (behind - q4).float()
-    infant.taken[dmp] = True
-    infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))]
-    infant.taken.copy_(infant.skill_dmps)  # the other DMPs are free again
-    outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
-    infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
-    return infant, dmp
-
-
 GENERATOR_SEEDS = range(10)
 
 
@@ -379,7 +353,7 @@ def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_postu
     """MODEL.md's mechanism: from posture 4 an interaction skill brings the rake behind the toy
     (a situation that looks like posture 1), then the pull retrieves it.  Untrained, the
     reactive child has no reason to prefer the interaction skill; Q-learning teaches it."""
-    infant, dmp = _pull_and_interaction_skill()
+    infant, dmp = _infants.with_constructed_hook()
     pg = infant.playground
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     # It looks like posture 1: much nearer posture 1's view than posture 4's is, toy untouched.
@@ -400,7 +374,7 @@ def test_the_planning_child_sees_the_sequence_in_mind_without_training(tmp_path)
     """The planning hypothesis: imagining the interaction skill's outcome (posture 1, from which
     a pull is imagined to retrieve the toy), the planning child solves posture 4 untrained;
     without the interaction skill it never does, trained or not."""
-    infant, dmp = _pull_and_interaction_skill()
+    infant, dmp = _infants.with_constructed_hook()
     path = infant.save(tmp_path / "pull-and-interaction.safetensors")
     untrained, results = _success_over_seeds(path, "planning", 0)
     assert untrained >= 0.9
