@@ -51,15 +51,20 @@ def _start(config_file: Path, out: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
-def _wait_for_results(process: subprocess.Popen, out: Path, count: int = 1) -> None:
+def _wait_until(process: subprocess.Popen, ready, what: str) -> None:
+    """Poll ``ready()`` while ``process`` runs; fail (killing its group) if it ends first or after TIMEOUT."""
     deadline = time.monotonic() + TIMEOUT
-    while len(list((out / "results").glob("*.json"))) < count:
+    while not ready():
         if process.poll() is not None:
-            raise AssertionError(f"the run ended (status {process.returncode}) before {count} result(s): {process.communicate()}")
+            raise AssertionError(f"the run ended (status {process.returncode}) before {what}: {process.communicate()}")
         if time.monotonic() > deadline:
             os.killpg(process.pid, signal.SIGKILL)
-            raise AssertionError("no result in time")
-        time.sleep(0.05)
+            raise AssertionError(f"no {what} in time")
+        time.sleep(0.02)
+
+
+def _wait_for_results(process: subprocess.Popen, out: Path, count: int = 1) -> None:
+    _wait_until(process, lambda: len(list((out / "results").glob("*.json"))) >= count, f"{count} result(s)")
 
 
 @pytest.fixture
@@ -157,14 +162,11 @@ def _interrupt(tmp_path, config_file, how: str):
     argv = [sys.executable, str(Path(_runs.__file__).with_name("_faulty.py")), "experiment", "--config", str(config_file),
             "--workers", "2", "--no-progress", "--out", str(out)]
     process = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + TIMEOUT
-    while not ((out / "results" / "planning-22m-000.json").exists() and (stall / "started-im-14m-000").exists()):
-        if process.poll() is not None:
-            raise AssertionError(f"the run ended (status {process.returncode}) too soon: {process.communicate()}")
-        if time.monotonic() > deadline:
-            os.killpg(process.pid, signal.SIGKILL)
-            raise AssertionError("the run did not get going in time")
-        time.sleep(0.02)
+    _wait_until(
+        process,
+        lambda: (out / "results" / "planning-22m-000.json").exists() and (stall / "started-im-14m-000").exists(),
+        "the planning infant stored and the stalled one started",
+    )
     sig = signal.SIGTERM if how == "sigterm" else signal.SIGINT
     start = time.monotonic()
     if how == "ctrl-c":
