@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pymunk
+import pymunk._chipmunk_cffi as _chipmunk
 import torch
 
 from .body import RAKE, Arm
@@ -262,12 +263,19 @@ class Table:
             if not np.isfinite(toy0).all():
                 raise ValueError("toy_start holds NaN or infinite positions")
         toy = np.empty((n, steps, 2))
-        toy[:, 0] = toy0
+        toy[:] = toy0[:, None]
         contact = np.zeros((n, steps), dtype=bool)
         if steps > 1 and n > 0:
             substeps = self._substeps(pose, reach, dt)
-            for b in range(n):
-                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], toy[b], contact[b])
+            # How far any colliding point moves in a step, and so how near the toy a step
+            # must start to possibly touch it (elementwise: the same numbers scene by scene).
+            arm = np.maximum(RAKE.head_width / 2, np.maximum(reach[:, 1:], reach[:, :-1]))
+            travel = np.hypot(pose[:, 1:, 0] - pose[:, :-1, 0], pose[:, 1:, 1] - pose[:, :-1, 1])
+            travel = travel + np.abs(np.diff(pose[..., 2], axis=1)) * arm + np.abs(np.diff(reach, axis=1))
+            margin = travel + c.toy_radius + max(RAKE.head_radius, RAKE.handle_radius) + 0.005
+            # Scenes in which the rake never comes near the resting toy need no physics at all.
+            for b in np.flatnonzero(_near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], margin).any(axis=1)):
+                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], margin[b], toy[b], contact[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -278,16 +286,15 @@ class Table:
             q=q,
         )
 
-    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, toy_out, contact_out):
+    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, margin, toy_out, contact_out):
         """One scene, stepped only where something can happen.
 
         While the toy rests, a step can change nothing unless a colliding part of
-        the rake comes within reach of the toy during it (its travel plus both
+        the rake comes within ``margin`` of the toy during it (its travel plus both
         radii); those steps are found in one vectorised test and skipped, exactly.
         Every scene is integrated on its own, so a sample's outcome does not
         depend on its batch.
         """
-        c = self.config
         steps = pose.shape[0]
         space, rake, toy, head, handle = self._scene(pose[0], toy0)
         touching = [0]  # open rake-toy contacts
@@ -301,18 +308,21 @@ class Table:
 
         space.on_collision(_TOY, _RAKE, begin=begin, separate=separate)
         passes_over, collides = pymunk.ShapeFilter(mask=0), pymunk.ShapeFilter()
-        # How far any colliding point moves in a step, and so how near the toy a step
-        # must start to possibly touch it.
-        arm = np.maximum(RAKE.head_width / 2, np.maximum(reach[1:], reach[:-1]))
-        travel = np.hypot(*np.diff(pose[:, :2], axis=0).T) + np.abs(np.diff(pose[:, 2])) * arm + np.abs(np.diff(reach))
-        margin = travel + c.toy_radius + max(RAKE.head_radius, RAKE.handle_radius) + 0.005
-        velocity = np.diff(pose, axis=0) / dt
+        # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
+        # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_chipmunk_layer):
+        # the same calls pymunk's setters and ``Space.step`` make, without their Python
+        # overhead, which cost more than the physics.  The rake's parts are updated only
+        # when what they are given changes (chipmunk's setters are idempotent).
+        cp, space_p, rake_p, toy_p, head_p, handle_p = _chipmunk.lib, space._space, rake._body, toy._body, head._shape, handle._shape
+        velocity = (np.diff(pose, axis=0) / dt).tolist()
+        cos, sin = np.cos(pose[:, 2]).tolist(), np.sin(pose[:, 2]).tolist()
+        poses, lows, reaches, margins, counts = pose.tolist(), low.tolist(), reach.tolist(), margin.tolist(), substeps.tolist()
+        head_low = handle_low = None
+        handle_reach = 0.0  # the handle is built with no length
         here = np.asarray(toy0, dtype=np.float64)
         t = 0
         while t < steps - 1:
-            bar, stick = _part_distances(pose[t:-1], reach[t:-1], here)
-            near = ((bar < margin[t:]) & low[t:-1]) | ((stick < margin[t:]) & (reach[t:-1] > 0))
-            ahead = np.flatnonzero(near)
+            ahead = np.flatnonzero(_near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, margin[t:]))
             skip = steps - 1 - t if len(ahead) == 0 else int(ahead[0])
             toy_out[t + 1 : t + 1 + skip] = here
             t += skip
@@ -320,25 +330,34 @@ class Table:
                 break
             # The rake comes near: place it where it is now, then drive it by velocity
             # until the toy rests again with the rake out of reach.
-            rake.position, rake.angle = tuple(pose[t, :2]), float(pose[t, 2])
+            rake.position, rake.angle = tuple(poses[t][:2]), poses[t][2]
             space.reindex_shapes_for_body(rake)
             while t < steps - 1:
-                head.filter = collides if low[t] else passes_over
-                handle.unsafe_set_endpoints((-float(reach[t]), 0.0), (0.0, 0.0))
-                handle.filter = collides if reach[t] > 0 else passes_over
+                if lows[t] != head_low:
+                    head_low = lows[t]
+                    cp.cpShapeSetFilter(head_p, collides if head_low else passes_over)
+                if reaches[t] != handle_reach:
+                    handle_reach = reaches[t]
+                    cp.cpSegmentShapeSetEndpoints(handle_p, (-handle_reach, 0.0), (0.0, 0.0))
+                if (handle_reach > 0) != handle_low:
+                    handle_low = handle_reach > 0
+                    cp.cpShapeSetFilter(handle_p, collides if handle_low else passes_over)
                 vu, vv, w = velocity[t]
-                rake.velocity, rake.angular_velocity = (vu, vv), w
+                cp.cpBodySetVelocity(rake_p, (vu, vv))
+                cp.cpBodySetAngularVelocity(rake_p, w)
                 seen = touching[0] > 0
-                h = dt / substeps[t]
-                for _ in range(substeps[t]):
-                    space.step(h)
+                h = dt / counts[t]
+                for _ in range(counts[t]):
+                    cp.cpSpaceStep(space_p, h)
                     seen |= touching[0] > 0
                 contact_out[t + 1] = seen
-                here = np.array(toy.position)
+                p = cp.cpBodyGetPosition(toy_p)
+                here = np.array((p.x, p.y))
                 toy_out[t + 1] = here
                 t += 1
-                resting = toy.velocity.length < 1e-6 and abs(toy.angular_velocity) < 1e-4
-                if resting and touching[0] == 0 and (t >= steps - 1 or not _near(pose[t], low[t], reach[t], here, margin[t])):
+                v = cp.cpBodyGetVelocity(toy_p)
+                resting = math.sqrt(v.x**2 + v.y**2) < 1e-6 and abs(cp.cpBodyGetAngularVelocity(toy_p)) < 1e-4
+                if resting and touching[0] == 0 and (t >= steps - 1 or not _near(poses[t], cos[t], sin[t], lows[t], reaches[t], p.x, p.y, margins[t])):
                     break
         # Tearing the space down separates every contact: no one is listening any more.
         space.on_collision(_TOY, _RAKE)
@@ -364,10 +383,10 @@ class RakeState:
 
 
 def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (...,) from ``point`` (2,) to the head bar's and to the low handle's centre lines."""
+    """Distances (...,) from ``point`` (..., 2) to the head bar's and to the low handle's centre lines."""
     half = RAKE.head_width / 2
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    ru, rv = point[0] - pose[..., 0], point[1] - pose[..., 1]
+    ru, rv = point[..., 0] - pose[..., 0], point[..., 1] - pose[..., 1]
     across = np.clip(-s * ru + c * rv, -half, half)  # along the bar (body y)
     bar = np.hypot(ru + across * s, rv - across * c)
     along = np.clip(c * ru + s * rv, -reach, 0.0)  # along the handle (body -x)
@@ -375,10 +394,33 @@ def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray) -> t
     return bar, stick
 
 
-def _near(pose, low, reach, point, margin) -> bool:
-    """Whether a colliding part of the rake at ``pose`` is within ``margin`` of ``point`` (one step)."""
-    bar, stick = _part_distances(pose, np.asarray(reach), point)
-    return bool((low and bar < margin) or (reach > 0 and stick < margin))
+def _near_steps(pose: np.ndarray, low: np.ndarray, reach: np.ndarray, point: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """Whether a colliding part of the rake at ``pose`` (..., 3) comes within ``margin`` of ``point``."""
+    bar, stick = _part_distances(pose, reach, point)
+    return ((bar < margin) & low) | ((stick < margin) & (reach > 0))
+
+
+def _within(x: float, y: float, margin: float) -> bool:
+    """``np.hypot(x, y) < margin``, decided by the squares unless they are too close to call."""
+    square, limit = x * x + y * y, margin * margin
+    if abs(square - limit) > 1e-9 * limit:
+        return square < limit
+    return bool(np.hypot(x, y) < margin)
+
+
+def _near(pose, cos, sin, low, reach, u, v, margin) -> bool:
+    """:func:`_near_steps` for one step in plain floats (the same operations, in the
+    same order, on ``cos`` and ``sin`` of the pose's angle computed by numpy)."""
+    half = RAKE.head_width / 2
+    ru, rv = u - pose[0], v - pose[1]
+    if low:
+        across = min(max(-sin * ru + cos * rv, -half), half)
+        if _within(ru + across * sin, rv - across * cos, margin):
+            return True
+    if reach > 0:
+        along = min(max(cos * ru + sin * rv, -reach), 0.0)
+        return _within(ru - along * cos, rv - along * sin, margin)
+    return False
 
 
 # -- the four tool-use situations -------------------------------------------------------
