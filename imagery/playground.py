@@ -20,8 +20,8 @@ the retrieved toy) is decided elsewhere (:mod:`imagery.events`, :mod:`imagery.se
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import lru_cache
+from dataclasses import dataclass, field
+from functools import cached_property, lru_cache
 
 import torch
 
@@ -47,11 +47,17 @@ class Outcome:
     rollout: Rollout
     q_end: torch.Tensor  # (B, 7) where the arm ends
     toy_end: torch.Tensor  # (B, 2) where the toy ends
-    seen_after: torch.Tensor  # (B, n_pc) the PC input after the movement
     #: (B,) bool: samples whose trajectory was not finite or went more than pi rad
     #: beyond a joint limit (absurd shape weights): rejected, executed as holding
     #: still, and counted by the caller.
     rejected: torch.Tensor
+    camera: Camera = field(repr=False)
+
+    @cached_property
+    def seen_after(self) -> torch.Tensor:
+        """(B, n_pc) the PC input after the movement, rendered when first read (most
+        batches of stage A are judged by their events alone)."""
+        return self.camera.see(self.q_end, self.toy_end)
 
 
 class Playground:
@@ -112,7 +118,7 @@ class Playground:
         rollout = self.table.rollout(q, self.dmp.dt, toy)  # the arm stops at its joint limits
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
-        return Outcome(rollout, q_end, toy_end, self.camera.see(q_end, toy_end), rejected)
+        return Outcome(rollout, q_end, toy_end, rejected, self.camera)
 
     def retrieved(self, toy: torch.Tensor) -> torch.Tensor:
         """(B,) bool: the toy at ``toy`` (B, 2) is within the infant's reach (:class:`TableConfig`)."""

@@ -47,6 +47,7 @@ from .body import RAKE, Arm
 __all__ = ["TableConfig", "Table", "Rollout", "RakeState", "POSTURES", "POSTURE_TARGETS", "place_rake", "solve_postures", "table_direction", "to_table"]
 
 _TOY, _RAKE = 1, 2  # pymunk collision types
+_WINDOW = 32  # control steps converted to Python numbers at a time while the rake is near
 _GRAVITY = 9.81
 
 
@@ -314,51 +315,69 @@ class Table:
         # overhead, which cost more than the physics.  The rake's parts are updated only
         # when what they are given changes (chipmunk's setters are idempotent).
         cp, space_p, rake_p, toy_p, head_p, handle_p = _chipmunk.lib, space._space, rake._body, toy._body, head._shape, handle._shape
-        velocity = (np.diff(pose, axis=0) / dt).tolist()
-        cos, sin = np.cos(pose[:, 2]).tolist(), np.sin(pose[:, 2]).tolist()
-        poses, lows, reaches, margins, counts = pose.tolist(), low.tolist(), reach.tolist(), margin.tolist(), substeps.tolist()
+        step = cp.cpSpaceStep
+        velocity = np.diff(pose, axis=0) / dt
         head_low = handle_low = None
         handle_reach = 0.0  # the handle is built with no length
         here = np.asarray(toy0, dtype=np.float64)
-        t = 0
-        while t < steps - 1:
+        t, last = 0, steps - 1
+        while t < last:
             ahead = np.flatnonzero(_near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, margin[t:]))
-            skip = steps - 1 - t if len(ahead) == 0 else int(ahead[0])
+            if len(ahead) == 0:
+                toy_out[t + 1 :] = here
+                break
+            skip = int(ahead[0])
             toy_out[t + 1 : t + 1 + skip] = here
             t += skip
-            if t >= steps - 1:
-                break
             # The rake comes near: place it where it is now, then drive it by velocity
-            # until the toy rests again with the rake out of reach.
-            rake.position, rake.angle = tuple(poses[t][:2]), poses[t][2]
+            # until the toy rests again with the rake out of reach.  Plain Python numbers
+            # from here on: numpy scalars cost more than the physics.
+            start = t
+            rake.position, rake.angle = tuple(pose[t, :2].tolist()), float(pose[t, 2])
             space.reindex_shapes_for_body(rake)
-            while t < steps - 1:
-                if lows[t] != head_low:
-                    head_low = lows[t]
+            path, touched = [], []
+            window = t  # the steps [window, window + _WINDOW] as plain numbers
+            while t < last:
+                i = t - window
+                if i >= _WINDOW:
+                    window, i = t, 0
+                if i == 0:
+                    end = t + _WINDOW + 1
+                    poses, lows, reaches, margins, counts = (x[t:end].tolist() for x in (pose, low, reach, margin, substeps))
+                    velocities = velocity[t:end].tolist()
+                    cos, sin = np.cos(pose[t:end, 2]).tolist(), np.sin(pose[t:end, 2]).tolist()
+                if lows[i] != head_low:
+                    head_low = lows[i]
                     cp.cpShapeSetFilter(head_p, collides if head_low else passes_over)
-                if reaches[t] != handle_reach:
-                    handle_reach = reaches[t]
+                if reaches[i] != handle_reach:
+                    handle_reach = reaches[i]
                     cp.cpSegmentShapeSetEndpoints(handle_p, (-handle_reach, 0.0), (0.0, 0.0))
                 if (handle_reach > 0) != handle_low:
                     handle_low = handle_reach > 0
                     cp.cpShapeSetFilter(handle_p, collides if handle_low else passes_over)
-                vu, vv, w = velocity[t]
+                vu, vv, w = velocities[i]
                 cp.cpBodySetVelocity(rake_p, (vu, vv))
                 cp.cpBodySetAngularVelocity(rake_p, w)
                 seen = touching[0] > 0
-                h = dt / counts[t]
-                for _ in range(counts[t]):
-                    cp.cpSpaceStep(space_p, h)
-                    seen |= touching[0] > 0
-                contact_out[t + 1] = seen
+                k = counts[i]
+                h = dt / k
+                for _ in range(k):
+                    step(space_p, h)
+                    seen = seen or touching[0] > 0
+                touched.append(seen)
                 p = cp.cpBodyGetPosition(toy_p)
-                here = np.array((p.x, p.y))
-                toy_out[t + 1] = here
+                u, v = p.x, p.y
+                path.append((u, v))
                 t += 1
-                v = cp.cpBodyGetVelocity(toy_p)
-                resting = math.sqrt(v.x**2 + v.y**2) < 1e-6 and abs(cp.cpBodyGetAngularVelocity(toy_p)) < 1e-4
-                if resting and touching[0] == 0 and (t >= steps - 1 or not _near(poses[t], cos[t], sin[t], lows[t], reaches[t], p.x, p.y, margins[t])):
-                    break
+                if touching[0] == 0 and abs(cp.cpBodyGetAngularVelocity(toy_p)) < 1e-4:
+                    speed = cp.cpBodyGetVelocity(toy_p)
+                    if math.sqrt(speed.x**2 + speed.y**2) < 1e-6 and (
+                        t >= last or not _near(poses[i + 1], cos[i + 1], sin[i + 1], lows[i + 1], reaches[i + 1], u, v, margins[i + 1])
+                    ):
+                        break
+            toy_out[start + 1 : t + 1] = path
+            contact_out[start + 1 : t + 1] = touched
+            here = np.array(path[-1])
         # Tearing the space down separates every contact: no one is listening any more.
         space.on_collision(_TOY, _RAKE)
 
