@@ -15,11 +15,14 @@ weights (28).  The goal is read one of two ways (:data:`SKILL_GOALS`):
 states (arm configuration and toy position) in one rollout and returns what
 happened and what the infant sees before and after.  What is *rewarded* (events,
 the retrieved toy) is decided elsewhere (:mod:`imagery.events`, :mod:`imagery.sequencing`).
+Its physics is not differentiable; :mod:`imagery.rollout` is the differentiable
+path of the arm and rake (DMP, then forward kinematics), without the table.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -94,7 +97,19 @@ class Playground:
         return self.dmp.rollout(start, goal if self.goals == "absolute" else start + goal, weights)
 
     def perform(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor | None = None) -> Outcome:
-        """Execute skills ``theta`` (B, 35) from arm configurations ``start`` (B, 7), toy at ``toy`` (B, 2)."""
+        """Execute skills ``theta`` (B, 35) from arm configurations ``start`` (B, 7), toy at ``toy`` (B, 2).
+
+        The physics (pymunk) is not differentiable: the outcome holds no autograd
+        graph back to ``theta`` (``toy_end.requires_grad`` is False), and parameters
+        that require grad get a :class:`UserWarning` saying so. The rake's path
+        without the physics is differentiable end to end: :func:`imagery.rollout.rake_path`.
+        """
+        if theta.requires_grad or start.requires_grad:
+            warnings.warn(
+                "Playground.perform: the table's physics (pymunk) is not differentiable, so the outcome "
+                "has no gradient; for a differentiable rake path use imagery.rollout.rake_path",
+                stacklevel=2,
+            )
         if theta.ndim != 2 or theta.shape[1] != N_PARAMS:
             raise ValueError(f"theta must have shape (B, {N_PARAMS}), got {tuple(theta.shape)}")
         if not bool(torch.isfinite(theta).all()):
