@@ -1,0 +1,96 @@
+"""imagery.envs: the Gymnasium task (registered ids, check_env, a random and an infant's policy)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+
+import imagery.envs  # noqa: E402  (registers the ids)
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+from imagery.abilities import abilities  # noqa: E402
+from imagery.envs import ATTEMPTS_PER_EPISODE, IDS, RakeToyEnv, infant_policy  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def skills_env():
+    return gym.make("imagery/RakeToy-v0")
+
+
+def test_registered():
+    assert set(IDS) == {"imagery/RakeToy-v0", "imagery/RakeToyDMP-v0"}
+    for name in IDS:
+        assert name in gym.registry
+
+
+@pytest.mark.parametrize("name", sorted(IDS))
+def test_check_env(name):
+    env = gym.make(name, render_mode="rgb_array")
+    check_env(env.unwrapped)
+    frame = env.unwrapped.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+
+
+def test_spaces(skills_env):
+    env = skills_env.unwrapped
+    assert isinstance(env.action_space, gym.spaces.Discrete) and env.action_space.n == len(env.infant.skills)
+    assert env.observation_space.shape == (env.playground.n_pc,)
+    box = gym.make("imagery/RakeToyDMP-v0").unwrapped
+    assert isinstance(box.action_space, gym.spaces.Box) and box.action_space.shape == (35,)
+    assert RakeToyEnv(actions="dmp").action_space == box.action_space  # the option, as the second id
+
+
+def episode(env, policy, seed):
+    obs, info = env.reset(seed=seed)
+    rewards, steps = [], 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        assert env.observation_space.contains(obs)
+        rewards.append(reward)
+        steps += 1
+        if terminated or truncated:
+            return rewards, steps, terminated, info
+
+
+def test_random_policy_and_seeding(skills_env):
+    skills_env.action_space.seed(0)
+    for seed in range(3):
+        rewards, steps, terminated, info = episode(skills_env, lambda _: skills_env.action_space.sample(), seed)
+        assert 1 <= steps <= ATTEMPTS_PER_EPISODE
+        assert set(rewards) <= {0.0, 1.0} and sum(rewards) == (1.0 if terminated else 0.0)
+        assert terminated == info["retrieved"] and (terminated or steps == ATTEMPTS_PER_EPISODE)
+    # reset(seed=...) fixes the start posture; options choose it
+    first = [skills_env.reset(seed=s)[1]["posture"] for s in range(6)]
+    assert first == [skills_env.reset(seed=s)[1]["posture"] for s in range(6)]
+    assert set(first) <= {1, 4}
+    assert skills_env.reset(seed=0, options={"posture": 4})[1]["posture"] == 4
+
+
+def test_a_developed_infants_policy(skills_env):
+    """The shipped 22-month infant's own choice: its pull skill retrieves from posture 1 in one move."""
+    env = skills_env.unwrapped
+    infant = env.infant
+    can = abilities(infant)
+    pulls = [i for i, s in enumerate(infant.skills) if can["skills"][i]["postures"]["1"]["retrieved"]]
+    assert pulls, "the shipped infant has a skill that retrieves from posture 1"
+    env.reset(seed=0, options={"posture": 1})
+    _, reward, terminated, _, info = env.step(pulls[0])
+    assert reward == 1.0 and terminated and info["dmp"] == infant.skills[pulls[0]].dmp
+    policy = infant_policy(infant, np.random.default_rng(0))
+    results = [episode(env, policy, seed) for seed in range(4)]
+    assert all(1 <= r[1] <= ATTEMPTS_PER_EPISODE for r in results)
+    assert any(r[2] for r in results), "the infant's policy never retrieved the toy in 4 episodes"
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="actions must be"):
+        RakeToyEnv(actions="joints")
+    with pytest.raises(ValueError, match="posture"):
+        RakeToyEnv(actions="dmp", posture=2)
+    env = RakeToyEnv(actions="dmp")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(35, np.float32))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="35 finite"):
+        env.step(np.full(35, np.nan, np.float32))
