@@ -1,6 +1,6 @@
 """The shipped checkpoints: one developed infant per age, for notebooks and quick looks.
 
-The repository ships ``checkpoints/infant-{age}m.safetensors`` for the ages 14,
+The package ships ``imagery/checkpoints/infant-{age}m.safetensors`` for the ages 14,
 16, 18, 20 and 22 months (2 to 6 IM detectors): each is an
 :class:`~imagery.infant.Infant` with the default
 :class:`~imagery.config.InfantConfig` and seed 0, after stage A (play) and no
@@ -8,10 +8,11 @@ stage B training.  They are regenerated, bit for bit, by::
 
     python -m imagery.shipped [FOLDER]
 
-(``FOLDER`` defaults to the repository's ``checkpoints/``, :data:`FOLDER`), or
-from Python with :func:`regenerate`.  :data:`FOLDER` is found next to the package,
-so it is the repository's folder for an editable install (``pip install -e .``);
-with a regular install pass the folder explicitly (``path(22, "checkpoints")``).
+(``FOLDER`` defaults to the package's ``checkpoints/``, :data:`FOLDER`), or
+from Python with :func:`regenerate`.  The files are package data, inside the
+package, so :func:`path` finds them after a plain ``pip install .`` as after an
+editable install (then :data:`FOLDER` is the repository's ``imagery/checkpoints/``,
+where regenerating writes them).
 Development runs with one torch thread, so the result does not depend on the
 machine's core count; it takes about 5-10 s per infant.
 Regenerate them whenever a change to the model changes what an infant learns
@@ -36,8 +37,8 @@ __all__ = ["AGES", "SEED", "FOLDER", "path", "regenerate", "main"]
 
 #: The seed of every shipped infant.
 SEED = 0
-#: The repository's checkpoints/ folder, next to the package.
-FOLDER = Path(__file__).resolve().parent.parent / "checkpoints"
+#: The package's checkpoints/ folder (package data: installed with the package).
+FOLDER = Path(__file__).resolve().parent / "checkpoints"
 
 
 def _age(age) -> int:

@@ -1,7 +1,7 @@
 """The notebooks run top to bottom, headless, and show something.
 
 Each notebook in ``notebooks/`` is executed with nbclient in a fresh kernel, in
-the notebooks' folder (so their relative paths, ``../checkpoints``, work), with
+the notebooks' folder, with
 ``IMAGERY_NOTEBOOK_QUICK=1`` (notebook 02 runs a tiny experiment) and one torch
 thread.  The notebooks are committed without outputs; nothing is written back.
 
@@ -94,7 +94,7 @@ def test_notebook_runs(name, kernel_manager_class):
         from imagery import shipped
         from imagery.infant import Infant
 
-        infant = Infant.load(shipped.path(22, ROOT / "checkpoints"))
+        infant = Infant.load(shipped.path(22))
         text = text_of(nb)
         assert infant.skills
         for skill in infant.skills:
