@@ -4,8 +4,10 @@
                        [--scheduler ADDRESS] [--out DIR] [--resume] [--only NAME]
     imagery infant --age 22 --seed 0 --out infant.safetensors
     imagery inspect infant.safetensors [--json]
-    imagery sequence infant.safetensors --child planning --posture 4 --trials 6 --tests 10 [--json]
+    imagery sequence infant.safetensors --child planning --posture 4 --trials 6 --tests 10
+                     [--seed N] [--out FILE] [--json]
     imagery demo --out DIR
+    imagery --version
     imagery bench [--quick] [--json FILE]
 
 Every option is checked before any work starts (sizes against
@@ -106,10 +108,21 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="imagery", description="A simulated iCub infant learning to use a rake (see README).")
+    from . import __version__
+
+    parser = _Parser(prog="imagery", description="A simulated iCub infant learning, through play, to use a rake "
+                     "(the model: docs/model.md; usage: README).")
+    parser.add_argument("--version", action="version", version=f"imagery {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
-    p = sub.add_parser("experiment", help="run simulations 1 and 2 at population scale (the main job)")
+    def command(name: str, summary: str, description: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=summary, description=f"{summary[0].upper()}{summary[1:]}. {description}")
+
+    p = command("experiment", "run simulations 1 and 2 at population scale (the main job)",
+                "Simulation 1 develops infants of 14-22 months (2-6 IM detectors) and trains each for 10 trials; "
+                "simulation 2 trains 22-month infants for 0-10 trials. Every infant is tested as a reactive and a "
+                "planning child on postures 1 and 4. Writes DIR/summary.csv (columns: README), steps.csv, figure.png, "
+                "config.toml and one checkpoint per infant; a run interrupted or failed is finished with --resume.")
     p.add_argument("--config", metavar="FILE.toml", help="experiment configuration (default: the thesis-scale run)")
     p.add_argument("--quick", action="store_true", help="a small configuration for tests and CI (a minute or two)")
     p.add_argument("--infants", type=_int(1, limits.MAX_INFANTS), metavar="N", help=f"infants per condition (overrides the config; at most {limits.MAX_INFANTS})")
@@ -118,38 +131,52 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=_path, default="runs/experiment", metavar="DIR", help="output folder (default: runs/experiment)")
     p.add_argument("--resume", action="store_true", help="keep the finished infants in DIR and do the rest")
     p.add_argument("--only", action="append", metavar="NAME", help="run only this infant (e.g. im-14m-000; repeatable): how a failed infant is rerun")
-    p.add_argument("--seed", type=_int(0), help="experiment seed (overrides the config)")
+    p.add_argument("--seed", type=_int(0), metavar="N", help="experiment seed, from which every infant's seed derives (overrides the config; default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    p = sub.add_parser("ablation", help="the experiment with each change of the model switched on and off (README table)")
-    p.add_argument("--out", default="runs/ablation", metavar="DIR", help="output folder (default: runs/ablation)")
+    p = command("ablation", "the experiment with each change of the model switched on and off (README table)",
+                "One experiment per row (each ingredient of the model alone, all of them, all but one); writes "
+                "DIR/ablation.md, the table of the README.")
+    p.add_argument("--out", type=_path, default="runs/ablation", metavar="DIR", help="output folder (default: runs/ablation)")
     p.add_argument("--infants", type=_int(1), default=12, metavar="N", help="infants per condition (default 12)")
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
     p.add_argument("--resume", action="store_true", help="keep the rows and infants already finished in DIR")
     p.add_argument("--rows", nargs="+", metavar="ROW", help="only these rows (earlier, earlier+handle, ..., all, all-handle, ..., all+absolute-goals; default: every row)")
 
-    p = sub.add_parser("infant", help="develop one infant (stage A) and save it")
+    p = command("infant", "develop one infant (stage A) and save it",
+                "The infant plays (exploration, PI^BB learning of one skill per event it finds interesting) and "
+                "its maps C1-C3 learn; the checkpoint opens with imagery inspect, imagery sequence or Infant.load.")
     p.add_argument("--age", type=_age, required=True, metavar="MONTHS", help="14, 16, 18, 20 or 22 (2..6 IM detectors)")
-    p.add_argument("--seed", type=_int(0), required=True)
+    p.add_argument("--seed", type=_int(0), required=True, metavar="N", help="the infant's seed (the same seed and age give the same infant)")
     p.add_argument("--out", type=_path, required=True, metavar="FILE", help="checkpoint to write (.safetensors)")
     p.add_argument("--config", metavar="FILE.toml", help="an experiment config whose [infant] tables to use")
 
-    p = sub.add_parser("inspect", help="print what an infant learnt")
-    p.add_argument("checkpoint")
+    p = command("inspect", "print what an infant learnt",
+                "Its IM detectors, skills and their competence, rejected movements, what each skill does from "
+                "each posture, its C1 (affordance) and C2 (goal) maps and the training it had.")
+    p.add_argument("checkpoint", help="an infant's checkpoint (.safetensors)")
     p.add_argument("--json", action="store_true", help="print a JSON object")
 
-    p = sub.add_parser("sequence", help="train and test an infant on a tool-use situation (stage B)")
-    p.add_argument("checkpoint")
-    p.add_argument("--child", choices=("reactive", "planning"), required=True)
+    p = command("sequence", "train and test an infant on a tool-use situation (stage B)",
+                "Trains the infant's C4 (Q-learning) for --trials trials, then tests it for --tests trials of 5 "
+                "attempts each. The checkpoint is not changed; --out saves the trained infant.")
+    p.add_argument("checkpoint", help="an infant's checkpoint (.safetensors)")
+    p.add_argument("--child", choices=("reactive", "planning"), required=True,
+                   help="reactive: acts on its choice; planning: imagines outcomes with C3 before acting")
     p.add_argument("--posture", type=int, choices=(1, 4), required=True, help="1 tool behind toy, 4 tool far from toy")
     p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")
     p.add_argument("--tests", type=_int(1, limits.MAX_TESTS), default=10, help=f"test trials (default 10, at most {limits.MAX_TESTS})")
+    p.add_argument("--seed", type=_int(0), metavar="N", help="seed of the choices in training and testing (default: the checkpoint's own generator state)")
+    p.add_argument("--out", type=_path, metavar="FILE", help="save the trained infant (.safetensors)")
     p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
 
-    p = sub.add_parser("demo", help="roll out movements and write pictures of the body, the camera and the postures")
-    p.add_argument("--out", type=_path, default="runs/demo", metavar="DIR")
+    p = command("demo", "roll out movements and write pictures of the body, the camera and the postures",
+                "Writes postures.png, camera.png, skills.png, affordances.png (after a short play session of a "
+                "22-month infant) and rollout.gif, an animation of one of its movements.")
+    p.add_argument("--out", type=_path, default="runs/demo", metavar="DIR", help="output folder (default: runs/demo)")
 
-    p = sub.add_parser("bench", help="benchmark the rollout and the infant (speed targets)")
+    p = command("bench", "benchmark the rollout and the infant (speed targets)",
+                "Times the rollout, its floor (forward kinematics, physics), the DMP, an infant and the experiment.")
     p.add_argument("--quick", action="store_true", help="fewer repeats (under 5 minutes)")
     p.add_argument("--json", type=_path, metavar="FILE", help="also write the figures as JSON")
     return parser
@@ -191,6 +218,7 @@ def _experiment(args) -> int:
         return 128 + stop.signum
     if outcome["table"]:
         print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
+        print(f"{_infants(outcome['done'])} developed and tested in this run, {outcome['skipped']} reused from an earlier run (--resume)")
         _print_table(outcome["table"])
         from .experiment import onset_steps
 
@@ -218,7 +246,13 @@ def _ablation(args) -> int:
     return 0
 
 
+def _infants(n: int) -> str:
+    return f"{n} infant{'s' if n != 1 else ''}"
+
+
 def _print_table(table) -> None:
+    print("success: share of the test trials that retrieved the toy, pooled over the n infants x their tests; "
+          "95% CI: Wilson interval over those trials")
     print(f"{'simulation':10} {'age':>4} {'IMs':>3} {'trials':>6} {'child':9} {'posture':>7} {'n':>3} {'success':>7}  95% CI")
     for r in table:
         print(f"{r['simulation']:10} {r['age_months']:>4} {r['im_detectors']:>3} {r['training_trials']:>6} {r['child']:9} {r['posture']:>7} {r['n_infants']:>3} {r['success_rate']:>7.2f}  [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
@@ -255,7 +289,7 @@ def _inspect(args) -> int:
         return 0
     print(f"{args.checkpoint}: {summary['age_months']}-month infant, seed {summary['seed']}")
     print(f"  IM detectors: {', '.join(summary['im_detectors'])}")
-    print(f"  skills ({len(summary['skills'])}, {summary['rollouts']} rollouts of play):")
+    print(f"  skills ({len(summary['skills'])}, {summary['rollouts']} rollouts of play, {summary['rejected_movements']} rejected movements):")
     for s in summary["skills"]:
         postures = " ".join(f"{p}:{r:.1f}" for p, r in zip((1, 2, 3, 4), s["by_posture"]))
         where = "" if len(s["learnt_at"]) == 4 else f", extra DMP learnt at posture {','.join(map(str, s['learnt_at']))}"
@@ -276,22 +310,43 @@ def _inspect(args) -> int:
     print(f"  posture 4 in one move: {', '.join(f'DMP {d}' for d in four['one_move']) or 'none'}")
     print(f"  posture 4 in two moves: {', '.join(f'DMP {a} then {b}' for a, b in four['two_moves']) or 'none'}")
     print(f"  hook (then pull): {'yes' if can['has_hook'] else 'no'}")
+    _print_map("C1, affordance: each DMP's estimated success rate at its event from each posture (delta rule on targets in [0, 1]; a linear read-out, so values can stray outside [0, 1])",
+               [f"DMP {d}" for d in range(len(summary["affordance"]["1"]))], {p: row for p, row in summary["affordance"].items()})
+    events = list(summary["goals"]["1"])
+    _print_map("C2, goals: how well each event is known to be achievable from each posture (target 1 on success; linear, can exceed 1)",
+               events, {p: [row[e] for e in events] for p, row in summary["goals"].items()})
     for entry in summary["training"]:
         print(f"  trained: {entry['trials']} trials on posture {entry['posture']} as a {entry['child']} child")
     return 0
+
+
+def _print_map(title: str, columns: list[str], rows: dict[str, list[float]]) -> None:
+    """A small table: one row per posture, one column per unit."""
+    width = max(7, *(len(c) for c in columns))
+    print(f"  {title}:")
+    print("    posture " + " ".join(f"{c:>{width}}" for c in columns))
+    for posture, values in rows.items():
+        print(f"    {posture:>7} " + " ".join(f"{v:>{width}.2f}" for v in values))
 
 
 def _sequence(args) -> int:
     from . import sequencing
     from .infant import Infant
 
+    out = _writable_file(args.out) if args.out is not None else None
     infant = Infant.load(args.checkpoint)
+    if args.seed is not None:
+        infant.generator.manual_seed(args.seed)
     training = sequencing.train(infant, args.child, args.posture, args.trials)
     result = sequencing.test(infant, args.child, args.posture, args.tests)
+    if out is not None:
+        infant.save(out)
     if args.json:
         print(json.dumps({"success_rate": result.success_rate, "training": training.to_dict(), "test": result.to_dict()}, indent=2))
     else:
         print(f"{args.child} child, posture {args.posture}, {args.trials} training trials: success {result.successes}/{result.trials} = {result.success_rate:.2f}")
+        if out is not None:
+            print(f"wrote {out}: the infant after {args.trials} training trials")
     return 0
 
 

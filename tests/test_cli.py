@@ -132,6 +132,56 @@ def test_inspect_text(checkpoint, capsys):
         assert re.search(rf"DMP {skill.dmp}: {re.escape(skill.event)}\s+competence {skill.competence:.2f}", out), out
 
 
+def test_inspect_text_shows_c1_c2_and_rejected(checkpoint, capsys):
+    code, out, err = cli(["inspect", checkpoint], capsys)
+    assert code == 0, err
+    infant = Infant.load(checkpoint)
+    summary = infant.summary()
+    assert f"{summary['rejected_movements']} rejected movements" in out
+    assert "C1, affordance" in out and "C2, goals" in out
+    lines = out.splitlines()
+    c1 = lines.index(next(line for line in lines if "C1, affordance" in line))
+    assert lines[c1 + 1].split() == ["posture"] + [w for d in range(10) for w in ("DMP", str(d))]
+    for p in range(4):  # one row per posture, the JSON's values to 2 decimals
+        row = lines[c1 + 2 + p].split()
+        assert row[0] == str(p + 1)
+        assert [float(v) for v in row[1:]] == pytest.approx(summary["affordance"][str(p + 1)], abs=0.006)
+    c2 = lines.index(next(line for line in lines if "C2, goals" in line))
+    assert lines[c2 + 1].split() == ["posture"] + list(EVENTS)
+
+
+def test_version_and_help(capsys):
+    from imagery import __version__
+
+    code, out, _ = cli(["--version"], capsys)
+    assert code == 0 and out.strip() == f"imagery {__version__}"
+    parser = __import__("imagery.cli", fromlist=["_parser"])._parser()
+    commands = parser._subparsers._group_actions[0].choices
+    assert set(commands) == {"experiment", "ablation", "infant", "inspect", "sequence", "demo", "bench"}
+    for name, sub in commands.items():
+        assert sub.description and len(sub.description) > 40, name
+        for action in sub._actions:
+            assert action.help, f"imagery {name} {action.option_strings or action.dest}: no help"
+
+
+def test_sequence_seed_and_out(checkpoint, tmp_path, capsys):
+    out = tmp_path / "trained.safetensors"
+    argv = ["sequence", checkpoint, "--child", "reactive", "--posture", "1", "--trials", "2", "--tests", "4", "--seed", "3"]
+    code, first, err = cli(argv + ["--out", out], capsys)
+    assert code == 0, err
+    assert f"wrote {out}" in first
+    trained = Infant.load(out)
+    assert trained.training == [{"child": "reactive", "posture": 1, "trials": 2}]
+    assert not torch.equal(trained.q.state_dict()["weight"], Infant.load(checkpoint).q.state_dict()["weight"]) or "success 0/4" in first
+    code, again, err = cli(argv, capsys)
+    assert code == 0, err
+    assert again.splitlines()[0] == first.splitlines()[0]  # the same seed, the same result
+    code, _, err = cli(argv + ["--out", tmp_path / "missing" / "x.safetensors"], capsys)
+    assert code == 2 and "does not exist" in err
+    code, _, err = cli(argv[:-1] + ["-1"], capsys)
+    assert code == 2
+
+
 def test_sequence_text(checkpoint, capsys):
     before = checkpoint.read_bytes()
     code, out, err = cli(["sequence", checkpoint, "--child", "planning", "--posture", "4", "--trials", "6", "--tests", "10"], capsys)
@@ -421,6 +471,7 @@ def test_resume_of_a_finished_experiment_keeps_everything(existing, capsys):
     code, stdout, err = cli(["experiment", "--config", config, "--out", out, "--workers", "1", "--no-progress", "--resume"], capsys)
     assert code == 0, err
     assert "(0 infants run, 3 kept)" in stdout
+    assert "0 infants developed and tested in this run, 3 reused from an earlier run (--resume)" in stdout
     after = _runs.snapshot(out)
     assert set(after) == set(before)
     for name, (mtime, data) in before.items():
@@ -465,6 +516,7 @@ def test_resume_without_config_toml_and_the_same_config_keeps_everything(existin
     code, stdout, err = _resume(out, config, capsys)
     assert code == 0, err
     assert "(0 infants run, 3 kept)" in stdout
+    assert "0 infants developed and tested in this run, 3 reused from an earlier run (--resume)" in stdout
     assert _runs.snapshot(out / "results") == before
     assert experiment.load_config(out / "config.toml") == _runs.REDUCED  # written back
 
@@ -568,6 +620,7 @@ def test_resume_keeps_extra_keys_and_cleans_stale_temporaries(existing, capsys):
     code, stdout, err = _resume(out, config, capsys)
     assert code == 0, err
     assert "(0 infants run, 3 kept)" in stdout
+    assert "0 infants developed and tested in this run, 3 reused from an earlier run (--resume)" in stdout
     assert (out / "results" / "im-14m-000.json").read_bytes() == kept
     assert not any(path.exists() for path in stale)
     assert [str(p.relative_to(out)) for p in out.rglob(".*")] == []
