@@ -4,7 +4,9 @@ Writes into DIR: ``postures.png`` (the arm with the rake over the table in the f
 tool-use situations), ``camera.png`` (what the infant's camera sees in situations
 1 and 4 and what colour detection finds), and, after a short play session of a
 22-month infant, ``skills.png`` (each skill's rake-head path and where the toy
-went, from each posture) and ``affordances.png`` (its C1 and C2 maps).
+went, from each posture), ``affordances.png`` (its C1 and C2 maps) and
+``rollout.gif`` (an animation of its first skill performed from posture 1: the
+arm, rake and toy moving, seen from above).
 """
 
 from __future__ import annotations
@@ -36,4 +38,8 @@ def demo(out: Path, seed: int = 0) -> list[Path]:
     infant = Infant(22, seed, config).develop()
     written.append(pictures.save(pictures.skills_figure(infant), out / "skills.png"))
     written.append(pictures.save(pictures.affordance_figure(infant), out / "affordances.png"))
+    if infant.skills:
+        skill = next((s for s in infant.skills if s.event == "pull"), infant.skills[0])
+        title = f"{infant.age_months}-month infant: DMP {skill.dmp} ({skill.event}) from posture 1"
+        written.append(pictures.rollout_animation(pg, infant.theta[skill.dmp], pg.posture(1), out / "rollout.gif", title))
     return written

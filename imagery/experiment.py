@@ -142,31 +142,10 @@ def load_config(path: str | Path) -> ExperimentConfig:
 
 
 def dump_toml(config) -> str:
-    """A config as TOML text (tables for nested dataclasses)."""
-    def value(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(v)
+    """A config as TOML text (tables for nested dataclasses), written by tomli-w."""
+    import tomli_w
 
-    lines: list[str] = []
-
-    def table(data: dict, name: str):
-        scalars = {k: v for k, v in data.items() if not isinstance(v, dict)}
-        if name:
-            lines.append(f"\n[{name}]")
-        lines.extend(f"{k} = {value(v)}" for k, v in scalars.items())
-        for k, v in data.items():
-            if isinstance(v, dict):
-                table(v, f"{name}.{k}" if name else k)
-
-    table(to_dict(config), "")
-    return "\n".join(lines).lstrip() + "\n"
+    return tomli_w.dumps(to_dict(config))
 
 
 @dataclass(frozen=True)
@@ -403,19 +382,19 @@ def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
     return record
 
 
-def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval of a binomial proportion."""
-    if not 0 <= successes <= n:
+def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (scipy's ``binomtest(...).proportion_ci``).
+
+    No trials (``n == 0``) give the whole range (0, 1), which scipy refuses.
+    """
+    if isinstance(successes, bool) or isinstance(n, bool) or not 0 <= successes <= n:
         raise ValueError(f"wilson: need 0 <= successes <= n, got {successes} of {n}")
     if n == 0:
         return 0.0, 1.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    # The bounds are exactly 0 and 1 at the ends (rounding would leave 1e-16 off).
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    high = 1.0 if successes == n else min(1.0, centre + half)
-    return low, high
+    from scipy.stats import binomtest
+
+    interval = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(interval.low), float(interval.high)
 
 
 def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
@@ -519,33 +498,47 @@ def write_steps(out: Path, rows: list[dict]) -> Path:
 
 
 def figure(table: list[dict]):
-    """Success against age per hypothesis, child and posture, with the infants' onset marked."""
+    """Success against age, one panel per simulation (rows) and posture (columns), with error bars.
+
+    Each panel has the reactive and the planning child, each point its condition's
+    success rate with its 95% Wilson interval as an error bar (the two children side by
+    side, a little apart), and what infants do (Rat-Fischer et al. 2012) written in.
+    """
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 4.2))
-    axes = fig.subplots(1, 2, sharey=True)
-    titles = {"im": "Simulation 1: IM maturation (detectors = age)", "planning": "Simulation 2: planning maturation (training = age)"}
-    styles = {("reactive", 1): ("tab:blue", "--"), ("planning", 1): ("tab:orange", "--"), ("reactive", 4): ("tab:blue", "-"), ("planning", 4): ("tab:orange", "-")}
-    for ax, simulation in zip(axes, SIMULATIONS):
-        for (child, posture), (colour, line) in styles.items():
-            rows = [r for r in table if r["simulation"] == simulation and r["child"] == child and r["posture"] == posture]
-            if not rows:
-                continue
-            ages = [r["age_months"] for r in rows]
-            ax.fill_between(ages, [r["ci_low"] for r in rows], [r["ci_high"] for r in rows], color=colour, alpha=0.12, linewidth=0)
-            label = f"{child} child, posture {posture} ({'tool behind toy' if posture == 1 else 'tool far from toy'})"
-            ax.plot(ages, [r["success_rate"] for r in rows], line, color=colour, marker="o", label=label)
-        ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
-        ax.text(INFANT_ONSET_MONTHS + 0.1, 0.02, "infants: first successes\nwith a spatial gap (18 m)", fontsize=8, va="bottom")
-        ax.set_title(titles[simulation], fontsize=10)
-        ax.set_xlabel("age (months)")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("success rate (95% CI)")
-    handles, labels = next((ax.get_legend_handles_labels() for ax in axes if ax.get_legend_handles_labels()[0]), ([], []))
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig = Figure(figsize=(10, 7))
+    axes = fig.subplots(2, 2, sharey=True, squeeze=False)
+    rows = {"im": "Simulation 1: IM maturation\n(IM detectors grow with age)", "planning": "Simulation 2: planning maturation\n(training trials grow with age)"}
+    columns = {1: "posture 1: tool behind toy", 4: "posture 4: tool far from toy"}
+    infants = {1: "infants: succeed from 14 months", 4: "infants: first spontaneous\nsuccesses at 18 months"}
+    styles = {"reactive": ("tab:blue", "o", -0.15), "planning": ("tab:orange", "s", 0.15)}
+    for i, simulation in enumerate(SIMULATIONS):
+        for j, posture in enumerate((1, 4)):
+            ax = axes[i][j]
+            for child, (colour, marker, shift) in styles.items():
+                chosen = [r for r in table if r["simulation"] == simulation and r["child"] == child and r["posture"] == posture]
+                if not chosen:
+                    continue
+                ages = [r["age_months"] + shift for r in chosen]
+                rate = [r["success_rate"] for r in chosen]
+                below = [r["success_rate"] - r["ci_low"] for r in chosen]
+                above = [r["ci_high"] - r["success_rate"] for r in chosen]
+                ax.errorbar(ages, rate, yerr=[below, above], color=colour, marker=marker, capsize=3, lw=1.5, label=f"{child} child")
+            if posture == 4:
+                ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
+            ax.text(0.02, 0.97, infants[posture], transform=ax.transAxes, fontsize=8, va="top", color="0.25")
+            if i == 0:
+                ax.set_title(columns[posture], fontsize=10)
+            if j == 0:
+                ax.set_ylabel(f"{rows[simulation]}\nsuccess rate (95% CI)", fontsize=9)
+            ax.set_xlabel("age (months)", fontsize=9)
+            ax.set_xticks(sorted(AGES) if simulation == "im" else sorted(TRIALS_AGE.values()))
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+    handles, labels = next((ax.get_legend_handles_labels() for row in axes for ax in row if ax.get_legend_handles_labels()[0]), ([], []))
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
+        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9, frameon=False)
     return fig
 
 

@@ -47,6 +47,7 @@ __all__ = [
     "camera_figure",
     "skills_figure",
     "affordance_figure",
+    "rollout_animation",
     "save",
     "arm_meshes",
 ]
@@ -362,15 +363,15 @@ def _skill_colours(n: int) -> list:
 
 
 def skills_figure(infant) -> Figure:
-    """One panel per posture: each acquired skill performed from it (all skills x postures
-    in one batched rollout): the rake head's path (a line per skill, start marked),
-    the toy's start (hollow red circle) and end (filled red, edged in the skill's
-    colour), the reach zone dashed; the title says which skills retrieved the toy."""
+    """One panel per skill (rows) and posture (columns): the skill performed from the
+    posture (all skills x postures in one batched rollout): the rake head's path (start
+    marked o, end s), the toy's start (hollow red circle), path (dotted) and end (filled
+    red), the rake head at the posture, the reach zone dashed; each panel's title says
+    the posture and whether the toy was retrieved."""
     playground = infant.playground
     table, view = playground.table.config, playground.camera.config.view
     skills = list(infant.skills)
     n, postures = len(skills), playground.postures
-    outcome = None
     if n:
         dmps = torch.tensor([s.dmp for s in skills])
         theta = infant.theta[dmps].repeat_interleave(len(postures), dim=0)
@@ -382,56 +383,112 @@ def skills_figure(infant) -> Figure:
         retrieved = playground.retrieved(outcome.toy_end).reshape(n, len(postures))
     colours = _skill_colours(n)
     toy0 = np.asarray(table.toy_start)
-    fig = _canvas((15.0, 5.0))
-    grid = fig.add_gridspec(1, len(postures), wspace=0.12)
-    handles = []
+    rows = max(n, 1)
+    fig = _canvas((11.0, 1.0 + 2.3 * rows))
+    grid = fig.add_gridspec(rows, len(postures), wspace=0.08, hspace=0.45)
     with torch.no_grad():
         pose0, _ = playground.table.rake_pose(postures.double())
     pose0 = _numpy(pose0)
-    for p in range(len(postures)):
-        ax = fig.add_subplot(grid[0, p])
-        ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1))
-        # The rake head where the posture puts it.
-        centre, angle = pose0[p, :2], pose0[p, 2]
-        across = np.array([-math.sin(angle), math.cos(angle)]) * RAKE.head_width / 2
-        bar = np.stack([centre - across, centre + across])
-        ax.plot(bar[:, 1], bar[:, 0], color=_RAKE_RGB, lw=4, alpha=0.6, solid_capstyle="butt", gid="rake-start")
-        ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=_TOY_RGB, lw=1.5, zorder=4))
-        lines = []
-        for s, skill in enumerate(skills):
-            path = paths[s, p]
-            line = ax.plot(path[:, 1], path[:, 0], color=colours[s], lw=1.8, gid=f"path:{skill.event}", zorder=3)[0]
-            lines.append(line)
-            ax.plot(path[0, 1], path[0, 0], marker="o", color=colours[s], ms=5, ls="none", zorder=3)
-            ax.plot(path[-1, 1], path[-1, 0], marker="s", color=colours[s], ms=4, ls="none", zorder=3)
-            end = toy_paths[s, p, -1]
+    for r in range(rows):
+        for p in range(len(postures)):
+            ax = fig.add_subplot(grid[r, p])
+            ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1))
+            centre, angle = pose0[p, :2], pose0[p, 2]
+            across = np.array([-math.sin(angle), math.cos(angle)]) * RAKE.head_width / 2
+            bar = np.stack([centre - across, centre + across])
+            ax.plot(bar[:, 1], bar[:, 0], color=_RAKE_RGB, lw=4, alpha=0.6, solid_capstyle="butt", gid="rake-start")
+            ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=_TOY_RGB, lw=1.5, zorder=4))
+            _table_axes(ax, view, xlabel=(r == rows - 1), ylabel=(p == 0))
+            if not n:
+                ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nno skills yet", fontsize=8)
+                continue
+            skill, path = skills[r], paths[r, p]
+            ax.plot(path[:, 1], path[:, 0], color=colours[r], lw=1.8, gid=f"path:{skill.event}", zorder=3)
+            ax.plot(path[0, 1], path[0, 0], marker="o", color=colours[r], ms=5, ls="none", zorder=3)
+            ax.plot(path[-1, 1], path[-1, 0], marker="s", color=colours[r], ms=4, ls="none", zorder=3)
+            end = toy_paths[r, p, -1]
             if np.linalg.norm(end - toy0) > 1e-4:
-                ax.plot(toy_paths[s, p, :, 1], toy_paths[s, p, :, 0], color=_TOY_RGB, lw=0.8, ls=":", zorder=4)
-            ax.add_patch(Circle(end[::-1], table.toy_radius, fc=_TOY_RGB, ec=colours[s], lw=2, alpha=0.75, zorder=5))
-        if p == 0:
-            handles = lines
-        _table_axes(ax, view, ylabel=(p == 0))
-        won = [s.event for j, s in enumerate(skills) if bool(retrieved[j, p])]
-        verdict = (", ".join(won) if won else "none") if n else "no skills yet"
-        ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nretrieved by: {verdict}", fontsize=9, wrap=True)
-    legend = [Line2D([], [], color=c, lw=2, label=f"{s.event} (DMP {s.dmp}, competence {s.competence:.2f})") for s, c in zip(skills, colours)]
-    legend += [
+                ax.plot(toy_paths[r, p, :, 1], toy_paths[r, p, :, 0], color=_TOY_RGB, lw=0.8, ls=":", zorder=4)
+            ax.add_patch(Circle(end[::-1], table.toy_radius, fc=_TOY_RGB, ec="0.2", lw=1, alpha=0.75, zorder=5))
+            verdict = "retrieved" if bool(retrieved[r, p]) else "not retrieved"
+            ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\n{verdict}", fontsize=8, color="black" if verdict == "retrieved" else "0.4")
+            if p == 0:
+                ax.text(-0.42, 0.5, f"DMP {skill.dmp}\n{skill.event}\ncompetence {skill.competence:.2f}", transform=ax.transAxes,
+                        rotation=90, ha="center", va="center", fontsize=8, color=colours[r])
+    legend = [
         Line2D([], [], color="0.3", marker="o", ls="none", label="head path start"),
         Line2D([], [], color="0.3", marker="s", ls="none", ms=4, label="head path end"),
         Line2D([], [], color=_RAKE_RGB, lw=4, alpha=0.6, label="rake head at posture"),
         Line2D([], [], marker="o", ls="none", mfc="none", mec=_TOY_RGB, ms=9, label="toy start"),
-        Line2D([], [], marker="o", ls="none", mfc=_TOY_RGB, mec="0.3", ms=9, label="toy end (edge: skill)"),
+        Line2D([], [], marker="o", ls="none", mfc=_TOY_RGB, mec="0.3", ms=9, label="toy end"),
         Line2D([], [], color="0.35", ls="--", label="reach zone"),
     ]
-    fig.legend(handles=legend, loc="lower center", ncol=min(len(legend), 4), fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
-    fig.suptitle(f"Skills of the {infant.age_months}-month infant (seed {infant.seed}): rake-head paths from each posture", fontsize=11)
-    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.24, top=0.83)
+    fig.legend(handles=legend, loc="lower center", ncol=len(legend), fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
+    fig.suptitle(f"Skills of the {infant.age_months}-month infant (seed {infant.seed}): one row per skill, "
+                 "its rake-head path from each posture", fontsize=11)
+    fig.subplots_adjust(left=0.12, right=0.99, bottom=0.9 / (1.0 + 2.3 * rows), top=1 - 0.95 / (1.0 + 2.3 * rows))
     return fig
+
+
+# -- 3b. a rollout, moving ------------------------------------------------------------------------
+
+def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path: str | Path, title: str = "",
+                      every: int = 5, fps: int = 20, dpi: int = 70) -> Path:
+    """Write a GIF of one movement seen from above: the arm (its joints projected on the
+    table), the green rake (handle and head bar), the red toy, the reach zone.
+
+    ``theta`` (35,) is a skill's parameters and ``start`` (7,) the arm's start, as for
+    :meth:`~imagery.playground.Playground.perform` (which runs the physics); every
+    ``every``-th control step is a frame (matplotlib's PillowWriter).
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from .vision import ARM_LINKS
+    from .world import to_table
+
+    table, view = playground.table.config, playground.camera.config.view
+    with torch.no_grad():
+        outcome = playground.perform(theta.reshape(1, -1), start.reshape(1, -1))
+        q = outcome.rollout.q[0, ::every].float()
+        frames = playground.arm.frames(q, ARM_LINKS + ("rake_head",))
+    joints = torch.stack([to_table(frames[link][:, :3, 3], table)[:, :2] for link in ARM_LINKS], 1).numpy()
+    pose = _numpy(outcome.rollout.rake[0, ::every])
+    toy = _numpy(outcome.rollout.toy[0, ::every])
+    hand = joints[:, -1]
+    fig = _canvas((4.2, 4.2))
+    ax = fig.add_subplot()
+    _table_axes(ax, view)
+    ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1))
+    arm_line = ax.plot([], [], "-o", color="0.45", lw=3, ms=4)[0]
+    handle = ax.plot([], [], color=_RAKE_RGB, lw=2)[0]
+    bar = ax.plot([], [], color=_RAKE_RGB, lw=5, solid_capstyle="butt")[0]
+    disc = ax.add_patch(Circle(toy[0][::-1], table.toy_radius, fc=_TOY_RGB, ec="0.2", zorder=5))
+    retrieved = bool(playground.retrieved(outcome.toy_end)[0])
+    label = ax.text(0.02, 0.02, "", transform=ax.transAxes, fontsize=8)
+    ax.set_title(title or f"a rollout, {len(q)} frames", fontsize=9)
+    fig.tight_layout()
+
+    def draw(k: int):
+        arm_line.set_data(joints[k, :, 1], joints[k, :, 0])
+        centre, angle = pose[k, :2], pose[k, 2]
+        across = np.array([-math.sin(angle), math.cos(angle)]) * RAKE.head_width / 2
+        ends = np.stack([centre - across, centre + across])
+        bar.set_data(ends[:, 1], ends[:, 0])
+        handle.set_data([hand[k, 1], centre[1]], [hand[k, 0], centre[0]])
+        disc.center = (toy[k, 1], toy[k, 0])
+        end = len(q) - 1
+        label.set_text(f"t = {k * every * playground.dmp.dt:.2f} s" + (("  toy retrieved" if retrieved else "  toy not retrieved") if k == end else ""))
+        return arm_line, handle, bar, disc, label
+
+    animation = FuncAnimation(fig, draw, frames=len(q), blit=False)
+    path = Path(path)
+    animation.save(str(path), writer=PillowWriter(fps=fps), dpi=dpi)
+    return path
 
 
 # -- 4. the maps ----------------------------------------------------------------------------------
 
-def _heatmap(fig, ax, data: np.ndarray, xlabels, ylabels, title: str, cmap: str) -> None:
+def _heatmap(fig, ax, data: np.ndarray, xlabels, ylabels, title: str, cmap: str, unit: str) -> None:
     vmax = max(1.0, float(np.nanmax(data))) if data.size else 1.0
     shown = ax.imshow(data, cmap=cmap, vmin=min(0.0, float(np.nanmin(data))), vmax=vmax, aspect="auto")
     for (r, c), value in np.ndenumerate(data):
@@ -440,7 +497,9 @@ def _heatmap(fig, ax, data: np.ndarray, xlabels, ylabels, title: str, cmap: str)
     ax.set_xticks(range(data.shape[1]), xlabels, fontsize=8, rotation=45, ha="right", rotation_mode="anchor")
     ax.set_yticks(range(data.shape[0]), ylabels, fontsize=8)
     ax.set_title(title, fontsize=10)
-    fig.colorbar(shown, ax=ax, fraction=0.05, pad=0.02).ax.tick_params(labelsize=7)
+    bar = fig.colorbar(shown, ax=ax, fraction=0.05, pad=0.02)
+    bar.ax.tick_params(labelsize=7)
+    bar.set_label(unit, fontsize=7)
 
 
 def affordance_figure(infant) -> Figure:
@@ -457,11 +516,13 @@ def affordance_figure(infant) -> Figure:
     enabled = set(infant.im_detectors)
     goal_labels = [e + (" (skill)" if e in acquired else "" if e in enabled else " (off)") for e in EVENTS[: c2.shape[1]]]
     postures = [f"{p}: {POSTURE_NAMES[p]}" for p in range(1, 5)]
-    fig = _canvas((14.0, 3.6))
+    fig = _canvas((14.0, 4.0))
     grid = fig.add_gridspec(1, 2, width_ratios=[c1.shape[1] + 1.5, c2.shape[1] + 1.5], wspace=0.08)
     left, right = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])
-    _heatmap(fig, left, c1, dmp_labels, postures, "C1 affordance (PC -> PMC): expected success of each DMP", "YlGnBu")
-    _heatmap(fig, right, c2, goal_labels, [""] * len(postures), "C2 goals (PC -> HIP): event known reachable", "YlGnBu")
+    _heatmap(fig, left, c1, dmp_labels, postures, "C1 affordance (PC -> PMC): each DMP's estimated success\nat its event (delta rule on rates in [0, 1]; a linear read-out can leave [0, 1])",
+             "YlGnBu", "PMC activation (estimated success rate)")
+    _heatmap(fig, right, c2, goal_labels, [""] * len(postures), "C2 goals (PC -> HIP): is the event known reachable\n(trained towards 1 on successes; can exceed 1)",
+             "YlGnBu", "HIP activation (1 = known reachable)")
     left.set_xlabel("PMC neuron (DMP: its skill's event)", fontsize=8)
     right.set_xlabel("HIP neuron (event)", fontsize=8)
     fig.suptitle(f"{infant.age_months}-month infant (seed {infant.seed}): activations on the four postures' views", fontsize=11, y=1.02)

@@ -122,26 +122,36 @@ def test_camera_figure_shows_what_the_camera_sees(playground, tmp_path):
 
 
 def test_skills_figure(infant, tmp_path):
+    """One panel per skill (rows) and posture (columns), each with that skill's path only."""
     fig = pictures.skills_figure(infant)
     check_png(pictures.save(fig, tmp_path / "skills.png"))
-    panels = [ax for ax in fig.axes if ax.get_lines()]
-    assert len(panels) == 4
+    panels = [ax for ax in fig.axes if any(str(line.get_gid()).startswith("path:") for line in ax.get_lines())]
+    assert len(panels) == 4 * len(infant.skills)
+    playground = infant.playground
+    for r, skill in enumerate(infant.skills[:2]):
+        outcome = playground.perform(infant.theta[[skill.dmp] * 4], playground.postures)
+        retrieved = playground.retrieved(outcome.toy_end)
+        for p in range(4):
+            ax = panels[4 * r + p]
+            (path,) = [line for line in ax.get_lines() if str(line.get_gid()).startswith("path:")]
+            assert path.get_gid() == f"path:{skill.event}"
+            head = outcome.rollout.rake[p, :, :2].numpy()
+            np.testing.assert_allclose(path.get_xdata(), head[:, 1], atol=1e-6)
+            np.testing.assert_allclose(path.get_ydata(), head[:, 0], atol=1e-6)
+            title = ax.get_title()
+            assert pictures.POSTURE_NAMES[p + 1] in title
+            assert title.endswith("\nretrieved") == bool(retrieved[p])
+        assert any(skill.event in t.get_text() and f"DMP {skill.dmp}" in t.get_text() for t in panels[4 * r].texts)
+
+
+def test_rollout_animation(infant, tmp_path):
+    from PIL import Image
+
     playground = infant.playground
     skill = infant.skills[0]
-    outcome = playground.perform(infant.theta[[skill.dmp] * 4], playground.postures)
-    retrieved = playground.retrieved(outcome.toy_end)
-    for p, ax in enumerate(panels):
-        paths = [line for line in ax.get_lines() if str(line.get_gid()).startswith("path:")]
-        assert [line.get_gid() for line in paths] == [f"path:{s.event}" for s in infant.skills]
-        head = outcome.rollout.rake[p, :, :2].numpy()
-        np.testing.assert_allclose(paths[0].get_xdata(), head[:, 1], atol=1e-6)
-        np.testing.assert_allclose(paths[0].get_ydata(), head[:, 0], atol=1e-6)
-        title = ax.get_title()
-        assert pictures.POSTURE_NAMES[p + 1] in title
-        verdict = title.split("retrieved by: ")[1]
-        assert (skill.event in verdict.split(", ")) == bool(retrieved[p])
-    legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert all(any(s.event in text for text in legend) for s in infant.skills)
+    path = pictures.rollout_animation(playground, infant.theta[skill.dmp], playground.posture(1), tmp_path / "rollout.gif", every=20)
+    with Image.open(path) as gif:
+        assert gif.format == "GIF" and gif.n_frames == len(range(0, playground.dmp.n_steps + 1, 20))
 
 
 def test_affordance_figure(infant, tmp_path):
