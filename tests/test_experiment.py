@@ -1,4 +1,4 @@
-"""The two simulations at population scale (MODEL.md "The two simulations").
+"""The two simulations at population scale (docs/model.md, "The simulations").
 
 * ``imagery experiment --quick`` (the real CLI, in-process, two local workers) writes
   every condition of both simulations: summary.csv with its exact columns, a PNG

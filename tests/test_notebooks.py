@@ -3,7 +3,10 @@
 Each notebook in ``notebooks/`` is executed with nbclient in a fresh kernel, in
 the notebooks' folder, with
 ``IMAGERY_NOTEBOOK_QUICK=1`` (notebook 02 runs a tiny experiment) and one torch
-thread.  The notebooks are committed without outputs; nothing is written back.
+thread; nothing is written back.  The notebooks are committed *executed*, with
+their figures (so that they read on a repository browser), by the same function::
+
+    python tests/test_notebooks.py          # re-executes notebooks/*.ipynb in place
 
 The kernel is always this interpreter: its kernelspec is written by ipykernel
 into a temporary folder and is the only one the kernel manager looks at, so a
@@ -26,14 +29,12 @@ from traitlets import default
 
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS = ROOT / "notebooks"
-NAMES = ("01_meet_an_infant.ipynb", "02_development_curves.ipynb", "03_mental_imagery.ipynb")
+NAMES = ("01_meet_an_infant.ipynb", "02_development_curves.ipynb", "03_mental_imagery.ipynb", "04_gradient_vs_pibb.ipynb")
 CELL_TIMEOUT = 300
 
 
-@pytest.fixture(scope="module")
-def kernel_manager_class(tmp_path_factory):
-    """A kernel manager class that finds only a ``python3`` kernelspec running ``sys.executable``."""
-    specs = tmp_path_factory.mktemp("kernels")
+def _this_interpreter(specs: Path):
+    """A kernel manager class that finds only a ``python3`` kernelspec (written into ``specs``) running ``sys.executable``."""
     write_kernel_spec(specs / "python3")  # argv: [sys.executable, "-m", "ipykernel_launcher", "-f", ...]
 
     class ThisInterpreter(AsyncKernelManager):
@@ -42,6 +43,11 @@ def kernel_manager_class(tmp_path_factory):
             return KernelSpecManager(kernel_dirs=[str(specs)], ensure_native_kernel=False)
 
     return ThisInterpreter
+
+
+@pytest.fixture(scope="module")
+def kernel_manager_class(tmp_path_factory):
+    return _this_interpreter(tmp_path_factory.mktemp("kernels"))
 
 
 def execute(name: str, kernel_manager_class):
@@ -73,13 +79,15 @@ def text_of(nb) -> str:
     return "\n".join(parts)
 
 
-def test_notebooks_are_committed_without_outputs():
+def test_notebooks_are_committed_executed():
+    """Every code cell was run, in order, and every notebook shows a figure."""
     for name in NAMES:
         nb = nbformat.read(NOTEBOOKS / name, as_version=4)
         nbformat.validate(nb)
-        for cell in nb.cells:
-            if cell.cell_type == "code":
-                assert cell.outputs == [] and cell.execution_count is None, f"{name}: clear the outputs before committing"
+        code = [cell for cell in nb.cells if cell.cell_type == "code"]
+        assert [cell.execution_count for cell in code] == list(range(1, len(code) + 1)), f"{name}: execute it (python tests/test_notebooks.py)"
+        assert not [out for out in outputs(nb) if out.output_type == "error"], name
+        assert any("image/png" in out.get("data", {}) for out in outputs(nb)), f"{name}: no figure in the committed outputs"
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -90,6 +98,9 @@ def test_notebook_runs(name, kernel_manager_class):
     assert not errors, f"{name}: {errors[0].ename}: {errors[0].evalue}"
     images = [out for out in everything if out.output_type in ("display_data", "execute_result") and "image/png" in out.get("data", {})]
     assert images, f"{name} produced no image"
+    if name.startswith("04"):
+        text = text_of(nb)
+        assert "gradient:" in text and "PI^BB seed 0:" in text
     if name.startswith("01"):
         from imagery import shipped
         from imagery.infant import Infant
@@ -100,3 +111,16 @@ def test_notebook_runs(name, kernel_manager_class):
         for skill in infant.skills:
             assert skill.event in text, f"{name}: its outputs do not mention the skill {skill.event!r}"
         assert "competence" in text and "attempt 1" in text
+
+
+if __name__ == "__main__":
+    import sys
+
+    import tempfile
+
+    manager = _this_interpreter(Path(tempfile.mkdtemp(prefix="imagery-kernels-")))
+    for name in sys.argv[1:] or NAMES:
+        executed = execute(name, manager)
+        executed.metadata.pop("widgets", None)
+        nbformat.write(executed, NOTEBOOKS / name)
+        print(f"executed {NOTEBOOKS / name}")
