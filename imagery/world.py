@@ -35,6 +35,8 @@ Solid table
 from __future__ import annotations
 
 import math
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,6 +50,10 @@ __all__ = ["TableConfig", "Table", "Rollout", "RakeState", "POSTURES", "POSTURE_
 
 _TOY, _RAKE = 1, 2  # pymunk collision types
 _WINDOW = 32  # control steps converted to Python numbers at a time while the rake is near
+#: Added to the touching distance of a part (m): the travel bound and the rounding of
+#: the distances must never let a step that touches the toy be skipped.  Any small
+#: positive value gives the same outcomes (a skipped step is one that changes nothing).
+_CONTACT_SLACK = 1e-4
 _GRAVITY = 9.81
 
 
@@ -147,6 +153,13 @@ class Table:
     def __init__(self, arm: Arm | None = None, config: TableConfig = TableConfig()):
         self.arm = arm if arm is not None else Arm()
         self.config = config
+        self._local = threading.local()
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_local"}  # the parts are per thread
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _local=threading.local())
 
     # -- kinematics -> planar pose -------------------------------------------------
     def rake_state(self, q: torch.Tensor) -> "RakeState":
@@ -195,36 +208,58 @@ class Table:
         by_time = math.ceil(dt / self.config.max_substep - 1e-9)
         return np.maximum(by_travel, by_time).astype(np.int64)
 
+    def _parts(self):
+        """The toy (disc) and the rake (head bar, handle), made once per thread and reused
+        by every scene: building them cost more than most scenes' physics."""
+        parts = getattr(self._local, "parts", None)
+        if parts is None:
+            c = self.config
+            toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
+            disc = pymunk.Circle(toy, c.toy_radius)
+            disc.friction = c.rake_friction
+            disc.collision_type = _TOY
+            rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            # Body x runs along the handle towards the head; the head bar lies along y, the
+            # handle's low stretch along -x from the head (its length is set every step).
+            half = RAKE.head_width / 2
+            head = pymunk.Segment(rake, (0, -half), (0, half), RAKE.head_radius)
+            handle = pymunk.Segment(rake, (0, 0), (0, 0), RAKE.handle_radius)
+            for part in (head, handle):
+                part.friction = c.rake_friction
+                part.collision_type = _RAKE
+            parts = self._local.parts = (toy, disc, rake, head, handle)
+        return parts
+
+    @contextmanager
     def _scene(self, pose0: np.ndarray, toy0: np.ndarray):
-        """One scene's space: the toy held by table friction, the rake's head bar and handle."""
+        """One scene's space: the toy held by table friction, the rake's head bar and handle.
+
+        A new space, with new friction joints, around the reused parts reset to the
+        scene's start: nothing of an earlier scene (contacts, accumulated impulses) remains.
+        """
         c = self.config
+        toy, disc, rake, head, handle = self._parts()
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
         space.collision_slop = 0.0005  # metres: chipmunk's default (0.1) assumes pixels
         space.iterations = 20
-        toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
-        toy.position = tuple(toy0)
-        disc = pymunk.Circle(toy, c.toy_radius)
-        disc.friction = c.rake_friction
-        disc.collision_type = _TOY
+        toy.position, toy.angle = tuple(toy0), 0.0
+        toy.velocity, toy.angular_velocity = (0.0, 0.0), 0.0
         normal = c.table_friction * c.toy_mass * _GRAVITY
         slide = pymunk.PivotJoint(space.static_body, toy, (0, 0), (0, 0))
         slide.max_bias, slide.max_force = 0.0, normal
         spin = pymunk.GearJoint(space.static_body, toy, 0.0, 1.0)
         spin.max_bias, spin.max_force = 0.0, normal * c.toy_radius
-        rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-        rake.position = tuple(pose0[:2])
-        rake.angle = float(pose0[2])
-        # Body x runs along the handle towards the head; the head bar lies along y, the
-        # handle's low stretch along -x from the head (its length is set every step).
-        half = RAKE.head_width / 2
-        head = pymunk.Segment(rake, (0, -half), (0, half), RAKE.head_radius)
-        handle = pymunk.Segment(rake, (0, 0), (0, 0), RAKE.handle_radius)
-        for part in (head, handle):
-            part.friction = c.rake_friction
-            part.collision_type = _RAKE
-        space.add(toy, disc, slide, spin, rake, head, handle)
-        return space, rake, toy, head, handle
+        rake.position, rake.angle = tuple(pose0[:2]), float(pose0[2])
+        rake.velocity, rake.angular_velocity = (0.0, 0.0), 0.0
+        handle.unsafe_set_endpoints((0.0, 0.0), (0.0, 0.0))
+        head.filter = handle.filter = pymunk.ShapeFilter()
+        contents = (toy, disc, slide, spin, rake, head, handle)
+        space.add(*contents)
+        try:
+            yield space, rake, toy, head, handle
+        finally:
+            space.remove(*contents)
 
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
@@ -268,15 +303,10 @@ class Table:
         contact = np.zeros((n, steps), dtype=bool)
         if steps > 1 and n > 0:
             substeps = self._substeps(pose, reach, dt)
-            # How far any colliding point moves in a step, and so how near the toy a step
-            # must start to possibly touch it (elementwise: the same numbers scene by scene).
-            arm = np.maximum(RAKE.head_width / 2, np.maximum(reach[:, 1:], reach[:, :-1]))
-            travel = np.hypot(pose[:, 1:, 0] - pose[:, :-1, 0], pose[:, 1:, 1] - pose[:, :-1, 1])
-            travel = travel + np.abs(np.diff(pose[..., 2], axis=1)) * arm + np.abs(np.diff(reach, axis=1))
-            margin = travel + c.toy_radius + max(RAKE.head_radius, RAKE.handle_radius) + 0.005
+            margins = _touch_margins(pose, reach, c.toy_radius)
             # Scenes in which the rake never comes near the resting toy need no physics at all.
-            for b in np.flatnonzero(_near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], margin).any(axis=1)):
-                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], margin[b], toy[b], contact[b])
+            for b in np.flatnonzero(_near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins).any(axis=1)):
+                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], margins[0][b], margins[1][b], toy[b], contact[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -287,17 +317,21 @@ class Table:
             q=q,
         )
 
-    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, margin, toy_out, contact_out):
+    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out):
         """One scene, stepped only where something can happen.
 
-        While the toy rests, a step can change nothing unless a colliding part of
-        the rake comes within ``margin`` of the toy during it (its travel plus both
-        radii); those steps are found in one vectorised test and skipped, exactly.
-        Every scene is integrated on its own, so a sample's outcome does not
-        depend on its batch.
+        A simulated control step places the rake where forward kinematics puts it
+        and drives it by velocity to its next pose.  While the toy rests, a step in
+        which no colliding part of the rake can touch it (:func:`_touch_margins`)
+        changes nothing and is not simulated: the vectorised test finds the next
+        step that can.  Every scene is integrated on its own, so a sample's outcome
+        does not depend on its batch.
         """
+        with self._scene(pose[0], toy0) as (space, rake, toy, head, handle):
+            self._step_scene(space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out)
+
+    def _step_scene(self, space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out):
         steps = pose.shape[0]
-        space, rake, toy, head, handle = self._scene(pose[0], toy0)
         touching = [0]  # open rake-toy contacts
 
         # Callbacks fire only when a contact starts or ends, not every step.
@@ -310,7 +344,7 @@ class Table:
         space.on_collision(_TOY, _RAKE, begin=begin, separate=separate)
         passes_over, collides = pymunk.ShapeFilter(mask=0), pymunk.ShapeFilter()
         # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
-        # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_chipmunk_layer):
+        # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_skipped_steps_and_chipmunk_layer_change_nothing):
         # the same calls pymunk's setters and ``Space.step`` make, without their Python
         # overhead, which cost more than the physics.  The rake's parts are updated only
         # when what they are given changes (chipmunk's setters are idempotent).
@@ -322,29 +356,25 @@ class Table:
         here = np.asarray(toy0, dtype=np.float64)
         t, last = 0, steps - 1
         while t < last:
-            ahead = np.flatnonzero(_near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, margin[t:]))
+            ahead = np.flatnonzero(_near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, bar_margin[t:], handle_margin[t:]))
             if len(ahead) == 0:
                 toy_out[t + 1 :] = here
                 break
             skip = int(ahead[0])
             toy_out[t + 1 : t + 1 + skip] = here
             t += skip
-            # The rake comes near: place it where it is now, then drive it by velocity
-            # until the toy rests again with the rake out of reach.  Plain Python numbers
-            # from here on: numpy scalars cost more than the physics.
-            start = t
-            rake.position, rake.angle = tuple(pose[t, :2].tolist()), float(pose[t, 2])
-            space.reindex_shapes_for_body(rake)
+            # Simulate until the toy rests again with no part of the rake able to touch
+            # it.  Plain Python numbers from here on: numpy scalars cost more than the physics.
+            start = window = t  # the steps [window, window + _WINDOW] as plain numbers
             path, touched = [], []
-            window = t  # the steps [window, window + _WINDOW] as plain numbers
             while t < last:
                 i = t - window
                 if i >= _WINDOW:
                     window, i = t, 0
                 if i == 0:
                     end = t + _WINDOW + 1
-                    poses, lows, reaches, margins, counts = (x[t:end].tolist() for x in (pose, low, reach, margin, substeps))
-                    velocities = velocity[t:end].tolist()
+                    poses, lows, reaches, counts = (x[t:end].tolist() for x in (pose, low, reach, substeps))
+                    bars, handles, velocities = bar_margin[t:end].tolist(), handle_margin[t:end].tolist(), velocity[t:end].tolist()
                     cos, sin = np.cos(pose[t:end, 2]).tolist(), np.sin(pose[t:end, 2]).tolist()
                 if lows[i] != head_low:
                     head_low = lows[i]
@@ -355,6 +385,9 @@ class Table:
                 if (handle_reach > 0) != handle_low:
                     handle_low = handle_reach > 0
                     cp.cpShapeSetFilter(handle_p, collides if handle_low else passes_over)
+                pu, pv, pa = poses[i]
+                cp.cpBodySetPosition(rake_p, (pu, pv))
+                cp.cpBodySetAngle(rake_p, pa)
                 vu, vv, w = velocities[i]
                 cp.cpBodySetVelocity(rake_p, (vu, vv))
                 cp.cpBodySetAngularVelocity(rake_p, w)
@@ -372,7 +405,7 @@ class Table:
                 if touching[0] == 0 and abs(cp.cpBodyGetAngularVelocity(toy_p)) < 1e-4:
                     speed = cp.cpBodyGetVelocity(toy_p)
                     if math.sqrt(speed.x**2 + speed.y**2) < 1e-6 and (
-                        t >= last or not _near(poses[i + 1], cos[i + 1], sin[i + 1], lows[i + 1], reaches[i + 1], u, v, margins[i + 1])
+                        t >= last or not _near(poses[i + 1], cos[i + 1], sin[i + 1], lows[i + 1], reaches[i + 1], u, v, bars[i + 1], handles[i + 1])
                     ):
                         break
             toy_out[start + 1 : t + 1] = path
@@ -413,32 +446,33 @@ def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray) -> t
     return bar, stick
 
 
-def _near_steps(pose: np.ndarray, low: np.ndarray, reach: np.ndarray, point: np.ndarray, margin: np.ndarray) -> np.ndarray:
-    """Whether a colliding part of the rake at ``pose`` (..., 3) comes within ``margin`` of ``point``."""
+def _touch_margins(pose: np.ndarray, reach: np.ndarray, toy_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """How near the toy's centre the head bar's and the low handle's centre lines must
+    start each step (B, T) -> (B, T-1) to possibly touch the toy during it: the most
+    any point of the part moves in the step, plus both radii."""
+    arm = np.maximum(RAKE.head_width / 2, np.maximum(reach[:, 1:], reach[:, :-1]))
+    travel = np.hypot(pose[:, 1:, 0] - pose[:, :-1, 0], pose[:, 1:, 1] - pose[:, :-1, 1])
+    travel = travel + np.abs(np.diff(pose[..., 2], axis=1)) * arm + np.abs(np.diff(reach, axis=1)) + toy_radius + _CONTACT_SLACK
+    return travel + RAKE.head_radius, travel + RAKE.handle_radius
+
+
+def _near_steps(pose, low, reach, point, bar_margin, handle_margin) -> np.ndarray:
+    """Whether a colliding part of the rake at ``pose`` (..., 3) is within its margin of ``point``."""
     bar, stick = _part_distances(pose, reach, point)
-    return ((bar < margin) & low) | ((stick < margin) & (reach > 0))
+    return ((bar < bar_margin) & low) | ((stick < handle_margin) & (reach > 0))
 
 
-def _within(x: float, y: float, margin: float) -> bool:
-    """``np.hypot(x, y) < margin``, decided by the squares unless they are too close to call."""
-    square, limit = x * x + y * y, margin * margin
-    if abs(square - limit) > 1e-9 * limit:
-        return square < limit
-    return bool(np.hypot(x, y) < margin)
-
-
-def _near(pose, cos, sin, low, reach, u, v, margin) -> bool:
-    """:func:`_near_steps` for one step in plain floats (the same operations, in the
-    same order, on ``cos`` and ``sin`` of the pose's angle computed by numpy)."""
+def _near(pose, cos, sin, low, reach, u, v, bar_margin, handle_margin) -> bool:
+    """:func:`_near_steps` for one step in plain floats, ``cos`` and ``sin`` of the pose's angle given."""
     half = RAKE.head_width / 2
     ru, rv = u - pose[0], v - pose[1]
     if low:
         across = min(max(-sin * ru + cos * rv, -half), half)
-        if _within(ru + across * sin, rv - across * cos, margin):
+        if math.hypot(ru + across * sin, rv - across * cos) < bar_margin:
             return True
     if reach > 0:
         along = min(max(cos * ru + sin * rv, -reach), 0.0)
-        return _within(ru - along * cos, rv - along * sin, margin)
+        return math.hypot(ru - along * cos, rv - along * sin) < handle_margin
     return False
 
 

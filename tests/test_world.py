@@ -283,3 +283,51 @@ def test_bad_input_is_refused(table, pull):
         TableConfig(toy_radius=-1)
     with pytest.raises(ValueError):
         TableConfig(contact_height=0)
+
+
+def _every_step(table, q, dt, toy0):
+    """One scene stepped at every control step through pymunk's public API: the reference
+    for the rollout, which skips the steps that cannot touch the toy and steps chipmunk
+    through pymunk's private cffi layer."""
+    import numpy as np
+    import pymunk
+
+    state = table.rake_state(q[None])
+    pose = state.pose[0].double().numpy()
+    pose[:, 2] = np.unwrap(pose[:, 2])
+    reach = state.handle_reach[0].double().numpy()
+    low = state.head_height[0].numpy() < table.config.contact_height
+    substeps = table._substeps(pose[None], reach[None], dt)[0]
+    touching, path, touched = [0], [tuple(toy0)], [False]
+    with table._scene(pose[0], np.asarray(toy0)) as (space, rake, toy, head, handle):
+        space.on_collision(1, 2, begin=lambda *_: touching.__setitem__(0, touching[0] + 1),
+                           separate=lambda *_: touching.__setitem__(0, touching[0] - 1))
+        for t in range(len(pose) - 1):
+            head.filter = pymunk.ShapeFilter() if low[t] else pymunk.ShapeFilter(mask=0)
+            handle.unsafe_set_endpoints((-float(reach[t]), 0.0), (0.0, 0.0))
+            handle.filter = pymunk.ShapeFilter() if reach[t] > 0 else pymunk.ShapeFilter(mask=0)
+            rake.position, rake.angle = tuple(pose[t, :2]), float(pose[t, 2])
+            rake.velocity = tuple((pose[t + 1, :2] - pose[t, :2]) / dt)
+            rake.angular_velocity = float(pose[t + 1, 2] - pose[t, 2]) / dt
+            seen = touching[0] > 0
+            for _ in range(int(substeps[t])):
+                space.step(dt / int(substeps[t]))
+                seen |= touching[0] > 0
+            path.append(tuple(toy.position))
+            touched.append(seen)
+        space.on_collision(1, 2)
+    return torch.tensor(path, dtype=F64), torch.tensor(touched)
+
+
+def test_skipped_steps_and_chipmunk_layer_change_nothing(table, dmp, six, pull, behind):
+    """Against every step simulated through pymunk's public API: the same paths and contacts."""
+    q6, toys = six
+    moves = [(q6[b], toys[b]) for b in range(len(q6))] + [(q, TOY) for q in pull[0]] + [(behind[1], TOY)]
+    touched = 0
+    for b, (q, toy0) in enumerate(moves):
+        r = table.rollout(q[None], dmp.dt, toy_start=toy0[None])
+        path, contact = _every_step(table, r.q[0], dmp.dt, toy0.tolist())
+        torch.testing.assert_close(r.toy[0], path, rtol=0, atol=1e-6, msg=f"movement {b}")
+        assert torch.equal(r.contact[0], contact), f"movement {b}"
+        touched += bool(contact.any())
+    assert touched >= 4  # most of these movements push the toy
