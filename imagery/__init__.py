@@ -9,24 +9,33 @@ The differentiable arm (a skill's DMP parameters to the rake's path, without the
 table's physics) is :func:`rake_path`; the Gymnasium task is :mod:`imagery.envs`.
 """
 
-from .body import JOINT_NAMES, RAKE, Arm
-from .events import EVENTS, EventConfig
-from .infant import Infant
-from .motor import DMP, PIBB, PIBBConfig
-from .playground import Outcome, Playground, shared_playground
-from .rollout import RakePath, rake_path
-from .vision import Camera, CameraConfig
-from .world import POSTURES, Rollout, Table, TableConfig
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "Arm", "JOINT_NAMES", "RAKE",
-    "Table", "TableConfig", "Rollout", "POSTURES",
-    "Camera", "CameraConfig",
-    "EVENTS", "EventConfig",
-    "DMP", "PIBB", "PIBBConfig",
-    "Playground", "Outcome", "shared_playground",
-    "rake_path", "RakePath",
-    "Infant",
-]
+#: Public name -> the module that defines it.  Imported when first used (PEP 562), so
+#: that ``import imagery`` and ``imagery --help`` do not pay for torch.
+_EXPORTS = {
+    "Arm": "body", "JOINT_NAMES": "body", "RAKE": "body",
+    "Table": "world", "TableConfig": "world", "Rollout": "world", "POSTURES": "world",
+    "Camera": "vision", "CameraConfig": "vision",
+    "EVENTS": "events", "EventConfig": "events",
+    "DMP": "motor", "PIBB": "motor", "PIBBConfig": "motor",
+    "Playground": "playground", "Outcome": "playground", "shared_playground": "playground",
+    "rake_path": "rollout", "RakePath": "rollout",
+    "Infant": "infant",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value  # once: later lookups do not come here
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -369,12 +369,12 @@ def _bench(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)  # before torch: --help and bad flags answer at once
     import torch
 
     from .checkpoint import CheckpointError
     from .config import ConfigError
 
-    args = _parser().parse_args(argv)
     torch.set_num_threads(1)  # tiny tensors: threads only contend; parallelism is by processes
     commands = {"experiment": _experiment, "ablation": _ablation, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
     try:

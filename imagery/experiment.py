@@ -683,12 +683,34 @@ class _Signals:
                 raise _Stop(signum)
 
 
-def _worker_init() -> None:
-    """Worker initializer.  Ctrl-C reaches the whole process group: the parent handles it (it
-    stops the workers); a worker that took it would report it as the result of its infant and
-    go on to the next one.  And: end this worker if the run that started it dies (SIGKILL,
-    OOM): a killed parent cannot shut its pool down, and its workers would go on computing
-    infants nobody will store."""
+#: What a worker needs, imported once by the fork server that local workers are forked from.
+_PRELOAD = ("torch", "pytorch_kinematics", "imagery.infant", "imagery.sequencing", "imagery.abilities")
+
+
+def worker_context():
+    """The start method of local workers: forked from a server that has imported torch and
+    the model once (a worker then starts in a fraction of a second instead of importing
+    them anew, and the server has started no threads, so forking it is safe), or spawned
+    where there is no fork server (Windows)."""
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(_PRELOAD))
+    return context
+
+
+def _worker_init(environment: dict[str, str] | None = None) -> None:
+    """Worker initializer.  The run's environment, as a spawned worker would have it (a fork
+    server keeps the one it started with).  Ctrl-C reaches the whole process group: the parent
+    handles it (it stops the workers); a worker that took it would report it as the result of
+    its infant and go on to the next one.  And: end this worker if the run that started it dies
+    (SIGKILL, OOM): a killed parent cannot shut its pool down, and its workers would go on
+    computing infants nobody will store."""
+    if environment is not None:
+        os.environ.clear()
+        os.environ.update(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
 
@@ -748,13 +770,13 @@ def _local(config, todo, workers, on_done, signals, retries=1):
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has started threads
+    context = worker_context()
     failed: dict[str, str] = {}
 
     def pool_run(jobs_, size):
         broken = []
         handled = set()
-        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init)
+        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init, initargs=(dict(os.environ),))
         futures = {}
         try:
             for job in jobs_:

@@ -30,6 +30,7 @@ import torch
 
 from .body import Arm
 from .motor import DMP, unpack_parameters
+from .threads import one_thread
 from .vision import Camera, CameraConfig
 from .world import POSTURES, Rollout, Table, TableConfig
 
@@ -102,6 +103,7 @@ class Playground:
         goal, weights = unpack_parameters(theta, N_JOINTS, N_BASIS)
         return self.dmp.rollout(start, goal if self.goals == "absolute" else start + goal, weights)
 
+    @one_thread
     def perform(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor | None = None) -> Outcome:
         """Execute skills ``theta`` (B, 35) from arm configurations ``start`` (B, 7), toy at ``toy`` (B, 2).
 

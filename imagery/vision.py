@@ -42,6 +42,7 @@ import torch.nn.functional as F
 
 from .body import RAKE, Arm
 from .limits import MAX_GRID, MAX_RESOLUTION, show
+from .threads import one_thread
 from .world import TableConfig, to_table
 
 __all__ = ["CameraConfig", "Camera", "ARM_LINKS"]
@@ -190,6 +191,7 @@ class Camera:
         seen = red.norm(dim=-1, keepdim=True) >= 0.5 * self._colour_norms[0].to(red)
         return torch.where(seen, red @ centres / mass.clamp_min(1e-12), torch.full_like(red[:, :2], float("nan")))
 
+    @one_thread
     def see(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
         """Render and perceive in one call: the PC vector of the arm at ``q`` and the toy at ``toy``."""
         return self.perceive(self.render(q, toy))

@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -256,8 +257,9 @@ class DMP:
         if not (y0.device == goal.device == weights.device):
             raise ValueError("y0, goal and weights must be on the same device")
         try:
-            batch = torch.broadcast_shapes(y0.shape[:-1], goal.shape[:-1], weights.shape[:-2])
-        except RuntimeError as err:
+            # numpy's rule is torch's; torch.broadcast_shapes would import sympy (~0.3 s) on first use.
+            batch = np.broadcast_shapes(y0.shape[:-1], goal.shape[:-1], weights.shape[:-2])
+        except ValueError as err:
             raise ValueError(
                 f"leading shapes of y0 {tuple(y0.shape)}, goal {tuple(goal.shape)} and "
                 f"weights {tuple(weights.shape)} do not broadcast"
