@@ -89,17 +89,31 @@ class CameraConfig:
         return 2 * self.grid * self.grid
 
 
-def _capsule_coverage(pixels: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: float, pixel: float) -> torch.Tensor:
-    """Fraction of each pixel covered by the capsule a-b: pixels (H, W, 2), a and b (B, 2) -> (B, H, W).
+def _capsule_coverage(u: torch.Tensor, v: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: float, pixel: float):
+    """Fraction of each pixel covered by the capsule a-b, where it can be non-zero.
 
-    Coverage ramps linearly across one pixel at the capsule's edge (anti-aliasing).
+    ``u`` (H,) and ``v`` (W,) are the pixel centres' table coordinates by row and by
+    column, ``a`` and ``b`` (B, 2) the capsules' ends.  Returns the coverage (B, h, w)
+    of the block of rows and columns ``(rows, cols)`` (slices) outside which every
+    sample's coverage is 0.  Coverage ramps linearly across one pixel at the capsule's
+    edge (anti-aliasing).  A pixel's value is computed by the same operations whatever
+    the block: the block only leaves out pixels that are certainly 0.
     """
+    rows = _span(u, torch.minimum(a[:, 0], b[:, 0]).min(), torch.maximum(a[:, 0], b[:, 0]).max(), radius + 2 * pixel)
+    cols = _span(v, torch.minimum(a[:, 1], b[:, 1]).min(), torch.maximum(a[:, 1], b[:, 1]).max(), radius + 2 * pixel)
     ab = b - a
-    au, av = (pixels[..., 0][None] - a[:, 0, None, None]), (pixels[..., 1][None] - a[:, 1, None, None])
+    # Rows vary only u, columns only v: the differences are (B, h, 1) and (B, 1, w).
+    au, av = u[rows][None, :, None] - a[:, 0, None, None], v[cols][None, None, :] - a[:, 1, None, None]
     bu, bv = ab[:, 0, None, None], ab[:, 1, None, None]
     t = ((au * bu + av * bv) / (bu * bu + bv * bv).clamp_min(1e-12)).clamp(0, 1)
     distance = torch.hypot(au - t * bu, av - t * bv)
-    return (0.5 + (radius - distance) / pixel).clamp(0, 1)
+    return (0.5 + (radius - distance) / pixel).clamp(0, 1), rows, cols
+
+
+def _span(centres: torch.Tensor, low: torch.Tensor, high: torch.Tensor, margin: float) -> slice:
+    """The slice of ``centres`` (monotonic) that lie within ``margin`` of [low, high]."""
+    inside = ((centres >= low - margin) & (centres <= high + margin)).nonzero()
+    return slice(int(inside.min()), int(inside.max()) + 1) if len(inside) else slice(0, 0)
 
 
 class Camera:
@@ -126,13 +140,23 @@ class Camera:
         """RGB images (B, 3, H, W) in [0, 1] of the arm at ``q`` (B, 7) and the toy at ``toy`` (B, 2)."""
         q = q.reshape(-1, 7)
         toy = toy.reshape(-1, 2).float()
-        pixels = self.pixels
+        u, v = self.pixels[:, 0, 0], self.pixels[0, :, 1]
         n, res = q.shape[0], self.config.resolution
         image = torch.tensor(_TABLE_RGB)[None, :, None, None].expand(n, 3, res, res).clone()
 
-        def paint(coverage: torch.Tensor, rgb) -> None:
+        def paint(capsules, rgb) -> None:
+            """Paint the union (the most covering) of ``capsules`` [(coverage, rows, cols)]."""
+            rows = slice(min(c[1].start for c in capsules), max(c[1].stop for c in capsules))
+            cols = slice(min(c[2].start for c in capsules), max(c[2].stop for c in capsules))
+            coverage = torch.zeros(n, rows.stop - rows.start, cols.stop - cols.start) if rows.stop > rows.start else None
+            if coverage is None or cols.stop <= cols.start:
+                return
+            for part, r, c in capsules:
+                block = coverage[:, r.start - rows.start : r.stop - rows.start, c.start - cols.start : c.stop - cols.start]
+                torch.maximum(block, part, out=block)
             colour = torch.tensor(rgb, dtype=torch.float32)[None, :, None, None]
-            image.mul_(1 - coverage[:, None]).add_(coverage[:, None] * colour)
+            window = image[:, :, rows, cols]
+            window.mul_(1 - coverage[:, None]).add_(coverage[:, None] * colour)
 
         poses = self.arm.frames(q, ARM_LINKS + ("rake_head",))
         joints = torch.stack([to_table(poses[link][..., :3, 3], self.table)[..., :2] for link in ARM_LINKS], 1).float()
@@ -140,19 +164,16 @@ class Camera:
         centre = to_table(head[..., :3, 3], self.table)[..., :2]
         across = to_table(head[..., :3, 2], self.table)[..., :2] * (RAKE.head_width / 2)
         hand = joints[:, -1]
-        rake = torch.maximum(
-            _capsule_coverage(pixels, hand, centre, RAKE.handle_radius, self.pixel),
-            _capsule_coverage(pixels, centre - across, centre + across, RAKE.head_radius, self.pixel),
-        )
-        arm = torch.zeros(n, res, res)
-        for k in range(len(ARM_LINKS) - 1):
-            arm = torch.maximum(arm, _capsule_coverage(pixels, joints[:, k], joints[:, k + 1], self.config.arm_radius, self.pixel))
-        toy_cover = _capsule_coverage(pixels, toy, toy, self.table.toy_radius, self.pixel)
         # Painter's order: table, rake, arm, then the toy: the infant keeps its eyes on the
         # toy, so a toy under the rake or the hand is still seen (colour detection needs it).
-        paint(rake, RAKE.colour[:3])
-        paint(arm, _ARM_RGB)
-        paint(toy_cover, _TOY_RGB)
+        paint([
+            _capsule_coverage(u, v, hand, centre, RAKE.handle_radius, self.pixel),
+            _capsule_coverage(u, v, centre - across, centre + across, RAKE.head_radius, self.pixel),
+        ], RAKE.colour[:3])
+        paint([
+            _capsule_coverage(u, v, joints[:, k], joints[:, k + 1], self.config.arm_radius, self.pixel) for k in range(len(ARM_LINKS) - 1)
+        ], _ARM_RGB)
+        paint([_capsule_coverage(u, v, toy, toy, self.table.toy_radius, self.pixel)], _TOY_RGB)
         return image
 
     def detect(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
