@@ -1,41 +1,65 @@
-"""``imagery bench``: how fast the model runs, against the floor it cannot beat and a peer library.
+"""``imagery bench``: how fast the model runs, where the time goes, and the floor it cannot beat.
 
-Every figure is measured in the same run (ratios hold on a noisy machine) and
-reported with its number of repeats and its spread (min, median, max):
+Every figure is measured in the same run (ratios hold on a noisy machine), on one
+torch thread, and reported with its number of repeats and its spread (min, median, max):
 
-``overhead_vs_bound``
-    One PI^BB batch of 40 rollouts end to end (DMP, forward kinematics, physics,
-    events) divided by its floor measured alongside (``pibb_batch_40_with_camera``
-    adds the camera's view of each end state, as stage A does): the
-    same number of configurations through the forward kinematics in one call plus the
-    same number of pymunk steps on bare scenes (a toy and a rake, nothing touching).
+``infant_seconds``, ``stage_a``
+    Stage A of a 22-month infant (seed 0), and where its time goes, measured in one
+    more run with a timer around each component: the physics (chipmunk and the
+    stepping loop, per scene), the forward kinematics of the rake (and what is
+    projected on the table), the DMP, the camera, the Hebbian maps C1 and C2, the
+    SOM C3, and the rest (events, PI^BB, bookkeeping).
+``stage_b_seconds``
+    The same infant trained (10 trials) and tested (10 trials) by both children
+    on postures 1 and 4: an infant's conditions in simulation 1.
+``overhead_vs_floor``
+    One PI^BB batch of 40 rollouts (DMP, forward kinematics, physics, events)
+    divided by its floor, measured alongside:
+
+    * the DMP of the batch (:meth:`imagery.motor.DMP.rollout`: a few matrix
+      products, nothing to take away);
+    * the forward kinematics as bare arithmetic: the folded chain's seven matrix
+      products and rotations on the batch's 8,040 configurations, without the
+      arm's checks, the table projection or the pose assembly;
+    * chipmunk's own cost for the physics sub-steps the batch really simulated
+      (:attr:`imagery.world.Rollout.substeps`): that many ``cpSpaceStep`` calls,
+      each timed in a tight loop on a scene of the table (the rake pushing the
+      toy for the steps with contact, passing beside it for the others).
+
+    What the floor leaves out is what a faster implementation could remove: the
+    stepping loop in Python, building each scene, the skip tests, the table
+    projection.  It cannot be beaten by this model: the sub-steps are what keeps
+    the rake from passing through the toy, and skipped steps are already free.
 ``dmp_speedup_vs_movement_primitives``
     The batched DMP (7 joints, 4 basis functions, 200 steps, 40 samples) against
     DFKI's movement_primitives DMP doing the same 40 samples in its own loop
     (``pip install 'imagery[bench]'``; null if it is not installed).
-``infant_seconds``, ``rollouts_per_second``
-    Stage A of a 22-month infant (seed 0).
 ``experiment_infants_per_second_1_worker``, ``..._2_workers``, ``worker_peak_rss_mb``
     The quick experiment's infants with 1 and with 2 local worker processes, timed
-    on warm workers (``worker_startup_seconds`` is reported apart: a long run pays
-    it once per worker), and the peak resident memory of a worker.
+    on warm workers, and the peak resident memory of a worker.
+``worker_server_start_seconds``, ``worker_start_seconds``
+    Local workers fork from a server that imports torch and the model once per run
+    (:func:`imagery.experiment.worker_context`): what starting that server costs,
+    and what a worker costs after it.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import platform
 import resource
 import statistics
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
-__all__ = ["main", "measure"]
+__all__ = ["main", "measure", "batch_floor", "stage_a_breakdown"]
 
 
 def _timed(fn, repeats: int) -> dict:
@@ -45,7 +69,7 @@ def _timed(fn, repeats: int) -> dict:
         start = time.perf_counter()
         fn()
         times.append(time.perf_counter() - start)
-    return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times), "repeats": repeats}
+    return _spread(times, "s")
 
 
 def _spread(values: list[float], unit: str) -> dict:
@@ -55,7 +79,6 @@ def _spread(values: list[float], unit: str) -> dict:
 def _pibb_batch():
     """One stage-A learning batch: 10 samples x 4 postures around a smart move."""
     from .development import smart_moves
-    from .events import detect
     from .motor import sample
     from .playground import shared_playground
 
@@ -65,42 +88,114 @@ def _pibb_batch():
     covariance = torch.cat([torch.full((7,), 0.25**2), torch.full((28,), 80.0**2)])
     samples = sample(mean, covariance, 40, generator)
     starts = pg.posture(torch.arange(1, 5).repeat_interleave(10))
-
-    def batch():
-        # The issue's end to end: DMP, forward kinematics, physics, events.
-        detect(pg.table.rollout(pg.trajectories(samples, starts), pg.dmp.dt))
-
-    def seen():
-        # What stage A adds on top: the camera's view of each end state.
-        pg.perform(samples, starts)
-
-    return pg, samples, starts, batch, seen
+    return pg, samples, starts
 
 
-def _floor(pg, samples, starts):
-    """The floor of one batch: its FK in one call plus as many bare pymunk steps."""
-    import pymunk
+def _step_cost(table, contact: bool, steps: int = 20000) -> float:
+    """Seconds of one chipmunk step (``cpSpaceStep`` through pymunk's cffi layer) on a scene of
+    the table: the rake's head bar pushing the toy, or moving beside it."""
+    import pymunk._chipmunk_cffi as chipmunk
 
+    c = table.config
+    u, v = c.toy_start
+    gap = 0.0 if contact else 0.2  # metres between the bar's edge and the toy's
+    pose = np.array([u + c.toy_radius + 0.01 + gap, v, 0.0])  # the bar just beyond the toy, across the forward direction
+    with table._scene(pose, np.array([u, v])) as (space, rake, toy, head, handle):
+        rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
+        step, space_p = chipmunk.lib.cpSpaceStep, space._space
+        for _ in range(10):
+            step(space_p, 0.0025)
+        start = time.perf_counter()
+        for _ in range(steps):
+            step(space_p, 0.0025)
+        return (time.perf_counter() - start) / steps
+
+
+def batch_floor(repeats: int = 5) -> dict:
+    """A 40-rollout PI^BB batch end to end and its floor (see the module doc), in seconds."""
+    from .events import detect
+
+    pg, samples, starts = _pibb_batch()
     q = pg.trajectories(samples, starts)
-    n, steps = q.shape[0], q.shape[1]
-    flat = q.reshape(-1, 7)
+    flat = pg.arm.clamp(q).reshape(-1, 7)
+    chain = pg.arm.folded
+    rollout = pg.table.rollout(q, pg.dmp.dt)
+    contact_steps = int(rollout.substeps[rollout.contact].sum())
+    free_steps = int(rollout.substeps.sum()) - contact_steps
+    batch = _timed(lambda: detect(pg.table.rollout(pg.trajectories(samples, starts), pg.dmp.dt)), repeats)
+    dmp = _timed(lambda: pg.trajectories(samples, starts), repeats)
+    fk = _timed(lambda: chain.poses(flat, ("rake_head",)), repeats)
+    contact_cost, free_cost = _step_cost(pg.table, True), _step_cost(pg.table, False)
+    physics = contact_steps * contact_cost + free_steps * free_cost
+    floor = dmp["median_s"] + fk["median_s"] + physics
+    return {
+        "batch": batch,
+        "floor_s": floor,
+        "floor_dmp": dmp,
+        "floor_fk": fk,
+        "floor_physics_s": physics,
+        "simulated_substeps": {"with_contact": contact_steps, "without": free_steps,
+                               "control_steps_simulated": int((rollout.substeps > 0).sum()), "control_steps": int(rollout.substeps[:, 1:].numel())},
+        "chipmunk_step_us": {"with_contact": contact_cost * 1e6, "without": free_cost * 1e6},
+        "overhead_vs_floor": batch["median_s"] / floor,
+    }
 
-    def fk():
-        pg.arm.forward_kinematics(flat, link="rake_head")
 
-    def physics():
-        for _ in range(n):
-            space = pymunk.Space()
-            toy = pymunk.Body(0.05, 1e-5)
-            toy.position = (0.43, -0.10)
-            rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-            rake.position = (0.48, -0.30)
-            space.add(toy, pymunk.Circle(toy, 0.03), rake, pymunk.Segment(rake, (0, -0.1), (0, 0.1), 0.01))
-            for _ in range(steps - 1):
-                rake.velocity = (0.0, 0.01)
-                space.step(0.01)
+@contextmanager
+def _stopwatches(totals: dict[str, float]):
+    """Time every call of the model's components into ``totals`` (seconds by component)."""
+    from .brain.hebbian import DeltaRuleMap
+    from .brain.som import SOM
+    from .playground import Playground
+    from .vision import Camera
+    from .world import Table
 
-    return fk, physics
+    targets = [
+        (Table, "_simulate_scene", "physics"), (Table, "rake_state", "forward kinematics"),
+        (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
+        (DeltaRuleMap, "learn", "C1, C2"), (DeltaRuleMap, "train_step", "C1, C2"),
+        (SOM, "learn", "C3"), (SOM, "learn_outcomes", "C3"),
+    ]
+    inside = set()
+    saved = []
+    for owner, name, component in targets:
+        if not hasattr(owner, name):
+            continue
+        function = getattr(owner, name)
+        saved.append((owner, name, function))
+
+        def timed(*args, _function=function, _component=component, **kwargs):
+            if _component in inside:  # a component calling itself (learn -> train_step) counts once
+                return _function(*args, **kwargs)
+            inside.add(_component)
+            start = time.perf_counter()
+            try:
+                return _function(*args, **kwargs)
+            finally:
+                totals[_component] = totals.get(_component, 0.0) + time.perf_counter() - start
+                inside.discard(_component)
+
+        setattr(owner, name, timed)
+    try:
+        yield totals
+    finally:
+        for owner, name, function in saved:
+            setattr(owner, name, function)
+
+
+def stage_a_breakdown(age: int = 22, seed: int = 0) -> dict:
+    """Seconds of stage A by component (one timed run; ``other`` is what the timers do not cover)."""
+    from .infant import Infant
+
+    infant = Infant(age, seed)
+    totals: dict[str, float] = {}
+    with _stopwatches(totals):
+        start = time.perf_counter()
+        infant.develop()
+        total = time.perf_counter() - start
+    # The physics runs inside the rollout's forward kinematics' caller, not inside it: no overlap.
+    totals["other"] = total - sum(totals.values())
+    return {"total_s": total, "components_s": totals}
 
 
 def _dmp_comparison(repeats: int) -> dict:
@@ -133,63 +228,84 @@ def _dmp_comparison(repeats: int) -> dict:
     return result
 
 
-def _warm_worker(_: int) -> int:
-    """Start-up work of a worker: imports, the arm's chains, the posture views."""
-    import os
+def _stage_b(infant) -> float:
+    """Seconds of simulation 1's conditions for ``infant``: both children, postures 1 and 4."""
+    from . import sequencing
+    from .infant import Infant
 
+    with tempfile.TemporaryDirectory(prefix="imagery-bench-") as scratch:
+        checkpoint = infant.save(Path(scratch) / "infant.safetensors")
+        start = time.perf_counter()
+        for child in sequencing.CHILDREN:
+            for posture in (1, 4):
+                subject = Infant.load(checkpoint)
+                sequencing.train(subject, child, posture, 10)
+                sequencing.test(subject, child, posture, 10)
+        return time.perf_counter() - start
+
+
+def _warm_worker(_: int) -> int:
+    """Start-up work of a worker: the arm's chains, the posture views."""
     from .playground import shared_playground
 
     shared_playground()
     return os.getpid()
 
 
-def _experiment_throughput(workers: int, infants: int) -> tuple[float, float, float]:
-    """(infants per second, worker start-up seconds, peak worker RSS in MB) on the quick experiment.
-
-    Throughput is timed on warm workers (start-up measured apart), as in a long run
-    where it is paid once per worker.
-    """
-    import multiprocessing
+def _experiment_throughput(workers: int, infants: int) -> dict:
+    """Infants per second on the quick experiment with ``workers`` local workers, and what starting them cost."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from .experiment import jobs, quick_config, run_job
+    from .experiment import jobs, quick_config, run_job, worker_context
 
     config = quick_config()
     todo = jobs(replace(config, infants=max(1, infants // len(config.ages) + 1)))[:infants]
+    context = worker_context()
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         list(pool.map(_warm_worker, range(workers)))
         warm = time.perf_counter()
         list(pool.map(run_job, [config] * len(todo), todo))
         elapsed = time.perf_counter() - warm
-    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return len(todo) / elapsed, warm - start, peak_kb / 1024
+    return {"infants_per_second": len(todo) / elapsed, "start_s": warm - start,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
+
+
+def _worker_starts() -> tuple[float, float]:
+    """(seconds to start the fork server, seconds to start one worker from it)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .experiment import worker_context
+
+    context = worker_context()
+    times = []
+    for _ in range(3):  # the first pays for the server (if this process has not started one yet)
+        start = time.perf_counter()
+        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+            pool.submit(os.getpid).result()
+        times.append(time.perf_counter() - start)
+    return times[0], min(times[1:])
 
 
 def measure(quick: bool = False, progress=print) -> dict:
     """Run every benchmark; returns the JSON-able figures."""
-    torch.set_num_threads(1)
+    from .infant import Infant
+    from .threads import one_thread
+
     repeats = 3 if quick else 10
     report: dict = {
-        "machine": {"cpus": __import__("os").cpu_count(), "processor": platform.processor() or platform.machine(),
-                    "python": platform.python_version(), "torch": torch.__version__, "threads": torch.get_num_threads()},
+        "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+                    "python": platform.python_version(), "torch": torch.__version__},
         "quick": quick,
     }
-    progress("rollout batch against its floor ...")
-    pg, samples, starts, batch, seen = _pibb_batch()
-    fk, physics = _floor(pg, samples, starts)
-    end_to_end, fk_time, physics_time = _timed(batch, repeats), _timed(fk, repeats), _timed(physics, repeats)
-    report["pibb_batch_40_with_camera"] = _timed(seen, repeats)
-    floor = fk_time["median_s"] + physics_time["median_s"]
-    report["pibb_batch_40"] = end_to_end
-    report["floor_fk"] = fk_time
-    report["floor_physics"] = physics_time
-    report["overhead_vs_bound"] = end_to_end["median_s"] / floor
+    progress("worker start-up ...")
+    # First, before this process has run torch: the fork server is started from here.
+    report["worker_server_start_seconds"], report["worker_start_seconds"] = _worker_starts()
+    progress("a 40-rollout PI^BB batch against its floor ...")
+    report.update(one_thread(batch_floor)(repeats))
     progress("DMP against movement_primitives ...")
-    report.update(_dmp_comparison(repeats * 3))
-    progress("a 22-month infant ...")
-    from .infant import Infant
-
+    report.update(one_thread(_dmp_comparison)(repeats * 3))
+    progress("stage A of a 22-month infant ...")
     seconds, rates = [], []
     for _ in range(1 if quick else 3):
         infant = Infant(22, 0)
@@ -201,17 +317,41 @@ def measure(quick: bool = False, progress=print) -> dict:
     report["infant_seconds"] = statistics.median(seconds)
     report["infant"] = _spread(seconds, "s") | {"rollouts": infant.rollouts, "skills": len(infant.skills)}
     report["rollouts_per_second"] = statistics.median(rates)
+    report["stage_a"] = stage_a_breakdown()
+    progress("stage B of the same infant ...")
+    report["stage_b_seconds"] = _stage_b(infant)
     progress("experiment throughput with 1 and 2 workers ...")
     n = 4 if quick else 8
-    one, start_one, rss_one = _experiment_throughput(1, n)
-    two, start_two, rss_two = _experiment_throughput(2, n)
-    report["experiment_infants_per_second_1_worker"] = one
-    report["experiment_infants_per_second_2_workers"] = two
-    report["experiment_speedup_2_workers"] = two / one
+    one, two = _experiment_throughput(1, n), _experiment_throughput(2, n)
+    report["experiment_infants_per_second_1_worker"] = one["infants_per_second"]
+    report["experiment_infants_per_second_2_workers"] = two["infants_per_second"]
+    report["experiment_speedup_2_workers"] = two["infants_per_second"] / one["infants_per_second"]
     report["experiment_infants_measured"] = n
-    report["worker_startup_seconds"] = max(start_one, start_two)
-    report["worker_peak_rss_mb"] = max(rss_one, rss_two)
+    report["worker_peak_rss_mb"] = max(one["peak_rss_mb"], two["peak_rss_mb"])
     return report
+
+
+def rows(report: dict) -> list[tuple[str, str]]:
+    """The report as (figure, value) lines, as ``imagery bench`` prints them."""
+    batch = report["batch"]
+    out = [
+        ("infant_seconds (stage A, 22 months, seed 0)", f"{report['infant_seconds']:.2f} ({report['infant']['rollouts']} rollouts)"),
+    ]
+    out += [(f"  {name}", f"{seconds:.2f}") for name, seconds in sorted(report["stage_a"]["components_s"].items(), key=lambda kv: -kv[1])]
+    out += [
+        ("stage_b_seconds (4 conditions, 10 + 10 trials)", f"{report['stage_b_seconds']:.2f}"),
+        ("overhead_vs_floor (40-rollout PI^BB batch / floor)", f"{report['overhead_vs_floor']:.2f}"),
+        ("  batch, median [min, max] ms", f"{batch['median_s'] * 1e3:.1f} [{batch['min_s'] * 1e3:.1f}, {batch['max_s'] * 1e3:.1f}]"),
+        ("  floor: DMP + FK + chipmunk, ms", f"{report['floor_dmp']['median_s'] * 1e3:.1f} + {report['floor_fk']['median_s'] * 1e3:.1f} + {report['floor_physics_s'] * 1e3:.1f}"),
+        ("  sub-steps simulated (with / without contact)", f"{report['simulated_substeps']['with_contact']} / {report['simulated_substeps']['without']}"),
+        ("dmp_speedup_vs_movement_primitives", "n/a" if report["dmp_speedup_vs_movement_primitives"] is None else f"{report['dmp_speedup_vs_movement_primitives']:.0f}x"),
+        ("rollouts_per_second", f"{report['rollouts_per_second']:.0f}"),
+        ("experiment infants/s, 1 worker", f"{report['experiment_infants_per_second_1_worker']:.2f}"),
+        ("experiment infants/s, 2 workers", f"{report['experiment_infants_per_second_2_workers']:.2f} (x{report['experiment_speedup_2_workers']:.2f})"),
+        ("worker start: fork server (once per run) / a worker, s", f"{report['worker_server_start_seconds']:.2f} / {report['worker_start_seconds']:.3f}"),
+        ("worker peak RSS, MB", f"{report['worker_peak_rss_mb']:.0f}"),
+    ]
+    return out
 
 
 def main(quick: bool = False, json_path: str | None = None) -> int:
@@ -220,21 +360,9 @@ def main(quick: bool = False, json_path: str | None = None) -> int:
         if not (target.parent if str(target.parent) else Path(".")).is_dir():
             raise ValueError(f"--json {target}: folder {target.parent} does not exist")
     report = measure(quick)
-    rows = [
-        ("overhead_vs_bound (40-rollout PI^BB batch / floor)", f"{report['overhead_vs_bound']:.2f}"),
-        ("  batch, median [min, max] s", f"{report['pibb_batch_40']['median_s']:.3f} [{report['pibb_batch_40']['min_s']:.3f}, {report['pibb_batch_40']['max_s']:.3f}]"),
-        ("  floor: FK + bare pymunk, s", f"{report['floor_fk']['median_s']:.3f} + {report['floor_physics']['median_s']:.3f}"),
-        ("  with the camera's views, s", f"{report['pibb_batch_40_with_camera']['median_s']:.3f}"),
-        ("dmp_speedup_vs_movement_primitives", "n/a" if report["dmp_speedup_vs_movement_primitives"] is None else f"{report['dmp_speedup_vs_movement_primitives']:.0f}x"),
-        ("infant_seconds (22 months, seed 0)", f"{report['infant_seconds']:.2f} ({report['infant']['rollouts']} rollouts)"),
-        ("rollouts_per_second", f"{report['rollouts_per_second']:.0f}"),
-        ("experiment infants/s, 1 worker", f"{report['experiment_infants_per_second_1_worker']:.2f}"),
-        ("experiment infants/s, 2 workers", f"{report['experiment_infants_per_second_2_workers']:.2f} (x{report['experiment_speedup_2_workers']:.2f})"),
-        ("worker start-up, s", f"{report['worker_startup_seconds']:.1f}"),
-        ("worker peak RSS, MB", f"{report['worker_peak_rss_mb']:.0f}"),
-    ]
-    width = max(len(k) for k, _ in rows)
-    for key, value in rows:
+    lines = rows(report)
+    width = max(len(k) for k, _ in lines)
+    for key, value in lines:
         print(f"{key:<{width}}  {value}")
     if json_path is not None:
         with tempfile.NamedTemporaryFile("w", dir=Path(json_path).parent or ".", delete=False, suffix=".tmp") as f:

@@ -125,6 +125,9 @@ class Rollout:
     contact: torch.Tensor  # (B, T) bool: rake and toy touched during the step ending at t
     met_table: torch.Tensor  # (B,) bool: the movement stopped where the rake met the table
     q: torch.Tensor = field(repr=False)  # (B, T, 7) the joint trajectory that was executed
+    #: (B, T) int: physics sub-steps simulated during the step ending at t (0: skipped,
+    #: nothing could touch the resting toy); what the physics cost (:mod:`imagery.bench`).
+    substeps: torch.Tensor = field(repr=False, default=None)
 
     @property
     def touched(self) -> torch.Tensor:
@@ -301,12 +304,13 @@ class Table:
         toy = np.empty((n, steps, 2))
         toy[:] = toy0[:, None]
         contact = np.zeros((n, steps), dtype=bool)
+        simulated = np.zeros((n, steps), dtype=np.int64)
         if steps > 1 and n > 0:
             substeps = self._substeps(pose, reach, dt)
             margins = _touch_margins(pose, reach, c.toy_radius)
             # Scenes in which the rake never comes near the resting toy need no physics at all.
             for b in np.flatnonzero(_near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins).any(axis=1)):
-                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], margins[0][b], margins[1][b], toy[b], contact[b])
+                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], margins[0][b], margins[1][b], toy[b], contact[b], simulated[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -315,9 +319,10 @@ class Table:
             contact=torch.from_numpy(contact),
             met_table=met_table,
             q=q,
+            substeps=torch.from_numpy(simulated),
         )
 
-    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out):
+    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out):
         """One scene, stepped only where something can happen.
 
         A simulated control step places the rake where forward kinematics puts it
@@ -328,9 +333,9 @@ class Table:
         does not depend on its batch.
         """
         with self._scene(pose[0], toy0) as (space, rake, toy, head, handle):
-            self._step_scene(space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out)
+            self._step_scene(space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out)
 
-    def _step_scene(self, space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out):
+    def _step_scene(self, space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out):
         steps = pose.shape[0]
         touching = [0]  # open rake-toy contacts
 
@@ -410,6 +415,7 @@ class Table:
                         break
             toy_out[start + 1 : t + 1] = path
             contact_out[start + 1 : t + 1] = touched
+            simulated_out[start + 1 : t + 1] = substeps[start:t]
             here = np.array(path[-1])
         # Tearing the space down separates every contact: no one is listening any more.
         space.on_collision(_TOY, _RAKE)

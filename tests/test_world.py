@@ -323,11 +323,14 @@ def test_skipped_steps_and_chipmunk_layer_change_nothing(table, dmp, six, pull, 
     """Against every step simulated through pymunk's public API: the same paths and contacts."""
     q6, toys = six
     moves = [(q6[b], toys[b]) for b in range(len(q6))] + [(q, TOY) for q in pull[0]] + [(behind[1], TOY)]
-    touched = 0
+    touched = skipped = 0
     for b, (q, toy0) in enumerate(moves):
         r = table.rollout(q[None], dmp.dt, toy_start=toy0[None])
         path, contact = _every_step(table, r.q[0], dmp.dt, toy0.tolist())
         torch.testing.assert_close(r.toy[0], path, rtol=0, atol=1e-6, msg=f"movement {b}")
         assert torch.equal(r.contact[0], contact), f"movement {b}"
+        assert bool((r.substeps[0][contact] > 0).all()), f"movement {b}: a step with contact was not simulated"
         touched += bool(contact.any())
+        skipped += int((r.substeps[0, 1:] == 0).sum())
     assert touched >= 4  # most of these movements push the toy
+    assert skipped > 0
