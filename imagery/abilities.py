@@ -20,6 +20,7 @@ from __future__ import annotations
 import torch
 
 from .events import EVENTS, NO_EVENT, detect
+from .tasks import retrieved
 
 __all__ = ["skill_outcomes", "posture4_solutions", "abilities", "TOOL_FAR"]
 
@@ -50,13 +51,13 @@ def skill_outcomes(infant) -> list[dict]:
     toy0 = pg.toy_start.expand(len(dmps), 2)
     first = _perform(infant, dmps, pg.posture(postures), toy0)
     events = detect(first.rollout, infant.config.events)
-    retrieved = pg.retrieved(first.toy_end)
+    within = retrieved(first.toy_end, pg.table.config)
     pulls = _pulls(infant)
     then = None
     if pulls:
         k = len(dmps)
         second = _perform(infant, [p for p in pulls for _ in range(k)], first.q_end.repeat(len(pulls), 1), first.toy_end.repeat(len(pulls), 1))
-        then = pg.retrieved(second.toy_end).view(len(pulls), k).any(dim=0)
+        then = retrieved(second.toy_end, pg.table.config).view(len(pulls), k).any(dim=0)
     out = []
     for i, skill in enumerate(skills):
         per = {}
@@ -66,7 +67,7 @@ def skill_outcomes(infant) -> list[dict]:
             per[str(j + 1)] = {
                 "event": None if e == NO_EVENT else EVENTS[e],
                 "toy": [round(float(x), 4) for x in first.toy_end[b]],
-                "retrieved": bool(retrieved[b]),
+                "retrieved": bool(within[b]),
                 "then_pull_retrieves": None if then is None else bool(then[b]),
             }
         out.append({"dmp": skill.dmp, "event": skill.event, "postures": per})
@@ -87,9 +88,9 @@ def posture4_solutions(infant) -> dict:
     n = len(dmps)
     q4 = pg.posture(TOOL_FAR).expand(n, 7)
     first = _perform(infant, dmps, q4, pg.toy_start.expand(n, 2))
-    alone = pg.retrieved(first.toy_end)
+    alone = retrieved(first.toy_end, pg.table.config)
     second = _perform(infant, [b for _ in dmps for b in dmps], first.q_end.repeat_interleave(n, 0), first.toy_end.repeat_interleave(n, 0))
-    both = pg.retrieved(second.toy_end).view(n, n)
+    both = retrieved(second.toy_end, pg.table.config).view(n, n)
     pairs = [[a, b] for i, a in enumerate(dmps) for j, b in enumerate(dmps) if not bool(alone[i]) and bool(both[i, j])]
     return {"one_move": [a for i, a in enumerate(dmps) if bool(alone[i])], "two_moves": pairs}
 

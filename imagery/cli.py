@@ -287,7 +287,7 @@ def _sequence(args) -> int:
 
     infant = Infant.load(args.checkpoint)
     training = sequencing.train(infant, args.child, args.posture, args.trials)
-    result = sequencing.test(infant, args.child, args.posture, args.tests)
+    result = sequencing.evaluate(infant, args.child, args.posture, args.tests)
     if args.json:
         print(json.dumps({"success_rate": result.success_rate, "training": training.to_dict(), "test": result.to_dict()}, indent=2))
     else:

@@ -1,8 +1,11 @@
 """Typed configuration: frozen dataclasses validated once, read from and written to plain dicts.
 
-Every option of the model lives in one of these dataclasses (each room keeps its
-own: :class:`~imagery.world.TableConfig`, :class:`~imagery.vision.CameraConfig`,
-...); :class:`InfantConfig` gathers those an infant is made of.  :func:`from_dict`
+Every option of the model lives in one of these dataclasses, each beside the room
+it configures (:class:`~imagery.world.TableConfig`, :class:`~imagery.vision.CameraConfig`,
+:class:`~imagery.development.DevelopmentConfig` with stage A,
+:class:`~imagery.sequencing.SequencingConfig` with stage B, ...);
+:class:`InfantConfig` gathers those an infant is made of, and is re-exported here
+with them.  :func:`from_dict`
 builds any of them from a (TOML or JSON) mapping and refuses unknown or mistyped
 fields by their dotted name, so a misspelt option is an error, never silently ignored.
 """
@@ -16,122 +19,24 @@ import typing
 from dataclasses import dataclass, field
 
 from .brain import DeltaRuleConfig, QConfig, SOMConfig
-from .limits import MAX_SHOWN, show
+from .development import DevelopmentConfig
 from .events import EventConfig
-from .motor import PIBBConfig
+from .limits import MAX_SHOWN, ConfigError, show
+from .sequencing import SequencingConfig
 from .vision import CameraConfig
 from .world import TableConfig
 
-__all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError", "from_dict", "to_dict"]
+__all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError", "AGES", "check_age", "from_dict", "to_dict"]
 
 AGES = {14: 2, 16: 3, 18: 4, 20: 5, 22: 6}  # months -> number of IM detectors (MODEL.md)
 DETECTOR_CHOICES = ("pull-first", "random")
 
 
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or invalid; the message names the field."""
-
-
-def _positive(owner: str, name: str, value, integer: bool = False, allow_zero: bool = False) -> None:
-    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        kind = "an integer" if integer else "a number"
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{owner}.{name} must be {kind} {bound}, got {show(value)}")
-
-
-@dataclass(frozen=True)
-class DevelopmentConfig:
-    """Stage A (MODEL.md "Stage A"): exploration, PI^BB learning, competence."""
-
-    #: Candidate movements rolled out together while exploring (one batch).
-    exploration_batch: int = 40
-    #: Exploration gives up after this many batches in all and reports the skills not found.
-    max_exploration_batches: int = 40
-    #: The "smart move" a free DMP starts from: a minimum-jerk reach of random joint
-    #: offsets (std, rad) with a random per-joint over/undershoot (fraction of the offset).
-    smart_move_std: float = 0.4
-    smart_move_bend: float = 1.0
-    #: Noise added to the goal offsets at each exploratory reinitialisation (rad).
-    exploration_goal_std: float = 0.5
-    epochs: int = 10
-    min_competence_change: float = 0.05
-    #: The early stop is checked from this epoch on (the seed's rule stops learning
-    #: skills that stall for one epoch before PI^BB has found the other postures).
-    min_epochs: int = 4
-    #: PI^BB exploration of the goal offsets (rad) and shape weights (their own scale).
-    goal_std: float = 0.25
-    weight_std: float = 80.0
-    pibb: PIBBConfig = field(default_factory=PIBBConfig)
-    competence_rollouts: int = 10
-    #: Motor-execution noise on the goal offsets of competence rollouts (rad; 0 allowed).
-    execution_noise: float = 0.02
-    c1_repeats: int = 10
-    c2_repeats: int = 10
-    som_repeats: int = 50
-    #: HIP reads "this goal is reachable from here" above this activation (C2 learns a
-    #: target of 1 on each success, so 0.5 is half-way to "known").
-    hip_threshold: float = 0.5
-    #: The seed's 4 extra DMPs: an enabled event already acquired whose HIP stays low
-    #: at a posture may be learnt again, by a free DMP, from the postures where it is
-    #: low.  False: an acquired event is never learnt again (the earlier reading).
-    extra_dmps: bool = True
-    #: MODEL.md's guard on the extra DMPs: they serve interaction goals only, never
-    #: pull (pulling derives from grasping the tool-toy composite, the seed) and never
-    #: a movement that brings the toy within reach from where it was learnt (that is
-    #: retrieving, whatever the toy's direction): either would be a one-move solution
-    #: of situation 4.  A guarded relearn is discarded and recorded (Infant.discarded).
-    guard_extra_dmps: bool = True
-    #: What C3 learns from a competence test: "all" its rollouts (what the skill really
-    #: does from each posture, MODEL.md "C3 learns what really happened"), or only the
-    #: "successes" (the seed's pseudocode, the earlier reading).
-    c3_learns: str = "all"
-
-    def __post_init__(self):
-        for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
-            _positive("development", name, getattr(self, name), integer=True)
-        for name in ("smart_move_std", "goal_std", "weight_std"):
-            _positive("development", name, getattr(self, name))
-        for name in ("smart_move_bend", "exploration_goal_std", "execution_noise", "min_competence_change"):
-            _positive("development", name, getattr(self, name), allow_zero=True)
-        if not (math.isfinite(self.hip_threshold) and 0.0 < self.hip_threshold < 1.0):
-            raise ConfigError(f"development.hip_threshold must be in (0, 1), got {self.hip_threshold!r}")
-        if self.c3_learns not in ("all", "successes"):
-            raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
-        if self.min_epochs > self.epochs:
-            raise ConfigError(f"development.min_epochs ({self.min_epochs}) must be <= development.epochs ({self.epochs})")
-
-
-@dataclass(frozen=True)
-class SequencingConfig:
-    """Stage B (MODEL.md "Stage B"): trials of up to ``attempts`` movements."""
-
-    attempts: int = 5
-    #: Softmax temperature over PMC activation (C1 + C4).
-    temperature: float = 0.1
-    #: Weight of C1's affordances in the PMC activation (C4's Q-values have weight 1).
-    affordance_weight: float = 1.0
-    #: Planning child at test: candidates imagined per attempt (best softmax choices
-    #: first) and look-ahead depth (1 = the action's own outcome, 2 = one more step).
-    planning_candidates: int = 3
-    planning_depth: int = 2
-    #: C3 imagines only what it knows: a (situation, action) cue farther than this from
-    #: its best-matching unit (unit-normalised situation space) is imagined to change
-    #: nothing, rather than to do what the action did in some other situation.  Measured
-    #: on the seed-0 infant with a constructed hook: the hook's outcome is 0.16 from the
-    #: pull's posture-1 unit (a true likeness: the pull retrieves from there), the
-    #: outcome of a failed pull from posture 4 is 0.54 from it (a false one: pulling again
-    #: does nothing), and distinct postures are 1.0-1.25 apart.  At 0.6 the planning
-    #: child planned "pull, then pull" from posture 4 and never solved it; at 0.3 it
-    #: imagines the hook, then the pull.
-    familiarity: float = 0.3
-
-    def __post_init__(self):
-        for name in ("attempts", "planning_candidates", "planning_depth"):
-            _positive("sequencing", name, getattr(self, name), integer=True)
-        _positive("sequencing", "temperature", self.temperature)
-        _positive("sequencing", "affordance_weight", self.affordance_weight, allow_zero=True)
-        _positive("sequencing", "familiarity", self.familiarity)
+def check_age(age_months) -> int:
+    """An age of :data:`AGES` (an int, not a bool or a float), or ValueError."""
+    if isinstance(age_months, bool) or not isinstance(age_months, int) or age_months not in AGES:
+        raise ValueError(f"age must be one of {', '.join(map(str, AGES))} months, got {age_months!r}")
+    return age_months
 
 
 @dataclass(frozen=True)

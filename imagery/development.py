@@ -26,16 +26,84 @@ Competence
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
+from typing import Callable
 
 import torch
 
-from .events import EVENTS, detect
-from .motor import decay_covariance, fit_dmp, pack_parameters, sample, update, weights_from_costs
+from .events import EVENTS, EventConfig, detect
+from .limits import ConfigError, check_positive
+from .motor import PIBB, PIBBConfig, fit_dmp, pack_parameters
+from .playground import N_JOINTS, N_PARAMS, Playground
+from .tasks import EventTask, retrieved
+from .world import POSTURES
 
-__all__ = ["Skill", "develop", "smart_moves"]
+__all__ = ["DevelopmentConfig", "DevelopmentReport", "Development", "Skill", "develop", "smart_moves"]
 
-N_POSTURES = 4
+N_POSTURES = len(POSTURES)
+
+
+@dataclass(frozen=True)
+class DevelopmentConfig:
+    """Stage A (MODEL.md "Stage A"): exploration, PI^BB learning, competence."""
+
+    #: Candidate movements rolled out together while exploring (one batch).
+    exploration_batch: int = 40
+    #: Exploration gives up after this many batches in all and reports the skills not found.
+    max_exploration_batches: int = 40
+    #: The "smart move" a free DMP starts from: a minimum-jerk reach of random joint
+    #: offsets (std, rad) with a random per-joint over/undershoot (fraction of the offset).
+    smart_move_std: float = 0.4
+    smart_move_bend: float = 1.0
+    #: Noise added to the goal offsets at each exploratory reinitialisation (rad).
+    exploration_goal_std: float = 0.5
+    epochs: int = 10
+    min_competence_change: float = 0.05
+    #: The early stop is checked from this epoch on (the seed's rule stops learning
+    #: skills that stall for one epoch before PI^BB has found the other postures).
+    min_epochs: int = 4
+    #: PI^BB exploration of the goal offsets (rad) and shape weights (their own scale).
+    goal_std: float = 0.25
+    weight_std: float = 80.0
+    pibb: PIBBConfig = field(default_factory=PIBBConfig)
+    competence_rollouts: int = 10
+    #: Motor-execution noise on the goal offsets of competence rollouts (rad; 0 allowed).
+    execution_noise: float = 0.02
+    c1_repeats: int = 10
+    c2_repeats: int = 10
+    som_repeats: int = 50
+    #: HIP reads "this goal is reachable from here" above this activation (C2 learns a
+    #: target of 1 on each success, so 0.5 is half-way to "known").
+    hip_threshold: float = 0.5
+    #: The seed's 4 extra DMPs: an enabled event already acquired whose HIP stays low
+    #: at a posture may be learnt again, by a free DMP, from the postures where it is
+    #: low.  False: an acquired event is never learnt again (the earlier reading).
+    extra_dmps: bool = True
+    #: MODEL.md's guard on the extra DMPs: they serve interaction goals only, never
+    #: pull (pulling derives from grasping the tool-toy composite, the seed) and never
+    #: a movement that brings the toy within reach from where it was learnt (that is
+    #: retrieving, whatever the toy's direction): either would be a one-move solution
+    #: of situation 4.  A guarded relearn is discarded and recorded (Infant.discarded).
+    guard_extra_dmps: bool = True
+    #: What C3 learns from a competence test: "all" its rollouts (what the skill really
+    #: does from each posture, MODEL.md "C3 learns what really happened"), or only the
+    #: "successes" (the seed's pseudocode, the earlier reading).
+    c3_learns: str = "all"
+
+    def __post_init__(self):
+        for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
+            check_positive("development", name, getattr(self, name), integer=True)
+        for name in ("smart_move_std", "goal_std", "weight_std"):
+            check_positive("development", name, getattr(self, name))
+        for name in ("smart_move_bend", "exploration_goal_std", "execution_noise", "min_competence_change"):
+            check_positive("development", name, getattr(self, name), allow_zero=True)
+        if not (math.isfinite(self.hip_threshold) and 0.0 < self.hip_threshold < 1.0):
+            raise ConfigError(f"development.hip_threshold must be in (0, 1), got {self.hip_threshold!r}")
+        if self.c3_learns not in ("all", "successes"):
+            raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
+        if self.min_epochs > self.epochs:
+            raise ConfigError(f"development.min_epochs ({self.min_epochs}) must be <= development.epochs ({self.epochs})")
 
 
 @dataclass(frozen=True)
@@ -60,7 +128,7 @@ class Skill:
 
 
 def smart_moves(dmp, n: int, std: float, bend: float, generator: torch.Generator, home: torch.Tensor | None = None) -> torch.Tensor:
-    """Initial skill parameters (n, 35): the DMP imitating random minimum-jerk reaches.
+    """Initial skill parameters (n, N_PARAMS): the DMP imitating random minimum-jerk reaches.
 
     Each demonstration moves every joint by a random offset (std ``std`` rad) along a
     minimum-jerk profile bent by a random over- or undershoot (``bend`` times the
@@ -71,39 +139,80 @@ def smart_moves(dmp, n: int, std: float, bend: float, generator: torch.Generator
     """
     s = torch.linspace(0.0, 1.0, dmp.n_steps + 1)
     minimum_jerk = 10 * s**3 - 15 * s**4 + 6 * s**5
-    offset = std * torch.randn(n, 7, generator=generator)
-    overshoot = bend * torch.randn(n, 7, generator=generator) * offset
+    offset = std * torch.randn(n, N_JOINTS, generator=generator)
+    overshoot = bend * torch.randn(n, N_JOINTS, generator=generator) * offset
     demonstration = minimum_jerk[None, :, None] * offset[:, None, :] + torch.sin(torch.pi * s)[None, :, None] * overshoot[:, None, :]
     goal, weights = fit_dmp(dmp, demonstration)  # starts at 0: goals are offsets
     return pack_parameters(goal if home is None else home + goal, weights)
 
 
-class _Stage:
-    """The working state of one infant's stage A (kept out of :class:`~imagery.infant.Infant`)."""
+@dataclass
+class DevelopmentReport:
+    """What stage A produced, for the infant to apply (:meth:`~imagery.infant.Infant.apply`).
 
-    def __init__(self, infant, progress):
-        self.infant = infant
-        self.playground = infant.playground
-        self.config = infant.config.development
-        self.generator = infant.generator
-        self.progress = progress
+    The maps C1, C2 and C3 learn in place while the infant plays (that is their
+    learning); everything else stage A decides is here.
+    """
+
+    theta: torch.Tensor  # (n_dmps, N_PARAMS) the DMPs' parameters after play
+    taken: torch.Tensor  # (n_dmps,) bool: DMPs that carry a skill
+    skills: list[Skill]
+    missing: list[str]  # enabled events for which no skill was found
+    rollouts: int
+    #: Movements rejected because their trajectory was not finite (see Playground.perform).
+    rejected: int
+    #: Extra-DMP skills learnt and then discarded, with the reason (:attr:`DevelopmentConfig.guard_extra_dmps`).
+    discarded: list[dict]
+
+
+@dataclass
+class Competence:
+    """One competence test of a DMP (MODEL.md "Competence"): 40 rollouts, 10 per posture."""
+
+    postures: torch.Tensor  # (40,) the posture of each rollout, 1..4
+    success: torch.Tensor  # (40,) bool: the skill's event happened
+    outcome: object  # the :class:`~imagery.playground.Outcome` of the rollouts
+    #: Success rate, and rate of rollouts that leave the toy within reach, from each posture 1..4.
+    by_posture: tuple[float, ...]
+    retrieving: tuple[float, ...]
+
+    @property
+    def rate(self) -> float:
+        return float(self.success.float().mean())
+
+
+class Development:
+    """One infant's stage A: its playground, options and generator, and the maps it trains.
+
+    ``affordance``, ``goals``, ``imagery`` are C1, C2, C3 (they learn in place);
+    :meth:`run` returns a :class:`DevelopmentReport` and changes nothing else.
+    """
+
+    def __init__(self, playground: Playground, config: DevelopmentConfig, events: EventConfig, generator: torch.Generator,
+                 affordance, goals, imagery):
+        self.playground = playground
+        self.config = config
+        self.events = events
+        self.generator = generator
+        self.affordance, self.goals, self.imagery = affordance, goals, imagery
         self.rollouts = 0
+        self.rejected = 0
         # Goal offsets (rad) and shape weights live on different scales: a diagonal
         # exploration covariance with one std for each.
         self.covariance = torch.cat(
-            [torch.full((7,), self.config.goal_std**2), torch.full((28,), self.config.weight_std**2)]
+            [torch.full((N_JOINTS,), config.goal_std**2), torch.full((N_PARAMS - N_JOINTS,), config.weight_std**2)]
         )
 
     def perform(self, theta, postures):
         self.rollouts += theta.shape[0]
         outcome = self.playground.perform(theta, self.playground.posture(postures))
-        self.infant.rejected += int(outcome.rejected.sum())
+        self.rejected += int(outcome.rejected.sum())
         return outcome
 
     def per_posture(self, n: int) -> torch.Tensor:
         return torch.arange(1, N_POSTURES + 1).repeat_interleave(n)
 
-    def novel(self, wanted: torch.Tensor) -> torch.Tensor:
+    def novel(self, wanted: torch.Tensor, enabled: torch.Tensor) -> torch.Tensor:
         """(6, 4) bool: which event, seen from which posture, is worth learning now.
 
         An enabled event not yet acquired is new from everywhere.  An acquired one
@@ -116,134 +225,149 @@ class _Stage:
         table = wanted[:, None].expand(-1, N_POSTURES).clone()
         if c.extra_dmps:
             with torch.no_grad():
-                unknown = (self.infant.goals(self.playground.posture_view(torch.arange(1, N_POSTURES + 1))) < c.hip_threshold).T
-            again = self.infant.enabled & ~wanted
+                unknown = (self.goals(self.playground.posture_view(torch.arange(1, N_POSTURES + 1))) < c.hip_threshold).T
+            again = enabled & ~wanted
             if c.guard_extra_dmps:
                 again[EVENTS.index("pull")] = False
             table |= again[:, None] & unknown
         return table
 
-    def explore(self, dmp: int, novel: torch.Tensor) -> tuple[torch.Tensor, int, int] | None:
-        """One exploration batch of DMP ``dmp``: (parameters, event, posture) of the first novel event, or None."""
+    def explore(self, theta: torch.Tensor, novel: torch.Tensor) -> tuple[torch.Tensor, int, int] | None:
+        """One exploration batch around a DMP's parameters ``theta``: (parameters, event, posture) of the first novel event, or None."""
         c = self.config
         n = c.exploration_batch
         postures = torch.randint(1, N_POSTURES + 1, (n,), generator=self.generator)
-        theta = self.infant.theta[dmp].expand(n, -1).clone()
-        theta[:, :7] += c.exploration_goal_std * torch.randn(n, 7, generator=self.generator)
-        events = detect(self.perform(theta, postures).rollout, self.infant.config.events)
+        theta = theta.expand(n, -1).clone()
+        theta[:, :N_JOINTS] += c.exploration_goal_std * torch.randn(n, N_JOINTS, generator=self.generator)
+        events = detect(self.perform(theta, postures).rollout, self.events)
         hits = (events >= 0) & novel[events.clamp(min=0), postures - 1]
         if not bool(hits.any()):
             return None
         first = int(hits.nonzero()[0])
         return theta[first], int(events[first]), int(postures[first])
 
-    def competence(self, dmp: int, event: int, mean: torch.Tensor) -> tuple[float, tuple, tuple]:
-        """Competence, success rate by posture, and by posture the rate of rollouts that leave the toy within reach."""
+    def measure(self, task: EventTask, mean: torch.Tensor) -> Competence:
+        """The competence test of parameters ``mean``: rolled out from each posture with motor-execution noise."""
         c = self.config
         postures = self.per_posture(c.competence_rollouts)
         theta = mean.expand(len(postures), -1).clone()
-        theta[:, :7] += c.execution_noise * torch.randn(len(postures), 7, generator=self.generator)
+        theta[:, :N_JOINTS] += c.execution_noise * torch.randn(len(postures), N_JOINTS, generator=self.generator)
         outcome = self.perform(theta, postures)
-        success = detect(outcome.rollout, self.infant.config.events) == event
-        infant, view = self.infant, self.playground.posture_view
+        success = task.achieved(outcome.rollout)
+        within = retrieved(outcome.toy_end, self.playground.table.config)
+        by_posture, retrieving = (
+            tuple(round(float(x[postures == p].float().mean()), 4) for p in range(1, N_POSTURES + 1)) for x in (success, within)
+        )
+        return Competence(postures, success, outcome, by_posture, retrieving)
+
+    def learn_from(self, dmp: int, task: EventTask, test: Competence) -> None:
+        """C2 and C3 learn from a competence test of DMP ``dmp``: C2 the goal on each success, C3 the outcomes."""
+        c = self.config
+        view = self.playground.posture_view
         for p in range(1, N_POSTURES + 1):
-            hits = success & (postures == p)
-            learnt = hits if c.c3_learns == "successes" else postures == p
+            hits = test.success & (test.postures == p)
+            learnt = hits if c.c3_learns == "successes" else test.postures == p
             before = view(p)
             # C2 learns the same sample for every success; C3 learns the rollouts'
             # outcomes interleaved, so that it imagines their average, not the last one.
             if bool(hits.any()):
-                infant.goals.learn(before, event, 1.0, repeats=c.c2_repeats * int(hits.sum()))
+                self.goals.learn(before, task.event, 1.0, repeats=c.c2_repeats * int(hits.sum()))
             if bool(learnt.any()):
-                infant.imagery.learn_outcomes(before, dmp, outcome.seen_after[learnt], repeats=c.som_repeats)
-        within = self.playground.retrieved(outcome.toy_end)
-        by_posture, retrieving = (
-            tuple(round(float(x[postures == p].float().mean()), 4) for p in range(1, N_POSTURES + 1)) for x in (success, within)
-        )
-        return float(success.float().mean()), by_posture, retrieving
+                self.imagery.learn_outcomes(before, dmp, test.outcome.seen_after[learnt], repeats=c.som_repeats)
 
-    def learn(self, dmp: int, event: int, theta: torch.Tensor, where: tuple[int, ...]) -> tuple[torch.Tensor, float, tuple, tuple, int]:
-        """PI^BB on DMP ``dmp`` for ``event`` from ``theta``, sampling postures ``where``.
+    def learn(self, dmp: int, task: EventTask, theta: torch.Tensor, where: tuple[int, ...]) -> tuple[torch.Tensor, Competence, int]:
+        """PI^BB on DMP ``dmp`` for ``task`` from ``theta``, sampling postures ``where``.
 
-        Returns (mean, competence, success by posture, retrieval by posture, epochs)
-        of the last competence test.
+        Returns (mean, the last competence test, epochs).
         """
         c = self.config
         k = c.pibb.n_samples
         postures = torch.tensor(where).repeat_interleave(k)
-        mean, covariance = theta.clone(), self.covariance.clone()
+        # One PI^BB update over the K samples of every posture (one batched rollout).
+        pibb = PIBB(theta, dataclasses.replace(c.pibb, n_samples=len(postures)), self.covariance)
         previous = None
         for epoch in range(1, c.epochs + 1):
-            samples = sample(mean, covariance, len(postures), self.generator)
+            samples = pibb.ask(self.generator)
             outcome = self.perform(samples, postures)
-            success = detect(outcome.rollout, self.infant.config.events) == event
-            mean = update(samples, weights_from_costs((~success).float(), c.pibb.eliteness))
-            covariance = decay_covariance(covariance, c.pibb.decay, c.pibb.min_std)
+            costs = task.cost(outcome.rollout)
+            mean = pibb.tell(samples, costs)
             for p in where:
-                rate = float(success[postures == p].float().mean())
-                self.infant.affordance.learn(self.playground.posture_view(p), dmp, rate, repeats=c.c1_repeats)
-            competence, by_posture, retrieving = self.competence(dmp, event, mean)
-            if epoch >= c.min_epochs and previous is not None and abs(competence - previous) < c.min_competence_change:
+                rate = float((costs[postures == p] == 0).float().mean())
+                self.affordance.learn(self.playground.posture_view(p), dmp, rate, repeats=c.c1_repeats)
+            test = self.measure(task, mean)
+            self.learn_from(dmp, task, test)
+            if epoch >= c.min_epochs and previous is not None and abs(test.rate - previous) < c.min_competence_change:
                 break
-            previous = competence
+            previous = test.rate
         # C1 last learns what the final competence test measured, postures interleaved:
         # the per-epoch signals come from noisy exploratory samples, posture after
         # posture on strongly correlated inputs, and left skills mis-ranked.
         for _ in range(c.c1_repeats):
             for p in range(1, N_POSTURES + 1):
-                self.infant.affordance.train_step(self.playground.posture_view(p), dmp, by_posture[p - 1])
-        return mean, competence, by_posture, retrieving, epoch
+                self.affordance.learn(self.playground.posture_view(p), dmp, test.by_posture[p - 1])
+        return mean, test, epoch
 
-    def run(self) -> None:
-        infant, c = self.infant, self.config
-        wanted = infant.enabled.clone()
+    def run(self, theta: torch.Tensor, enabled: torch.Tensor, progress: Callable[[Skill], None] | None = None,
+            discovered: Callable[[int, int, torch.Tensor], None] | None = None) -> DevelopmentReport:
+        """Play from DMP parameters ``theta`` (n_dmps, N_PARAMS) with the IM detectors ``enabled`` (6,).
+
+        ``progress(skill)`` is called as each skill is acquired, ``discovered(dmp, event,
+        parameters)`` as each event is found, before PI^BB learns it.
+        """
+        c = self.config
+        theta, taken = theta.clone(), torch.zeros(theta.shape[0], dtype=torch.bool)
+        skills: list[Skill] = []
+        discarded: list[dict] = []
+        wanted = enabled.clone()
         desired = int(wanted.sum())
         batches = 0
         current = None
         spent_exploring = 0
-        while int((infant.enabled & ~wanted).sum()) < desired and batches < c.max_exploration_batches:
-            free = (~infant.taken).nonzero().flatten()
+        while int((enabled & ~wanted).sum()) < desired and batches < c.max_exploration_batches:
+            free = (~taken).nonzero().flatten()
             if len(free) == 0:
                 break
             if current is None:
                 current = int(free[torch.randint(len(free), (1,), generator=self.generator)])
-            novel = self.novel(wanted)
+            novel = self.novel(wanted, enabled)
             start = self.rollouts
-            found = self.explore(current, novel)
+            found = self.explore(theta[current], novel)
             batches += 1
             spent_exploring += self.rollouts - start
             if found is None:
                 continue
-            theta, event, posture = found
+            parameters, event, posture = found
             # A new event is learnt from every posture (the seed); an acquired one again
             # only from the postures its skill does not reach.
             where = tuple(p for p in range(1, N_POSTURES + 1) if bool(novel[event, p - 1]))
+            if discovered is not None:
+                discovered(current, event, parameters)
             start = self.rollouts
-            mean, competence, by_posture, retrieving, epochs = self.learn(current, event, theta, where)
+            mean, test, epochs = self.learn(current, EventTask(event, self.events), parameters, where)
             if not wanted[event]:  # an extra DMP
                 reason = None
-                if max(by_posture[p - 1] for p in where) == 0:
+                if max(test.by_posture[p - 1] for p in where) == 0:
                     reason = "never reaches its goal"  # adds nothing to the earlier skill
-                elif c.guard_extra_dmps and max(retrieving[p - 1] for p in where) >= 0.5:
+                elif c.guard_extra_dmps and max(test.retrieving[p - 1] for p in where) >= 0.5:
                     reason = "retrieves the toy"
                 if reason is not None:
                     # Discarded: the DMP stays free and play goes on.
-                    infant.discarded.append({"event": EVENTS[event], "dmp": current, "learnt_at": list(where), "reason": reason})
+                    discarded.append({"event": EVENTS[event], "dmp": current, "learnt_at": list(where), "reason": reason})
                     current, spent_exploring = None, 0
                     continue
-            infant.theta[current] = mean
-            infant.taken[current] = True
+            theta[current] = mean
+            taken[current] = True
             wanted[event] = False  # the detector of an acquired event is disabled
-            infant.skills.append(
-                Skill(current, EVENTS[event], round(competence, 4), epochs, spent_exploring + self.rollouts - start, by_posture, posture, where)
-            )
-            if self.progress is not None:
-                self.progress(infant.skills[-1])
+            skills.append(Skill(current, EVENTS[event], round(test.rate, 4), epochs, spent_exploring + self.rollouts - start,
+                                test.by_posture, posture, where))
+            if progress is not None:
+                progress(skills[-1])
             current, spent_exploring = None, 0
-        infant.missing = [EVENTS[e] for e in wanted.nonzero().flatten().tolist()]
-        infant.rollouts += self.rollouts
+        missing = [EVENTS[e] for e in wanted.nonzero().flatten().tolist()]
+        return DevelopmentReport(theta, taken, skills, missing, self.rollouts, self.rejected, discarded)
 
 
-def develop(infant, progress=None) -> None:
-    """Run stage A on ``infant`` in place; ``progress(skill)`` is called as each skill is acquired."""
-    _Stage(infant, progress).run()
+def develop(playground: Playground, config: DevelopmentConfig, events: EventConfig, generator: torch.Generator,
+            affordance, goals, imagery, theta: torch.Tensor, enabled: torch.Tensor, progress=None, discovered=None) -> DevelopmentReport:
+    """Stage A from DMP parameters ``theta`` with the detectors ``enabled``: see :meth:`Development.run`."""
+    return Development(playground, config, events, generator, affordance, goals, imagery).run(theta, enabled, progress, discovered)

@@ -47,7 +47,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import limits
+from . import limits, sequencing
 from .checkpoint import atomic_path, probe_writable
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
 from .limits import show
@@ -55,8 +55,8 @@ from .limits import show
 __all__ = ["ExperimentConfig", "ExperimentInterrupted", "Job", "ResumeError", "jobs", "load_config", "quick_config", "run", "run_job", "summarise", "TRIALS_AGE"]
 
 SIMULATIONS = ("im", "planning")
-CHILDREN = ("reactive", "planning")
-POSTURES = (1, 4)
+CHILDREN = sequencing.CHILDREN
+POSTURES = sequencing.TEST_POSTURES
 #: Simulation 2: training trials standing for age (months).
 TRIALS_AGE = {0: 12, 2: 14, 4: 16, 6: 18, 8: 20, 10: 22}
 #: Rat-Fischer, O'Regan & Fagard (2012): with a spatial gap between toy and rake,
@@ -235,7 +235,7 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
                 continue
             subject = Infant.load(checkpoint)  # every condition starts from the developed infant
             sequencing.train(subject, child, posture, trials)
-            outcome = sequencing.test(subject, child, posture, config.tests)
+            outcome = sequencing.evaluate(subject, child, posture, config.tests)
             results.append({
                 "training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials,
                 "paths": outcome.paths(),

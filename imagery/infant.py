@@ -1,4 +1,4 @@
-"""An infant: its age and detectors, its ten DMPs and its maps; developing, saving, loading.
+"""An infant: its age and detectors, its brain (ten DMPs and four maps); developing, saving, loading.
 
 >>> infant = Infant(age_months=22, seed=0)
 >>> infant.develop()                      # stage A: play
@@ -7,11 +7,26 @@
 
 Age sets how many of the six IM detectors are enabled (14, 16, 18, 20, 22 months
 = 2, 3, 4, 5, 6 detectors, MODEL.md); which ones is drawn from the infant's own
-generator, seeded by ``seed``, as is everything else it does.  Its learnt state
-is torch tensors and ``nn.Module`` state_dicts, saved with safetensors (no
-pickle); the JSON metadata in the file's header holds the format version, the
-whole :class:`~imagery.config.InfantConfig`, the seed, the skills with their
-event and competence, and a content hash.
+generator, seeded by ``seed``, as is everything else it does.
+
+Its learnt state is one ``nn.Module``, the :class:`Brain`, whose state_dict names
+are stable: ``theta``, ``taken``, ``enabled`` (the DMPs' parameters, which carry a
+skill, the enabled detectors) and ``c1.*`` to ``c4.*`` (the maps C1-C4).  A
+checkpoint is that state_dict plus the generator's state, saved with safetensors
+(no pickle), and JSON metadata: the format version, the whole
+:class:`~imagery.config.InfantConfig`, the seed, the class of each map, the skills
+with their event and competence, and a content hash.  Loading is strict: the
+tensors must be exactly the brain's.
+
+A map can be replaced by the user's own module (a C4 subclass, an MLP with the
+same methods): ``Infant(22, 0, maps={"c4": MyQ})``.  It is built like the map it
+replaces (``cls(n_pc, n_out, config)``, C3 also with the generator), saved under
+its import path, and loaded back as that class.  Loading never imports anything:
+the class must be an ``nn.Module`` subclass in a module already imported.
+
+The stages never write into an infant: stage A and stage B training return
+reports (:class:`~imagery.development.DevelopmentReport`,
+:class:`~imagery.sequencing.TrialResult`) that the infant applies (:meth:`Infant.apply`).
 """
 
 from __future__ import annotations
@@ -19,22 +34,27 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from . import checkpoint, limits
 from .brain import AffordanceMap, GoalMap, ImagerySOM, QMap
-from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
-from .development import Skill, develop, smart_moves
+from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
+from .development import DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS
 from .limits import show
 from .playground import shared_playground
+from .sequencing import TrialResult
 
-__all__ = ["Infant", "AGES", "N_DMPS", "FORMAT_VERSION"]
+__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "check_age"]
 
 N_DMPS = 10
-FORMAT_VERSION = 2
+#: 3: the metadata records each map's class (``maps``), so that a user's own map loads
+#: back as its class; the tensors and their names are those of version 2.
+FORMAT_VERSION = 3
 _MAX_SEED = 2**63 - 1
 #: Largest count a checkpoint may hold (rollouts, epochs, C3's steps): far beyond any
 #: run (a 22-month infant plays about 4,400 rollouts), small enough to stay exact in a float.
@@ -45,12 +65,13 @@ MAX_ABS_VALUE = 1e9
 #: Stage B calls one infant may record (``training``).
 MAX_TRAINING_ENTRIES = 10_000
 _RATES = ("competence", "by_posture")  # Skill fields that are success rates, in [0, 1]
-
-
-def check_age(age_months) -> int:
-    if isinstance(age_months, bool) or not isinstance(age_months, int) or age_months not in AGES:
-        raise ValueError(f"age must be one of {', '.join(map(str, AGES))} months, got {age_months!r}")
-    return age_months
+#: The maps of the brain, by their state_dict name: (MODEL.md's role, default class).
+MAPS = {
+    "c1": ("affordance", AffordanceMap),
+    "c2": ("goals", GoalMap),
+    "c3": ("imagery", ImagerySOM),
+    "c4": ("q", QMap),
+}
 
 
 def check_seed(seed) -> int:
@@ -70,14 +91,63 @@ def check_config(config) -> InfantConfig:
     return config
 
 
+def class_path(cls: type) -> str:
+    """``module:qualname`` of a map class, or ValueError where loading could not find it again."""
+    path = f"{cls.__module__}:{cls.__qualname__}"
+    if "<locals>" in cls.__qualname__ or resolve_class(path) is not cls:
+        raise ValueError(f"{cls.__module__}.{cls.__qualname__} cannot be saved: a map's class must be defined at the top level of a module, so that loading can find it by name")
+    return path
+
+
+def resolve_class(path: str) -> type | None:
+    """The ``nn.Module`` subclass named ``module:qualname`` in an already imported module, else None (nothing is imported)."""
+    module, _, name = path.partition(":")
+    found = sys.modules.get(module)
+    for part in name.split(".") if name else ():
+        found = getattr(found, part, None) if found is not None and part.isidentifier() else None
+    return found if isinstance(found, type) and issubclass(found, nn.Module) else None
+
+
+def _map_classes(maps) -> dict[str, type]:
+    maps = {} if maps is None else dict(maps)
+    unknown = sorted(map(str, set(maps) - set(MAPS)))
+    if unknown:
+        raise ValueError(f"maps may replace {', '.join(MAPS)}, got {', '.join(unknown)}")
+    for name, cls in maps.items():
+        if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
+            raise TypeError(f"maps[{name!r}] must be an nn.Module subclass, got {show(cls)}")
+    return {name: maps.get(name, default) for name, (_, default) in MAPS.items()}
+
+
+class Brain(nn.Module):
+    """An infant's learnt state: the DMPs' parameters (``theta``), which DMPs carry a
+    skill (``taken``), the enabled IM detectors (``enabled``) and the maps C1-C4 (``c1``-``c4``)."""
+
+    theta: torch.Tensor
+    taken: torch.Tensor
+    enabled: torch.Tensor
+
+    def __init__(self, theta: torch.Tensor, enabled: torch.Tensor, c1: nn.Module, c2: nn.Module, c3: nn.Module, c4: nn.Module):
+        super().__init__()
+        self.register_buffer("theta", theta)
+        self.register_buffer("taken", torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device))
+        self.register_buffer("enabled", enabled)
+        self.c1, self.c2, self.c3, self.c4 = c1, c2, c3, c4
+
+    def map_classes(self) -> dict[str, str]:
+        """Each map's class by import path (:func:`class_path`; ValueError for one that cannot be saved)."""
+        return {name: class_path(type(getattr(self, name))) for name in MAPS}
+
+
 class Infant:
     """A simulated infant (MODEL.md): detectors, DMPs, C1 (affordance), C2 (goals), C3 (imagery), C4 (Q)."""
 
-    def __init__(self, age_months: int, seed: int, config: InfantConfig = InfantConfig()):
+    def __init__(self, age_months: int, seed: int, config: InfantConfig = InfantConfig(), maps: dict[str, type] | None = None):
         self.age_months = check_age(age_months)
         check_config(config)  # before anything is allocated from it
         self.seed = check_seed(seed)
         self.config = config
+        classes = _map_classes(maps)
         self.playground = shared_playground(config.table, config.camera, config.skill_goals)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
@@ -86,30 +156,46 @@ class Infant:
             chosen = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.randperm(len(EVENTS) - 1, generator=self.generator)[: n - 1]])
         else:
             chosen = torch.randperm(len(EVENTS), generator=self.generator)[:n]
-        self.enabled = torch.zeros(len(EVENTS), dtype=torch.bool)
-        self.enabled[chosen] = True
+        enabled = torch.zeros(len(EVENTS), dtype=torch.bool)
+        enabled[chosen] = True
         dev = config.development
         # Absolute goals: each smart move is a reach from one of the postures.
         home = None
         if config.skill_goals == "absolute":
             home = self.playground.postures[torch.randint(len(self.playground.postures), (N_DMPS,), generator=self.generator)]
-        self.theta = smart_moves(self.playground.dmp, N_DMPS, dev.smart_move_std, dev.smart_move_bend, self.generator, home)
-        self.taken = torch.zeros(N_DMPS, dtype=torch.bool)
-        self.affordance = AffordanceMap(n_pc, N_DMPS, config.affordance)
-        self.goals = GoalMap(n_pc, len(EVENTS), config.goals)
-        self.imagery = ImagerySOM(n_pc, N_DMPS, config.imagery, self.generator)
-        self.q = QMap(n_pc, N_DMPS, config.q)
+        theta = smart_moves(self.playground.dmp, N_DMPS, dev.smart_move_std, dev.smart_move_bend, self.generator, home)
+        self.brain = Brain(
+            theta, enabled,
+            classes["c1"](n_pc, N_DMPS, config.affordance),
+            classes["c2"](n_pc, len(EVENTS), config.goals),
+            classes["c3"](n_pc, N_DMPS, config.imagery, self.generator),
+            classes["c4"](n_pc, N_DMPS, config.q),
+        )
         self.skills: list[Skill] = []
         self.missing: list[str] = []
         self.rollouts = 0
         #: Movements rejected because their trajectory was not finite (see Playground.perform).
         self.rejected = 0
         #: Extra-DMP skills learnt and then discarded in stage A, with the reason
-        #: (:attr:`~imagery.config.DevelopmentConfig.guard_extra_dmps`).
+        #: (:attr:`~imagery.development.DevelopmentConfig.guard_extra_dmps`).
         self.discarded: list[dict] = []
         self.developed = False
         #: Stage B training so far: one {"child", "posture", "trials"} entry per call.
         self.training: list[dict] = []
+
+    # -- its brain, by MODEL.md's names ---------------------------------------------
+    theta = property(lambda self: self.brain.theta, doc="(10, N_PARAMS) the DMPs' parameters (M1).")
+    taken = property(lambda self: self.brain.taken, doc="(10,) bool: DMPs that carry a skill.")
+    enabled = property(lambda self: self.brain.enabled, doc="(6,) bool: the enabled IM detectors.")
+    affordance = property(lambda self: self.brain.c1, doc="C1, PC -> PMC.")
+    goals = property(lambda self: self.brain.c2, doc="C2, PC -> HIP.")
+    imagery = property(lambda self: self.brain.c3, doc="C3, the forward model of mental imagery.")
+    q = property(lambda self: self.brain.c4, doc="C4, PC -> PMC Q-values.")
+
+    def to(self, device) -> "Infant":
+        """Move the brain to ``device`` (the playground's physics and camera stay on the CPU)."""
+        self.brain.to(device)
+        return self
 
     # -- what it is ------------------------------------------------------------------
     @property
@@ -133,12 +219,34 @@ class Infant:
         return f"Infant(age_months={self.age_months}, seed={self.seed}, detectors={self.im_detectors}, skills=[{skills}])"
 
     # -- what it does ----------------------------------------------------------------
-    def develop(self, progress=None) -> "Infant":
-        """Stage A: play until every enabled event has a skill (or exploration gives up)."""
+    def develop(self, progress=None, discovered=None) -> "Infant":
+        """Stage A: play until every enabled event has a skill (or exploration gives up).
+
+        ``progress(skill)`` is called as each skill is acquired; ``discovered(dmp, event,
+        parameters)`` as each event is found, with the parameters PI^BB starts from.
+        """
         if self.developed:
             raise RuntimeError("this infant has already developed (stage A runs once)")
-        develop(self, progress)
-        self.developed = True
+        report = develop(self.playground, self.config.development, self.config.events, self.generator,
+                         self.affordance, self.goals, self.imagery, self.theta, self.enabled, progress, discovered)
+        return self.apply(report)
+
+    def apply(self, report: DevelopmentReport | TrialResult) -> "Infant":
+        """Take in what a stage reports: stage A's skills and DMPs, or a stage B training run."""
+        if isinstance(report, DevelopmentReport):
+            self.theta.copy_(report.theta)
+            self.taken.copy_(report.taken)
+            self.skills = list(report.skills)
+            self.missing = list(report.missing)
+            self.rollouts += report.rollouts
+            self.rejected += report.rejected
+            self.discarded = list(report.discarded)
+            self.developed = True
+        elif isinstance(report, TrialResult) and report.mode == "train":
+            if report.trials:
+                self.training.append({"child": report.child, "posture": report.posture, "trials": report.trials})
+        else:
+            raise TypeError(f"an infant applies a DevelopmentReport or a training TrialResult, got {show(report)}")
         return self
 
     def summary(self) -> dict:
@@ -163,17 +271,14 @@ class Infant:
 
     # -- checkpoints -----------------------------------------------------------------
     def _tensors(self) -> dict[str, torch.Tensor]:
-        tensors = {"theta": self.theta, "taken": self.taken, "enabled": self.enabled, "generator": self.generator.get_state()}
-        for prefix, module in (("c1", self.affordance), ("c2", self.goals), ("c3", self.imagery), ("c4", self.q)):
-            for name, value in module.state_dict().items():
-                tensors[f"{prefix}.{name}"] = value
-        return tensors
+        return dict(self.brain.state_dict()) | {"generator": self.generator.get_state()}
 
     def _metadata(self) -> dict:
         return {
             "age_months": self.age_months,
             "seed": self.seed,
             "config": to_dict(self.config),
+            "maps": self.brain.map_classes(),
             "skills": [s.to_dict() for s in self.skills],
             "missing": list(self.missing),
             "rollouts": self.rollouts,
@@ -184,7 +289,7 @@ class Infant:
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write the infant to ``path`` (safetensors, atomically)."""
+        """Write the infant to ``path`` (safetensors, atomically); ValueError for a map class that cannot be saved."""
         return checkpoint.write(path, self._tensors(), self._metadata(), FORMAT_VERSION)
 
     @classmethod
@@ -194,9 +299,10 @@ class Infant:
         The hash only proves the file is whole (anyone can recompute it), so every
         value is validated as if hostile, naming the field: the metadata by type,
         range and consistency first (the config through its dataclasses and
-        :mod:`imagery.limits`, so nothing is allocated from an absurd size), then
-        the declared tensors against the ones this infant has (names, dtypes,
-        shapes) before any is read, then their values.
+        :mod:`imagery.limits`, so nothing is allocated from an absurd size; the map
+        classes among those already imported), then the declared tensors against
+        the ones this infant has (names, dtypes, shapes) before any is read, then
+        their values; the brain loads them strictly.
         """
         found: dict = {}
 
@@ -207,12 +313,8 @@ class Infant:
         tensors, _ = checkpoint.read(path, FORMAT_VERSION, expect)
         infant = found["infant"]
         _check_tensors(path, infant, tensors)
-        infant.theta.copy_(tensors["theta"])
-        infant.taken.copy_(tensors["taken"])
-        infant.enabled.copy_(tensors["enabled"])
-        infant.generator.set_state(tensors["generator"])
-        for prefix, module in (("c1", infant.affordance), ("c2", infant.goals), ("c3", infant.imagery), ("c4", infant.q)):
-            module.load_state_dict({k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
+        infant.generator.set_state(tensors.pop("generator"))
+        infant.brain.load_state_dict(tensors, strict=True)
         return infant
 
 
@@ -279,7 +381,20 @@ def _training(path, value) -> list[dict]:
     return [dict(entry) for entry in value]
 
 
-_VALIDATED = {"config", "age_months", "seed", "skills", "missing", "rollouts", "rejected", "developed", "training"}
+def _maps(path, value) -> dict[str, type]:
+    """The map classes a checkpoint names: each an ``nn.Module`` subclass of an already imported module."""
+    if not isinstance(value, dict) or set(value) != set(MAPS):
+        raise _invalid(path, "maps", f"must name the class of each of {', '.join(MAPS)}, got {show(value)}")
+    classes = {}
+    for name in MAPS:
+        where = value[name]
+        if not isinstance(where, str) or len(where) > 300 or resolve_class(where) is None:
+            raise _invalid(path, f"maps.{name}", f"must name an nn.Module subclass of an imported module (import it before loading), got {show(where)}")
+        classes[name] = resolve_class(where)
+    return classes
+
+
+_VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training"}
 
 
 def _plain(path, field: str, value, initial):
@@ -301,9 +416,10 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
             raise _invalid(path, key, "is missing")
     if not isinstance(meta["config"], dict):
         raise _invalid(path, "config", f"must be an object, got {show(meta['config'])}")
+    classes = _maps(path, meta.get("maps"))
     try:
         config = check_config(from_dict(InfantConfig, meta["config"], "config"))
-        infant = cls(check_age(meta["age_months"]), check_seed(meta["seed"]), config)
+        infant = cls(check_age(meta["age_months"]), check_seed(meta["seed"]), config, maps=classes)
     except (ConfigError, ValueError, TypeError) as error:
         raise checkpoint.CheckpointError(f"{path}: invalid infant metadata: {str(error)[:300]}") from None
     expected = set(infant._metadata())

@@ -13,6 +13,7 @@ Nothing here imports the model: the checks read a config's fields by name.
 
 from __future__ import annotations
 
+import math
 import os
 
 __all__ = [
@@ -21,7 +22,21 @@ __all__ = [
     "MAX_SOM_UNITS", "MAX_DMP_STEPS", "MAX_DMP_BASIS", "MAX_DMP_JOINTS", "MIN_SUBSTEP", "MIN_TRAVEL_FRACTION",
     "WORKER_BYTES", "MAX_HEADER_BYTES", "MAX_RESULTS_BYTES", "MAX_CONFIG_BYTES", "MAX_JSON_DEPTH",
     "batch_bytes", "check_batch", "check_count", "check_infant", "max_workers", "check_workers", "show",
+    "ConfigError", "check_positive",
 ]
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or invalid; the message names the field."""
+
+
+def check_positive(owner: str, name: str, value, integer: bool = False, allow_zero: bool = False) -> None:
+    """``owner.name`` is a finite number (an integer if ``integer``) > 0, or >= 0 with ``allow_zero``."""
+    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok_type or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        kind = "an integer" if integer else "a number"
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{owner}.{name} must be {kind} {bound}, got {show(value)}")
 
 #: Infants per condition.  Six populations (five ages and simulation 2) of 10,000
 #: are 60,000 infants, 10-30 CPU-seconds each: a week of a 100-core cluster, the

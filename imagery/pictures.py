@@ -38,6 +38,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
+from . import tasks
 from .body import RAKE, ROOT_LINK
 from .events import EVENTS
 
@@ -317,7 +318,7 @@ def camera_figure(playground, q, toy, titles=None) -> Figure:
     g = camera.config.grid
     with torch.no_grad():
         image = camera.render(q, toy)
-        red, green = camera.detect(image)
+        red, green = camera.colour_masks(image)
         pc = camera.perceive(image)
         located = _numpy(camera.locate_toy(pc))
     u0, u1, v0, v1 = view
@@ -379,7 +380,7 @@ def skills_figure(infant) -> Figure:
             outcome = playground.perform(theta, start)
         paths = _numpy(outcome.rollout.rake).reshape(n, len(postures), -1, 3)
         toy_paths = _numpy(outcome.rollout.toy).reshape(n, len(postures), -1, 2)
-        retrieved = playground.retrieved(outcome.toy_end).reshape(n, len(postures))
+        retrieved = tasks.retrieved(outcome.toy_end, playground.table.config).reshape(n, len(postures))
     colours = _skill_colours(n)
     toy0 = np.asarray(table.toy_start)
     fig = _canvas((15.0, 5.0))

@@ -13,8 +13,8 @@ weights (28).  The goal is read one of two ways (:data:`SKILL_GOALS`):
 
 :meth:`Playground.perform` executes a batch of skills from a batch of start
 states (arm configuration and toy position) in one rollout and returns what
-happened and what the infant sees before and after.  What is *rewarded* (events,
-the retrieved toy) is decided elsewhere (:mod:`imagery.events`, :mod:`imagery.sequencing`).
+happened and what the infant sees before and after.  It is a pure solver: what
+is *rewarded* (an event, the retrieved toy) is decided in :mod:`imagery.tasks`.
 """
 
 from __future__ import annotations
@@ -119,12 +119,6 @@ class Playground:
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
         return Outcome(rollout, q_end, toy_end, rejected, self.camera)
-
-    def retrieved(self, toy: torch.Tensor) -> torch.Tensor:
-        """(B,) bool: the toy at ``toy`` (B, 2) is within the infant's reach (:class:`TableConfig`)."""
-        c = self.table.config
-        centre = torch.tensor(c.reach_centre, dtype=toy.dtype)
-        return (toy - centre).norm(dim=-1) < c.reach_radius
 
 
 @lru_cache(maxsize=4)

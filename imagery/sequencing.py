@@ -7,51 +7,92 @@ the toy at its start; the infant then has up to
 skills picks one; perform it; see (x1); reward 1 if the toy looks retrieved.
 
 Reward
-    The infant judges from what it sees: the toy is retrieved when the red blob of
-    x1 lies in the reach zone (:attr:`TableConfig.reach_centre`,
-    :attr:`TableConfig.reach_radius`, the one definition of "within reach").  The
-    same test applies to an imagined x1, which has no physics behind it.  A test
-    trial's success is scored on the physics: the toy really within reach.
-Reactive child
-    Acts for real on its softmax choice, in training and in testing.
-Planning child (MODEL.md's reading of "in mind")
-    In training it practises on imagined transitions: x1 is C3's prediction of
-    (x0, action) and nothing moves.  In testing, before each real attempt it
+    The infant judges from what it sees: :func:`imagery.tasks.seen_retrieved` (the
+    red blob of x1 in the reach zone), the same test for an imagined x1, which has
+    no physics behind it.  An evaluation trial's success is scored on the physics:
+    :func:`imagery.tasks.retrieved`, the toy really within reach.
+Children (strategies)
+    A child is a :class:`Child`: how it picks and performs an attempt in training
+    (:meth:`Child.practise`) and in evaluation (:meth:`Child.attempt`).
+:class:`ReactiveChild`
+    Acts for real on its softmax choice, in training and in evaluation.
+:class:`PlanningChild` (MODEL.md's reading of "in mind")
+    In training it practises on imagined transitions: x1 is its forward model's
+    (C3's, :class:`~imagery.brain.ForwardModel`) prediction of (x0, action) and
+    nothing moves.  In evaluation, before each real attempt it
     imagines the outcome of its best softmax candidates
     (:attr:`~imagery.config.SequencingConfig.planning_candidates`, most probable
     first) and acts on the first whose imagined outcome is rewarding, or leads to
     a situation from which an imagined next action is rewarding (look-ahead of
     :attr:`~imagery.config.SequencingConfig.planning_depth`); if none, on its
-    softmax choice.  C3 imagines only what it knows: an unfamiliar
+    softmax choice.  It imagines only what its forward model knows: an unfamiliar
     (situation, action) pair is imagined to change nothing
     (:attr:`~imagery.config.SequencingConfig.familiarity`).
 Training
     C4 learns by Q-learning on every attempt (seed Eq. 7.1, TD form; a rewarded
-    attempt and the trial's last attempt are terminal: no future value after them).  Testing never changes the infant's maps.
+    attempt and the trial's last attempt are terminal: no future value after them).
+Evaluation
+    Every attempt is real, and evaluation never changes the infant's maps.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import torch
 
 from . import limits
-from .brain import softmax_probabilities
-from .limits import show
+from .brain import ForwardModel, softmax_probabilities
+from .limits import check_positive, show
+from .tasks import retrieved, seen_retrieved
 
-__all__ = ["Attempt", "TrialResult", "train", "test", "CHILDREN", "PATHS", "TEST_POSTURES"]
+__all__ = [
+    "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
+    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES",
+]
 
-CHILDREN = ("reactive", "planning")
 TEST_POSTURES = (1, 4)
 PATHS = ("one move", "hook then pull", "other sequence")
+
+
+@dataclass(frozen=True)
+class SequencingConfig:
+    """Stage B (MODEL.md "Stage B"): trials of up to ``attempts`` movements."""
+
+    attempts: int = 5
+    #: Softmax temperature over PMC activation (C1 + C4).
+    temperature: float = 0.1
+    #: Weight of C1's affordances in the PMC activation (C4's Q-values have weight 1).
+    affordance_weight: float = 1.0
+    #: Planning child at test: candidates imagined per attempt (best softmax choices
+    #: first) and look-ahead depth (1 = the action's own outcome, 2 = one more step).
+    planning_candidates: int = 3
+    planning_depth: int = 2
+    #: C3 imagines only what it knows: a (situation, action) cue farther than this from
+    #: its best-matching unit (unit-normalised situation space) is imagined to change
+    #: nothing, rather than to do what the action did in some other situation.  Measured
+    #: on the seed-0 infant with a constructed hook: the hook's outcome is 0.16 from the
+    #: pull's posture-1 unit (a true likeness: the pull retrieves from there), the
+    #: outcome of a failed pull from posture 4 is 0.54 from it (a false one: pulling again
+    #: does nothing), and distinct postures are 1.0-1.25 apart.  At 0.6 the planning
+    #: child planned "pull, then pull" from posture 4 and never solved it; at 0.3 it
+    #: imagines the hook, then the pull.
+    familiarity: float = 0.3
+
+    def __post_init__(self):
+        for name in ("attempts", "planning_candidates", "planning_depth"):
+            check_positive("sequencing", name, getattr(self, name), integer=True)
+        check_positive("sequencing", "temperature", self.temperature)
+        check_positive("sequencing", "affordance_weight", self.affordance_weight, allow_zero=True)
+        check_positive("sequencing", "familiarity", self.familiarity)
 
 
 @dataclass
 class Attempt:
     """One attempt of one trial (JSON-able with :meth:`to_dict`)."""
 
-    mode: str  # "train" or "test"
+    mode: str  # "train" or "evaluate"
     child: str
     posture: int
     trial: int
@@ -62,7 +103,7 @@ class Attempt:
     reward: float
     #: Physics: the toy really within reach after the attempt (None when imagined).
     retrieved: bool | None
-    #: What the infant thought would happen, for the planning child at test:
+    #: What the infant thought would happen, for the planning child in evaluation:
     #: one {dmp, event, rewarding, via} entry per imagined candidate.
     imagined: list = field(default_factory=list)
     toy: tuple[float, float] | None = None
@@ -115,39 +156,53 @@ class TrialResult:
         }
 
 
-def _check(infant, child: str, posture: int, n: int, what: str) -> None:
-    if child not in CHILDREN:
-        raise ValueError(f"child must be one of {', '.join(CHILDREN)}, got {child!r}")
-    if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
-        raise ValueError(f"posture must be 1 (tool behind toy) or 4 (tool far from toy), got {show(posture)}")
-    # Test trials run as one batch (memory), training trials one after the other (time): both bounded.
-    low, high = (1, limits.MAX_TESTS) if what == "tests" else (0, limits.MAX_TRIALS)
-    if isinstance(n, bool) or not isinstance(n, int) or not low <= n <= high:
-        raise ValueError(f"{what} must be an integer >= {low} and <= {high} (imagery.limits), got {show(n)}")
-    if what == "tests":
-        limits.check_batch(what, n, infant.config.camera.resolution)
-    if not infant.skills:
-        raise ValueError("this infant has no skills: develop it first (stage A)")
+@dataclass
+class Step:
+    """One attempt of a batch of live trials, as a child made it."""
+
+    action: torch.Tensor  # (B,) the chosen PMC neuron (DMP)
+    after: torch.Tensor  # (B, n_pc) x1, seen or imagined
+    #: Physics: the toy really within reach (None when imagined, nothing moved).
+    retrieved: torch.Tensor | None
+    thoughts: list[list[dict]]
 
 
-class _Mind:
-    """An infant's decision making in stage B: perception, selection, imagination, reward."""
+class _Scene:
+    """The physical state of a batch of trials: arm configurations and toy positions."""
+
+    def __init__(self, playground, posture: int, n: int):
+        self.playground = playground
+        self.q = playground.posture(posture).expand(n, playground.postures.shape[1]).clone()
+        self.toy = playground.toy_start.expand(n, 2).clone()
+
+    def perform(self, theta: torch.Tensor, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Perform skills ``theta`` (B, N_PARAMS) in the live trials: (x1, retrieved)."""
+        outcome = self.playground.perform(theta, self.q[live], self.toy[live])
+        self.q[live], self.toy[live] = outcome.q_end, outcome.toy_end
+        return outcome.seen_after, retrieved(outcome.toy_end, self.playground.table.config)
+
+
+class Child:
+    """An action-selection strategy of stage B over an infant's maps (read-only; C4 learns in :func:`train`).
+
+    PMC activation = ``affordance_weight`` C1 + C4, softmax over the acquired skills.
+    Subclass it and override :meth:`attempt` (evaluation) or :meth:`practise` (training).
+    """
+
+    #: How the child is recorded in an infant's training history and in results.
+    name: ClassVar[str] = "child"
 
     def __init__(self, infant):
         self.infant = infant
-        self.config = infant.config.sequencing
+        self.config: SequencingConfig = infant.config.sequencing
         self.playground = infant.playground
+        self.generator = infant.generator
         self.mask = infant.skill_dmps
         self.event_of = {s.dmp: s.event for s in infant.skills}
-        table = infant.config.table
-        self.reach_centre = torch.tensor(table.reach_centre)
-        self.reach_radius = table.reach_radius
 
     def rewarding(self, x: torch.Tensor) -> torch.Tensor:
-        """(B,) bool: the toy looks within reach in situations ``x`` (B, n_pc), seen or imagined."""
-        toy = self.playground.camera.locate_toy(x)
-        near = (toy - self.reach_centre).norm(dim=-1) < self.reach_radius
-        return near & torch.isfinite(toy).all(-1)
+        """(B,) bool: the toy-related reward of situations ``x`` (B, n_pc), seen or imagined."""
+        return seen_retrieved(x, self.playground.camera, self.playground.table.config)
 
     def probabilities(self, x: torch.Tensor) -> torch.Tensor:
         """Softmax over PMC activation (C1 affordance + C4 value), acquired skills only: (B, 10)."""
@@ -156,26 +211,64 @@ class _Mind:
         return softmax_probabilities(activation, self.config.temperature, self.mask)
 
     def choose(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.multinomial(self.probabilities(x), 1, generator=self.infant.generator).flatten()
+        return torch.multinomial(self.probabilities(x), 1, generator=self.generator).flatten()
+
+    def act(self, x: torch.Tensor, action: torch.Tensor, scene: _Scene, live: torch.Tensor, thoughts=None) -> Step:
+        """Perform ``action`` for real in the live trials of ``scene``."""
+        after, got = scene.perform(self.infant.theta[action], live)
+        return Step(action, after, got, thoughts if thoughts is not None else [[] for _ in range(len(action))])
+
+    def attempt(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
+        """An evaluation attempt (always real): here, the softmax choice."""
+        return self.act(x, self.choose(x), scene, live)
+
+    def practise(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
+        """A training attempt: by default, as in evaluation."""
+        return self.attempt(x, scene, live)
+
+
+class ReactiveChild(Child):
+    """Acts for real on its softmax choice, in training and in evaluation."""
+
+    name = "reactive"
+
+
+class PlanningChild(Child):
+    """Performs movements in mind through a :class:`~imagery.brain.ForwardModel` (C3 by default)."""
+
+    name = "planning"
+
+    def __init__(self, infant, forward_model: ForwardModel | None = None):
+        super().__init__(infant)
+        self.forward_model = infant.imagery if forward_model is None else forward_model
 
     def imagine(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """C3's predicted situations after ``action`` (B,) in ``x`` (B, n_pc); unfamiliar pairs change nothing."""
-        som = self.infant.imagery
+        """Predicted situations after ``action`` (B,) in ``x`` (B, n_pc); unfamiliar pairs change nothing."""
+        model = self.forward_model
         with torch.no_grad():
-            predicted = som.imagine(x, action)
-            familiar = som.match_distance(x, action) <= self.config.familiarity
+            predicted = model.imagine(x, action)
+            familiar = model.match_distance(x, action) <= self.config.familiarity
         return torch.where(familiar[:, None], predicted, x)
 
+    def practise(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
+        """In training the planning child practises on imagined transitions: nothing moves."""
+        action = self.choose(x)
+        return Step(action, self.imagine(x, action), None, [[] for _ in range(len(action))])
+
+    def attempt(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
+        action, thoughts = self.plan(x)
+        return self.act(x, action, scene, live, thoughts)
+
     def plan(self, x: torch.Tensor) -> tuple[torch.Tensor, list[list[dict]]]:
-        """The planning child's choice at test for each situation of ``x`` (B, n_pc), with what it imagined."""
+        """The choice before a real attempt for each situation of ``x`` (B, n_pc), with what it imagined."""
         c = self.config
         probabilities = self.probabilities(x)
         k = min(c.planning_candidates, int(self.mask.sum()))
         candidates = probabilities.topk(k, dim=-1).indices  # (B, k), most probable first
-        fallback = torch.multinomial(probabilities, 1, generator=self.infant.generator).flatten()
+        fallback = torch.multinomial(probabilities, 1, generator=self.generator).flatten()
         chosen = fallback.clone()
         thoughts: list[list[dict]] = [[] for _ in range(x.shape[0])]
-        decided = torch.zeros(x.shape[0], dtype=torch.bool)
+        decided = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
         for j in range(k):
             action = candidates[:, j]
             after = self.imagine(x, action)
@@ -200,20 +293,50 @@ class _Mind:
         return chosen, thoughts
 
 
-def _run(infant, mode: str, child: str, posture: int, trials: int) -> TrialResult:
-    """``trials`` trials in ``mode``; test trials are independent and run as one batch."""
-    mind = _Mind(infant)
-    pg = mind.playground
-    c = mind.config
-    training = mode == "train"
-    in_mind = training and child == "planning"
-    batch = 1 if training else max(trials, 1)
+#: The children of MODEL.md, by name.
+STRATEGIES: dict[str, type[Child]] = {"reactive": ReactiveChild, "planning": PlanningChild}
+CHILDREN = tuple(STRATEGIES)
+
+
+def _child(infant, child) -> Child:
+    if isinstance(child, Child):
+        return child
+    if isinstance(child, type) and issubclass(child, Child):
+        return child(infant)
+    if not isinstance(child, str) or child not in STRATEGIES:
+        raise ValueError(f"child must be one of {', '.join(CHILDREN)} or a Child, got {child!r}")
+    return STRATEGIES[child](infant)
+
+
+def _check(infant, child, posture: int, n: int, what: str) -> Child:
+    strategy = _child(infant, child)
+    if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
+        raise ValueError(f"posture must be 1 (tool behind toy) or 4 (tool far from toy), got {show(posture)}")
+    # Evaluation trials run as one batch (memory), training trials one after the other (time): both bounded.
+    low, high = (1, limits.MAX_TESTS) if what == "tests" else (0, limits.MAX_TRIALS)
+    if isinstance(n, bool) or not isinstance(n, int) or not low <= n <= high:
+        raise ValueError(f"{what} must be an integer >= {low} and <= {high} (imagery.limits), got {show(n)}")
+    if what == "tests":
+        limits.check_batch(what, n, infant.config.camera.resolution)
+    if not infant.skills:
+        raise ValueError("this infant has no skills: develop it first (stage A)")
+    return strategy
+
+
+def _learn_c4(child: Child, x0, action, reward, x1, last: bool) -> None:
+    """Training: C4 learns by Q-learning; the trial ends with a reward or with its last attempt (no future after either)."""
+    child.infant.q.learn(x0, action, reward, x1, (reward > 0) | last, mask=child.mask)
+
+
+def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step, learn=None) -> TrialResult:
+    """``trials`` trials, ``batch`` at a time: each attempt is ``step(x0, scene, live)``
+    (:meth:`Child.practise` or :meth:`Child.attempt`), then ``learn`` if given."""
+    pg, c = child.playground, child.config
     records: list[Attempt] = []
     successes = 0
     for first in range(0, trials, batch):
         n = min(batch, trials - first)
-        q = pg.posture(posture).expand(n, 7).clone()
-        toy = pg.toy_start.expand(n, 2).clone()
+        scene = _Scene(pg, posture, n)
         x = pg.posture_view(posture).expand(n, -1).clone()
         done = torch.zeros(n, dtype=torch.bool)
         won = torch.zeros(n, dtype=torch.bool)
@@ -222,51 +345,38 @@ def _run(infant, mode: str, child: str, posture: int, trials: int) -> TrialResul
             if len(live) == 0:
                 break
             x0 = x[live]
-            thoughts = [[] for _ in live]
-            if child == "planning" and not training:
-                action, thoughts = mind.plan(x0)
-            else:
-                action = mind.choose(x0)
-            if in_mind:
-                x1 = mind.imagine(x0, action)
-                retrieved = None
-            else:
-                outcome = pg.perform(infant.theta[action], q[live], toy[live])
-                q[live], toy[live], x1 = outcome.q_end, outcome.toy_end, outcome.seen_after
-                retrieved = pg.retrieved(outcome.toy_end)
-            reward = mind.rewarding(x1).float()
-            if training:
-                # The trial ends with a reward or with its last attempt: no future after either.
-                terminal = (reward > 0) | (attempt == c.attempts)
-                infant.q.update(x0, action, reward, x1, terminal, mask=mind.mask)
+            made = step(x0, scene, live)
+            action, x1, got = made.action, made.after, made.retrieved
+            reward = child.rewarding(x1).float()
+            if learn is not None:
+                learn(child, x0, action, reward, x1, attempt == c.attempts)
             x[live] = x1
-            finished = reward > 0 if retrieved is None else (reward > 0) | retrieved
+            finished = reward > 0 if got is None else (reward > 0) | got
             for i, b in enumerate(live.tolist()):
                 records.append(Attempt(
-                    mode, child, posture, first + b + 1, attempt, int(action[i]), mind.event_of[int(action[i])],
-                    "imagined" if in_mind else "real", float(reward[i]),
-                    None if retrieved is None else bool(retrieved[i]), thoughts[i],
-                    None if in_mind else (round(float(toy[b, 0]), 4), round(float(toy[b, 1]), 4)),
+                    mode, child.name, posture, first + b + 1, attempt, int(action[i]), child.event_of[int(action[i])],
+                    "imagined" if got is None else "real", float(reward[i]),
+                    None if got is None else bool(got[i]), made.thoughts[i],
+                    None if got is None else (round(float(scene.toy[b, 0]), 4), round(float(scene.toy[b, 1]), 4)),
                 ))
-            won[live] |= reward > 0 if retrieved is None else retrieved
+            won[live] |= reward > 0 if got is None else got
             done[live] |= finished
         successes += int(won.sum())
-    return TrialResult(mode, child, posture, trials, successes, records)
+    return TrialResult(mode, child.name, posture, trials, successes, records)
 
 
-def train(infant, child: str, posture: int, trials: int) -> TrialResult:
-    """Train ``infant``'s C4 for ``trials`` trials on ``posture`` as the ``child`` (in place)."""
-    _check(infant, child, posture, trials, "trials")
-    result = _run(infant, "train", child, posture, trials)
-    if trials:
-        infant.training.append({"child": child, "posture": posture, "trials": trials})
+def train(infant, child, posture: int, trials: int) -> TrialResult:
+    """Train ``infant``'s C4 for ``trials`` trials on ``posture`` as ``child`` (a name of
+    :data:`CHILDREN` or a :class:`Child`), one after the other; the infant records the
+    training (:meth:`~imagery.infant.Infant.apply`)."""
+    strategy = _check(infant, child, posture, trials, "trials")
+    result = _trials(strategy, "train", posture, trials, 1, strategy.practise, _learn_c4)
+    infant.apply(result)
     return result
 
 
-def test(infant, child: str, posture: int, tests: int) -> TrialResult:
-    """Test ``infant`` on ``tests`` trials of ``posture`` as the ``child``; every attempt is real."""
-    _check(infant, child, posture, tests, "tests")
-    return _run(infant, "test", child, posture, tests)
-
-
-test.__test__ = False  # a library function, not a pytest test
+def evaluate(infant, child, posture: int, tests: int) -> TrialResult:
+    """Evaluate ``infant`` on ``tests`` trials of ``posture`` as ``child``, as one batch; every
+    attempt is real and nothing is learnt."""
+    strategy = _check(infant, child, posture, tests, "tests")
+    return _trials(strategy, "evaluate", posture, tests, max(tests, 1), strategy.attempt)

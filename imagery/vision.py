@@ -154,7 +154,7 @@ class Camera:
         paint(toy_cover, _TOY_RGB)
         return image
 
-    def detect(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def colour_masks(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Colour detection: red and green masks (B, H, W) in {0, 1}."""
         r, g, b = image[:, 0], image[:, 1], image[:, 2]
         margin = self.config.colour_margin
@@ -164,7 +164,7 @@ class Camera:
 
     def perceive(self, image: torch.Tensor) -> torch.Tensor:
         """The PC layer (B, 2 * grid**2) from an image: pooled colour masks, each at a fixed norm."""
-        red, green = self.detect(image)
+        red, green = self.colour_masks(image)
         cell = self.config.resolution // self.config.grid
         pooled = F.avg_pool2d(torch.stack([red, green], 1), cell)
         # Overlapping receptive fields: neighbouring cells share a blob, so nearby

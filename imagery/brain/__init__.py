@@ -4,6 +4,7 @@ state lives in buffers (``state_dict`` round-trips it); learning is local, not
 backprop.
 """
 
+from imagery.brain.forward import ForwardModel
 from imagery.brain.hebbian import N_AFFORDANCES, N_GOALS, AffordanceMap, DeltaRuleConfig, DeltaRuleMap, GoalMap
 from imagery.brain.qlearning import QConfig, QMap
 from imagery.brain.selection import softmax_probabilities, softmax_select
@@ -15,6 +16,7 @@ __all__ = [
     "AffordanceMap",
     "DeltaRuleConfig",
     "DeltaRuleMap",
+    "ForwardModel",
     "GoalMap",
     "ImagerySOM",
     "QConfig",

@@ -94,7 +94,7 @@ class DeltaRuleMap(nn.Module):
         return self._unit_normalise(self._input(x)) @ self.weight.T
 
     def _prepared(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """:meth:`train_step`'s arguments checked and shaped for :meth:`_step`: (x_hat, unit, target)."""
+        """:meth:`learn`'s arguments checked and shaped for :meth:`_step`: (x_hat, unit, target)."""
         x = self._input(x)
         if x.dim() > 2:
             raise ValueError(f"x must have shape (n_in,) or (B, n_in), got {tuple(x.shape)}")
@@ -116,29 +116,21 @@ class DeltaRuleMap(nn.Module):
         return error
 
     @torch.no_grad()
-    def train_step(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor) -> torch.Tensor:
-        """One NLMS step moving output neuron(s) ``unit`` towards ``target`` on ``x``.
+    def learn(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor, repeats: int = 1) -> torch.Tensor:
+        """``repeats`` NLMS steps moving output neuron(s) ``unit`` towards ``target`` on ``x``
+        (the seed trains C1 and C2 "10 times": ``repeats=10``).
 
         x: (n_in,) or (B, n_in); unit: int or (B,) indices; target: float or (B,)
         teaching signal(s). A batch is computed from the same pre-update weights
         and the row updates are summed (rows hit twice get both corrections).
-        Returns the error ``target - y`` before the update, shape () or (B,).
-        """
-        return self._step(*self._prepared(x, unit, target))
-
-    @torch.no_grad()
-    def learn(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor, repeats: int = 10) -> torch.Tensor:
-        """``repeats`` successive :meth:`train_step` calls (the seed trains C1 and C2 "10 times").
-
         The arguments are checked and ``x`` normalised once, not once per step: the
-        same arithmetic as calling :meth:`train_step` ``repeats`` times (bit for bit),
-        without its checks, which cost more than the step itself.  Not a closed form:
-        ``(1 - lr)**repeats`` of the error is what a step-by-step run leaves only up
-        to rounding, and a batch that trains one row twice couples its steps.
+        same arithmetic as ``repeats`` calls with ``repeats=1`` (bit for bit).  Not a
+        closed form: ``(1 - lr)**repeats`` of the error is what a step-by-step run
+        leaves only up to rounding, and a batch that trains one row twice couples its steps.
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
-        Returns the error of the last step, before its update.
+        Returns the error ``target - y`` of the last step, before its update, shape () or (B,).
         """
-        if repeats < 1:
+        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
             raise ValueError(f"repeats must be >= 1, got {repeats}")
         prepared = self._prepared(x, unit, target)
         for _ in range(repeats):

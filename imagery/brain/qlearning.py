@@ -74,7 +74,7 @@ class QMap(nn.Module):
         return self._input(x, "x") @ self.weight.T
 
     @torch.no_grad()
-    def update(
+    def learn(
         self,
         x_prev: torch.Tensor,
         action: int | torch.Tensor,

@@ -210,21 +210,14 @@ class ImagerySOM(nn.Module):
         return self.prototypes[self.bmu(before, action), self.n_cue :]
 
     @torch.no_grad()
-    def train_step(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor) -> torch.Tensor:
-        """Online Kohonen update(s) on (before, action, after) samples.
+    def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 1) -> torch.Tensor:
+        """Online Kohonen update(s) on (before, action, after) samples, each presented
+        ``repeats`` times in a row (the seed trains C3 "50 times" per success: ``repeats=50``).
 
         before, after: (n_pc,) or (B, n_pc); action: int or (B,). A batch is learnt
         one sample after the other, in order (the map is an online learner),
-        exactly as successive calls would. Returns the BMU index(es), shape () or (B,).
-        """
-        return self.learn(before, action, after, repeats=1)
-
-    @torch.no_grad()
-    def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 50) -> torch.Tensor:
-        """Each sample presented ``repeats`` times in a row (the seed trains C3 "50 times" per success).
-
-        Equal to ``repeats`` successive :meth:`train_step` calls per sample, computed
-        in closed form (see :meth:`_present`).
+        exactly as successive calls with ``repeats=1`` would; the repeats are
+        computed in closed form (see :meth:`_present`).
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
         Returns the BMU(s), shape () or (B,).
         """
@@ -238,10 +231,10 @@ class ImagerySOM(nn.Module):
         cues, afters = cue.reshape(-1, self.n_cue), after.reshape(-1, self.n_pc)
         actions = torch.as_tensor(action, dtype=torch.long, device=cues.device).reshape(-1).expand(cues.shape[0])
         winners = [self._present(c, int(a), x[None], repeats) for c, a, x in zip(cues, actions, afters)]
-        return torch.stack(winners).reshape(cue.shape[:-1]) if winners else torch.empty(cue.shape[:-1], dtype=torch.long)
+        return torch.stack(winners).reshape(cue.shape[:-1]) if winners else torch.empty(cue.shape[:-1], dtype=torch.long, device=cues.device)
 
     @torch.no_grad()
-    def learn_outcomes(self, before: torch.Tensor, action: int, afters: torch.Tensor, repeats: int = 50) -> torch.Tensor:
+    def learn_outcomes(self, before: torch.Tensor, action: int, afters: torch.Tensor, repeats: int = 1) -> torch.Tensor:
         """Several outcomes (k, n_pc) of one cue (``before`` (n_pc,), ``action``), each presented
         ``repeats`` times, interleaved: round after round, the k outcomes in order.
 
@@ -251,7 +244,7 @@ class ImagerySOM(nn.Module):
         noisy outcome; interleaved, its ``after`` part becomes their average (weights
         lr (1 - lr)^j over the last presentations), the expected situation after.
 
-        Equal to ``repeats`` rounds of :meth:`train_step` over ``afters``, in closed
+        Equal to ``repeats`` rounds of :meth:`learn` (``repeats=1``) over ``afters``, in closed
         form (see :meth:`_present`). Returns the winner, shape ().
         """
         _check_repeats(repeats)
@@ -275,7 +268,7 @@ class ImagerySOM(nn.Module):
         """
         k = len(afters)
         start = int(self.steps)
-        schedule = torch.tensor([self.schedule(t) for t in range(start, start + repeats * k)], dtype=self.prototypes.dtype)
+        schedule = torch.tensor([self.schedule(t) for t in range(start, start + repeats * k)], dtype=self.prototypes.dtype, device=self.prototypes.device)
         lr, sigma = schedule[:, 0, None], schedule[:, 1, None]  # (T, 1)
         winner = (self.prototypes[:, : self.n_cue] - cue).square().sum(-1).argmin()
         own = self.band == action

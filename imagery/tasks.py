@@ -1,0 +1,61 @@
+"""What is rewarded, in one room (the split of dmpbbo: a *task* judges, the playground moves).
+
+:class:`~imagery.playground.Playground` only executes movements and renders what
+the infant sees; whether a movement was good is decided here, once, and every
+stage reads it from here:
+
+:class:`EventTask`
+    Stage A's cost (MODEL.md "PI^BB"): a rollout costs 0 when the skill's target
+    event (:mod:`imagery.events`) happened, 1 otherwise (binary).
+:func:`retrieved`
+    Physical retrieval: the toy really within the infant's reach (the reach zone
+    of :class:`~imagery.world.TableConfig`, the one definition of "within reach").
+    It scores a stage-B trial and guards stage A's extra DMPs.
+:func:`seen_retrieved`
+    Seen retrieval: the toy *looks* within reach in a PC situation, seen or
+    imagined (an imagined situation has no physics behind it).  It is the
+    toy-related reward of stage B (MODEL.md "Stage B").
+
+To reward something else (a new event definition, another reach zone), change it
+here: the playground and the stages need not know.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .events import EventConfig, detect
+from .world import Rollout, TableConfig
+
+__all__ = ["EventTask", "retrieved", "seen_retrieved"]
+
+
+@dataclass(frozen=True)
+class EventTask:
+    """Make event ``event`` (an index into :data:`~imagery.events.EVENTS`) happen."""
+
+    event: int
+    events: EventConfig = EventConfig()
+
+    def achieved(self, rollout: Rollout) -> torch.Tensor:
+        """(B,) bool: the target event happened in each sample of ``rollout``."""
+        return detect(rollout, self.events) == self.event
+
+    def cost(self, rollout: Rollout) -> torch.Tensor:
+        """(B,) float: 0 where the target event happened, 1 elsewhere (MODEL.md's binary cost)."""
+        return (~self.achieved(rollout)).float()
+
+
+def retrieved(toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
+    """(B,) bool: the toy at ``toy`` (B, 2) is within the infant's reach."""
+    centre = torch.tensor(table.reach_centre, dtype=toy.dtype, device=toy.device)
+    return (toy - centre).norm(dim=-1) < table.reach_radius
+
+
+def seen_retrieved(x: torch.Tensor, camera, table: TableConfig) -> torch.Tensor:
+    """(B,) bool: the toy looks within reach in situations ``x`` (B, n_pc), seen or imagined;
+    False where no toy is seen (``camera`` is the :class:`~imagery.vision.Camera` that made them)."""
+    toy = camera.locate_toy(x)
+    return retrieved(toy, table) & torch.isfinite(toy).all(-1)
