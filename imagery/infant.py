@@ -139,6 +139,19 @@ class Brain(nn.Module):
         return {name: class_path(type(getattr(self, name))) for name in MAPS}
 
 
+class _Map:
+    """An infant's map by its MODEL.md role (``infant.imagery`` is ``infant.brain.c3``); assigning replaces it."""
+
+    def __init__(self, name: str, doc: str):
+        self.name, self.__doc__ = name, doc
+
+    def __get__(self, infant, owner=None):
+        return self if infant is None else getattr(infant.brain, self.name)
+
+    def __set__(self, infant, module: nn.Module):
+        setattr(infant.brain, self.name, module)
+
+
 class Infant:
     """A simulated infant (MODEL.md): detectors, DMPs, C1 (affordance), C2 (goals), C3 (imagery), C4 (Q)."""
 
@@ -187,10 +200,10 @@ class Infant:
     theta = property(lambda self: self.brain.theta, doc="(10, N_PARAMS) the DMPs' parameters (M1).")
     taken = property(lambda self: self.brain.taken, doc="(10,) bool: DMPs that carry a skill.")
     enabled = property(lambda self: self.brain.enabled, doc="(6,) bool: the enabled IM detectors.")
-    affordance = property(lambda self: self.brain.c1, doc="C1, PC -> PMC.")
-    goals = property(lambda self: self.brain.c2, doc="C2, PC -> HIP.")
-    imagery = property(lambda self: self.brain.c3, doc="C3, the forward model of mental imagery.")
-    q = property(lambda self: self.brain.c4, doc="C4, PC -> PMC Q-values.")
+    affordance = _Map("c1", "C1, PC -> PMC (affordance).")
+    goals = _Map("c2", "C2, PC -> HIP (distal goals).")
+    imagery = _Map("c3", "C3, the forward model of mental imagery.")
+    q = _Map("c4", "C4, PC -> PMC Q-values.")
 
     def to(self, device) -> "Infant":
         """Move the brain to ``device`` (the playground's physics and camera stay on the CPU)."""

@@ -18,11 +18,9 @@ import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from unittest import mock
 
 import torch
 
-from imagery import development
 from imagery.infant import Infant
 
 AGE, SEED = 22, 0
@@ -44,11 +42,9 @@ def reference() -> Reference:
 
     infant = Infant(AGE, SEED)
     discovered: dict[int, tuple[int, torch.Tensor]] = {}
-    learn = development._Stage.learn
 
-    def recording(stage, dmp, event, theta, where):
+    def found(dmp, event, theta):
         discovered[dmp] = (event, theta.detach().clone())
-        return learn(stage, dmp, event, theta, where)
 
     bands: dict[int, torch.Tensor] = {}
 
@@ -56,9 +52,7 @@ def reference() -> Reference:
         bands[skill.dmp] = infant.imagery.prototypes[infant.imagery.band == skill.dmp].clone()
 
     start = time.perf_counter()
-    # Only for the duration of this one develop() call; restored on exit.
-    with mock.patch.object(development._Stage, "learn", recording):
-        infant.develop(progress=acquired)
+    infant.develop(progress=acquired, discovered=found)
     seconds = time.perf_counter() - start
     folder = Path(tempfile.mkdtemp(prefix="imagery-tests-"))
     atexit.register(shutil.rmtree, folder, ignore_errors=True)

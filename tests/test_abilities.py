@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 import _infants
+from imagery import tasks
 from imagery.abilities import abilities, posture4_solutions, skill_outcomes
 
 
@@ -39,7 +40,7 @@ def test_outcomes_match_the_physics_of_each_posture():
     for o in outcomes:
         for p, seen in o["postures"].items():
             real = pg.perform(infant.theta[o["dmp"]][None], pg.posture(int(p))[None])
-            assert seen["retrieved"] == bool(pg.retrieved(real.toy_end)[0])
+            assert seen["retrieved"] == bool(tasks.retrieved(real.toy_end, pg.table.config)[0])
             torch.testing.assert_close(torch.tensor(seen["toy"]), real.toy_end[0], rtol=0, atol=1e-4)
 
 

@@ -71,7 +71,7 @@ def test_a_developed_infant_round_trips_exactly(saved, tmp_path):
     b = Infant.load(a.save(tmp_path / "again.safetensors"))
     assert_same_infant(a, b)
     # Its choices in stage B too (they draw on the restored generator).
-    ra, rb = sequencing.test(a, "planning", 4, 3), sequencing.test(b, "planning", 4, 3)
+    ra, rb = sequencing.evaluate(a, "planning", 4, 3), sequencing.evaluate(b, "planning", 4, 3)
     assert [x.to_dict() for x in ra.attempts] == [x.to_dict() for x in rb.attempts]
     assert_same_behaviour(a, b)
 

@@ -154,7 +154,7 @@ def test_sequence_json(checkpoint, capsys):
     assert 10 <= len(attempts) <= 10 * 5
     assert {a["trial"] for a in attempts} == set(range(1, 11))
     for a in attempts:
-        assert a["mode"] == "test" and a["performed"] == "real"
+        assert a["mode"] == "evaluate" and a["performed"] == "real"
         assert 1 <= a["attempt"] <= 5 and 0 <= a["dmp"] < 10 and a["event"] in EVENTS
     won = {a["trial"] for a in attempts if a["retrieved"]}
     assert len(won) == test["successes"]

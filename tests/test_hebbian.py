@@ -32,7 +32,7 @@ def test_one_step_closes_lr_of_the_error_whatever_the_input_norm():
     x = situation(g)
     for scale in (1.0, 1e3):
         c2 = GoalMap(128, config=DeltaRuleConfig(lr=0.2))
-        error = c2.train_step(x * scale, 2, 1.0)
+        error = c2.learn(x * scale, 2, 1.0)
         assert error.item() == pytest.approx(1.0)
         assert c2(x)[2].item() == pytest.approx(0.2, rel=1e-5)
 
@@ -42,8 +42,8 @@ def test_two_situations_keep_their_own_targets():
     a, b = situation(g), situation(g)
     c1 = AffordanceMap(128)
     for _ in range(10):  # interleaved, as the postures of stage A are
-        c1.learn(a, 0, 0.9)
-        c1.learn(b, 0, 0.2)
+        c1.learn(a, 0, 0.9, repeats=10)
+        c1.learn(b, 0, 0.2, repeats=10)
     assert c1(a)[0].item() == pytest.approx(0.9, abs=0.02)
     assert c1(b)[0].item() == pytest.approx(0.2, abs=0.02)
 
@@ -52,15 +52,15 @@ def test_batched_step_equals_the_rows_updated_together():
     g = torch.Generator().manual_seed(3)
     x = torch.stack([situation(g), situation(g)])
     batched = DeltaRuleMap(128, 6)
-    batched.train_step(x, torch.tensor([1, 4]), torch.tensor([1.0, 0.5]))
+    batched.learn(x, torch.tensor([1, 4]), torch.tensor([1.0, 0.5]))
     single = DeltaRuleMap(128, 6)
-    single.train_step(x[0], 1, 1.0)
-    single.train_step(x[1], 4, 0.5)
+    single.learn(x[0], 1, 1.0)
+    single.learn(x[1], 4, 0.5)
     torch.testing.assert_close(batched.weight, single.weight)
     assert batched(x).shape == (2, 6)
 
 
-def test_learn_is_repeated_train_steps_bit_for_bit():
+def test_repeats_are_repeated_single_steps_bit_for_bit():
     g = torch.Generator().manual_seed(5)
     single = situation(g)
     batch = torch.stack([situation(g) for _ in range(3)])
@@ -68,7 +68,7 @@ def test_learn_is_repeated_train_steps_bit_for_bit():
         learnt, stepped = DeltaRuleMap(128, 6), DeltaRuleMap(128, 6)
         error = learnt.learn(x, unit, target, repeats=7)
         for _ in range(7):
-            last = stepped.train_step(x, unit, target)
+            last = stepped.learn(x, unit, target)
         assert torch.equal(learnt.weight, stepped.weight)
         assert torch.equal(error, last)
 
@@ -84,8 +84,8 @@ def test_state_dict_round_trip_gives_identical_outputs():
     g = torch.Generator().manual_seed(4)
     xs = torch.stack([situation(g) for _ in range(4)])
     c1 = AffordanceMap(128)
-    c1.learn(xs[0], 5, 0.6)
-    c1.learn(xs[1], 2, 0.3)
+    c1.learn(xs[0], 5, 0.6, repeats=10)
+    c1.learn(xs[1], 2, 0.3, repeats=10)
     fresh = AffordanceMap(128)
     fresh.load_state_dict(c1.state_dict())
     assert torch.equal(fresh(xs), c1(xs))
@@ -102,13 +102,11 @@ def test_seed_sizes():
     "call",
     [
         lambda m: m(torch.zeros(127)),
-        lambda m: m.train_step(torch.zeros(3, 128), 0, torch.zeros(2)),
-        lambda m: m.train_step(torch.zeros(128), 10, 1.0),
-        lambda m: m.train_step(torch.zeros(2, 128), torch.tensor([0, 1, 2]), 1.0),
-        lambda m: m.train_step(torch.zeros(2, 2, 128), 0, 1.0),
-        lambda m: m.learn(torch.zeros(128), 0, 1.0, repeats=0),
-        lambda m: m.learn(torch.zeros(128), 10, 1.0),
         lambda m: m.learn(torch.zeros(3, 128), 0, torch.zeros(2)),
+        lambda m: m.learn(torch.zeros(128), 10, 1.0),
+        lambda m: m.learn(torch.zeros(2, 128), torch.tensor([0, 1, 2]), 1.0),
+        lambda m: m.learn(torch.zeros(2, 2, 128), 0, 1.0),
+        lambda m: m.learn(torch.zeros(128), 0, 1.0, repeats=0),
     ],
 )
 def test_bad_arguments_raise_value_error(call):

@@ -6,6 +6,7 @@ import torch
 from matplotlib import _pylab_helpers
 from matplotlib.image import imread
 
+from imagery import tasks
 from imagery import pictures
 from imagery.config import DevelopmentConfig, InfantConfig
 from imagery.events import EVENTS
@@ -99,7 +100,7 @@ def test_camera_figure_shows_what_the_camera_sees(playground, tmp_path):
     check_png(pictures.save(fig, tmp_path / "camera.png"))
     camera = playground.camera
     image = camera.render(q, toy)
-    red, green = camera.detect(image)
+    red, green = camera.colour_masks(image)
     pc = camera.perceive(image)
     located = camera.locate_toy(pc).numpy()
     panels = [ax for ax in fig.axes if ax.get_images() and ax.get_label() != "<colorbar>"]
@@ -129,7 +130,7 @@ def test_skills_figure(infant, tmp_path):
     playground = infant.playground
     skill = infant.skills[0]
     outcome = playground.perform(infant.theta[[skill.dmp] * 4], playground.postures)
-    retrieved = playground.retrieved(outcome.toy_end)
+    retrieved = tasks.retrieved(outcome.toy_end, playground.table.config)
     for p, ax in enumerate(panels):
         paths = [line for line in ax.get_lines() if str(line.get_gid()).startswith("path:")]
         assert [line.get_gid() for line in paths] == [f"path:{s.event}" for s in infant.skills]

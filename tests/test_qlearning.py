@@ -36,11 +36,11 @@ def test_two_step_chain_learns_discounted_values():
             temperature = 1e3 if torch.rand(1, generator=g) < 0.3 else 0.05
             action = softmax_select(q(x), temperature, skills, g)
             if x is a and action == 3:
-                q.update(a, 3, 0.0, b, terminal=False, mask=skills)
+                q.learn(a, 3, 0.0, b, terminal=False, mask=skills)
                 x = b
             else:
                 reward = 1.0 if (x is b and action == 5) else 0.0
-                q.update(x, action, reward, x, terminal=True, mask=skills)
+                q.learn(x, action, reward, x, terminal=True, mask=skills)
                 done = True
     assert q(a)[3].item() == pytest.approx(0.8, abs=0.05)
     assert q(b)[5].item() == pytest.approx(1.0, abs=0.05)
@@ -50,7 +50,7 @@ def test_two_step_chain_learns_discounted_values():
 def test_positive_reward_raises_only_the_chosen_action():
     x = situation(torch.Generator().manual_seed(1))
     q = QMap(128)
-    delta = q.update(x, 4, 1.0, x, terminal=True)
+    delta = q.learn(x, 4, 1.0, x, terminal=True)
     assert delta.item() == pytest.approx(1.0)
     values = q(x)
     assert values[4].item() == pytest.approx(0.5, rel=1e-4)  # half the TD error closed
@@ -60,9 +60,9 @@ def test_positive_reward_raises_only_the_chosen_action():
 def test_negative_td_error_lowers_the_value():
     x = situation(torch.Generator().manual_seed(2))
     q = QMap(128)
-    q.update(x, 2, 1.0, x, terminal=True)
+    q.learn(x, 2, 1.0, x, terminal=True)
     before = q(x)[2].item()
-    assert q.update(x, 2, 0.0, x, terminal=True).item() == pytest.approx(-before)
+    assert q.learn(x, 2, 0.0, x, terminal=True).item() == pytest.approx(-before)
     assert q(x)[2].item() < before
 
 
@@ -76,10 +76,10 @@ def test_target_bootstraps_on_the_best_allowed_next_action():
     mask[[0, 1]] = True
     fresh = QMap(128)
     fresh.load_state_dict(q.state_dict())
-    assert q.update(x_prev, 0, 0.0, x_next, terminal=False, mask=mask).item() == pytest.approx(0.8)
-    assert fresh.update(x_prev, 0, 0.0, x_next, terminal=False).item() == pytest.approx(1.6)
+    assert q.learn(x_prev, 0, 0.0, x_next, terminal=False, mask=mask).item() == pytest.approx(0.8)
+    assert fresh.learn(x_prev, 0, 0.0, x_next, terminal=False).item() == pytest.approx(1.6)
     nothing_allowed = QMap(128)
-    assert nothing_allowed.update(x_prev, 0, 0.5, x_next, terminal=False, mask=torch.zeros(10, dtype=torch.bool)).item() == 0.5
+    assert nothing_allowed.learn(x_prev, 0, 0.5, x_next, terminal=False, mask=torch.zeros(10, dtype=torch.bool)).item() == 0.5
 
 
 def test_terminal_transition_ignores_the_next_situation():
@@ -88,20 +88,20 @@ def test_terminal_transition_ignores_the_next_situation():
     q = QMap(128)
     q.weight[:] = x_next / PC_NORM**2  # Q(x_next, .) = 1
     q_prev = q(x_prev)[6].item()
-    assert q.update(x_prev, 6, 0.25, x_next, terminal=True).item() == pytest.approx(0.25 - q_prev, rel=1e-4)
+    assert q.learn(x_prev, 6, 0.25, x_next, terminal=True).item() == pytest.approx(0.25 - q_prev, rel=1e-4)
 
 
 def test_batched_update_equals_summed_single_updates():
     g = torch.Generator().manual_seed(5)
     xs = torch.stack([situation(g) for _ in range(3)])
     batched = QMap(128)
-    deltas = batched.update(xs, torch.tensor([1, 1, 8]), torch.tensor([1.0, 0.0, 0.5]), xs.flip(0), torch.tensor([True, False, True]))
+    deltas = batched.learn(xs, torch.tensor([1, 1, 8]), torch.tensor([1.0, 0.0, 0.5]), xs.flip(0), torch.tensor([True, False, True]))
     assert deltas.shape == (3,)
     # Every row of a batch is computed from the same weights (here zeros), then summed.
     reference = torch.zeros_like(batched.weight)
     for i, (action, reward, terminal) in enumerate([(1, 1.0, True), (1, 0.0, False), (8, 0.5, True)]):
         step = QMap(128)
-        step.update(xs[i], action, reward, xs.flip(0)[i], terminal)
+        step.learn(xs[i], action, reward, xs.flip(0)[i], terminal)
         reference += step.weight
     torch.testing.assert_close(batched.weight, reference)
 
@@ -110,7 +110,7 @@ def test_state_dict_round_trip():
     g = torch.Generator().manual_seed(6)
     x = situation(g)
     q = QMap(128)
-    q.update(x, 3, 1.0, x, terminal=True)
+    q.learn(x, 3, 1.0, x, terminal=True)
     fresh = QMap(128)
     fresh.load_state_dict(q.state_dict())
     assert torch.equal(fresh(x), q(x))
@@ -121,10 +121,10 @@ def test_state_dict_round_trip():
     "call",
     [
         lambda q: q(torch.zeros(127)),
-        lambda q: q.update(torch.zeros(128), 10, 1.0, torch.zeros(128), True),
-        lambda q: q.update(torch.zeros(128), 0, 1.0, torch.zeros(2, 128), True),
-        lambda q: q.update(torch.zeros(2, 128), torch.tensor([0, 1, 2]), 1.0, torch.zeros(2, 128), True),
-        lambda q: q.update(torch.zeros(128), 0, 1.0, torch.zeros(128), True, mask=torch.ones(9, dtype=torch.bool)),
+        lambda q: q.learn(torch.zeros(128), 10, 1.0, torch.zeros(128), True),
+        lambda q: q.learn(torch.zeros(128), 0, 1.0, torch.zeros(2, 128), True),
+        lambda q: q.learn(torch.zeros(2, 128), torch.tensor([0, 1, 2]), 1.0, torch.zeros(2, 128), True),
+        lambda q: q.learn(torch.zeros(128), 0, 1.0, torch.zeros(128), True, mask=torch.ones(9, dtype=torch.bool)),
     ],
 )
 def test_bad_arguments_raise_value_error(call):

@@ -508,8 +508,8 @@ def test_sequencing_arguments_are_refused(small_infants):
     infant = small_infants[0]
     for posture in (1.0, True, "1"):
         with pytest.raises(ValueError, match="posture must be 1"):
-            sequencing.test(infant, "reactive", posture, 1)
+            sequencing.evaluate(infant, "reactive", posture, 1)
     with pytest.raises(ValueError, match="tests must be an integer >= 1"):
-        sequencing.test(infant, "reactive", 1, 0)
-    _refused_fast(lambda: sequencing.test(infant, "reactive", 1, 10**9), ValueError, "<= 1000")
+        sequencing.evaluate(infant, "reactive", 1, 0)
+    _refused_fast(lambda: sequencing.evaluate(infant, "reactive", 1, 10**9), ValueError, "<= 1000")
     _refused_fast(lambda: sequencing.train(infant, "reactive", 1, 10**9), ValueError, "<= 1000")

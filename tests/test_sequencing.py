@@ -14,17 +14,18 @@ import pytest
 import torch
 
 import _infants
+from imagery import tasks
 from imagery import sequencing
 from imagery.brain import ImagerySOM
 from imagery.infant import Infant
-from imagery.sequencing import CHILDREN, _Mind
+from imagery.sequencing import CHILDREN, PlanningChild
 
 ATTEMPTS = 5
 
 
 def run(infant, child: str, posture: int, trials: int, tests: int):
     sequencing.train(infant, child, posture, trials)
-    return sequencing.test(infant, child, posture, tests)
+    return sequencing.evaluate(infant, child, posture, tests)
 
 
 def maps(infant) -> dict[str, torch.Tensor]:
@@ -73,11 +74,11 @@ def test_no_single_skill_of_the_developed_infant_solves_posture_4_but_two_do():
     pg = infant.playground
     q4, toy0 = pg.posture(4)[None], pg.toy_start[None]
     for s in infant.skills:
-        assert not bool(pg.retrieved(chain(infant, [s.dmp], q4, toy0)[-1].toy_end)), s.event
+        assert not bool(tasks.retrieved(chain(infant, [s.dmp], q4, toy0)[-1].toy_end, pg.table.config)), s.event
     two_steps = [
         (a.event, b.event)
         for a, b in itertools.product(infant.skills, repeat=2)
-        if a.event != "pull" and bool(pg.retrieved(chain(infant, [a.dmp, b.dmp], q4, toy0)[-1].toy_end))
+        if a.event != "pull" and bool(tasks.retrieved(chain(infant, [a.dmp, b.dmp], q4, toy0)[-1].toy_end, pg.table.config))
     ]
     assert two_steps, "the seed-0 infant no longer has a two-step solution from posture 4"
 
@@ -136,7 +137,7 @@ def _retrieved_view(infant) -> torch.Tensor:
     """A real situation with the toy retrieved: pull performed from posture 1."""
     pg = infant.playground
     outcome = pg.perform(infant.theta[infant.skill("pull").dmp][None], pg.posture(1)[None])
-    assert bool(pg.retrieved(outcome.toy_end))
+    assert bool(tasks.retrieved(outcome.toy_end, pg.table.config))
     return outcome.seen_after[0]
 
 
@@ -152,7 +153,7 @@ def _nothing_in_mind_at_posture_4(infant) -> list[int]:
     x4 = pg.posture_view(4)[None]
     gone = pg.camera.see(pg.posture(4)[None], torch.tensor([[0.70, 0.35]]))[0]
     k = min(infant.config.sequencing.planning_candidates, len(infant.skills))
-    candidates = _Mind(infant).probabilities(x4).topk(k, dim=-1).indices[0].tolist()
+    candidates = PlanningChild(infant).probabilities(x4).topk(k, dim=-1).indices[0].tolist()
     som = infant.imagery
     for d in candidates:
         som.prototypes[int(som.bmu(x4, torch.tensor([d]))), som.n_cue :] = gone
@@ -172,7 +173,7 @@ def test_the_planning_childs_choices_follow_c3s_predictions(imagined_after, tmp_
     x4 = pg.posture_view(4)[None]
     assert float(infant.imagery.match_distance(x4, torch.tensor([target]))) <= infant.config.sequencing.familiarity
 
-    before = _first_attempts(sequencing.test(Infant.load(infant.save(tmp_path / "blank.safetensors")), "planning", 4, 20))
+    before = _first_attempts(sequencing.evaluate(Infant.load(infant.save(tmp_path / "blank.safetensors")), "planning", 4, 20))
     for a in before:
         assert not any(e["rewarding"] for e in a.imagined)
     assert not all(a.dmp == target for a in before)
@@ -180,9 +181,9 @@ def test_the_planning_childs_choices_follow_c3s_predictions(imagined_after, tmp_
     som = infant.imagery
     unit = int(som.bmu(x4, torch.tensor([target])))
     som.prototypes[unit, som.n_cue :] = _retrieved_view(infant) if imagined_after == "retrieved" else pg.posture_view(1)
-    chosen, thoughts = _Mind(infant).plan(x4)
+    chosen, thoughts = PlanningChild(infant).plan(x4)
     assert int(chosen) == target
-    after = _first_attempts(sequencing.test(infant, "planning", 4, 20))
+    after = _first_attempts(sequencing.evaluate(infant, "planning", 4, 20))
     for a in after:
         assert a.dmp == target and a.performed == "real"
         assert [e["dmp"] for e in a.imagined] == candidates
@@ -197,10 +198,10 @@ def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
     infant = _infants.fresh()
     x1 = infant.playground.posture_view(1)[None]
     pull = infant.skill("pull").dmp
-    _, thoughts = _Mind(infant).plan(x1)
+    _, thoughts = PlanningChild(infant).plan(x1)
     assert any(e["dmp"] == pull and e["rewarding"] for e in thoughts[0])
     infant.imagery = ImagerySOM(infant.playground.n_pc, 10, infant.config.imagery, torch.Generator().manual_seed(0))
-    _, thoughts = _Mind(infant).plan(x1)
+    _, thoughts = PlanningChild(infant).plan(x1)
     assert thoughts[0] and not any(e["rewarding"] for e in thoughts[0])
     # With nothing known in mind, training in mind teaches C4 nothing.
     q = infant.q.weight.clone()
@@ -230,7 +231,7 @@ def check_records(infant, result, mode, child, posture, trials, performed):
                 finished = a.reward > 0
             else:
                 assert isinstance(a.retrieved, bool) and len(a.toy) == 2
-                assert a.retrieved == bool(infant.playground.retrieved(torch.tensor([a.toy]))[0])
+                assert a.retrieved == bool(tasks.retrieved(torch.tensor([a.toy]), infant.playground.table.config)[0])
                 finished = a.reward > 0 or a.retrieved
             # A trial stops at its first success, else after 5 attempts.
             if i < len(attempts) - 1:
@@ -254,8 +255,8 @@ def test_training_and_test_records_of_the_reactive_child():
     assert not torch.equal(infant.q.weight, before["q.weight"]), "training must change C4"
     assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
     after_training = maps(infant)
-    tested = sequencing.test(infant, "reactive", 4, 8)
-    check_records(infant, tested, "test", "reactive", 4, 8, "real")
+    tested = sequencing.evaluate(infant, "reactive", 4, 8)
+    check_records(infant, tested, "evaluate", "reactive", 4, 8, "real")
     for name, value in maps(infant).items():
         assert torch.equal(value, after_training[name]), f"testing changed {name}"
     assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
@@ -277,8 +278,8 @@ def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
     sequencing.train(infant, "planning", 4, 3)
     state = maps(infant)
     for posture in (1, 4):
-        tested = sequencing.test(infant, "planning", posture, 6)
-        check_records(infant, tested, "test", "planning", posture, 6, "real")
+        tested = sequencing.evaluate(infant, "planning", posture, 6)
+        check_records(infant, tested, "evaluate", "planning", posture, 6, "real")
         assert all(a.imagined and all(set(e) == {"dmp", "event", "rewarding", "via"} for e in a.imagined) for a in tested.attempts)
     for name, value in maps(infant).items():
         assert torch.equal(value, state[name]), f"testing changed {name}"
@@ -297,7 +298,7 @@ def test_zero_trials():
 def test_zero_tests_are_refused(child):
     """A success rate of no test trials means nothing (it used to be 0.0)."""
     with pytest.raises(ValueError, match="tests must be an integer >= 1"):
-        sequencing.test(_infants.fresh(), child, 4, 0)
+        sequencing.evaluate(_infants.fresh(), child, 4, 0)
 
 
 # -- bad input -------------------------------------------------------------------------------
@@ -321,7 +322,7 @@ def test_zero_tests_are_refused(child):
 )
 def test_bad_input_is_refused(child, posture, n, match):
     infant = _infants.fresh()
-    for function in (sequencing.train, sequencing.test):
+    for function in (sequencing.train, sequencing.evaluate):
         with pytest.raises(ValueError, match=match):
             function(infant, child, posture, n)
     assert infant.training == []
@@ -329,7 +330,7 @@ def test_bad_input_is_refused(child, posture, n, match):
 
 def test_an_undeveloped_infant_is_refused():
     infant = Infant(22, 0)
-    for function in (sequencing.train, sequencing.test):
+    for function in (sequencing.train, sequencing.evaluate):
         with pytest.raises(ValueError, match="develop it first"):
             function(infant, "reactive", 1, 1)
 
@@ -344,7 +345,7 @@ def _success_over_seeds(path, child: str, trials: int) -> tuple[float, list]:
         infant = Infant.load(path)
         infant.generator.manual_seed(seed)
         sequencing.train(infant, child, 4, trials)
-        results.append(sequencing.test(infant, child, 4, 10))
+        results.append(sequencing.evaluate(infant, child, 4, 10))
         rates.append(results[-1].success_rate)
     return sum(rates) / len(rates), results
 

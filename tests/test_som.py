@@ -36,7 +36,7 @@ def world(g: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor, torch
 def test_imagined_outcome_is_closer_to_truth_than_doing_nothing():
     g = torch.Generator().manual_seed(0)
     som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(1))
-    som.train_step(*world(g, 400))
+    som.learn(*world(g, 400))
     before, action, after = world(g, 200)
     imagined = som.imagine(before, action)
     assert imagined.shape == after.shape
@@ -71,7 +71,7 @@ def test_stage_a_presentation_keeps_every_trained_outcome():
 def test_batched_imagine_and_bmu_match_single_calls():
     g = torch.Generator().manual_seed(4)
     som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(5))
-    som.train_step(*world(g, 100))
+    som.learn(*world(g, 100))
     before, action, _ = world(g, 5)
     batched = som.imagine(before, action)
     assert som.bmu(before, action).shape == (5,)
@@ -80,15 +80,15 @@ def test_batched_imagine_and_bmu_match_single_calls():
         assert som.bmu(before[i], action[i]).shape == ()
 
 
-def test_batched_train_step_equals_successive_calls():
+def test_batched_learn_equals_successive_calls():
     g = torch.Generator().manual_seed(6)
     before, action, after = world(g, 20)
     batched = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(7))
     single = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(7))
-    winners = batched.train_step(before, action, after)
+    winners = batched.learn(before, action, after)
     assert winners.shape == (20,)
     for i in range(20):
-        single.train_step(before[i], int(action[i]), after[i])
+        single.learn(before[i], int(action[i]), after[i])
     torch.testing.assert_close(batched.prototypes, single.prototypes)
     assert int(batched.steps) == int(single.steps) == 20
 
@@ -96,15 +96,15 @@ def test_batched_train_step_equals_successive_calls():
 def test_state_dict_round_trip_preserves_imagery_and_schedule():
     g = torch.Generator().manual_seed(8)
     som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(9))
-    som.train_step(*world(g, 150))
+    som.learn(*world(g, 150))
     fresh = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(10))
     fresh.load_state_dict(som.state_dict())
     before, action, after = world(g, 50)
     assert torch.equal(fresh.imagine(before, action), som.imagine(before, action))
     assert int(fresh.steps) == 150
     # Training both on the same data keeps them identical: the schedule resumed.
-    som.train_step(before, action, after)
-    fresh.train_step(before, action, after)
+    som.learn(before, action, after)
+    fresh.learn(before, action, after)
     assert torch.equal(fresh.prototypes, som.prototypes)
     assert set(som.state_dict()) == {"prototypes", "steps"}
     assert not any(t.requires_grad for t in som.state_dict().values())
@@ -113,7 +113,7 @@ def test_state_dict_round_trip_preserves_imagery_and_schedule():
 def test_imagine_reads_the_prototypes():
     g = torch.Generator().manual_seed(11)
     som = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(12))
-    som.train_step(*world(g, 100))
+    som.learn(*world(g, 100))
     before, action, _ = world(g, 10)
     old = som.imagine(before, action)
     som.prototypes[:, som.n_cue :] += 1.0
@@ -136,7 +136,7 @@ def test_schedule_goes_from_start_to_end_values():
         lambda m: m.imagine(torch.zeros(N_PC - 1), 0),
         lambda m: m.imagine(torch.zeros(N_PC), 10),
         lambda m: m.imagine(torch.zeros(3, N_PC), torch.zeros(2, dtype=torch.long)),
-        lambda m: m.train_step(torch.zeros(3, N_PC), torch.zeros(3, dtype=torch.long), torch.zeros(2, N_PC)),
+        lambda m: m.learn(torch.zeros(3, N_PC), torch.zeros(3, dtype=torch.long), torch.zeros(2, N_PC)),
         lambda m: m.learn(torch.zeros(N_PC), 0, torch.zeros(N_PC), repeats=0),
     ],
 )
@@ -154,7 +154,7 @@ def test_config_rejects_bad_values(field, value):
         SOMConfig(**{field: value})
 
 
-def test_learn_equals_repeated_train_steps():
+def test_repeats_equal_repeated_single_steps():
     """The closed-form ``learn`` is exactly ``repeats`` online steps on the same sample."""
     g = torch.Generator().manual_seed(3)
     fast = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(4))
@@ -164,12 +164,12 @@ def test_learn_equals_repeated_train_steps():
         action = int(torch.randint(10, (1,), generator=g))
         fast.learn(before, action, after, repeats=50)
         for _ in range(50):
-            slow.train_step(before, action, after)
+            slow.learn(before, action, after)
     torch.testing.assert_close(fast.prototypes, slow.prototypes, rtol=1e-4, atol=1e-4)
     assert int(fast.steps) == int(slow.steps) == 250
 
 
-def test_learn_outcomes_equals_interleaved_train_steps():
+def test_learn_outcomes_equals_interleaved_single_steps():
     """Several outcomes of one cue, each ``repeats`` times, round after round: exactly the online steps."""
     g = torch.Generator().manual_seed(5)
     fast = ImagerySOM(N_PC, 10, generator=torch.Generator().manual_seed(6)).double()
@@ -181,7 +181,7 @@ def test_learn_outcomes_equals_interleaved_train_steps():
         winner = fast.learn_outcomes(before, action, afters, repeats=30)
         for _ in range(30):
             for after in afters:
-                assert int(slow.train_step(before, action, after)) == int(winner)
+                assert int(slow.learn(before, action, after)) == int(winner)
     torch.testing.assert_close(fast.prototypes, slow.prototypes, rtol=1e-12, atol=1e-12)
     assert int(fast.steps) == int(slow.steps) == 30 * 12
 

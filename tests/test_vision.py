@@ -45,7 +45,7 @@ def test_render_is_an_image_in_the_unit_range(camera, scene):
 
 def test_toy_is_red_where_the_toy_is(camera, scene):
     _, _, image = scene
-    red, _ = camera.detect(image)
+    red, _ = camera.colour_masks(image)
     row, col = _pixel(camera, TOY)
     assert bool(red[0, row, col]), "the pixel at the toy's centre is not red"
     # Red is the toy and only the toy: every red pixel lies on the disc.
@@ -55,14 +55,14 @@ def test_toy_is_red_where_the_toy_is(camera, scene):
     assert float(distance.max()) < camera.table.toy_radius + camera.pixel
     # Moved 5 cm, the red blob moves with it.
     moved = camera.render(scene[0][:1], (TOY + torch.tensor([0.0, 0.05], dtype=F64))[None])
-    red_moved, _ = camera.detect(moved)
+    red_moved, _ = camera.colour_masks(moved)
     assert bool(red_moved[0][_pixel(camera, TOY + torch.tensor([0.0, 0.05], dtype=F64))])
     assert not bool(red_moved[0, row, col])
 
 
 def test_rake_is_green_along_the_rake(camera, scene):
     q, _, image = scene
-    _, green = camera.detect(image)
+    _, green = camera.colour_masks(image)
     arm, table = camera.arm, camera.table
     for b in range(q.shape[0]):
         head = arm.forward_kinematics(q[b], "rake_head")
@@ -105,7 +105,7 @@ def test_perceive_changes_with_the_toy_and_the_rake(camera):
 def test_perceive_ignores_what_is_neither_red_nor_green(camera, scene):
     _, _, image = scene
     pc = camera.perceive(image)
-    red, green = camera.detect(image)
+    red, green = camera.colour_masks(image)
     # Squares of 6x6 pixels far from the toy and the rake, in both images.
     free = ~(red.bool() | green.bool())
     painted = image.clone()
