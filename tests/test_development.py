@@ -253,25 +253,12 @@ def test_exploration_is_bounded_and_reports_what_it_did_not_find(bounded):
     assert seconds < 30, f"bounded development took {seconds:.1f} s"
 
 
-SMALL = InfantConfig(
-    development=DevelopmentConfig(
-        exploration_batch=8, max_exploration_batches=3, epochs=2, min_epochs=1,
-        competence_rollouts=2, c1_repeats=2, c2_repeats=2, som_repeats=2,
-    )
-)
-
-
 def _state(infant) -> dict[str, torch.Tensor]:
-    state = {"theta": infant.theta, "taken": infant.taken, "enabled": infant.enabled}
-    for name, module in (("c1", infant.affordance), ("c2", infant.goals), ("c3", infant.imagery), ("c4", infant.q)):
-        state |= {f"{name}.{k}": v for k, v in module.state_dict().items()}
-    return state
+    return infant.brain.state_dict()
 
 
-def test_development_is_reproducible_from_the_seed():
-    a, b, c = Infant(16, 3, SMALL), Infant(16, 3, SMALL), Infant(16, 4, SMALL)
-    for infant in (a, b, c):
-        infant.develop()
+def test_development_is_reproducible_from_the_seed(small_infants):
+    a, b, c = small_infants  # seeds 5, 5 and 6, developed once per session (conftest)
     sa, sb = _state(a), _state(b)
     assert sa.keys() == sb.keys()
     for name in sa:

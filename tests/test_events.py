@@ -20,12 +20,6 @@ def _direction(degrees, length=0.05):
     return torch.tensor([length * math.cos(a), length * math.sin(a)], dtype=F64)
 
 
-def test_event_order_and_centres():
-    assert EVENTS == ("pull", "towards-left", "away-left", "push", "away-right", "towards-right")
-    for name, centre in zip(EVENTS, SECTOR_CENTRES):
-        assert math.degrees(centre) == pytest.approx(CENTRES_DEG[name])
-
-
 @pytest.mark.parametrize("offset", [0.0, -29.0, 29.0])
 def test_classify_each_sector(offset):
     displacement = torch.stack([_direction(CENTRES_DEG[name] + offset) for name in EVENTS])

@@ -80,18 +80,6 @@ def test_zero_input_reads_zero_and_learns_nothing():
     assert torch.all(c2(torch.zeros(128)) == 0)
 
 
-def test_state_dict_round_trip_gives_identical_outputs():
-    g = torch.Generator().manual_seed(4)
-    xs = torch.stack([situation(g) for _ in range(4)])
-    c1 = AffordanceMap(128)
-    c1.learn(xs[0], 5, 0.6, repeats=10)
-    c1.learn(xs[1], 2, 0.3, repeats=10)
-    fresh = AffordanceMap(128)
-    fresh.load_state_dict(c1.state_dict())
-    assert torch.equal(fresh(xs), c1(xs))
-    assert not any(t.requires_grad for t in c1.state_dict().values())
-
-
 def test_seed_sizes():
     assert AffordanceMap(128).n_out == 10
     assert GoalMap(128).n_out == 6

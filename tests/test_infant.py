@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 import torch
+from torch import nn
 
 import _infants
 from imagery.config import AGES, DevelopmentConfig, InfantConfig, from_dict, to_dict
 from imagery.events import EVENTS
+from imagery.brain import QMap
 from imagery.infant import Infant
 
 
@@ -104,3 +107,96 @@ def test_config_round_trips_through_plain_dicts():
     config = InfantConfig(development=DevelopmentConfig(epochs=3, min_epochs=2, execution_noise=0.0))
     data = json.loads(json.dumps(to_dict(config)))
     assert from_dict(InfantConfig, data) == config
+
+
+# -- the brain as a torch module, and maps of the user's own ---------------------------------
+
+
+class DoubledQ(QMap):
+    """A C4 subclass: values read twice as strong."""
+
+    def forward(self, x):
+        return 2 * super().forward(x)
+
+
+class MLPQ(nn.Module):
+    """Not a QMap: an MLP with C4's interface (forward, learn)."""
+
+    def __init__(self, n_pc, n_actions, config):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(n_pc, 8), nn.Tanh(), nn.Linear(8, n_actions))
+
+    def forward(self, x):
+        return self.net(x)
+
+    def learn(self, x_prev, action, reward, x_next, terminal, mask=None):
+        return torch.zeros(())
+
+
+def test_the_brain_state_dict_has_stable_names():
+    brain = Infant(14, 0).brain
+    assert isinstance(brain, nn.Module)
+    assert sorted(brain.state_dict()) == ["c1.weight", "c2.weight", "c3.prototypes", "c3.steps", "c4.weight", "enabled", "taken", "theta"]
+
+
+@pytest.mark.parametrize("cls", [DoubledQ, MLPQ])
+def test_a_map_of_ones_own_loads_back_as_its_class(cls, tmp_path):
+    infant = Infant(14, 0, maps={"c4": cls})
+    assert type(infant.q) is cls
+    loaded = Infant.load(infant.save(tmp_path / "own.safetensors"))
+    assert type(loaded.q) is cls
+    x = infant.playground.posture_view(torch.arange(1, 5))
+    with torch.no_grad():
+        assert torch.equal(loaded.q(x), infant.q(x))
+
+
+def test_a_map_that_cannot_be_found_again_is_refused_at_save(tmp_path):
+    class Local(QMap):
+        pass
+
+    infant = Infant(14, 0, maps={"c4": Local})
+    with pytest.raises(ValueError, match="cannot be saved: a map's class must be defined at the top level"):
+        infant.save(tmp_path / "local.safetensors")
+    assert not (tmp_path / "local.safetensors").exists()
+
+
+def test_a_checkpoint_naming_a_module_not_imported_is_refused(tmp_path):
+    from imagery import checkpoint
+    from imagery.checkpoint import CheckpointError
+    from imagery.infant import FORMAT_VERSION
+
+    saved = Infant(14, 0).save(tmp_path / "plain.safetensors")
+    tensors, meta = checkpoint.read(saved, FORMAT_VERSION)
+    for bad in ("antigravity:Thing", "os:system", "imagery.brain:N_GOALS", 3):
+        path = checkpoint.write(tmp_path / "bad.safetensors", tensors, meta | {"maps": meta["maps"] | {"c4": bad}}, FORMAT_VERSION)
+        with pytest.raises(CheckpointError, match="maps.c4 must name an nn.Module subclass of an imported module"):
+            Infant.load(path)
+    assert "antigravity" not in sys.modules
+
+
+def test_bad_maps_are_refused():
+    with pytest.raises(ValueError, match="maps may replace c1, c2, c3, c4"):
+        Infant(14, 0, maps={"c5": QMap})
+    with pytest.raises(TypeError, match="must be an nn.Module subclass"):
+        Infant(14, 0, maps={"c4": dict})
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_the_brain_moves_to_cuda_learns_there_and_saves(tmp_path):
+    """The brain is an nn.Module: .to("cuda") moves C1-C4 and the DMPs; its maps read and learn
+    there (C3's schedule is built on its buffers' device). The stages' physics and camera stay
+    on the CPU (README "Device")."""
+    infant = _infants.fresh().to("cuda")
+    assert all(t.device.type == "cuda" for t in infant.brain.state_dict().values())
+    x = infant.playground.posture_view(torch.arange(1, 5)).cuda()
+    for role in ("affordance", "goals", "q"):
+        assert getattr(infant, role)(x).device.type == "cuda"
+    infant.affordance.learn(x[0], 0, 1.0, repeats=3)
+    infant.goals.learn(x[0], 0, 1.0)
+    infant.q.learn(x[0], 0, 1.0, x[1], True)
+    infant.imagery.learn(x[0], 0, x[1], repeats=3)
+    infant.imagery.learn_outcomes(x[0], 0, x[1:], repeats=2)
+    assert infant.imagery.imagine(x, torch.zeros(4, dtype=torch.long, device="cuda")).device.type == "cuda"
+    loaded = Infant.load(infant.save(tmp_path / "cuda.safetensors"))
+    for name, value in infant.brain.state_dict().items():
+        assert torch.equal(loaded.brain.state_dict()[name], value.cpu()), name

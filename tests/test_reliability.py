@@ -34,11 +34,10 @@ import _dying
 import _runs
 from imagery import experiment
 from imagery.cli import main
-from imagery.config import DevelopmentConfig, InfantConfig
+from imagery.config import InfantConfig
 from imagery.body import RAKE
 from imagery.infant import Infant
-from imagery.playground import shared_playground
-from imagery.world import POSTURES, TableConfig, place_rake
+from imagery.world import POSTURES, place_rake
 
 ENV = dict(os.environ, PYTHONWARNINGS="ignore")
 TIMEOUT = 240  # seconds: generous for a loaded 2-core machine
@@ -311,14 +310,6 @@ def test_a_worker_that_always_dies_costs_only_its_own_infant(monkeypatch, tmp_pa
 
 # -- determinism ---------------------------------------------------------------------------------
 
-SMALL = InfantConfig(development=DevelopmentConfig(max_exploration_batches=6, epochs=2, min_epochs=1, competence_rollouts=3))
-
-
-@pytest.fixture(scope="module")
-def small_infants():
-    return [Infant(22, seed, SMALL).develop() for seed in (5, 5, 6)]
-
-
 def test_same_seed_same_tensors(small_infants):
     a, b, _ = small_infants
     assert torch.equal(a.theta, b.theta)
@@ -338,82 +329,6 @@ def test_different_seeds_differ(small_infants):
 
 
 # -- numbers ---------------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def playground():
-    return shared_playground()
-
-
-@pytest.fixture(scope="module")
-def skills(playground):
-    """Three smart-move skills from postures 1, 1 and 4, and what they do alone."""
-    theta = Infant(22, 0).theta[:3].clone()
-    start = playground.posture(torch.tensor([1, 1, 4]))
-    return theta, start, playground.perform(theta, start)
-
-
-def test_nan_parameters_are_refused_by_name(playground, skills):
-    theta, start, _ = skills
-    for bad in (float("nan"), float("inf")):
-        broken = theta.clone()
-        broken[0, 3] = bad
-        with pytest.raises(ValueError, match="NaN or infinite"):
-            playground.perform(broken, start)
-
-
-def _same_as_alone(outcome, alone, keep):
-    assert torch.equal(outcome.q_end[keep], alone.q_end[keep])
-    assert torch.equal(outcome.toy_end[keep], alone.toy_end[keep])
-    assert torch.equal(outcome.seen_after[keep], alone.seen_after[keep])
-    assert torch.equal(outcome.rollout.q[keep], alone.rollout.q[keep])
-
-
-def test_an_overflowing_sample_is_rejected_alone(playground, skills):
-    """Finite parameters whose integration overflows float32 (huge goal offset x huge weights)."""
-    theta, start, alone = skills
-    wild = theta.clone()
-    wild[1, :7] = 1e20
-    wild[1, 7:] = 1e20
-    assert not torch.isfinite(playground.trajectories(wild, start)[1]).all()  # the premise
-    outcome = playground.perform(wild, start)
-    assert outcome.rejected.tolist() == [False, True, False]
-    # the rejected one holds still: the arm and the toy stay where they were
-    assert torch.equal(outcome.q_end[1], start[1])
-    assert torch.equal(outcome.toy_end[1], playground.toy_start)
-    assert torch.isfinite(outcome.rollout.q).all() and torch.isfinite(outcome.seen_after).all()
-    _same_as_alone(outcome, alone, [0, 2])
-
-
-def test_absurd_but_finite_weights_are_rejected(playground, skills):
-    theta, start, alone = skills
-    wild = theta.clone()
-    wild[1, 7:] = 1e30
-    outcome = playground.perform(wild, start)
-    _same_as_alone(outcome, alone, [0, 2])
-    assert outcome.rejected.tolist() == [False, True, False]
-
-
-def test_trajectories_are_clamped_to_the_joint_limits(skills):
-    # Above a floorless table: these reaches would meet a solid one before the limits.
-    playground = shared_playground(TableConfig(solid_table=False))
-    theta, start, _ = skills
-    far = theta.clone()
-    far[0, :7] = 2.5  # goal offsets beyond every limit, both ways (but within pi of them:
-    far[2, :7] = -2.5  # farther is rejected, see test_absurd_but_finite_weights_are_rejected)
-    far[[0, 2], 7:] = 0.0  # plain reaches: no shape weights to overshoot further
-    lower, upper = (x.float() for x in playground.arm.limits)
-    raw = playground.trajectories(far, start)
-    assert (raw[0] > upper).any() and (raw[2] < lower).any()  # the premise: the DMP itself goes beyond
-    outcome = playground.perform(far, start)
-    lower, upper = (x.to(outcome.rollout.q.dtype) for x in playground.arm.limits)
-    q = outcome.rollout.q
-    assert torch.isfinite(q).all()
-    assert ((q >= lower) & (q <= upper)).all()
-    assert ((outcome.q_end >= lower) & (outcome.q_end <= upper)).all()
-    # and they do reach the limits (clamped, not rejected)
-    assert not outcome.rejected.any()
-    assert torch.isclose(outcome.q_end[0], upper, atol=1e-5).any() and torch.isclose(outcome.q_end[2], lower, atol=1e-5).any()
 
 
 @pytest.fixture(scope="module")

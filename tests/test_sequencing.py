@@ -7,6 +7,7 @@ what a sequence of skills does from a posture can be checked exactly.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 
@@ -83,6 +84,13 @@ def test_no_single_skill_of_the_developed_infant_solves_posture_4_but_two_do():
     assert two_steps, "the seed-0 infant no longer has a two-step solution from posture 4"
 
 
+@functools.lru_cache(maxsize=None)
+def _never_touching_dmps() -> tuple[int, ...]:
+    """The DMPs of the reference infant's skills that never move the toy from posture 4, chained
+    up to 5 times in any order (computed once, shared by both children's tests)."""
+    return tuple(s.dmp for s in _never_touching(_infants.fresh()))
+
+
 def _never_touching(infant) -> list:
     """The skills that, from posture 4, chained up to 5 times in any order, never move the toy."""
     pg = infant.playground
@@ -118,7 +126,7 @@ def chain_batch(infant, sequences, q, toy):
 @pytest.mark.parametrize("child", ["reactive", "planning"])
 def test_an_infant_without_interaction_skills_never_solves_posture_4(child):
     infant = _infants.fresh()
-    kept = _never_touching(infant)
+    kept = [s for s in infant.skills if s.dmp in _never_touching_dmps()]
     assert kept, "every skill moves the toy from posture 4 in some chain"
     for s in infant.skills:
         if s not in kept:

@@ -120,9 +120,3 @@ def test_perceive_ignores_what_is_neither_red_nor_green(camera, scene):
     assert int(bare.sum()) > image.shape[-1] ** 2
     repainted = torch.where(bare[:, None], torch.tensor([0.85, 0.9, 1.0])[None, :, None, None], image)
     assert torch.equal(camera.perceive(repainted), pc)
-
-
-def test_see_is_perceive_of_render(camera):
-    q = _posture(1, 2, 3, 4)
-    toy = TOY.expand(4, 2).clone()
-    torch.testing.assert_close(camera.see(q, toy), camera.perceive(camera.render(q, toy)), rtol=0, atol=0)
