@@ -70,14 +70,9 @@ class SequencingConfig:
     planning_candidates: int = 3
     planning_depth: int = 2
     #: C3 imagines only what it knows: a (situation, action) cue farther than this from
-    #: its best-matching unit (unit-normalised situation space) is imagined to change
-    #: nothing, rather than to do what the action did in some other situation.  Measured
-    #: on the seed-0 infant with a constructed hook: the hook's outcome is 0.16 from the
-    #: pull's posture-1 unit (a true likeness: the pull retrieves from there), the
-    #: outcome of a failed pull from posture 4 is 0.54 from it (a false one: pulling again
-    #: does nothing), and distinct postures are 1.0-1.25 apart.  At 0.6 the planning
-    #: child planned "pull, then pull" from posture 4 and never solved it; at 0.3 it
-    #: imagines the hook, then the pull.
+    #: its best-matching unit (:meth:`~imagery.brain.ForwardModel.match_distance`) is
+    #: imagined to change nothing, rather than to do what the action did in some other
+    #: situation.  Chosen by measurement (README, "Measurements behind the defaults").
     familiarity: float = 0.3
 
     def __post_init__(self):

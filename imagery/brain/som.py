@@ -74,16 +74,8 @@ class SOMConfig:
         that keeps the outcomes of different postures and skills apart (a
         neighbour one cell away still gets exp(-2) = 13.5 % of the update, so
         neighbours become blends that the next new situation recruits instead of
-        overwriting a unit in use). Chosen on simulated Stage A presentation
-        orders (skills one after the other, each success 50 times in a row, PC
-        vectors sharing the toy's half, each skill succeeding from 1 or 2
-        postures), the defaults recalled 98.7 % of the trained (posture, skill)
-        outcomes over 30 simulated infants, a start radius of 2 recalled 96 %
-        over 10 (a wide early neighbourhood drags the whole map to each block).
-        Trained on shuffled samples instead, units stay blends of neighbouring
-        situations while lr and sigma are high: in the tests' world the imagined
-        error was about half the no-change error after 400 samples, a quarter
-        after 1000.
+        overwriting a unit in use). The measurements behind them are in the
+        README ("Measurements behind the defaults").
     action_weight: length of the action code in the cue, relative to the
         unit-normalised situation; default 2 (see the module doc: >= 1 keeps
         actions apart).
