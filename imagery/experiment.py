@@ -50,6 +50,7 @@ from pathlib import Path
 from . import limits, sequencing
 from .checkpoint import atomic_path, probe_writable
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
+from .events import EVENTS
 from .limits import show
 
 __all__ = ["ExperimentConfig", "ExperimentInterrupted", "Job", "ResumeError", "jobs", "load_config", "quick_config", "run", "run_job", "summarise", "TRIALS_AGE"]
@@ -453,7 +454,7 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
         row = rows[key]
         low, high = wilson(row["successes"], row["tests"])
         table.append({
-            "simulation": simulation, "age_months": age, "im_detectors": AGES.get(age, 6) if simulation == "im" else 6,
+            "simulation": simulation, "age_months": age, "im_detectors": AGES.get(age, len(EVENTS)) if simulation == "im" else len(EVENTS),
             "training_trials": trials, "child": child, "posture": posture, "n_infants": row["infants"],
             "success_rate": round(row["successes"] / row["tests"], 4), "ci_low": round(low, 4), "ci_high": round(high, 4),
             "hook_share": round(row["hooks"] / row["infants"], 4), "one_move_share": round(row["one_moves"] / row["infants"], 4),

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from .config import AGES, InfantConfig
+from .config import AGES, InfantConfig, check_age
 
 __all__ = ["AGES", "SEED", "FOLDER", "path", "regenerate", "main"]
 
@@ -41,9 +41,7 @@ FOLDER = Path(__file__).resolve().parent.parent / "checkpoints"
 
 
 def _age(age) -> int:
-    if isinstance(age, bool) or not isinstance(age, int) or age not in AGES:
-        raise ValueError(f"age must be one of {', '.join(map(str, AGES))} months, got {age!r}")
-    return age
+    return check_age(age)
 
 
 def path(age: int, folder: str | Path | None = None) -> Path:
