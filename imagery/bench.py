@@ -153,14 +153,11 @@ def _stopwatches(totals: dict[str, float]):
     targets = [
         (Table, "_simulate_scene", "physics"), (Table, "rake_state", "forward kinematics"),
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
-        (DeltaRuleMap, "learn", "C1, C2"), (DeltaRuleMap, "train_step", "C1, C2"),
-        (SOM, "learn", "C3"), (SOM, "learn_outcomes", "C3"),
+        (DeltaRuleMap, "learn", "C1, C2"), (SOM, "learn", "C3"), (SOM, "learn_outcomes", "C3"),
     ]
     inside = set()
     saved = []
     for owner, name, component in targets:
-        if not hasattr(owner, name):
-            continue
         function = getattr(owner, name)
         saved.append((owner, name, function))
 
@@ -240,7 +237,7 @@ def _stage_b(infant) -> float:
             for posture in (1, 4):
                 subject = Infant.load(checkpoint)
                 sequencing.train(subject, child, posture, 10)
-                sequencing.test(subject, child, posture, 10)
+                sequencing.evaluate(subject, child, posture, 10)
         return time.perf_counter() - start
 
 

@@ -338,7 +338,7 @@ def _sequence(args) -> int:
     if args.seed is not None:
         infant.generator.manual_seed(args.seed)
     training = sequencing.train(infant, args.child, args.posture, args.trials)
-    result = sequencing.test(infant, args.child, args.posture, args.tests)
+    result = sequencing.evaluate(infant, args.child, args.posture, args.tests)
     if out is not None:
         infant.save(out)
     if args.json:

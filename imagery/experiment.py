@@ -47,16 +47,17 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import limits
+from . import limits, sequencing
 from .checkpoint import atomic_path, probe_writable
 from .config import AGES, ConfigError, InfantConfig, from_dict, to_dict
+from .events import EVENTS
 from .limits import show
 
 __all__ = ["ExperimentConfig", "ExperimentInterrupted", "Job", "ResumeError", "jobs", "load_config", "quick_config", "run", "run_job", "summarise", "TRIALS_AGE"]
 
 SIMULATIONS = ("im", "planning")
-CHILDREN = ("reactive", "planning")
-POSTURES = (1, 4)
+CHILDREN = sequencing.CHILDREN
+POSTURES = sequencing.TEST_POSTURES
 #: Simulation 2: training trials standing for age (months).
 TRIALS_AGE = {0: 12, 2: 14, 4: 16, 6: 18, 8: 20, 10: 22}
 #: Rat-Fischer, O'Regan & Fagard (2012): with a spatial gap between toy and rake,
@@ -214,7 +215,7 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
                 continue
             subject = Infant.load(checkpoint)  # every condition starts from the developed infant
             sequencing.train(subject, child, posture, trials)
-            outcome = sequencing.test(subject, child, posture, config.tests)
+            outcome = sequencing.evaluate(subject, child, posture, config.tests)
             results.append({
                 "training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials,
                 "paths": outcome.paths(),
@@ -432,7 +433,7 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
         row = rows[key]
         low, high = wilson(row["successes"], row["tests"])
         table.append({
-            "simulation": simulation, "age_months": age, "im_detectors": AGES.get(age, 6) if simulation == "im" else 6,
+            "simulation": simulation, "age_months": age, "im_detectors": AGES.get(age, len(EVENTS)) if simulation == "im" else len(EVENTS),
             "training_trials": trials, "child": child, "posture": posture, "n_infants": row["infants"],
             "success_rate": round(row["successes"] / row["tests"], 4), "ci_low": round(low, 4), "ci_high": round(high, 4),
             "hook_share": round(row["hooks"] / row["infants"], 4), "one_move_share": round(row["one_moves"] / row["infants"], 4),

@@ -38,6 +38,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
+from . import tasks
 from .body import RAKE, ROOT_LINK
 from .events import EVENTS
 
@@ -318,7 +319,7 @@ def camera_figure(playground, q, toy, titles=None) -> Figure:
     g = camera.config.grid
     with torch.no_grad():
         image = camera.render(q, toy)
-        red, green = camera.detect(image)
+        red, green = camera.colour_masks(image)
         pc = camera.perceive(image)
         located = _numpy(camera.locate_toy(pc))
     u0, u1, v0, v1 = view
@@ -380,7 +381,7 @@ def skills_figure(infant) -> Figure:
             outcome = playground.perform(theta, start)
         paths = _numpy(outcome.rollout.rake).reshape(n, len(postures), -1, 3)
         toy_paths = _numpy(outcome.rollout.toy).reshape(n, len(postures), -1, 2)
-        retrieved = playground.retrieved(outcome.toy_end).reshape(n, len(postures))
+        retrieved = tasks.retrieved(outcome.toy_end, playground.table.config).reshape(n, len(postures))
     colours = _skill_colours(n)
     toy0 = np.asarray(table.toy_start)
     rows = max(n, 1)
@@ -463,7 +464,7 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
     handle = ax.plot([], [], color=_RAKE_RGB, lw=2)[0]
     bar = ax.plot([], [], color=_RAKE_RGB, lw=5, solid_capstyle="butt")[0]
     disc = ax.add_patch(Circle(toy[0][::-1], table.toy_radius, fc=_TOY_RGB, ec="0.2", zorder=5))
-    retrieved = bool(playground.retrieved(outcome.toy_end)[0])
+    retrieved = bool(tasks.retrieved(outcome.toy_end, playground.table.config)[0])
     label = ax.text(0.02, 0.02, "", transform=ax.transAxes, fontsize=8)
     ax.set_title(title or f"a rollout, {len(q)} frames", fontsize=9)
     fig.tight_layout()

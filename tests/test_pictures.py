@@ -6,7 +6,7 @@ import torch
 from matplotlib import _pylab_helpers
 from matplotlib.image import imread
 
-from imagery import pictures
+from imagery import pictures, tasks
 from imagery.config import DevelopmentConfig, InfantConfig
 from imagery.events import EVENTS
 from imagery.infant import Infant
@@ -99,7 +99,7 @@ def test_camera_figure_shows_what_the_camera_sees(playground, tmp_path):
     check_png(pictures.save(fig, tmp_path / "camera.png"))
     camera = playground.camera
     image = camera.render(q, toy)
-    red, green = camera.detect(image)
+    red, green = camera.colour_masks(image)
     pc = camera.perceive(image)
     located = camera.locate_toy(pc).numpy()
     panels = [ax for ax in fig.axes if ax.get_images() and ax.get_label() != "<colorbar>"]
@@ -130,7 +130,7 @@ def test_skills_figure(infant, tmp_path):
     playground = infant.playground
     for r, skill in enumerate(infant.skills[:2]):
         outcome = playground.perform(infant.theta[[skill.dmp] * 4], playground.postures)
-        retrieved = playground.retrieved(outcome.toy_end)
+        retrieved = tasks.retrieved(outcome.toy_end, playground.table.config)
         for p in range(4):
             ax = panels[4 * r + p]
             (path,) = [line for line in ax.get_lines() if str(line.get_gid()).startswith("path:")]

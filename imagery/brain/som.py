@@ -74,16 +74,8 @@ class SOMConfig:
         that keeps the outcomes of different postures and skills apart (a
         neighbour one cell away still gets exp(-2) = 13.5 % of the update, so
         neighbours become blends that the next new situation recruits instead of
-        overwriting a unit in use). Chosen on simulated Stage A presentation
-        orders (skills one after the other, each success 50 times in a row, PC
-        vectors sharing the toy's half, each skill succeeding from 1 or 2
-        postures), the defaults recalled 98.7 % of the trained (posture, skill)
-        outcomes over 30 simulated infants, a start radius of 2 recalled 96 %
-        over 10 (a wide early neighbourhood drags the whole map to each block).
-        Trained on shuffled samples instead, units stay blends of neighbouring
-        situations while lr and sigma are high: in the tests' world the imagined
-        error was about half the no-change error after 400 samples, a quarter
-        after 1000.
+        overwriting a unit in use). The measurements behind them are in the
+        README ("Measurements behind the defaults").
     action_weight: length of the action code in the cue, relative to the
         unit-normalised situation; default 2 (see the module doc: >= 1 keeps
         actions apart).
@@ -210,21 +202,14 @@ class ImagerySOM(nn.Module):
         return self.prototypes[self.bmu(before, action), self.n_cue :]
 
     @torch.no_grad()
-    def train_step(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor) -> torch.Tensor:
-        """Online Kohonen update(s) on (before, action, after) samples.
+    def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 1) -> torch.Tensor:
+        """Online Kohonen update(s) on (before, action, after) samples, each presented
+        ``repeats`` times in a row (the seed trains C3 "50 times" per success: ``repeats=50``).
 
         before, after: (n_pc,) or (B, n_pc); action: int or (B,). A batch is learnt
         one sample after the other, in order (the map is an online learner),
-        exactly as successive calls would. Returns the BMU index(es), shape () or (B,).
-        """
-        return self.learn(before, action, after, repeats=1)
-
-    @torch.no_grad()
-    def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 50) -> torch.Tensor:
-        """Each sample presented ``repeats`` times in a row (the seed trains C3 "50 times" per success).
-
-        Equal to ``repeats`` successive :meth:`train_step` calls per sample, computed
-        in closed form (see :meth:`_present`).
+        exactly as successive calls with ``repeats=1`` would; the repeats are
+        computed in closed form (see :meth:`_present`).
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
         Returns the BMU(s), shape () or (B,).
         """
@@ -238,10 +223,10 @@ class ImagerySOM(nn.Module):
         cues, afters = cue.reshape(-1, self.n_cue), after.reshape(-1, self.n_pc)
         actions = torch.as_tensor(action, dtype=torch.long, device=cues.device).reshape(-1).expand(cues.shape[0])
         winners = [self._present(c, int(a), x[None], repeats) for c, a, x in zip(cues, actions, afters)]
-        return torch.stack(winners).reshape(cue.shape[:-1]) if winners else torch.empty(cue.shape[:-1], dtype=torch.long)
+        return torch.stack(winners).reshape(cue.shape[:-1]) if winners else torch.empty(cue.shape[:-1], dtype=torch.long, device=cues.device)
 
     @torch.no_grad()
-    def learn_outcomes(self, before: torch.Tensor, action: int, afters: torch.Tensor, repeats: int = 50) -> torch.Tensor:
+    def learn_outcomes(self, before: torch.Tensor, action: int, afters: torch.Tensor, repeats: int = 1) -> torch.Tensor:
         """Several outcomes (k, n_pc) of one cue (``before`` (n_pc,), ``action``), each presented
         ``repeats`` times, interleaved: round after round, the k outcomes in order.
 
@@ -251,7 +236,7 @@ class ImagerySOM(nn.Module):
         noisy outcome; interleaved, its ``after`` part becomes their average (weights
         lr (1 - lr)^j over the last presentations), the expected situation after.
 
-        Equal to ``repeats`` rounds of :meth:`train_step` over ``afters``, in closed
+        Equal to ``repeats`` rounds of :meth:`learn` (``repeats=1``) over ``afters``, in closed
         form (see :meth:`_present`). Returns the winner, shape ().
         """
         _check_repeats(repeats)
@@ -275,7 +260,7 @@ class ImagerySOM(nn.Module):
         """
         k = len(afters)
         start = int(self.steps)
-        schedule = torch.tensor([self.schedule(t) for t in range(start, start + repeats * k)], dtype=self.prototypes.dtype)
+        schedule = torch.tensor([self.schedule(t) for t in range(start, start + repeats * k)], dtype=self.prototypes.dtype, device=self.prototypes.device)
         lr, sigma = schedule[:, 0, None], schedule[:, 1, None]  # (T, 1)
         winner = (self.prototypes[:, : self.n_cue] - cue).square().sum(-1).argmin()
         own = self.band == action
