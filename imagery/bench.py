@@ -145,7 +145,7 @@ def batch_floor(repeats: int = 5) -> dict:
 def _stopwatches(totals: dict[str, float]):
     """Time every call of the model's components into ``totals`` (seconds by component)."""
     from .brain.hebbian import DeltaRuleMap
-    from .brain.som import SOM
+    from .brain.som import ImagerySOM
     from .playground import Playground
     from .vision import Camera
     from .world import Table
@@ -153,7 +153,7 @@ def _stopwatches(totals: dict[str, float]):
     targets = [
         (Table, "_simulate_scene", "physics"), (Table, "rake_state", "forward kinematics"),
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
-        (DeltaRuleMap, "learn", "C1, C2"), (SOM, "learn", "C3"), (SOM, "learn_outcomes", "C3"),
+        (DeltaRuleMap, "learn", "C1, C2"), (ImagerySOM, "learn", "C3"), (ImagerySOM, "learn_outcomes", "C3"),
     ]
     inside = set()
     saved = []

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from .. import tasks
 from ..playground import N_PARAMS, shared_playground
 from ..sequencing import TEST_POSTURES
 
@@ -127,7 +128,7 @@ class RakeToyEnv(gym.Env):
             outcome = self.playground.perform(theta, self._q, self._toy)
         self._q, self._toy, self._seen = outcome.q_end, outcome.toy_end, outcome.seen_after
         self._attempt += 1
-        retrieved = bool(self.playground.retrieved(self._toy)[0])
+        retrieved = bool(tasks.retrieved(self._toy, self.playground.table.config)[0])
         truncated = not retrieved and self._attempt >= ATTEMPTS_PER_EPISODE
         info = self._info() | info | {"retrieved": retrieved, "rejected": bool(outcome.rejected[0])}
         return self._observation(), 1.0 if retrieved else 0.0, retrieved, truncated, info
@@ -148,14 +149,14 @@ def infant_policy(infant, generator: np.random.Generator):
     acquired skills, drawn with ``generator``, as the index of the skill in
     ``infant.skills`` (the environment's action).
     """
-    from ..sequencing import _Mind
+    from ..sequencing import ReactiveChild
 
-    mind = _Mind(infant)
+    child = ReactiveChild(infant)
     index = {skill.dmp: i for i, skill in enumerate(infant.skills)}
 
     def policy(observation) -> int:
         x = torch.as_tensor(np.asarray(observation), dtype=torch.float32)[None]
-        p = mind.probabilities(x)[0].double().numpy()
+        p = child.probabilities(x)[0].double().numpy()
         dmp = int(generator.choice(len(p), p=p / p.sum()))
         return index[dmp]
 
