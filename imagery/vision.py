@@ -93,14 +93,16 @@ def _capsule_coverage(u: torch.Tensor, v: torch.Tensor, a: torch.Tensor, b: torc
     """Fraction of each pixel covered by the capsule a-b, where it can be non-zero.
 
     ``u`` (H,) and ``v`` (W,) are the pixel centres' table coordinates by row and by
-    column, ``a`` and ``b`` (B, 2) the capsules' ends.  Returns the coverage (B, h, w)
-    of the block of rows and columns ``(rows, cols)`` (slices) outside which every
-    sample's coverage is 0.  Coverage ramps linearly across one pixel at the capsule's
-    edge (anti-aliasing).  A pixel's value is computed by the same operations whatever
-    the block: the block only leaves out pixels that are certainly 0.
+    column (evenly spaced by ``pixel``, decreasing), ``a`` and ``b`` (B, 2) the
+    capsules' ends.  Returns the coverage (B, h, w) of the block of rows and columns
+    ``(rows, cols)`` (slices) outside which every sample's coverage is 0.  Coverage
+    ramps linearly across one pixel at the capsule's edge (anti-aliasing).  A pixel's
+    value is computed by the same operations whatever the block: the block only
+    leaves out pixels that are certainly 0.
     """
-    rows = _span(u, torch.minimum(a[:, 0], b[:, 0]).min(), torch.maximum(a[:, 0], b[:, 0]).max(), radius + 2 * pixel)
-    cols = _span(v, torch.minimum(a[:, 1], b[:, 1]).min(), torch.maximum(a[:, 1], b[:, 1]).max(), radius + 2 * pixel)
+    reach = radius + 2 * pixel
+    rows = _span(u, torch.aminmax(torch.cat([a[:, 0], b[:, 0]])), reach, pixel)
+    cols = _span(v, torch.aminmax(torch.cat([a[:, 1], b[:, 1]])), reach, pixel)
     ab = b - a
     # Rows vary only u, columns only v: the differences are (B, h, 1) and (B, 1, w).
     au, av = u[rows][None, :, None] - a[:, 0, None, None], v[cols][None, None, :] - a[:, 1, None, None]
@@ -110,10 +112,14 @@ def _capsule_coverage(u: torch.Tensor, v: torch.Tensor, a: torch.Tensor, b: torc
     return (0.5 + (radius - distance) / pixel).clamp(0, 1), rows, cols
 
 
-def _span(centres: torch.Tensor, low: torch.Tensor, high: torch.Tensor, margin: float) -> slice:
-    """The slice of ``centres`` (monotonic) that lie within ``margin`` of [low, high]."""
-    inside = ((centres >= low - margin) & (centres <= high + margin)).nonzero()
-    return slice(int(inside.min()), int(inside.max()) + 1) if len(inside) else slice(0, 0)
+def _span(centres: torch.Tensor, extent, margin: float, pixel: float) -> slice:
+    """The slice of ``centres`` (evenly spaced by ``pixel``, decreasing) within ``margin``
+    of [low, high] (``extent``), one pixel more on each side."""
+    low, high = float(extent.min), float(extent.max)
+    first = float(centres[0])
+    start = max(0, math.floor((first - high - margin) / pixel) - 1)
+    stop = min(len(centres), math.ceil((first - low + margin) / pixel) + 2)
+    return slice(start, stop) if start < stop else slice(0, 0)
 
 
 class Camera:
