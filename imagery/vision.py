@@ -137,6 +137,11 @@ class Camera:
         u = u1 - (torch.arange(n, dtype=torch.float32) + 0.5) * (u1 - u0) / n
         v = v1 - (torch.arange(n, dtype=torch.float32) + 0.5) * (v1 - v0) / n
         self.pixels = torch.stack(torch.meshgrid(u, v, indexing="ij"), dim=-1)
+        # The table point at the centre of each grid cell (g * g, 2).  The pixel at cell // 2
+        # sits half a pixel off the cell's centre: the average of the two middle ones.
+        g, cell = config.grid, n // config.grid
+        centres = self.pixels[cell // 2 :: cell, cell // 2 :: cell].reshape(g * g, 2)
+        self._cell_centres = (centres + self.pixels[cell // 2 - 1 :: cell, cell // 2 - 1 :: cell].reshape(g * g, 2)) / 2
         kernel = torch.tensor([0.25, 0.5, 0.25])
         self._blur = (kernel[:, None] * kernel[None, :]).expand(2, 1, 3, 3).contiguous()
         # Each colour's population norm: the toy's share of the PC's activity, the rake the rest.
@@ -210,10 +215,7 @@ class Camera:
         shows no toy, rather than one at the centroid of a faint trace."""
         g = self.config.grid
         red = pc.reshape(-1, 2, g * g)[:, 0].clamp_min(0)
-        cell = self.config.resolution // g
-        centres = self.pixels[cell // 2 :: cell, cell // 2 :: cell].reshape(g * g, 2)
-        # The pixel at cell // 2 sits half a pixel off the cell's centre: average the two middle ones.
-        centres = (centres + self.pixels[cell // 2 - 1 :: cell, cell // 2 - 1 :: cell].reshape(g * g, 2)) / 2
+        centres = self._cell_centres.to(red)
         mass = red.sum(-1, keepdim=True)
         seen = red.norm(dim=-1, keepdim=True) >= 0.5 * self._colour_norms[0].to(red)
         return torch.where(seen, red @ centres / mass.clamp_min(1e-12), torch.full_like(red[:, :2], float("nan")))

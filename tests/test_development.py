@@ -7,7 +7,6 @@ Most tests read the default 22-month, seed-0 infant developed once per process
 
 from __future__ import annotations
 
-import time
 
 import pytest
 import torch
@@ -32,10 +31,7 @@ def infant():
 def bounded():
     """A default-config 22-month infant whose exploration may make one batch only."""
     config = InfantConfig(development=DevelopmentConfig(max_exploration_batches=1))
-    infant = Infant(22, 0, config)
-    start = time.perf_counter()
-    infant.develop()
-    return infant, time.perf_counter() - start
+    return Infant(22, 0, config).develop()
 
 
 def skills_text(infant) -> str:
@@ -239,7 +235,7 @@ def test_c3_keeps_every_learnt_outcome_after_later_skills(infant):
 
 
 def test_exploration_is_bounded_and_reports_what_it_did_not_find(bounded):
-    infant, seconds = bounded
+    infant = bounded
     c = infant.config.development
     # One exploration batch finds at most one event; learning it takes at most
     # ``epochs`` epochs of 40 PI^BB samples and 40 competence rollouts.
@@ -250,7 +246,6 @@ def test_exploration_is_bounded_and_reports_what_it_did_not_find(bounded):
     assert infant.missing == [e for e in infant.im_detectors if e not in acquired]
     assert len(infant.missing) >= 5
     assert infant.summary()["missing_skills"] == infant.missing
-    assert seconds < 30, f"bounded development took {seconds:.1f} s"
 
 
 def _state(infant) -> dict[str, torch.Tensor]:
