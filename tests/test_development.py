@@ -171,7 +171,7 @@ def test_hip_knows_which_goals_are_reachable_where(infant, bounded):
         for p in range(4):
             if skill.by_posture[p] > 0:
                 assert float(hip[p, g]) > 0.5, f"{skill.event} at posture {p + 1}: HIP {float(hip[p, g]):.3f}"
-    small, _ = bounded
+    small = bounded
     assert small.missing, "the bounded infant should miss some goals"
     seen = torch.cat([views, small.playground.perform(small.theta, small.playground.posture(torch.arange(10) % 4 + 1)).seen_after])
     with torch.no_grad():
