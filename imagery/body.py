@@ -36,13 +36,14 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from xml.dom import minidom
 
 import numpy as np
 import torch
 
-__all__ = ["Arm", "FoldedChain", "RAKE", "RakeGeometry", "JOINT_NAMES", "URDF_PATH", "compose_urdf"]
+__all__ = ["Arm", "FoldedChain", "RAKE", "RakeGeometry", "JOINT_NAMES", "URDF_PATH", "arm_meshes", "compose_urdf"]
 
 #: The seven joints of the right arm, in the order of every ``q`` of this package.
 JOINT_NAMES = (
@@ -390,6 +391,92 @@ class Arm:
         """``n`` configurations drawn uniformly within the joint limits, float64."""
         u = torch.rand(n, len(JOINT_NAMES), generator=generator, dtype=torch.float64)
         return (self.lower + (self.upper - self.lower) * u.to(self.device))
+
+
+# -- what the arm looks like: the official meshes ---------------------------------------------
+
+#: Metres: the vertex-clustering cell of the meshes' decimation.
+MESH_CELL = 0.009
+
+
+def _package_roots() -> list[Path]:
+    roots = []
+    try:
+        import icub_models
+
+        models = Path(icub_models.get_models_path())  # .../share/iCub/robots
+        roots += [models.parent.parent, models.parent]
+    except Exception:  # noqa: BLE001 - no icub-models: no meshes, the skeleton is drawn
+        pass
+    return roots
+
+
+def _resolve(filename: str) -> Path | None:
+    if filename.startswith("package://"):
+        package, _, rest = filename[len("package://") :].partition("/")
+        for root in _package_roots():
+            for candidate in (root / package / rest, root / rest):
+                if candidate.is_file():
+                    return candidate
+        return None
+    path = Path(filename)
+    return path if path.is_file() else None
+
+
+def _decimate(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex clustering: merge the vertices of each ``cell``-sized voxel, drop degenerate faces."""
+    keys = np.floor(vertices / cell).astype(np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    counts = np.bincount(inverse)
+    merged = np.zeros((len(counts), 3))
+    np.add.at(merged, inverse, vertices)
+    merged /= counts[:, None]
+    f = inverse[faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    return merged, f[np.sort(first)]
+
+
+@lru_cache(maxsize=4)
+def _link_meshes(urdf_path: str, cell: float) -> tuple:
+    """Decimated visual meshes per link: ((link, triangles in the link frame (F, 3, 3), rgb), ...)."""
+    import trimesh
+    import yourdfpy
+
+    logging.getLogger("yourdfpy").setLevel(logging.ERROR)
+    robot = yourdfpy.URDF.load(urdf_path, build_scene_graph=False, load_meshes=False, load_collision_meshes=False).robot
+    out = []
+    for link in robot.links:
+        if link.name == ROOT_LINK:
+            continue  # the chest would hide the shoulder and fill the picture: the arm only
+        for visual in link.visuals:
+            mesh = visual.geometry.mesh if visual.geometry is not None else None
+            if mesh is None:
+                continue
+            path = _resolve(mesh.filename)
+            if path is None:
+                raise FileNotFoundError(mesh.filename)
+            loaded = trimesh.load(str(path), force="mesh")
+            scale = np.ones(3) if mesh.scale is None else np.broadcast_to(np.asarray(mesh.scale, dtype=float), (3,))
+            vertices = np.asarray(loaded.vertices, dtype=np.float64) * scale
+            origin = np.eye(4) if visual.origin is None else np.asarray(visual.origin, dtype=np.float64)
+            vertices = vertices @ origin[:3, :3].T + origin[:3, 3]
+            vertices, faces = _decimate(vertices, np.asarray(loaded.faces), cell)
+            rgba = getattr(getattr(visual.material, "color", None), "rgba", None)
+            # Greys, not the iCub's own red: the red toy must be the only red thing.
+            grey = 0.55 if rgba is not None and rgba[0] - rgba[1] > 0.3 else 0.85
+            out.append((link.name, vertices[faces], (grey, grey, grey)))
+    return tuple(out)
+
+
+def arm_meshes(arm: Arm, cell: float = MESH_CELL):
+    """The arm's decimated visual meshes ((link, triangles (F, 3, 3) in the link frame, rgb), ...), or None if unavailable."""
+    try:
+        return _link_meshes(str(arm.urdf_path), cell)
+    except Exception as error:  # noqa: BLE001 - any failure falls back to the skeleton
+        logging.getLogger(__name__).info("iCub meshes unavailable (%s): drawing the skeleton only", error)
+        return None
 
 
 if __name__ == "__main__":

@@ -217,7 +217,7 @@ def _experiment(args) -> int:
         print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
         return 128 + stop.signum
     if outcome["table"]:
-        print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'} ({outcome['done']} infants run, {outcome['skipped']} kept)")
+        print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'}")
         print(f"{_infants(outcome['done'])} developed and tested in this run, {outcome['skipped']} reused from an earlier run (--resume)")
         _print_table(outcome["table"])
         from .experiment import onset_steps

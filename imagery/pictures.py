@@ -17,8 +17,8 @@ to the right.  3D views are in table coordinates (``u``, ``v``, ``h``) with
 equal aspect.
 
 The 3D arm is drawn with the official iCub meshes the URDF refers to
-(``package://iCub/meshes/...``, resolved in ``icub-models``' share folder),
-decimated by vertex clustering to a few thousand triangles and painted in greys
+(``package://iCub/meshes/...``, resolved in ``icub-models``' share folder;
+:func:`imagery.body.arm_meshes`), decimated by vertex clustering to a few thousand triangles and painted in greys
 (the iCub's red parts would be confused with the red toy), over a skeleton of
 the link-frame origins; the chest's mesh is left out (it would hide the shoulder).  When the meshes cannot be found or read, the skeleton
 alone is drawn.
@@ -26,9 +26,6 @@ alone is drawn.
 
 from __future__ import annotations
 
-import logging
-import math
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -39,8 +36,12 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from . import tasks
-from .body import RAKE, ROOT_LINK
+from .body import RAKE, arm_meshes
+from .config import AGES
 from .events import EVENTS
+from .experiment.design import INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
+from .vision import ARM_LINKS, _TABLE_RGB, _TOY_RGB
+from .world import head_bar, to_table, to_table_frame
 
 __all__ = [
     "POSTURE_NAMES",
@@ -49,8 +50,8 @@ __all__ = [
     "skills_figure",
     "affordance_figure",
     "rollout_animation",
+    "experiment_figure",
     "save",
-    "arm_meshes",
 ]
 
 #: Short names of the four tool-use situations (:data:`imagery.world.POSTURE_TARGETS`).
@@ -63,9 +64,6 @@ POSTURE_NAMES = {
 
 _SKELETON = "0.45"
 _RAKE_RGB = RAKE.colour[:3]
-_TOY_RGB = (0.86, 0.10, 0.12)
-_TABLE_RGB = (0.80, 0.68, 0.50)
-_MESH_CELL = 0.009  # metres: vertex-clustering cell of the mesh decimation
 _LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])
 
 
@@ -115,88 +113,6 @@ def _titles(titles, playground, q: torch.Tensor) -> list[str]:
     return [t if t is not None else f"scene {i + 1}" for i, t in enumerate(out)]
 
 
-# -- meshes ---------------------------------------------------------------------------------
-
-def _package_roots() -> list[Path]:
-    roots = []
-    try:
-        import icub_models
-
-        models = Path(icub_models.get_models_path())  # .../share/iCub/robots
-        roots += [models.parent.parent, models.parent]
-    except Exception:  # noqa: BLE001 - no icub-models: no meshes, the skeleton is drawn
-        pass
-    return roots
-
-
-def _resolve(filename: str) -> Path | None:
-    if filename.startswith("package://"):
-        package, _, rest = filename[len("package://") :].partition("/")
-        for root in _package_roots():
-            for candidate in (root / package / rest, root / rest):
-                if candidate.is_file():
-                    return candidate
-        return None
-    path = Path(filename)
-    return path if path.is_file() else None
-
-
-def _decimate(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex clustering: merge the vertices of each ``cell``-sized voxel, drop degenerate faces."""
-    keys = np.floor(vertices / cell).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    counts = np.bincount(inverse)
-    merged = np.zeros((len(counts), 3))
-    np.add.at(merged, inverse, vertices)
-    merged /= counts[:, None]
-    f = inverse[faces]
-    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
-    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
-    return merged, f[np.sort(first)]
-
-
-@lru_cache(maxsize=4)
-def _link_meshes(urdf_path: str, cell: float) -> tuple:
-    """Decimated visual meshes per link: ((link, triangles in the link frame (F, 3, 3), rgb), ...)."""
-    import trimesh
-    import yourdfpy
-
-    logging.getLogger("yourdfpy").setLevel(logging.ERROR)
-    robot = yourdfpy.URDF.load(urdf_path, build_scene_graph=False, load_meshes=False, load_collision_meshes=False).robot
-    out = []
-    for link in robot.links:
-        if link.name == ROOT_LINK:
-            continue  # the chest would hide the shoulder and fill the picture: the arm only
-        for visual in link.visuals:
-            mesh = visual.geometry.mesh if visual.geometry is not None else None
-            if mesh is None:
-                continue
-            path = _resolve(mesh.filename)
-            if path is None:
-                raise FileNotFoundError(mesh.filename)
-            loaded = trimesh.load(str(path), force="mesh")
-            scale = np.ones(3) if mesh.scale is None else np.broadcast_to(np.asarray(mesh.scale, dtype=float), (3,))
-            vertices = np.asarray(loaded.vertices, dtype=np.float64) * scale
-            origin = np.eye(4) if visual.origin is None else np.asarray(visual.origin, dtype=np.float64)
-            vertices = vertices @ origin[:3, :3].T + origin[:3, 3]
-            vertices, faces = _decimate(vertices, np.asarray(loaded.faces), cell)
-            rgba = getattr(getattr(visual.material, "color", None), "rgba", None)
-            # Greys, not the iCub's own red: the red toy must be the only red thing.
-            grey = 0.55 if rgba is not None and rgba[0] - rgba[1] > 0.3 else 0.85
-            out.append((link.name, vertices[faces], (grey, grey, grey)))
-    return tuple(out)
-
-
-def arm_meshes(arm, cell: float = _MESH_CELL):
-    """The arm's decimated visual meshes ((link, triangles (F, 3, 3) in the link frame, rgb), ...), or None if unavailable."""
-    try:
-        return _link_meshes(str(arm.urdf_path), cell)
-    except Exception as error:  # noqa: BLE001 - any failure falls back to the skeleton
-        logging.getLogger(__name__).info("iCub meshes unavailable (%s): drawing the skeleton only", error)
-        return None
-
-
 def _shade(triangles: np.ndarray, rgb) -> np.ndarray:
     normal = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
     normal /= np.linalg.norm(normal, axis=1, keepdims=True).clip(1e-12)
@@ -228,9 +144,7 @@ def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float
     links = tuple(n for n in arm.link_names if not n.startswith("rake"))
     with torch.no_grad():
         poses = arm.frames(q.double(), arm.link_names)
-    # Chest -> table coordinates, as a 4x4 change of frame: (u, v, h) = (z, x, y - surface).
-    to_tab = np.array([[0, 0, 1, 0], [1, 0, 0, 0], [0, 1, 0, -table.surface_height], [0, 0, 0, 1.0]])
-    frames = {n: to_tab @ _numpy(poses[n]) for n in arm.link_names}  # (K, 4, 4) in table coordinates
+    frames = {n: _numpy(to_table_frame(poses[n], table)) for n in arm.link_names}  # (K, 4, 4) in table coordinates
     mesh_parts = arm_meshes(arm) if meshes else None
 
     u0, u1, v0, v1 = camera.view
@@ -394,9 +308,7 @@ def skills_figure(infant) -> Figure:
         for p in range(len(postures)):
             ax = fig.add_subplot(grid[r, p])
             ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1))
-            centre, angle = pose0[p, :2], pose0[p, 2]
-            across = np.array([-math.sin(angle), math.cos(angle)]) * RAKE.head_width / 2
-            bar = np.stack([centre - across, centre + across])
+            bar = head_bar(pose0[p])
             ax.plot(bar[:, 1], bar[:, 0], color=_RAKE_RGB, lw=4, alpha=0.6, solid_capstyle="butt", gid="rake-start")
             ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=_TOY_RGB, lw=1.5, zorder=4))
             _table_axes(ax, view, xlabel=(r == rows - 1), ylabel=(p == 0))
@@ -444,8 +356,6 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from .vision import ARM_LINKS
-    from .world import to_table
 
     table, view = playground.table.config, playground.camera.config.view
     with torch.no_grad():
@@ -471,11 +381,9 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
 
     def draw(k: int):
         arm_line.set_data(joints[k, :, 1], joints[k, :, 0])
-        centre, angle = pose[k, :2], pose[k, 2]
-        across = np.array([-math.sin(angle), math.cos(angle)]) * RAKE.head_width / 2
-        ends = np.stack([centre - across, centre + across])
+        ends = head_bar(pose[k])
         bar.set_data(ends[:, 1], ends[:, 0])
-        handle.set_data([hand[k, 1], centre[1]], [hand[k, 0], centre[0]])
+        handle.set_data([hand[k, 1], pose[k, 1]], [hand[k, 0], pose[k, 0]])
         disc.center = (toy[k, 1], toy[k, 0])
         end = len(q) - 1
         label.set_text(f"t = {k * every * playground.dmp.dt:.2f} s" + (("  toy retrieved" if retrieved else "  toy not retrieved") if k == end else ""))
@@ -527,4 +435,49 @@ def affordance_figure(infant) -> Figure:
     left.set_xlabel("PMC neuron (DMP: its skill's event)", fontsize=8)
     right.set_xlabel("HIP neuron (event)", fontsize=8)
     fig.suptitle(f"{infant.age_months}-month infant (seed {infant.seed}): activations on the four postures' views", fontsize=11, y=1.02)
+    return fig
+
+
+# -- 5. the experiment -----------------------------------------------------------------------------
+
+def experiment_figure(table: list[dict]) -> Figure:
+    """The experiment (:func:`imagery.experiment.run`'s ``figure.png``): success against age, one panel per simulation (rows) and posture (columns), with error bars.
+
+    Each panel has the reactive and the planning child, each point its condition's
+    success rate with its 95% Wilson interval as an error bar (the two children side by
+    side, a little apart), and what infants do (Rat-Fischer et al. 2012) written in.
+    """
+    fig = _canvas((10, 7))
+    axes = fig.subplots(2, 2, sharey=True, squeeze=False)
+    rows = {"im": "Simulation 1: IM maturation\n(IM detectors grow with age)", "planning": "Simulation 2: planning maturation\n(training trials grow with age)"}
+    columns = {1: "posture 1: tool behind toy", 4: "posture 4: tool far from toy"}
+    infants = {1: "infants: succeed from 14 months", 4: "infants: first spontaneous\nsuccesses at 18 months"}
+    styles = {"reactive": ("tab:blue", "o", -0.15), "planning": ("tab:orange", "s", 0.15)}
+    for i, simulation in enumerate(SIMULATIONS):
+        for j, posture in enumerate((1, 4)):
+            ax = axes[i][j]
+            for child, (colour, marker, shift) in styles.items():
+                chosen = [r for r in table if r["simulation"] == simulation and r["child"] == child and r["posture"] == posture]
+                if not chosen:
+                    continue
+                ages = [r["age_months"] + shift for r in chosen]
+                rate = [r["success_rate"] for r in chosen]
+                below = [r["success_rate"] - r["ci_low"] for r in chosen]
+                above = [r["ci_high"] - r["success_rate"] for r in chosen]
+                ax.errorbar(ages, rate, yerr=[below, above], color=colour, marker=marker, capsize=3, lw=1.5, label=f"{child} child")
+            if posture == 4:
+                ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
+            ax.text(0.02, 0.97, infants[posture], transform=ax.transAxes, fontsize=8, va="top", color="0.25")
+            if i == 0:
+                ax.set_title(columns[posture], fontsize=10)
+            if j == 0:
+                ax.set_ylabel(f"{rows[simulation]}\nsuccess rate (95% CI)", fontsize=9)
+            ax.set_xlabel("age (months)", fontsize=9)
+            ax.set_xticks(sorted(AGES) if simulation == "im" else sorted(TRIALS_AGE.values()))
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+    handles, labels = next((ax.get_legend_handles_labels() for row in axes for ax in row if ax.get_legend_handles_labels()[0]), ([], []))
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9, frameon=False)
     return fig

@@ -1,6 +1,6 @@
 """A job runner for the worker-death tests: it kills its own worker process for one infant.
 
-``imagery.experiment._local`` submits ``imagery.experiment.run_job`` to spawned worker
+``imagery.experiment.runner._local`` submits ``imagery.experiment.runner.run_job`` to spawned worker
 processes.  A test replaces that name in the parent (``monkeypatch.setattr``) with
 :func:`run_job` below.  Pickle sends a function by reference (its module and name), and
 spawned workers get the parent's ``sys.path`` and environment, so the workers import

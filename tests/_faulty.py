@@ -1,7 +1,7 @@
 """A job runner for the failure and interrupt tests: chosen infants fail, or never finish.
 
 Like ``tests/_dying.py``, a test (or this module run as a script, in a subprocess)
-replaces ``imagery.experiment.run_job`` with :func:`run_job`; the spawned workers
+replaces ``imagery.experiment.runner.run_job`` with :func:`run_job`; the spawned workers
 import this module by name (pickle sends functions by reference).
 
 * The infants named in ``$IMAGERY_TEST_FAIL`` (comma-separated) raise
@@ -45,5 +45,5 @@ def run_job(config, job):
 if __name__ == "__main__":
     from imagery.cli import main
 
-    experiment.run_job = run_job
+    experiment.runner.run_job = run_job
     sys.exit(main(sys.argv[1:]))

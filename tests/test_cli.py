@@ -377,7 +377,7 @@ def test_a_huge_bad_key_is_not_echoed(tmp_path, capsys):
 
 def test_an_unreachable_scheduler_is_refused_before_any_output(tmp_path, capsys, monkeypatch):
     """It used to create --out first, so that the rerun was refused without --resume."""
-    monkeypatch.setattr(experiment, "SCHEDULER_TIMEOUT", 1.0)
+    monkeypatch.setattr(experiment.runner, "SCHEDULER_TIMEOUT", 1.0)
     out = tmp_path / "exp"
     code, _, err = cli(["experiment", "--quick", "--out", out, "--scheduler", "tcp://127.0.0.1:1", "--no-progress"], capsys)
     assert code == 2
@@ -470,7 +470,6 @@ def test_resume_of_a_finished_experiment_keeps_everything(existing, capsys):
     before = _runs.snapshot(out)
     code, stdout, err = cli(["experiment", "--config", config, "--out", out, "--workers", "1", "--no-progress", "--resume"], capsys)
     assert code == 0, err
-    assert "(0 infants run, 3 kept)" in stdout
     assert "0 infants developed and tested in this run, 3 reused from an earlier run (--resume)" in stdout
     after = _runs.snapshot(out)
     assert set(after) == set(before)
@@ -515,7 +514,6 @@ def test_resume_without_config_toml_and_the_same_config_keeps_everything(existin
     before = _runs.snapshot(out / "results")
     code, stdout, err = _resume(out, config, capsys)
     assert code == 0, err
-    assert "(0 infants run, 3 kept)" in stdout
     assert "0 infants developed and tested in this run, 3 reused from an earlier run (--resume)" in stdout
     assert _runs.snapshot(out / "results") == before
     assert experiment.load_config(out / "config.toml") == _runs.REDUCED  # written back
@@ -619,7 +617,6 @@ def test_resume_keeps_extra_keys_and_cleans_stale_temporaries(existing, capsys):
     kept = (out / "results" / "im-14m-000.json").read_bytes()
     code, stdout, err = _resume(out, config, capsys)
     assert code == 0, err
-    assert "(0 infants run, 3 kept)" in stdout
     assert "0 infants developed and tested in this run, 3 reused from an earlier run (--resume)" in stdout
     assert (out / "results" / "im-14m-000.json").read_bytes() == kept
     assert not any(path.exists() for path in stale)

@@ -6,7 +6,7 @@ import torch
 from matplotlib import _pylab_helpers
 from matplotlib.image import imread
 
-from imagery import pictures, tasks
+from imagery import body, pictures, tasks
 from imagery.config import DevelopmentConfig, InfantConfig
 from imagery.events import EVENTS
 from imagery.infant import Infant
@@ -65,18 +65,18 @@ def test_arm_figure_four_postures(playground, tmp_path):
 
 
 def test_arm_figure_meshes_and_fallback(playground, monkeypatch):
-    parts = pictures.arm_meshes(playground.arm)
+    parts = body.arm_meshes(playground.arm)
     assert parts is not None, "icub-models ships the meshes the URDF refers to"
     assert {name for name, _, _ in parts} >= {"r_upper_arm", "r_forearm", "r_hand"}
     assert sum(len(tris) for _, tris, _ in parts) < 20_000  # decimated
     with_meshes = pictures.arm_figure(playground, playground.postures[0], playground.toy_start)
-    pictures._link_meshes.cache_clear()
-    monkeypatch.setattr(pictures, "_package_roots", lambda: [])
+    body._link_meshes.cache_clear()
+    monkeypatch.setattr(body, "_package_roots", lambda: [])
     try:
-        assert pictures.arm_meshes(playground.arm) is None
+        assert body.arm_meshes(playground.arm) is None
         skeleton = pictures.arm_figure(playground, playground.postures[0], playground.toy_start, titles=["alone"])
     finally:
-        pictures._link_meshes.cache_clear()
+        body._link_meshes.cache_clear()
     assert len(with_meshes.axes) == len(skeleton.axes) == 1
     # The skeleton-only picture lacks exactly the mesh collection.
     assert len(with_meshes.axes[0].collections) == len(skeleton.axes[0].collections) + 1

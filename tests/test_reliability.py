@@ -38,6 +38,7 @@ from imagery.config import InfantConfig
 from imagery.body import RAKE
 from imagery.infant import Infant
 from imagery.world import POSTURES, place_rake
+from imagery.world.frames import _part_distances
 
 ENV = dict(os.environ, PYTHONWARNINGS="ignore")
 TIMEOUT = 240  # seconds: generous for a loaded 2-core machine
@@ -111,7 +112,7 @@ def test_sigkill_loses_nothing_finished_and_resume_completes(tmp_path, config_fi
     stdout, stderr = capsys.readouterr()
     assert code == 0, stderr
     finished = len(results)
-    assert f"({3 - finished} infants run, {finished} kept)" in stdout
+    assert f"{3 - finished} infant{'s' if 3 - finished != 1 else ''} developed and tested in this run, {finished} reused from an earlier run" in stdout
     assert (out / "summary.csv").read_bytes() == (reference / "summary.csv").read_bytes()
     for path in sorted((reference / "results").iterdir()):
         assert (out / "results" / path.name).read_bytes() == path.read_bytes(), path.name
@@ -215,7 +216,7 @@ def test_ctrl_c_stops_cleanly(tmp_path, cheap_file, capsys):
     command = shlex.split(stderr.split("Continue with: ", 1)[1])
     capsys.readouterr()
     assert main(command[1:] + ["--no-progress"]) == 0
-    assert "(1 infants run, 1 kept)" in capsys.readouterr().out
+    assert "1 infant developed and tested in this run, 1 reused from an earlier run" in capsys.readouterr().out
     assert kept.stat().st_mtime_ns == mtime
     assert all(experiment.finished(out, job, _runs.CHEAP) is not None for job in experiment.jobs(_runs.CHEAP))
 
@@ -228,7 +229,7 @@ def test_a_failing_infant_is_reported_and_the_others_kept(tmp_path, cheap_file, 
     run every queued infant."""
     import _faulty
 
-    monkeypatch.setattr(experiment, "run_job", _faulty.run_job)
+    monkeypatch.setattr(experiment.runner, "run_job", _faulty.run_job)
     monkeypatch.setenv("IMAGERY_TEST_FAIL", "planning-22m-000")  # the first one started
     out = tmp_path / "run"
     capsys.readouterr()
@@ -248,7 +249,7 @@ def test_a_failing_infant_is_reported_and_the_others_kept(tmp_path, cheap_file, 
     assert alone[alone.index("--only") + 1] == "planning-22m-000"
     monkeypatch.setenv("IMAGERY_TEST_FAIL", "")
     assert main(alone[1:] + ["--no-progress"]) == 0
-    assert "(1 infants run, 1 kept)" in capsys.readouterr().out
+    assert "1 infant developed and tested in this run, 1 reused from an earlier run" in capsys.readouterr().out
     assert all(experiment.finished(out, job, _runs.CHEAP) is not None for job in experiment.jobs(_runs.CHEAP))
 
 
@@ -272,7 +273,7 @@ TINY = replace(_runs.REDUCED, ages=(14,), training_levels=(0,), tests=1)
 
 def _dying_run(monkeypatch, tmp_path, once: bool, workers: int):
     """Run TINY with the first infant started killing its worker; (output folder, outcome, victim)."""
-    monkeypatch.setattr(experiment, "run_job", _dying.run_job)  # pickled by reference: workers import tests/_dying.py
+    monkeypatch.setattr(experiment.runner, "run_job", _dying.run_job)  # pickled by reference: workers import tests/_dying.py
     folder = tmp_path / "dying"
     folder.mkdir()
     monkeypatch.setenv("IMAGERY_TEST_DIE_DIR", str(folder))
@@ -363,11 +364,7 @@ def test_the_rake_cannot_tunnel_through_the_toy(playground, jumps, name):
     moved = (rollout.toy[0, -1] - toy[0]).double()
     assert float(moved @ jump / jump.norm()) > 0.05, moved
     # and the toy does not end up inside the head bar
-    end = rollout.rake[0, -1].double()
-    axis = torch.stack([-torch.sin(end[2]), torch.cos(end[2])])
-    rel = rollout.toy[0, -1].double() - end[:2]
-    along = (rel @ axis).clamp(-RAKE.head_width / 2, RAKE.head_width / 2)
-    gap = (rel - along * axis).norm()
+    gap, _ = _part_distances(rollout.rake[0, -1].double().numpy(), 0.0, rollout.toy[0, -1].double().numpy())
     assert gap > playground.table.config.toy_radius + RAKE.head_radius - 2e-3
 
 

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from imagery.body import RAKE
-from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, _part_distances, place_rake
+from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake
+from imagery.world.frames import _part_distances
 
 F64 = torch.float64
 TOY = torch.tensor(TableConfig().toy_start, dtype=F64)
@@ -23,11 +24,7 @@ def _still(n=7, basis=4):
 
 def _bar_distance(pose, point):
     """Distance from ``point`` (2,) to the head bar's axis segment, per pose (..., 3)."""
-    angle = pose[..., 2]
-    across = torch.stack([-torch.sin(angle), torch.cos(angle)], -1)
-    rel = point - pose[..., :2]
-    s = (rel * across).sum(-1).clamp(-RAKE.head_width / 2, RAKE.head_width / 2)
-    return (rel - s[..., None] * across).norm(dim=-1)
+    return _part_distances(pose.double().numpy(), 0.0, point.double().numpy())[0]
 
 
 # -- movements (module fixtures: inverse kinematics costs a second or two per call) ------

@@ -1,10 +1,4 @@
-"""The table world: a planar pymunk scene per sample, the rake driven by forward kinematics.
-
-Table frame
-    The table is a horizontal plane :attr:`TableConfig.surface_height` below the
-    chest origin (chest ``y``).  Table coordinates are ``u`` forward (chest ``z``),
-    ``v`` to the robot's left (chest ``x``) and ``h`` height above the surface, in
-    metres; angles are counter-clockwise from ``+u``.
+"""The table's physics: a planar pymunk scene per sample, the rake driven by forward kinematics.
 
 Physics
     Each sample of a batch is its own scene, integrated on its own (its outcome
@@ -44,9 +38,10 @@ import pymunk
 import pymunk._chipmunk_cffi as _chipmunk
 import torch
 
-from .body import RAKE, Arm
+from ..body import RAKE, Arm
+from .frames import RakeState, TableConfig, _part_distances, table_direction, to_table
 
-__all__ = ["TableConfig", "Table", "Rollout", "RakeState", "POSTURES", "POSTURE_TARGETS", "place_rake", "solve_postures", "table_direction", "to_table"]
+__all__ = ["Table", "Rollout"]
 
 _TOY, _RAKE = 1, 2  # pymunk collision types
 _WINDOW = 32  # control steps converted to Python numbers at a time while the rake is near
@@ -55,63 +50,6 @@ _WINDOW = 32  # control steps converted to Python numbers at a time while the ra
 #: positive value gives the same outcomes (a skipped step is one that changes nothing).
 _CONTACT_SLACK = 1e-4
 _GRAVITY = 9.81
-
-
-@dataclass(frozen=True)
-class TableConfig:
-    """The table, the toy and the physics (metres, kilograms, seconds)."""
-
-    surface_height: float = -0.20
-    toy_start: tuple[float, float] = (0.43, -0.10)
-    toy_radius: float = 0.03
-    toy_mass: float = 0.05
-    #: Coulomb friction of the toy on the table.  High, for the quasi-static pushing of
-    #: MODEL.md (the toy moves while the rake pushes it and stops soon after): at 3 a toy
-    #: left at 1 m/s stops within 2 cm.  At 0.6 a swept toy slid up to 70 cm on, so no
-    #: sweep left it in the rake's pocket: 22-month infants with a hook, seeds 0-7, 0 of 8
-    #: at 0.6 and 4 of 8 at 3 (and one-move solutions of posture 4, 2 of 8 and 0 of 8).
-    table_friction: float = 3.0
-    rake_friction: float = 0.4
-    #: The top of the toy above the table: a part of the rake lower than this touches it.
-    contact_height: float = 0.03
-    #: The handle collides along its low stretch (MODEL.md); False: the head bar only
-    #: (the earlier reading, in which the handle passed through the toy).
-    handle_contact: bool = True
-    #: The table is solid: a movement stops where the rake would go below the surface
-    #: by more than :attr:`table_tolerance` (MODEL.md); False: no floor (earlier reading).
-    solid_table: bool = True
-    #: How far (m) the rake may press into the table before the movement stops: the
-    #: compliance of the infant's grip and wrist, within which the rake slides on the
-    #: surface (and touches the toy, never passes under it).  Measured on 22-month
-    #: infants, seeds 0-3: at 0.005 only 2 of 4 found a pull skill, at 0.03 all 4.
-    table_tolerance: float = 0.03
-    #: The toy is retrieved once it is within this distance of the right shoulder's
-    #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
-    #: The toy starts 0.43 m away, one pull event out of reach: a pull event (5 cm within
-    #: 30 degrees of the body, :mod:`imagery.events`) brings it at least 4.3 cm nearer, so
-    #: the pull an infant acquires from its own event retrieves the toy behind the rake,
-    #: as 14-month infants do (MODEL.md).  At 0.32 (11 cm to pull) no pull skill of 8
-    #: 22-month infants (seeds 0-7) retrieved from posture 1; at 0.39, 8 of 8 did.
-    reach_centre: tuple[float, float] = (0.0, -0.12)
-    reach_radius: float = 0.39
-    max_substep: float = 1 / 100
-    #: Sub-steps keep any point of the rake from moving more than this fraction of
-    #: the thinnest part (head bar radius) per physics step.
-    max_travel_fraction: float = 0.5
-
-    def __post_init__(self):
-        for name in ("toy_radius", "toy_mass", "contact_height", "reach_radius", "max_substep", "max_travel_fraction"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"TableConfig.{name} must be a positive number, got {value!r}")
-        for name in ("table_friction", "rake_friction", "table_tolerance"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"TableConfig.{name} must be >= 0, got {value!r}")
-        for name in ("toy_start", "reach_centre"):
-            value = getattr(self, name)
-            if len(value) != 2 or not all(math.isfinite(x) for x in value):
-                raise ValueError(f"TableConfig.{name} must be two finite numbers, got {value!r}")
 
 
 @dataclass
@@ -138,16 +76,6 @@ class Rollout:
     def displacement(self) -> torch.Tensor:
         """(B, 2) the toy's displacement from the first to the last step."""
         return self.toy[:, -1] - self.toy[:, 0]
-
-
-def to_table(points: torch.Tensor, config: TableConfig) -> torch.Tensor:
-    """Chest-frame points (..., 3) -> table coordinates (u, v, h) (..., 3)."""
-    return torch.stack([points[..., 2], points[..., 0], points[..., 1] - config.surface_height], dim=-1)
-
-
-def table_direction(vectors: torch.Tensor) -> torch.Tensor:
-    """Chest-frame directions (..., 3) -> table axes (u, v, h) (..., 3): :func:`to_table` without the offset."""
-    return torch.stack([vectors[..., 2], vectors[..., 0], vectors[..., 1]], dim=-1)
 
 
 class Table:
@@ -421,37 +349,6 @@ class Table:
         space.on_collision(_TOY, _RAKE)
 
 
-@dataclass
-class RakeState:
-    """The rake over the table for a batch of joint configurations (leading shape ``S``)."""
-
-    pose: torch.Tensor  # (*S, 3) head-bar centre (u, v) and handle direction (angle)
-    head_height: torch.Tensor  # (*S,) lowest point of the head bar above the table
-    #: (*S,) table length of the handle's stretch from the head that is lower than
-    #: the toy's top (what of the handle can touch the toy); 0 without handle contact.
-    handle_reach: torch.Tensor
-    lowest: torch.Tensor  # (*S,) lowest point of the whole rake above the table
-
-    def at(self, index: torch.Tensor) -> "RakeState":
-        """The states at time steps ``index`` (B, T) of a (B, T) batch."""
-        return RakeState(
-            self.pose.gather(1, index[..., None].expand(-1, -1, 3)),
-            *(x.gather(1, index) for x in (self.head_height, self.handle_reach, self.lowest)),
-        )
-
-
-def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (...,) from ``point`` (..., 2) to the head bar's and to the low handle's centre lines."""
-    half = RAKE.head_width / 2
-    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    ru, rv = point[..., 0] - pose[..., 0], point[..., 1] - pose[..., 1]
-    across = np.clip(-s * ru + c * rv, -half, half)  # along the bar (body y)
-    bar = np.hypot(ru + across * s, rv - across * c)
-    along = np.clip(c * ru + s * rv, -reach, 0.0)  # along the handle (body -x)
-    stick = np.hypot(ru - along * c, rv - along * s)
-    return bar, stick
-
-
 def _touch_margins(pose: np.ndarray, reach: np.ndarray, toy_radius: float) -> tuple[np.ndarray, np.ndarray]:
     """How near the toy's centre the head bar's and the low handle's centre lines must
     start each step (B, T) -> (B, T-1) to possibly touch the toy during it: the most
@@ -480,105 +377,3 @@ def _near(pose, cos, sin, low, reach, u, v, bar_margin, handle_margin) -> bool:
         along = min(max(cos * ru + sin * rv, -reach), 0.0)
         return math.hypot(ru - along * cos, rv - along * sin) < handle_margin
     return False
-
-
-# -- the four tool-use situations -------------------------------------------------------
-
-#: Where each initial posture puts the centre of the rake head (u, v) on the table, with
-#: the toy at its start (0.43, -0.10), radius 0.03, and the head bar 0.20 wide, lying
-#: across the forward direction just above the table.  The handle lies low for its
-#: first 10-13 cm from the head and collides, so no posture puts it through the toy:
-#: 1 tool behind toy: the head beyond the toy, the handle 1.2 cm to the toy's right:
-#:   the toy sits in the pocket between handle and head (pulling drags it in);
-#: 2 tool behind toy, the handle 6 cm further right (the toy near the head's left end);
-#: 3 tool behind toy, the handle on the toy's left (the toy in the other pocket);
-#: 4 tool far from toy: the IK gets the head's centre to (0.454, -0.358), its left end
-#:   12 cm to the right of the toy, as far right as the arm reaches; pulling misses.  With a 10 cm gap (-0.33) 1 of 10
-#:   22-month infants (seeds 100-109) could solve it in one move, here none of them.
-POSTURE_TARGETS = {
-    1: (0.48, -0.15),
-    2: (0.48, -0.20),
-    3: (0.48, -0.05),
-    4: (0.48, -0.38),
-}
-POSTURE_HEAD_HEIGHT = 0.012
-_POSTURE_CLEARANCE = 0.002
-
-#: Joint configurations (radians, JOINT_NAMES order) solved by :func:`solve_postures`
-#: from the official kinematics; a test checks they still put the head on its target.
-POSTURES: dict[int, tuple[float, ...]] = {
-    1: (-0.44803, 0.52741, 0.86949, 0.70884, 0.71271, -0.36082, -0.08877),
-    2: (-0.44677, 0.64332, 0.82091, 0.66733, 0.639, -0.30717, -0.20786),
-    3: (-0.52842, 0.26942, 0.93308, 0.70086, 0.87878, -0.32495, 0.10125),
-    4: (-0.61679, 0.8774, 0.82745, 0.4369, 0.5825, -0.04597, -0.27506),
-}
-
-
-def place_rake(
-    targets: torch.Tensor,
-    starts: torch.Tensor,
-    arm: Arm | None = None,
-    config: TableConfig = TableConfig(),
-    anchor: torch.Tensor | None = None,
-    height: float = POSTURE_HEAD_HEIGHT,
-    iterations: int = 500,
-    anchor_weight: float = 1e-5,
-) -> torch.Tensor:
-    """Inverse kinematics: joint configurations that put the rake head's centre on ``targets``.
-
-    ``targets`` (N, 2) table points; ``starts`` (N, S, 7) initial guesses (S per
-    target, within the limits); returns (N, 7), the best of each target's starts.
-    Minimises the head-centre error while keeping the head bar level, clear of
-    the table and across the forward direction, the handle pointing forward and
-    the hand above the table, with a weak pull towards ``anchor`` (N, 7) when given; gradient descent
-    through the differentiable forward kinematics, the limits enforced by a
-    sigmoid change of variables.
-    """
-    arm = arm if arm is not None else Arm()
-    lower, upper = arm.limits
-    span = upper - lower
-    fraction = ((starts.double() - lower) / span).clamp(1e-4, 1 - 1e-4)
-    z = torch.logit(fraction).requires_grad_()
-    optimiser = torch.optim.Adam([z], lr=0.05)
-    goal = targets.double()[:, None, :]
-    for _ in range(iterations):
-        q = lower + span * torch.sigmoid(z)
-        frame = arm.forward_kinematics(q, link="rake_head")
-        centre = to_table(frame[..., :3, 3], config)
-        handle = table_direction(frame[..., :3, 0])
-        across = table_direction(frame[..., :3, 2])
-        hand = to_table(arm.forward_kinematics(q, link="r_hand")[..., :3, 3], config)
-        bar_lowest = centre[..., 2] - RAKE.head_width / 2 * across[..., 2].abs() - RAKE.head_radius
-        error = (
-            (centre[..., :2] - goal).pow(2).sum(-1)
-            + (centre[..., 2] - height).pow(2)
-            + 0.01 * (across[..., 0].pow(2) + across[..., 2].pow(2))
-            + 0.002 * handle[..., 1].pow(2)
-            + torch.relu(0.04 - hand[..., 2]).pow(2)
-            # Both ends of the bar clear the solid table (2 mm), whatever the arm's twist.
-            + 10.0 * torch.relu(_POSTURE_CLEARANCE - bar_lowest).pow(2)
-        )
-        if anchor is not None:
-            error = error + anchor_weight * (q - anchor.double()[:, None, :]).pow(2).sum(-1)
-        optimiser.zero_grad()
-        error.sum().backward()
-        optimiser.step()
-    best = error.argmin(dim=1)
-    return q.detach()[torch.arange(q.shape[0]), best]
-
-
-def solve_postures(arm: Arm | None = None, config: TableConfig = TableConfig(), seed: int = 0, anchor_weight: float = 1e-3) -> dict:
-    """The joint configurations of :data:`POSTURES`, from :data:`POSTURE_TARGETS` by :func:`place_rake`.
-
-    Posture 1 from 64 random starts; 2, 3 and 4 from posture 1 and 63 random
-    starts each, with a weak pull towards posture 1.  Regenerate with
-    ``python -c "from imagery.world import solve_postures; print(solve_postures())"``.
-    """
-    arm = arm if arm is not None else Arm()
-    generator = torch.Generator().manual_seed(seed)
-    targets = torch.tensor([POSTURE_TARGETS[k] for k in (1, 2, 3, 4)], dtype=torch.float64)
-    q1 = place_rake(targets[:1], arm.random_configurations(64, generator)[None], arm, config)
-    starts = torch.cat([q1[:, None].expand(3, 1, 7), arm.random_configurations(3 * 63, generator).view(3, 63, 7)], dim=1)
-    rest = place_rake(targets[1:], starts, arm, config, anchor=q1.expand(3, 7), anchor_weight=anchor_weight)
-    solutions = torch.cat([q1, rest])
-    return {k: tuple(round(float(x), 5) for x in solutions[k - 1]) for k in (1, 2, 3, 4)}

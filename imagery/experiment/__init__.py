@@ -1,0 +1,60 @@
+"""The two simulations (the main job): populations of infants developed and tested per condition.
+
+One room per concept: :mod:`~imagery.experiment.design` (the config, the infants, their
+conditions), :mod:`~imagery.experiment.runner` (local worker processes or Dask, signals),
+:mod:`~imagery.experiment.storage` (the run folder, ``--resume``'s checks, the CSV files),
+:mod:`~imagery.experiment.statistics` (Wilson and bootstrap intervals); the figure is
+:func:`imagery.pictures.experiment_figure`.  Every public name is importable from here.
+
+Simulation 1, IM maturation (``im``)
+    Infants of 14, 16, 18, 20, 22 months (2..6 IM detectors), each developed (stage A),
+    trained for :attr:`ExperimentConfig.im_training_trials` trials and tested on
+    postures 1 and 4, as a reactive and as a planning child.
+Simulation 2, planning maturation (``planning``)
+    Infants with all six detectors; the number of training trials stands for age:
+    0, 2, 4, 6, 8, 10 trials = 12, 14, 16, 18, 20, 22 months
+    (:data:`TRIALS_AGE`).  The same developed infants are trained afresh for every
+    level (a repeated-measures design: only the practice differs between levels).
+
+The unit of work is one simulated infant (a :class:`Job`): developed once, saved as
+``checkpoints/<simulation>-<age>m-<index>.safetensors``, then every condition it
+takes part in starts from that developed state (train, then test).  Its results go
+to ``results/<name>.json`` next to the checkpoint, written atomically after it.
+Each infant's seed derives from the experiment's seed, its simulation, age and
+index, so results are identical whatever the number of workers, their order or
+the backend (local processes or a Dask cluster), and ``--resume`` can keep every
+finished infant.
+
+A run folder describes itself: ``config.toml`` (with the imagery version that
+wrote it), and in every results file the whole config, the version and the
+SHA-256 of the infant's checkpoint.  ``--resume`` keeps a finished infant only if
+all of it matches this run and its checkpoint is the infant its name says (loaded
+and validated); anything else is refused, naming the file, before anything is
+written.  An infant that fails is reported (its error, the command that reruns
+it) while the others go on; Ctrl-C or SIGTERM stops the workers at once and keeps
+every infant that finished.
+"""
+
+from .design import (
+    INFANT_ONSET_MONTHS,
+    SIMULATIONS,
+    TRIALS_AGE,
+    ExperimentConfig,
+    Job,
+    conditions,
+    dump_toml,
+    infant_seed,
+    jobs,
+    load_config,
+    quick_config,
+)
+from .runner import SCHEDULER_TIMEOUT, ExperimentInterrupted, connect, run, run_job, worker_context
+from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS, onset_steps, summarise, wilson
+from .storage import ResumeError, check_output_folder, check_record, finished, identify, prepare, store, write_steps, write_summary
+
+__all__ = [
+    "ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config",
+    "ExperimentInterrupted", "SCHEDULER_TIMEOUT", "connect", "run", "run_job", "worker_context",
+    "SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson",
+    "ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "store", "write_steps", "write_summary",
+]

@@ -1,0 +1,149 @@
+"""The experiment's design: its config, its simulated infants (jobs) and the conditions each takes part in.
+
+Simulation 1, IM maturation (``im``)
+    Infants of 14, 16, 18, 20, 22 months (2..6 IM detectors), each developed (stage A),
+    trained for :attr:`ExperimentConfig.im_training_trials` trials and tested on
+    postures 1 and 4, as a reactive and as a planning child.
+Simulation 2, planning maturation (``planning``)
+    Infants with all six detectors; the number of training trials stands for age:
+    0, 2, 4, 6, 8, 10 trials = 12, 14, 16, 18, 20, 22 months
+    (:data:`TRIALS_AGE`).  The same developed infants are trained afresh for every
+    level (a repeated-measures design: only the practice differs between levels).
+
+The unit of work is one simulated infant (a :class:`Job`).  Each infant's seed
+derives from the experiment's seed, its simulation, age and index, so results are
+identical whatever the number of workers, their order or the backend.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .. import limits, sequencing
+from ..config import AGES, ConfigError, InfantConfig, from_dict, to_dict
+from ..limits import show
+
+__all__ = ["ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config"]
+
+SIMULATIONS = ("im", "planning")
+CHILDREN = sequencing.CHILDREN
+POSTURES = sequencing.TEST_POSTURES
+#: Simulation 2: training trials standing for age (months).
+TRIALS_AGE = {0: 12, 2: 14, 4: 16, 6: 18, 8: 20, 10: 22}
+#: Rat-Fischer, O'Regan & Fagard (2012): with a spatial gap between toy and rake,
+#: the first spontaneous successes appear at 18 months.
+INFANT_ONSET_MONTHS = 18
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """The experiment: who is simulated, how often, and with what infant."""
+
+    seed: int = 0
+    #: Infants per condition (simulation 1: per age; simulation 2: the population).
+    infants: int = 20
+    ages: tuple[int, ...] = (14, 16, 18, 20, 22)
+    im_training_trials: int = 10
+    training_levels: tuple[int, ...] = (0, 2, 4, 6, 8, 10)
+    #: Test trials per infant and condition.
+    tests: int = 10
+    infant: InfantConfig = field(default_factory=InfantConfig)
+
+    def __post_init__(self):
+        for name in ("seed", "im_training_trials", "tests"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"experiment.{name} must be an integer >= 0, got {show(value)}")
+        if isinstance(self.infants, bool) or not isinstance(self.infants, int) or self.infants < 1:
+            raise ConfigError(f"experiment.infants must be an integer >= 1, got {show(self.infants)}")
+        if self.tests < 1:
+            raise ConfigError("experiment.tests must be >= 1")
+        for name in ("ages", "training_levels"):  # lists from Python callers (TOML gives tuples)
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
+        # The documented maxima (imagery.limits), before a job list or a folder exists.
+        for name, bound in (("seed", 2**63 - 1), ("infants", limits.MAX_INFANTS), ("tests", limits.MAX_TESTS), ("im_training_trials", limits.MAX_TRIALS)):
+            if getattr(self, name) > bound:
+                raise ConfigError(f"experiment.{name} must be <= {bound} (imagery.limits), got {getattr(self, name)}")
+        if not isinstance(self.ages, tuple) or not self.ages or any(a not in AGES for a in self.ages) or len(set(self.ages)) != len(self.ages):
+            raise ConfigError(f"experiment.ages must be distinct ages among {', '.join(map(str, AGES))}, got {show(self.ages)}")
+        if not isinstance(self.training_levels, tuple) or not self.training_levels or any(t not in TRIALS_AGE for t in self.training_levels) or len(set(self.training_levels)) != len(self.training_levels):
+            raise ConfigError(f"experiment.training_levels must be distinct values among {', '.join(map(str, TRIALS_AGE))}, got {show(self.training_levels)}")
+        if not isinstance(self.infant, InfantConfig):
+            raise ConfigError(f"experiment.infant must be an InfantConfig, got {show(self.infant)}")
+        try:
+            limits.check_infant(self.infant, "infant")
+            limits.check_batch("tests (one batch per condition)", self.tests, self.infant.camera.resolution)
+        except limits.LimitError as error:
+            raise ConfigError(str(error)) from None
+
+
+def quick_config(seed: int = 0) -> ExperimentConfig:
+    """A small experiment for tests and CI: every condition, few infants, short play."""
+    from ..config import DevelopmentConfig
+
+    development = DevelopmentConfig(max_exploration_batches=12, epochs=4, min_epochs=2)
+    return ExperimentConfig(seed=seed, infants=2, tests=4, infant=InfantConfig(development=development))
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read an experiment config from TOML (keys as :class:`ExperimentConfig`; ``[infant.development]`` etc.)."""
+    path = Path(path)
+    try:
+        if path.stat().st_size > limits.MAX_CONFIG_BYTES:
+            raise ConfigError(f"{path}: {path.stat().st_size} bytes, more than any config (at most {limits.MAX_CONFIG_BYTES})")
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML ({error})") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{path}: cannot read config ({getattr(error, 'strerror', None) or error})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (nested too deep)") from None
+    try:
+        return from_dict(ExperimentConfig, data)
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
+
+
+def dump_toml(config) -> str:
+    """A config as TOML text (tables for nested dataclasses), written by tomli-w."""
+    import tomli_w
+
+    return tomli_w.dumps(to_dict(config))
+
+
+@dataclass(frozen=True)
+class Job:
+    """One simulated infant of the experiment."""
+
+    simulation: str
+    age_months: int
+    index: int
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.simulation}-{self.age_months}m-{self.index:03d}"
+
+
+def infant_seed(seed: int, simulation: str, age: int, index: int) -> int:
+    digest = hashlib.sha256(f"imagery|{seed}|{simulation}|{age}|{index}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") >> 1
+
+
+def jobs(config: ExperimentConfig) -> list[Job]:
+    """Every simulated infant of the experiment, in a fixed order."""
+    out = [Job("im", age, i, infant_seed(config.seed, "im", age, i)) for age in config.ages for i in range(config.infants)]
+    out += [Job("planning", 22, i, infant_seed(config.seed, "planning", 22, i)) for i in range(config.infants)]
+    return out
+
+
+def conditions(config: ExperimentConfig, job: Job) -> list[tuple[int, str, int]]:
+    """(training trials, child, posture) of every condition an infant takes part in."""
+    levels = (config.im_training_trials,) if job.simulation == "im" else config.training_levels
+    return [(t, child, posture) for t in levels for child in CHILDREN for posture in POSTURES]

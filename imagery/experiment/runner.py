@@ -1,0 +1,383 @@
+"""Running the experiment: each infant developed and tested in a worker (local processes or
+Dask), stored as it finishes; an infant that fails is reported (its error, the command
+that reruns it) while the others go on; Ctrl-C or SIGTERM stops the workers at once and
+keeps every infant that finished."""
+
+from __future__ import annotations
+
+import os
+import signal
+import tempfile
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from .. import limits
+from ..checkpoint import atomic_path
+from ..config import ConfigError
+from ..limits import show
+from .design import ExperimentConfig, Job, conditions, jobs
+from .statistics import onset_steps, summarise
+from .storage import identify, prepare, store, write_steps, write_summary
+
+__all__ = ["ExperimentInterrupted", "SCHEDULER_TIMEOUT", "STOP_GRACE", "connect", "run", "run_job", "worker_context"]
+
+def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
+    """Develop and test one infant: (its results, its checkpoint's bytes).  Runs in a worker.
+
+    The worker touches no shared files: the caller writes what it returns, so a
+    Dask worker needs no access to the output folder and a killed worker leaves
+    nothing half-written.
+    """
+    import torch
+
+    from .. import sequencing
+    from ..abilities import abilities
+    from ..infant import Infant
+
+    torch.set_num_threads(1)  # small tensors: one thread per worker process is fastest
+    infant = Infant(job.age_months, job.seed, config.infant).develop()
+    can = abilities(infant)
+    with tempfile.TemporaryDirectory(prefix="imagery-") as scratch:
+        checkpoint = infant.save(Path(scratch) / f"{job.name}.safetensors")
+        results = []
+        for trials, child, posture in conditions(config, job):
+            if not infant.skills:  # play found no event: nothing to do but fail every test
+                results.append({
+                    "training_trials": trials, "child": child, "posture": posture, "successes": 0, "tests": config.tests,
+                    "paths": dict.fromkeys(sequencing.PATHS, 0),
+                })
+                continue
+            subject = Infant.load(checkpoint)  # every condition starts from the developed infant
+            sequencing.train(subject, child, posture, trials)
+            outcome = sequencing.evaluate(subject, child, posture, config.tests)
+            results.append({
+                "training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials,
+                "paths": outcome.paths(),
+            })
+        data = checkpoint.read_bytes()
+    record = {
+        "job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed,
+        "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "results": results,
+        "abilities": {
+            "has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"],
+            "posture4": can["posture4"], "discarded": len(infant.discarded),
+        },
+    }
+    return record, data
+
+
+class ExperimentInterrupted(Exception):
+    """Ctrl-C or SIGTERM: the run stopped its workers; every finished infant is kept.
+
+    ``signum`` is the signal (``signal.SIGINT`` or ``signal.SIGTERM``), ``kept`` the
+    number of finished infants in the output folder.
+    """
+
+    def __init__(self, signum: int = signal.SIGINT, kept: int = 0):
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum, self.kept = signum, kept
+
+
+#: How long ``--scheduler`` may take to answer before the run is refused (seconds).
+SCHEDULER_TIMEOUT = 10.0
+#: How long stopped workers get to exit on SIGTERM before they are killed (seconds).
+STOP_GRACE = 1.0
+
+
+# -- stopping: signals, workers -------------------------------------------------------------
+
+
+class _Stop(BaseException):
+    """Raised in the main thread by SIGINT / SIGTERM while a run is in progress (a BaseException,
+    so that no ``except Exception`` on the way mistakes it for a failing infant)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _Signals:
+    """SIGINT and SIGTERM stop the run; while finished work is being written they wait until it is whole."""
+
+    def __init__(self):
+        self.deferring = 0
+        self.pending: int | None = None
+        self.previous = {}
+
+    def handle(self, signum, frame):
+        if self.deferring:
+            self.pending = self.pending or signum
+            return
+        raise _Stop(signum)
+
+    @contextmanager
+    def installed(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield self  # signals can only be handled in the main thread: leave them alone
+            return
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self.previous[signum] = signal.signal(signum, self.handle)
+        try:
+            yield self
+        finally:
+            for signum, handler in self.previous.items():
+                signal.signal(signum, handler)
+
+    @contextmanager
+    def deferred(self):
+        """Signals that arrive inside are raised on the way out, once the block is done."""
+        self.deferring += 1
+        try:
+            yield
+        finally:
+            self.deferring -= 1
+            if not self.deferring and self.pending is not None:
+                signum, self.pending = self.pending, None
+                raise _Stop(signum)
+
+
+#: What a worker needs, imported once by the fork server that local workers are forked from.
+_PRELOAD = ("torch", "pytorch_kinematics", "imagery.infant", "imagery.sequencing", "imagery.abilities")
+
+
+def worker_context():
+    """The start method of local workers: forked from a server that has imported torch and
+    the model once (a worker then starts in a fraction of a second instead of importing
+    them anew, and the server has started no threads, so forking it is safe), or spawned
+    where there is no fork server (Windows)."""
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(_PRELOAD))
+    return context
+
+
+def _worker_init(environment: dict[str, str] | None = None) -> None:
+    """Worker initializer.  The run's environment, as a spawned worker would have it (a fork
+    server keeps the one it started with).  Ctrl-C reaches the whole process group: the parent
+    handles it (it stops the workers); a worker that took it would report it as the result of
+    its infant and go on to the next one.  And: end this worker if the run that started it dies
+    (SIGKILL, OOM): a killed parent cannot shut its pool down, and its workers would go on
+    computing infants nobody will store."""
+    if environment is not None:
+        os.environ.clear()
+        os.environ.update(environment)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="imagery-exit-with-parent").start()
+
+
+def _stop_workers(pool) -> None:
+    """Stop a ProcessPoolExecutor's workers now (SIGTERM, then SIGKILL after :data:`STOP_GRACE`)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # CPython's pool keeps them there
+    for process in processes:
+        try:
+            process.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    deadline = time.monotonic() + STOP_GRACE
+    for process in processes:
+        try:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join(5.0)
+        except (OSError, ValueError, AttributeError, AssertionError):
+            pass
+
+
+def _reason(error: BaseException) -> str:
+    """An infant's error as one short line."""
+    text = " ".join(str(error).split()) or "(no message)"
+    text = text if len(text) <= 300 else text[:297] + "..."
+    return f"{type(error).__name__}: {text}"
+
+
+def _store_or_fail(on_done, result, job, failed: dict) -> None:
+    """Store a finished infant; results that cannot be stored (not JSON-able, NaN) fail that infant
+    alone.  A disk that cannot be written to (OSError) stops the run."""
+    try:
+        on_done(*result)
+    except (TypeError, ValueError) as error:
+        failed[job.name] = f"its results cannot be stored ({_reason(error)})"
+
+
+def _local(config, todo, workers, on_done, signals, retries=1):
+    """Run jobs on local worker processes; a failing infant or a dying worker costs only that infant.
+
+    A job that raises is recorded in ``failed`` and the others go on.  A dead worker
+    breaks the whole pool, so every unfinished job comes back broken; those are rerun
+    one at a time in a pool of their own, where a death can only be their own
+    (retried ``retries`` times, then reported).  On a signal the workers are stopped
+    at once and whatever finished is stored.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    context = worker_context()
+    failed: dict[str, str] = {}
+
+    def pool_run(jobs_, size):
+        broken = []
+        handled = set()
+        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init, initargs=(dict(os.environ),))
+        futures = {}
+        try:
+            for job in jobs_:
+                futures[pool.submit(run_job, config, job)] = job
+            for future in as_completed(futures):
+                job = futures[future]
+                handled.add(future)
+                try:
+                    result = future.result()
+                except BrokenProcessPool:
+                    broken.append(job)
+                    continue
+                except Exception as error:  # this infant failed; the others go on
+                    failed[job.name] = _reason(error)
+                    continue
+                _store_or_fail(on_done, result, job, failed)
+        except _Stop:
+            with signals.deferred():  # a second Ctrl-C waits for this
+                _stop_workers(pool)
+                for future, job in futures.items():  # finished, but not yet stored: keep them
+                    if future not in handled and future.done() and not future.cancelled() and future.exception() is None:
+                        on_done(*future.result())
+            raise
+        except BaseException:
+            _stop_workers(pool)
+            raise
+        finally:
+            with signals.deferred():  # a pool shut down half way would leak its semaphores
+                pool.shutdown(wait=True, cancel_futures=True)
+        return broken
+
+    for job in pool_run(todo, min(workers, len(todo))):
+        for _ in range(retries + 1):
+            if not pool_run([job], 1):  # finished, or failed with an error of its own
+                break
+        else:
+            failed[job.name] = "its worker process died"
+    return failed
+
+
+def connect(scheduler: str):
+    """A Dask client for ``scheduler``, or :class:`ConfigError` within :data:`SCHEDULER_TIMEOUT` seconds."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ConfigError("--scheduler needs Dask: pip install 'imagery[cluster]'") from None
+    try:
+        return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT}s")
+    except Exception as error:  # malformed, unreachable, refused, timed out: all one-line refusals
+        raise ConfigError(f"--scheduler {show(scheduler)}: cannot connect ({_reason(error)[:200]})") from None
+
+
+def _dask(config, todo, client, on_done, signals, retries=1):
+    from dask.distributed import as_completed
+
+    failed: dict[str, str] = {}
+    futures = {client.submit(run_job, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
+    handled = set()
+    try:
+        for future in as_completed(futures):
+            job = futures[future]
+            handled.add(future.key)
+            try:
+                result = future.result()
+            except Exception as error:  # a worker lost or a task error: only this infant is lost
+                failed[job.name] = _reason(error)
+                continue
+            _store_or_fail(on_done, result, job, failed)
+    except _Stop:
+        with signals.deferred():
+            for future, job in futures.items():
+                if future.key not in handled and future.status == "finished":
+                    try:
+                        on_done(*future.result(timeout=5))
+                    except Exception:
+                        pass
+            client.cancel(list(futures))
+        raise
+    return failed
+
+
+def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: str | None = None,
+        resume: bool = False, progress: bool = True, only: list[str] | None = None) -> dict:
+    """Run (or resume) the experiment into ``out``; returns {"table", "failed", "done", "skipped"}.
+
+    ``only``: names of the infants to run (the others are neither run nor required;
+    those already finished in ``out`` still count in the summary).  Every check
+    (config, workers, scheduler, output folder, the finished infants on resume)
+    comes before anything is written.  SIGINT and SIGTERM stop the workers and raise
+    :class:`ExperimentInterrupted` once every finished infant is stored.
+    """
+    from tqdm import tqdm
+
+    from ..pictures import experiment_figure
+
+    out = Path(out)
+    if not isinstance(config, ExperimentConfig):
+        raise ConfigError(f"config must be an ExperimentConfig, got {show(config)}")
+    if scheduler is None:
+        try:
+            limits.check_workers(workers)
+        except limits.LimitError as error:
+            raise ConfigError(str(error)) from None
+    names = {job.name for job in jobs(config)}
+    for name in only or ():
+        if name not in names:
+            raise ConfigError(f"--only {show(name)}: not an infant of this experiment (names look like {min(names)})")
+    client = connect(scheduler) if scheduler else None  # reachable, before any output
+    try:
+        every, records = prepare(config, out, resume)
+        selected = [job for job in every if only is None or job.name in only]
+        # Longest first (simulation 2's infants take part in 24 conditions): better load balance.
+        todo = sorted((job for job in selected if job.name not in records), key=lambda job: job.simulation != "planning")
+        skipped = len(records)
+        bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
+        signals = _Signals()
+
+        def on_done(record, data):
+            record = identify(config, record, data)
+            with signals.deferred():  # a signal now waits until both files are whole
+                store(out, record, data)
+                records[record["job"]] = record
+            bar.update(1)
+
+        try:
+            with signals.installed():
+                try:
+                    if not todo:
+                        failed = {}
+                    elif client is not None:
+                        failed = _dask(config, todo, client, on_done, signals)
+                    else:
+                        failed = _local(config, todo, workers, on_done, signals)
+                except _Stop as stop:
+                    raise ExperimentInterrupted(stop.signum, len(records)) from None
+        finally:
+            bar.close()
+    finally:
+        if client is not None:
+            client.close()
+    if not records:  # nothing finished: no summary to write, say why instead
+        return {"table": [], "failed": failed, "done": 0, "skipped": 0}
+    table = summarise(config, list(records.values()))
+    write_summary(out, table)
+    write_steps(out, onset_steps(list(records.values())))
+    fig = experiment_figure(table)
+    with atomic_path(out / "figure.png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}

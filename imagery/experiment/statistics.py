@@ -1,0 +1,114 @@
+"""The experiment's statistics: success per condition with Wilson intervals, and the step in
+success from one age to the next with bootstrap intervals over infants."""
+
+from __future__ import annotations
+
+from ..config import AGES
+from ..events import EVENTS
+from .design import CHILDREN, SIMULATIONS, TRIALS_AGE, ExperimentConfig
+
+__all__ = ["SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson"]
+
+SUMMARY_COLUMNS = (
+    "simulation", "age_months", "im_detectors", "training_trials", "child", "posture",
+    "n_infants", "success_rate", "ci_low", "ci_high",
+    "hook_share", "one_move_share", "one_move", "hook_then_pull", "other_sequence",
+)
+
+
+def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (scipy's ``binomtest(...).proportion_ci``).
+
+    No trials (``n == 0``) give the whole range (0, 1), which scipy refuses.
+    """
+    if isinstance(successes, bool) or isinstance(n, bool) or not 0 <= successes <= n:
+        raise ValueError(f"wilson: need 0 <= successes <= n, got {successes} of {n}")
+    if n == 0:
+        return 0.0, 1.0
+    from scipy.stats import binomtest
+
+    interval = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(interval.low), float(interval.high)
+
+
+def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
+    """One row per condition: success rate over all test trials of its infants, with a Wilson 95% CI.
+
+    The interval pools the test trials of the condition's infants (n_infants x tests).
+    ``hook_share`` and ``one_move_share`` are the shares of its infants that own a hook
+    (a skill that leaves the toy, from posture 4, where their pull retrieves it) and
+    a single skill that solves posture 4 (:mod:`imagery.abilities`); ``one_move``,
+    ``hook_then_pull`` and ``other_sequence`` count its successful test trials by the
+    path that reached the toy (:meth:`imagery.sequencing.TrialResult.paths`).
+    """
+    from ..sequencing import PATHS
+
+    rows: dict[tuple, dict] = {}
+    for record in sorted(records, key=lambda r: r["job"]):
+        for result in record["results"]:
+            if record["simulation"] == "im":
+                age, detectors = record["age_months"], record["im_detectors"]
+            else:
+                age, detectors = TRIALS_AGE[result["training_trials"]], 6
+            key = (record["simulation"], age, result["training_trials"], result["child"], result["posture"])
+            row = rows.setdefault(key, {"detectors": detectors, "infants": 0, "successes": 0, "tests": 0, "hooks": 0, "one_moves": 0, "paths": {}})
+            row["infants"] += 1
+            row["successes"] += result["successes"]
+            row["tests"] += result["tests"]
+            row["hooks"] += bool(record["abilities"]["has_hook"])
+            row["one_moves"] += bool(record["abilities"]["one_move_posture4"])
+            for path, n in result["paths"].items():
+                row["paths"][path] = row["paths"].get(path, 0) + n
+    table = []
+    order = {s: i for i, s in enumerate(SIMULATIONS)}
+    for key in sorted(rows, key=lambda k: (order[k[0]], k[1], k[3], k[4])):
+        simulation, age, trials, child, posture = key
+        row = rows[key]
+        low, high = wilson(row["successes"], row["tests"])
+        table.append({
+            "simulation": simulation, "age_months": age, "im_detectors": AGES.get(age, len(EVENTS)) if simulation == "im" else len(EVENTS),
+            "training_trials": trials, "child": child, "posture": posture, "n_infants": row["infants"],
+            "success_rate": round(row["successes"] / row["tests"], 4), "ci_low": round(low, 4), "ci_high": round(high, 4),
+            "hook_share": round(row["hooks"] / row["infants"], 4), "one_move_share": round(row["one_moves"] / row["infants"], 4),
+            **{path.replace(" ", "_"): row["paths"].get(path, 0) for path in PATHS},
+        })
+    return table
+
+
+STEP_COLUMNS = ("child", "posture", "from_months", "to_months", "step", "ci_low", "ci_high", "n_from", "n_to")
+
+
+def onset_steps(records: list[dict], posture: int = 4, draws: int = 2000, seed: int = 0) -> list[dict]:
+    """Simulation 1's step in success between consecutive ages, per child, with a 95% interval.
+
+    The step is the difference of the two ages' success rates (every infant has the
+    same number of tests, so the rate is the mean of its infants' rates).  The
+    interval is a percentile bootstrap over infants, resampled within each age: test
+    trials of one infant are not independent (they share its skills), so infants are
+    the unit, not trials.
+    """
+    import random
+
+    by_age: dict[tuple[str, int], list[float]] = {}
+    for record in records:
+        if record["simulation"] != "im":
+            continue
+        for result in record["results"]:
+            if result["posture"] == posture:
+                by_age.setdefault((result["child"], record["age_months"]), []).append(result["successes"] / result["tests"])
+    rng = random.Random(seed)
+    rows = []
+    for child in CHILDREN:
+        ages = sorted(age for c, age in by_age if c == child)
+        for a, b in zip(ages, ages[1:]):
+            x, y = by_age[child, a], by_age[child, b]
+            boot = sorted(
+                sum(rng.choices(y, k=len(y))) / len(y) - sum(rng.choices(x, k=len(x))) / len(x) for _ in range(draws)
+            )
+            rows.append({
+                "child": child, "posture": posture, "from_months": a, "to_months": b,
+                "step": round(sum(y) / len(y) - sum(x) / len(x), 4),
+                "ci_low": round(boot[int(0.025 * draws)], 4), "ci_high": round(boot[int(0.975 * draws) - 1], 4),
+                "n_from": len(x), "n_to": len(y),
+            })
+    return rows

@@ -1,0 +1,273 @@
+"""The run folder: one checkpoint and one results file per finished infant (each written
+atomically), the checks that let ``--resume`` keep them, and the CSV files.
+
+A run folder describes itself: ``config.toml`` (with the imagery version that
+wrote it), and in every results file the whole config, the version and the
+SHA-256 of the infant's checkpoint.  ``--resume`` keeps a finished infant only if
+all of it matches this run and its checkpoint is the infant its name says (loaded
+and validated); anything else is refused, naming the file, before anything is
+written.  Infant ``<name>`` is ``checkpoints/<name>.safetensors`` (for example
+``im-14m-000``) and ``results/<name>.json``, written after it.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import re
+from pathlib import Path
+
+from .. import limits
+from ..checkpoint import atomic_path, probe_writable
+from ..config import AGES, ConfigError, to_dict
+from ..limits import show
+from .design import ExperimentConfig, Job, conditions, dump_toml, jobs, load_config
+from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS
+
+__all__ = ["ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "store", "write_steps", "write_summary"]
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename: never half a file."""
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(data)
+
+
+def identify(config: ExperimentConfig, record: dict, data: bytes) -> dict:
+    """``record`` with what makes the run folder self-describing: the config and the imagery
+    version that produced the infant, and its checkpoint's SHA-256 (added by the caller, so
+    every backend records the same)."""
+    from .. import __version__
+
+    return record | {"config": to_dict(config), "imagery_version": __version__, "checkpoint_sha256": hashlib.sha256(data).hexdigest()}
+
+
+def store(out: Path, record: dict, data: bytes) -> None:
+    """Write one finished infant: its checkpoint, then its results (each atomically)."""
+    name = record["job"]
+    _atomic_bytes(out / "checkpoints" / f"{name}.safetensors", data)
+    _atomic_bytes(out / "results" / f"{name}.json", json.dumps(record, sort_keys=True, allow_nan=False).encode())
+
+
+class ResumeError(ConfigError):
+    """``--resume`` found a file it must not keep (another config, another version, damaged, not the
+    infant its name says); nothing was written.  The message names the file and the reason."""
+
+
+def _first_difference(theirs, ours, where: str = ""):
+    """(dotted field, their value, our value) of the first difference between two plain configs."""
+    if isinstance(theirs, dict) and isinstance(ours, dict):
+        for key in sorted(set(theirs) | set(ours), key=str):
+            a, b = theirs.get(key, "(absent)"), ours.get(key, "(absent)")
+            if a != b:
+                return _first_difference(a, b, f"{where}.{key}" if where else str(key))
+    return where or "config", theirs, ours
+
+
+def _integer(value, low: int, high: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
+
+
+def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict:
+    """A results file's record, validated as if hostile: every key the experiment uses, by type,
+    range and consistency with ``job`` and ``config``.  Extra keys are allowed (and kept).
+    Raises :class:`ResumeError` naming the file and the field."""
+    from .. import __version__
+    from ..events import EVENTS
+    from ..infant import N_DMPS
+
+    def bad(why: str) -> ResumeError:
+        return ResumeError(f"--resume: {path}: {why}")
+
+    if not isinstance(record, dict):
+        raise bad(f"not a results record (a JSON {type(record).__name__})")
+    for key in ("job", "simulation", "age_months", "index", "seed", "im_detectors", "skills", "results", "config", "imagery_version", "checkpoint_sha256"):
+        if key not in record:
+            hint = " (a run from before runs recorded their config and version?)" if key in ("config", "imagery_version", "checkpoint_sha256") else ""
+            raise bad(f"no '{key}' field{hint}")
+    if record["imagery_version"] != __version__:
+        raise bad(f"produced by imagery {show(record['imagery_version'])}, this is imagery {__version__}; finish that run with that version, or use another --out")
+    if record["config"] != to_dict(config):
+        field, theirs, ours = _first_difference(record["config"], to_dict(config))
+        raise bad(f"produced by another configuration ({field} = {show(theirs)} there, {show(ours)} here); resume with the same options, or use another --out")
+    identity = {"job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed}
+    for key, value in identity.items():
+        if record[key] != value or isinstance(record[key], bool):
+            raise bad(f"{key} is {show(record[key])}, but this file is for {job.name} ({key} {value!r})")
+    if record["im_detectors"] != AGES[job.age_months] or isinstance(record["im_detectors"], bool):
+        raise bad(f"im_detectors is {show(record['im_detectors'])}, a {job.age_months}-month infant has {AGES[job.age_months]}")
+    skills = record["skills"]
+    if not isinstance(skills, list) or len(skills) > N_DMPS or not all(isinstance(e, str) and e in EVENTS for e in skills):
+        raise bad(f"skills must be a list of at most {N_DMPS} events, got {show(skills)}")
+    if not isinstance(record["checkpoint_sha256"], str) or not re.fullmatch(r"[0-9a-f]{64}", record["checkpoint_sha256"]):
+        raise bad(f"checkpoint_sha256 is not a SHA-256, got {show(record['checkpoint_sha256'])}")
+    results = record["results"]
+    wanted = conditions(config, job)
+    if not isinstance(results, list) or len(results) != len(wanted):
+        raise bad(f"results must be a list of {len(wanted)} conditions, got {show(results)}")
+    seen = set()
+    for i, result in enumerate(results):
+        where = f"results[{i}]"
+        if not isinstance(result, dict):
+            raise bad(f"{where} must be an object, got {show(result)}")
+        for key in ("training_trials", "child", "posture", "successes", "tests"):
+            if key not in result:
+                raise bad(f"{where} has no '{key}' field")
+        condition = (result["training_trials"], result["child"], result["posture"])
+        if condition not in wanted or any(isinstance(x, bool) for x in condition) or condition in seen:
+            raise bad(f"{where} is condition {show(condition)}, not one of this infant's (or twice)")
+        seen.add(condition)
+        if result["tests"] != config.tests or isinstance(result["tests"], bool):
+            raise bad(f"{where}.tests is {show(result['tests'])}, this run tests {config.tests} times")
+        if not _integer(result["successes"], 0, config.tests):
+            raise bad(f"{where}.successes must be an integer in [0, tests = {config.tests}], got {show(result['successes'])}")
+        # summarise counts successes by path and infants by ability: both are required.
+        paths = result.get("paths")
+        if not (isinstance(paths, dict) and all(isinstance(k, str) and _integer(v, 0, config.tests) for k, v in paths.items())
+                and sum(paths.values()) <= result["successes"]):
+            raise bad(f"{where}.paths must count at most its {result['successes']} successes by path, got {show(paths)}")
+    abilities = record.get("abilities")
+    if not isinstance(abilities, dict) or any(not isinstance(abilities.get(k), bool) for k in ("has_hook", "one_move_posture4")):
+        raise bad(f"abilities must be an object whose has_hook and one_move_posture4 are true or false, got {show(abilities)}")
+    return record
+
+
+def _read_record(path: Path):
+    from ..checkpoint import parse_json
+
+    try:
+        size = path.stat().st_size
+        if size > limits.MAX_RESULTS_BYTES:
+            raise ResumeError(f"--resume: {path}: {size} bytes, more than any results file (at most {limits.MAX_RESULTS_BYTES})")
+        return parse_json(path.read_bytes(), "it")
+    except OSError as error:
+        raise ResumeError(f"--resume: {path}: cannot read it ({error.strerror or error})") from None
+    except UnicodeDecodeError:
+        raise ResumeError(f"--resume: {path}: not a results file (not UTF-8 JSON)") from None
+    except ResumeError:
+        raise
+    except ValueError as error:
+        raise ResumeError(f"--resume: {path}: {error} (damaged?)") from None
+
+
+def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
+    """The saved results of ``job`` if it finished (``results/<name>.json`` exists), else None.
+
+    A results file that exists must be whole and this run's: see :func:`check_record`;
+    its checkpoint must be the one it records (SHA-256), load and validate
+    (:meth:`~imagery.infant.Infant.load`), and be that infant (age, seed, config,
+    developed, skills).  Otherwise :class:`ResumeError`: delete the two files to
+    have the infant redone.
+    """
+    from ..checkpoint import CheckpointError
+    from ..infant import Infant
+
+    path = out / "results" / f"{job.name}.json"
+    if not path.exists() and not path.is_symlink():
+        return None
+    record = check_record(path, _read_record(path), config, job)
+    checkpoint = out / "checkpoints" / f"{job.name}.safetensors"
+    redo = f"delete {path} to have {job.name} redone"
+    try:
+        data = checkpoint.read_bytes()
+    except OSError as error:
+        raise ResumeError(f"--resume: {checkpoint}: cannot read the checkpoint of {path.name} ({error.strerror or error}); {redo}") from None
+    if hashlib.sha256(data).hexdigest() != record["checkpoint_sha256"]:
+        raise ResumeError(f"--resume: {checkpoint} is not the checkpoint {path.name} was written with (SHA-256 differs: replaced or damaged); {redo}")
+    try:
+        infant = Infant.load(checkpoint)
+    except CheckpointError as error:
+        raise ResumeError(f"--resume: {error}; {redo}") from None
+    identity = (infant.age_months, infant.seed, infant.config, infant.developed, [s.event for s in infant.skills])
+    if identity != (job.age_months, job.seed, config.infant, True, record["skills"]):
+        raise ResumeError(f"--resume: {checkpoint} is not the developed {job.name} (age, seed, config or skills differ); {redo}")
+    return record
+
+
+def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> Path:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_bytes(path, text.getvalue().encode())
+    return path
+
+
+def write_summary(out: Path, table: list[dict]) -> Path:
+    return _write_csv(out / "summary.csv", SUMMARY_COLUMNS, table)
+
+
+def write_steps(out: Path, rows: list[dict]) -> Path:
+    return _write_csv(out / "steps.csv", STEP_COLUMNS, rows)
+
+
+def _stale_temporaries(out: Path) -> list[Path]:
+    """Temporaries a killed run left (``atomic_path``'s ``.<name>.<random>.tmp`` and the write probe)."""
+    found = []
+    for folder in (out, out / "checkpoints", out / "results"):
+        if folder.is_dir():
+            found += [p for p in folder.iterdir() if p.name.startswith(".") and (p.name.endswith(".tmp") or p.name.startswith(".imagery-probe-"))]
+    return found
+
+
+def check_output_folder(out: Path, flag: str = "--out") -> None:
+    """``out`` can be created (or is a folder) and written to; creates nothing that stays."""
+    if str(out).strip() == "":
+        raise ConfigError(f"{flag}: empty path")
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{flag} {out}: exists and is not a folder")
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"{flag} {out}: {existing} is not a folder")
+    try:
+        probe_writable(existing)
+    except OSError as error:
+        raise ConfigError(f"{flag} {out}: cannot write there ({error.strerror or error})") from None
+
+
+def _check_config_file(config_path: Path, config: ExperimentConfig) -> None:
+    if not config_path.exists():
+        return
+    try:
+        theirs = load_config(config_path)
+    except ConfigError as error:
+        raise ResumeError(f"--resume: {config_path} holds a configuration this imagery cannot read ({str(error)[:200]}); use another --out") from None
+    if theirs != config:
+        field, a, b = _first_difference(to_dict(theirs), to_dict(config))
+        raise ResumeError(f"--resume: {config_path} holds another configuration ({field} = {show(a)} there, {show(b)} here); resume with the same options or use another --out")
+
+
+def prepare(config: ExperimentConfig, out: Path, resume: bool) -> tuple[list[Job], dict[str, dict]]:
+    """Check the output folder, the config and (on resume) every finished infant, then create the
+    folder: (every job, the records kept).  Nothing is written before every check has passed."""
+    from .. import __version__
+
+    config_path = out / "config.toml"
+    check_output_folder(out)
+    every = jobs(config)
+    records: dict[str, dict] = {}
+    if resume:
+        _check_config_file(config_path, config)
+        names = {job.name for job in every}
+        if (out / "results").is_dir():
+            for path in sorted((out / "results").iterdir()):
+                if path.suffix == ".json" and not path.name.startswith(".") and path.stem not in names:
+                    raise ResumeError(f"--resume: {path} is not an infant of this configuration; resume with the same options, or use another --out")
+        for job in every:
+            record = finished(out, job, config)
+            if record is not None:
+                records[job.name] = record
+    elif config_path.exists() or (out / "results").exists():
+        raise ConfigError(f"--out {out}: already holds an experiment; add --resume to continue it or choose another folder")
+    try:
+        for folder in (out, out / "checkpoints", out / "results"):
+            folder.mkdir(parents=True, exist_ok=True)
+        for stale in _stale_temporaries(out) if resume else ():
+            stale.unlink(missing_ok=True)
+        _atomic_bytes(config_path, f"# imagery {__version__}\n{dump_toml(config)}".encode())
+    except OSError as error:
+        raise ConfigError(f"--out {out}: cannot write there ({error.strerror or error})") from None
+    return every, records

@@ -1,0 +1,138 @@
+"""Table frames and the rake's planar geometry: where things are over the table.
+
+Table frame
+    The table is a horizontal plane :attr:`TableConfig.surface_height` below the
+    chest origin (chest ``y``).  Table coordinates are ``u`` forward (chest ``z``),
+    ``v`` to the robot's left (chest ``x``) and ``h`` height above the surface, in
+    metres; angles are counter-clockwise from ``+u``.
+Rake over the table
+    A planar rake pose is the head bar's centre (``u``, ``v``) and the direction of
+    the handle projected on the table (from the hand to the head); the head bar lies
+    across it (:func:`head_bar`), the handle's low stretch along it towards the hand.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..body import RAKE
+
+__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar"]
+
+@dataclass(frozen=True)
+class TableConfig:
+    """The table, the toy and the physics (metres, kilograms, seconds)."""
+
+    surface_height: float = -0.20
+    toy_start: tuple[float, float] = (0.43, -0.10)
+    toy_radius: float = 0.03
+    toy_mass: float = 0.05
+    #: Coulomb friction of the toy on the table.  High, for the quasi-static pushing of
+    #: MODEL.md (the toy moves while the rake pushes it and stops soon after): at 3 a toy
+    #: left at 1 m/s stops within 2 cm.  At 0.6 a swept toy slid up to 70 cm on, so no
+    #: sweep left it in the rake's pocket: 22-month infants with a hook, seeds 0-7, 0 of 8
+    #: at 0.6 and 4 of 8 at 3 (and one-move solutions of posture 4, 2 of 8 and 0 of 8).
+    table_friction: float = 3.0
+    rake_friction: float = 0.4
+    #: The top of the toy above the table: a part of the rake lower than this touches it.
+    contact_height: float = 0.03
+    #: The handle collides along its low stretch (MODEL.md); False: the head bar only
+    #: (the earlier reading, in which the handle passed through the toy).
+    handle_contact: bool = True
+    #: The table is solid: a movement stops where the rake would go below the surface
+    #: by more than :attr:`table_tolerance` (MODEL.md); False: no floor (earlier reading).
+    solid_table: bool = True
+    #: How far (m) the rake may press into the table before the movement stops: the
+    #: compliance of the infant's grip and wrist, within which the rake slides on the
+    #: surface (and touches the toy, never passes under it).  Measured on 22-month
+    #: infants, seeds 0-3: at 0.005 only 2 of 4 found a pull skill, at 0.03 all 4.
+    table_tolerance: float = 0.03
+    #: The toy is retrieved once it is within this distance of the right shoulder's
+    #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
+    #: The toy starts 0.43 m away, one pull event out of reach: a pull event (5 cm within
+    #: 30 degrees of the body, :mod:`imagery.events`) brings it at least 4.3 cm nearer, so
+    #: the pull an infant acquires from its own event retrieves the toy behind the rake,
+    #: as 14-month infants do (MODEL.md).  At 0.32 (11 cm to pull) no pull skill of 8
+    #: 22-month infants (seeds 0-7) retrieved from posture 1; at 0.39, 8 of 8 did.
+    reach_centre: tuple[float, float] = (0.0, -0.12)
+    reach_radius: float = 0.39
+    max_substep: float = 1 / 100
+    #: Sub-steps keep any point of the rake from moving more than this fraction of
+    #: the thinnest part (head bar radius) per physics step.
+    max_travel_fraction: float = 0.5
+
+    def __post_init__(self):
+        for name in ("toy_radius", "toy_mass", "contact_height", "reach_radius", "max_substep", "max_travel_fraction"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TableConfig.{name} must be a positive number, got {value!r}")
+        for name in ("table_friction", "rake_friction", "table_tolerance"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"TableConfig.{name} must be >= 0, got {value!r}")
+        for name in ("toy_start", "reach_centre"):
+            value = getattr(self, name)
+            if len(value) != 2 or not all(math.isfinite(x) for x in value):
+                raise ValueError(f"TableConfig.{name} must be two finite numbers, got {value!r}")
+
+
+
+def to_table(points: torch.Tensor, config: TableConfig) -> torch.Tensor:
+    """Chest-frame points (..., 3) -> table coordinates (u, v, h) (..., 3)."""
+    return torch.stack([points[..., 2], points[..., 0], points[..., 1] - config.surface_height], dim=-1)
+
+
+def table_direction(vectors: torch.Tensor) -> torch.Tensor:
+    """Chest-frame directions (..., 3) -> table axes (u, v, h) (..., 3): :func:`to_table` without the offset."""
+    return torch.stack([vectors[..., 2], vectors[..., 0], vectors[..., 1]], dim=-1)
+
+
+def to_table_frame(frames: torch.Tensor, config: TableConfig) -> torch.Tensor:
+    """Chest-frame poses (..., 4, 4) -> the same poses in table coordinates (..., 4, 4): the
+    origin by :func:`to_table`, the axes by :func:`table_direction`."""
+    axes = table_direction(frames[..., :3, :3].transpose(-1, -2)).transpose(-1, -2)
+    top = torch.cat([axes, to_table(frames[..., :3, 3], config)[..., None]], dim=-1)
+    return torch.cat([top, frames[..., 3:, :]], dim=-2)
+
+
+def head_bar(pose: np.ndarray) -> np.ndarray:
+    """The head bar's two ends (..., 2, 2) on the table for planar rake poses (..., 3)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    across = np.stack([-np.sin(pose[..., 2]), np.cos(pose[..., 2])], axis=-1) * (RAKE.head_width / 2)
+    return np.stack([pose[..., :2] - across, pose[..., :2] + across], axis=-2)
+
+
+@dataclass
+class RakeState:
+    """The rake over the table for a batch of joint configurations (leading shape ``S``)."""
+
+    pose: torch.Tensor  # (*S, 3) head-bar centre (u, v) and handle direction (angle)
+    head_height: torch.Tensor  # (*S,) lowest point of the head bar above the table
+    #: (*S,) table length of the handle's stretch from the head that is lower than
+    #: the toy's top (what of the handle can touch the toy); 0 without handle contact.
+    handle_reach: torch.Tensor
+    lowest: torch.Tensor  # (*S,) lowest point of the whole rake above the table
+
+    def at(self, index: torch.Tensor) -> "RakeState":
+        """The states at time steps ``index`` (B, T) of a (B, T) batch."""
+        return RakeState(
+            self.pose.gather(1, index[..., None].expand(-1, -1, 3)),
+            *(x.gather(1, index) for x in (self.head_height, self.handle_reach, self.lowest)),
+        )
+
+
+def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (...,) from ``point`` (..., 2) to the head bar's and to the low handle's centre lines."""
+    half = RAKE.head_width / 2
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    ru, rv = point[..., 0] - pose[..., 0], point[..., 1] - pose[..., 1]
+    across = np.clip(-s * ru + c * rv, -half, half)  # along the bar (body y)
+    bar = np.hypot(ru + across * s, rv - across * c)
+    along = np.clip(c * ru + s * rv, -reach, 0.0)  # along the handle (body -x)
+    stick = np.hypot(ru - along * c, rv - along * s)
+    return bar, stick
+
