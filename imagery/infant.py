@@ -385,8 +385,9 @@ def _training(path, value) -> list[dict]:
         where = f"training[{i}]"
         if not isinstance(entry, dict) or set(entry) != {"child", "posture", "trials"}:
             raise _invalid(path, where, f"must be an object with child, posture and trials, got {show(entry)}")
-        if entry["child"] not in CHILDREN:
-            raise _invalid(path, f"{where}.child", f"must be one of {', '.join(CHILDREN)}, got {show(entry['child'])}")
+        # A custom child (a Child subclass, README "Extending") records its own name: any identifier.
+        if not isinstance(entry["child"], str) or not entry["child"].isidentifier():
+            raise _invalid(path, f"{where}.child", f"must be a child's name (an identifier such as {' or '.join(CHILDREN)}), got {show(entry['child'])}")
         posture = entry["posture"]
         if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
             raise _invalid(path, f"{where}.posture", f"must be one of {', '.join(map(str, TEST_POSTURES))}, got {show(posture)}")

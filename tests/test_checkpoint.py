@@ -317,7 +317,7 @@ HOSTILE_METADATA = {
     "duplicate-skills": (lambda m: {"skills": [m["skills"][0], m["skills"][0]]}, "two skills"),
     "too-many-skills": (lambda m: {"skills": m["skills"] * 11}, "skills"),
     "training-a-string": (lambda m: {"training": "str"}, "training"),
-    "training-bad-child": (lambda m: {"training": [{"child": "smart", "posture": 4, "trials": 2}]}, "training[0].child"),
+    "training-bad-child": (lambda m: {"training": [{"child": "smart child", "posture": 4, "trials": 2}]}, "training[0].child"),
     "training-float-posture": (lambda m: {"training": [{"child": "reactive", "posture": 1.0, "trials": 2}]}, "training[0].posture"),
     "training-huge": (lambda m: {"training": [{"child": "reactive", "posture": 4, "trials": 10**9}]}, "training[0].trials"),
     "training-nested": (lambda m: {"training": [[[[[["deep"]]]]]]}, "training[0]"),

@@ -243,7 +243,7 @@ def test_a_failing_infant_is_reported_and_the_others_kept(tmp_path, cheap_file, 
     assert "1 infant failed, 1 finished and kept" in lines[1]
     assert experiment.finished(out, experiment.jobs(_runs.CHEAP)[0], _runs.CHEAP) is not None  # im-14m-000
     assert not (out / "results" / "planning-22m-000.json").exists()
-    assert "(1 infants run, 0 kept)" in stdout  # a summary of what finished
+    assert "1 infant developed and tested in this run, 0 reused from an earlier run" in stdout  # a summary of what finished
     # The printed command reruns just that infant.
     alone = shlex.split(lines[0].split("rerun it alone: ", 1)[1])
     assert alone[alone.index("--only") + 1] == "planning-22m-000"

@@ -270,6 +270,27 @@ def test_training_and_test_records_of_the_reactive_child():
     assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
 
 
+class HesitantChild(sequencing.Child):
+    """README "Extending": a custom child, of two softmax draws the less probable."""
+
+    name = "hesitant"
+
+    def attempt(self, x, scene, live):
+        a, b = self.choose(x), self.choose(x)
+        p = self.probabilities(x)
+        pick = torch.where(p.gather(1, a[:, None])[:, 0] <= p.gather(1, b[:, None])[:, 0], a, b)
+        return self.act(x, pick, scene, live)
+
+
+def test_a_custom_childs_training_is_saved_and_reloaded(tmp_path):
+    infant = _infants.fresh()
+    sequencing.train(infant, HesitantChild, 1, 2)
+    assert infant.training == [{"child": "hesitant", "posture": 1, "trials": 2}]
+    loaded = Infant.load(infant.save(tmp_path / "hesitant.safetensors"))
+    assert loaded.training == infant.training
+    assert torch.equal(loaded.q.weight, infant.q.weight)
+
+
 def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
     infant = _infants.fresh()
     q = infant.q.weight.clone()
