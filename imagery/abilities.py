@@ -3,7 +3,7 @@
 The question of the seed's Figure 7.8: does the infant own an *interaction* skill
 whose outcome from situation 4 is a tool-behind situation, from which pulling
 retrieves the toy (a "hook"), and does any single skill solve situation 4 alone
-(MODEL.md: none should)?  Each skill is executed as learnt (its mean parameters,
+(docs/model.md: none should)?  Each skill is executed as learnt (its mean parameters,
 no motor noise: the physics is deterministic, so this is what the skill *does*).
 
 - :func:`skill_outcomes`: per skill and posture, the event it causes, where the toy

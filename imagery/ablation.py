@@ -1,7 +1,7 @@
-"""Which ingredient makes the onset: the model with each change of MODEL.md switched on and off.
+"""Which ingredient makes the onset: the model with each change of docs/model.md switched on and off.
 
 Each :data:`INGREDIENTS` entry is one config switch that separates the earlier
-reading of the model from the current one (MODEL.md's sections on the study of the
+reading of the model from the current one (docs/model.md's sections on the study of the
 model).  :func:`variants` gives the rows of the ablation: the earlier readings,
 each change alone on top of them, all together (the defaults), all but one, and
 the seed's absolute goals as an alternative reading.  Each row is a small

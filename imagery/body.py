@@ -2,7 +2,7 @@
 
 The kinematics are never typed by hand. :func:`compose_urdf` reads the official
 iCub description shipped by ``icub-models`` (``iCubGazeboV2_7``), keeps the
-serial chain ``chest`` -> ``r_hand`` (the seven arm joints of MODEL.md), and
+serial chain ``chest`` -> ``r_hand`` (the seven arm joints of docs/model.md), and
 adds the rake as two fixed links on the hand:
 
 * ``rake_handle``: a green cylinder of :data:`RAKE.handle_length` along the

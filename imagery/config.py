@@ -28,7 +28,7 @@ from .world import TableConfig
 
 __all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError", "AGES", "check_age", "from_dict", "to_dict"]
 
-AGES = {14: 2, 16: 3, 18: 4, 20: 5, 22: 6}  # months -> number of IM detectors (MODEL.md)
+AGES = {14: 2, 16: 3, 18: 4, 20: 5, 22: 6}  # months -> number of IM detectors (docs/model.md)
 DETECTOR_CHOICES = ("pull-first", "random")
 
 
@@ -43,7 +43,7 @@ def check_age(age_months) -> int:
 class InfantConfig:
     """Everything an infant is made of, saved in its checkpoint."""
 
-    #: Which IM detectors an age enables: "pull-first" (MODEL.md: pull develops first,
+    #: Which IM detectors an age enables: "pull-first" (docs/model.md: pull develops first,
     #: so it is always enabled, plus a random subset of the 5 interaction detectors) or
     #: "random" (a random subset of all 6, the earlier reading).
     detectors: str = "pull-first"

@@ -1,4 +1,4 @@
-"""Stage A, skill acquisition through play (the seed's Figure 7.5, MODEL.md "Stage A").
+"""Stage A, skill acquisition through play (the seed's Figure 7.5, docs/model.md, "Stage A").
 
 Exploration
     A random free DMP is reinitialised again and again from a random posture with
@@ -46,7 +46,7 @@ N_POSTURES = len(POSTURES)
 
 @dataclass(frozen=True)
 class DevelopmentConfig:
-    """Stage A (MODEL.md "Stage A"): exploration, PI^BB learning, competence."""
+    """Stage A (docs/model.md, "Stage A"): exploration, PI^BB learning, competence."""
 
     #: Candidate movements rolled out together while exploring (one batch).
     exploration_batch: int = 40
@@ -80,14 +80,14 @@ class DevelopmentConfig:
     #: at a posture may be learnt again, by a free DMP, from the postures where it is
     #: low.  False: an acquired event is never learnt again (the earlier reading).
     extra_dmps: bool = True
-    #: MODEL.md's guard on the extra DMPs: they serve interaction goals only, never
+    #: docs/model.md's guard on the extra DMPs: they serve interaction goals only, never
     #: pull (pulling derives from grasping the tool-toy composite, the seed) and never
     #: a movement that brings the toy within reach from where it was learnt (that is
     #: retrieving, whatever the toy's direction): either would be a one-move solution
     #: of situation 4.  A guarded relearn is discarded and recorded (Infant.discarded).
     guard_extra_dmps: bool = True
     #: What C3 learns from a competence test: "all" its rollouts (what the skill really
-    #: does from each posture, MODEL.md "C3 learns what really happened"), or only the
+    #: does from each posture, docs/model.md, "C3 learns what really happened"), or only the
     #: "successes" (the seed's pseudocode, the earlier reading).
     c3_learns: str = "all"
 
@@ -133,7 +133,7 @@ def smart_moves(dmp, n: int, std: float, bend: float, generator: torch.Generator
     Each demonstration moves every joint by a random offset (std ``std`` rad) along a
     minimum-jerk profile bent by a random over- or undershoot (``bend`` times the
     offset at mid-movement); goals and weights are fitted by the DMP's locally
-    weighted regression (the basic DMP's imitation, MODEL.md).  The reaches start
+    weighted regression (the basic DMP's imitation, docs/model.md).  The reaches start
     at ``home`` (n, 7), so the goals are joint angles; without it they start at 0
     and the goals are offsets.
     """
@@ -167,7 +167,7 @@ class DevelopmentReport:
 
 @dataclass
 class Competence:
-    """One competence test of a DMP (MODEL.md "Competence"): 40 rollouts, 10 per posture."""
+    """One competence test of a DMP (docs/model.md, "Competence"): 40 rollouts, 10 per posture."""
 
     postures: torch.Tensor  # (40,) the posture of each rollout, 1..4
     success: torch.Tensor  # (40,) bool: the skill's event happened

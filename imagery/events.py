@@ -1,6 +1,6 @@
 """The six intrinsically motivated events (IMEs): what an infant finds interesting.
 
-The seed does not list its events; MODEL.md fills the gap, and this module is the
+The seed does not list its events; docs/model.md fills the gap, and this module is the
 one place that defines them.  An event is *the toy moving, pushed by the rake*:
 the toy's displacement over a movement, if the rake touched it and the
 displacement is at least :attr:`EventConfig.min_displacement`, falls in one of six

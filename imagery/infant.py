@@ -6,7 +6,7 @@
 >>> same = Infant.load("infant.safetensors")
 
 Age sets how many of the six IM detectors are enabled (14, 16, 18, 20, 22 months
-= 2, 3, 4, 5, 6 detectors, MODEL.md); which ones is drawn from the infant's own
+= 2, 3, 4, 5, 6 detectors, docs/model.md); which ones is drawn from the infant's own
 generator, seeded by ``seed``, as is everything else it does.
 
 Its learnt state is one ``nn.Module``, the :class:`Brain`, whose state_dict names
@@ -65,7 +65,7 @@ MAX_ABS_VALUE = 1e9
 #: Stage B calls one infant may record (``training``).
 MAX_TRAINING_ENTRIES = 10_000
 _RATES = ("competence", "by_posture")  # Skill fields that are success rates, in [0, 1]
-#: The maps of the brain, by their state_dict name: (MODEL.md's role, default class).
+#: The maps of the brain, by their state_dict name: (docs/model.md's role, default class).
 MAPS = {
     "c1": ("affordance", AffordanceMap),
     "c2": ("goals", GoalMap),
@@ -140,7 +140,7 @@ class Brain(nn.Module):
 
 
 class _Map:
-    """An infant's map by its MODEL.md role (``infant.imagery`` is ``infant.brain.c3``); assigning replaces it."""
+    """An infant's map by its docs/model.md role (``infant.imagery`` is ``infant.brain.c3``); assigning replaces it."""
 
     def __init__(self, name: str, doc: str):
         self.name, self.__doc__ = name, doc
@@ -153,7 +153,7 @@ class _Map:
 
 
 class Infant:
-    """A simulated infant (MODEL.md): detectors, DMPs, C1 (affordance), C2 (goals), C3 (imagery), C4 (Q)."""
+    """A simulated infant (docs/model.md): detectors, DMPs, C1 (affordance), C2 (goals), C3 (imagery), C4 (Q)."""
 
     def __init__(self, age_months: int, seed: int, config: InfantConfig = InfantConfig(), maps: dict[str, type] | None = None):
         self.age_months = check_age(age_months)
@@ -196,7 +196,7 @@ class Infant:
         #: Stage B training so far: one {"child", "posture", "trials"} entry per call.
         self.training: list[dict] = []
 
-    # -- its brain, by MODEL.md's names ---------------------------------------------
+    # -- its brain, by docs/model.md's names ---------------------------------------------
     theta = property(lambda self: self.brain.theta, doc="(10, N_PARAMS) the DMPs' parameters (M1).")
     taken = property(lambda self: self.brain.taken, doc="(10,) bool: DMPs that carry a skill.")
     enabled = property(lambda self: self.brain.enabled, doc="(6,) bool: the enabled IM detectors.")

@@ -1,4 +1,4 @@
-"""Stage B, action sequencing (the seed's Figure 7.6, MODEL.md "Stage B").
+"""Stage B, action sequencing (the seed's Figure 7.6, docs/model.md, "Stage B").
 
 A trial puts the arm in posture 1 (tool behind toy) or 4 (tool far from toy) with
 the toy at its start; the infant then has up to
@@ -16,7 +16,7 @@ Children (strategies)
     (:meth:`Child.practise`) and in evaluation (:meth:`Child.attempt`).
 :class:`ReactiveChild`
     Acts for real on its softmax choice, in training and in evaluation.
-:class:`PlanningChild` (MODEL.md's reading of "in mind")
+:class:`PlanningChild` (docs/model.md's reading of "in mind")
     In training it practises on imagined transitions: x1 is its forward model's
     (C3's, :class:`~imagery.brain.ForwardModel`) prediction of (x0, action) and
     nothing moves.  In evaluation, before each real attempt it
@@ -58,7 +58,7 @@ PATHS = ("one move", "hook then pull", "other sequence")
 
 @dataclass(frozen=True)
 class SequencingConfig:
-    """Stage B (MODEL.md "Stage B"): trials of up to ``attempts`` movements."""
+    """Stage B (docs/model.md, "Stage B"): trials of up to ``attempts`` movements."""
 
     attempts: int = 5
     #: Softmax temperature over PMC activation (C1 + C4).
@@ -288,7 +288,7 @@ class PlanningChild(Child):
         return chosen, thoughts
 
 
-#: The children of MODEL.md, by name.
+#: The children of docs/model.md, by name.
 STRATEGIES: dict[str, type[Child]] = {"reactive": ReactiveChild, "planning": PlanningChild}
 CHILDREN = tuple(STRATEGIES)
 

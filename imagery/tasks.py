@@ -5,7 +5,7 @@ the infant sees; whether a movement was good is decided here, once, and every
 stage reads it from here:
 
 :class:`EventTask`
-    Stage A's cost (MODEL.md "PI^BB"): a rollout costs 0 when the skill's target
+    Stage A's cost (docs/model.md, "PI^BB"): a rollout costs 0 when the skill's target
     event (:mod:`imagery.events`) happened, 1 otherwise (binary).
 :func:`retrieved`
     Physical retrieval: the toy really within the infant's reach (the reach zone
@@ -14,7 +14,7 @@ stage reads it from here:
 :func:`seen_retrieved`
     Seen retrieval: the toy *looks* within reach in a PC situation, seen or
     imagined (an imagined situation has no physics behind it).  It is the
-    toy-related reward of stage B (MODEL.md "Stage B").
+    toy-related reward of stage B (docs/model.md, "Stage B").
 
 To reward something else (a new event definition, another reach zone), change it
 here: the playground and the stages need not know.
@@ -44,7 +44,7 @@ class EventTask:
         return detect(rollout, self.events) == self.event
 
     def cost(self, rollout: Rollout) -> torch.Tensor:
-        """(B,) float: 0 where the target event happened, 1 elsewhere (MODEL.md's binary cost)."""
+        """(B,) float: 0 where the target event happened, 1 elsewhere (docs/model.md's binary cost)."""
         return (~self.achieved(rollout)).float()
 
 

@@ -23,12 +23,10 @@ The toy gets :attr:`CameraConfig.toy_share` (0.2) of that activity, the rake the
 rest.  Every trial starts with the toy at the same place, so the toy's half is
 the same in postures 1 to 4 and only the rake tells them apart; C1 and C4 are
 linear in PC, and what they learn about one posture carries over to another in
-proportion to the overlap of the two PC vectors.  At equal shares (0.5) postures 1
-and 4 overlapped by 0.56 (cosine) and a pull's value, learnt behind the toy,
-carried over to posture 4, where pulling fails: the reactive child kept pulling
-(0.34 -> 0.53 success on posture 4 after 10 training trials, infant with only a
-pull and an interaction skill, 10 generator seeds).  At 0.2 the same infant went
-0.42 -> 0.76.  The toy's position is still read back from the red half alone
+proportion to the overlap of the two PC vectors.  A small toy share keeps the
+postures apart, so that a pull's value, learnt behind the toy, does not carry over
+to posture 4, where pulling fails (the measurements: README, "Measurements behind
+the defaults").  The toy's position is still read back from the red half alone
 (:meth:`Camera.locate_toy`), whatever its share.
 """
 

@@ -1,4 +1,4 @@
-"""Stage A (MODEL.md "Stage A", "The neural maps"): what a developed infant has learnt.
+"""Stage A (docs/model.md, "Stage A", "The maps"): what a developed infant has learnt.
 
 Most tests read the default 22-month, seed-0 infant developed once per process
 (``_infants``; each test gets its own copy).  Tests that need development itself
@@ -17,7 +17,7 @@ from imagery.config import DevelopmentConfig, InfantConfig
 from imagery.events import EVENTS, detect, event_index
 from imagery.infant import Infant
 
-#: Competence protocol of MODEL.md: 10 rollouts from each of the 4 postures.
+#: Competence protocol of docs/model.md: 10 rollouts from each of the 4 postures.
 PER_POSTURE = 10
 POSTURES = torch.arange(1, 5)
 

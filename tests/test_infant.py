@@ -29,7 +29,7 @@ def test_age_sets_the_number_of_enabled_detectors(age, n):
 
 
 def test_pull_develops_first_and_the_interaction_detectors_mature():
-    """MODEL.md: pull is always enabled; an age adds a random subset of the 5 others.
+    """docs/model.md: pull is always enabled; an age adds a random subset of the 5 others.
     The earlier reading (a random subset of all 6) stays a switch."""
     for age, n in AGES.items():
         for seed in range(6):

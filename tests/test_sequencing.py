@@ -1,4 +1,4 @@
-"""Stage B (MODEL.md "Stage B"): training and testing the reactive and planning child.
+"""Stage B (docs/model.md, "Stage B"): training and testing the reactive and planning child.
 
 Every test works on its own copy of the developed seed-0 infant (``_infants.fresh``).
 Stage B executes skills without execution noise, so its physics is deterministic:
@@ -68,7 +68,7 @@ def test_an_infant_with_a_pull_skill_solves_posture_1(child):
 
 
 def test_no_single_skill_of_the_developed_infant_solves_posture_4_but_two_do():
-    """MODEL.md: situation 4 is not solvable by any single skill; an interaction skill
+    """docs/model.md: situation 4 is not solvable by any single skill; an interaction skill
     makes the toy retrievable by a second movement (what Q-learning can find: see the
     constructed infant below, which isolates it)."""
     infant = _infants.fresh()
@@ -380,7 +380,7 @@ def _success_over_seeds(path, child: str, trials: int) -> tuple[float, list]:
 
 
 def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_posture_4(tmp_path):
-    """MODEL.md's mechanism: from posture 4 an interaction skill brings the rake behind the toy
+    """docs/model.md's mechanism: from posture 4 an interaction skill brings the rake behind the toy
     (a situation that looks like posture 1), then the pull retrieves it.  Untrained, the
     reactive child has no reason to prefer the interaction skill; Q-learning teaches it."""
     infant, dmp = _infants.with_constructed_hook()

@@ -127,7 +127,7 @@ def test_posture_4_interaction_brings_the_rake_behind_the_toy(table, dmp, behind
 
 def test_the_low_handle_pushes_the_toy_only_when_it_collides(arm, dmp):
     """A lateral sweep from posture 4 that passes the head beyond the toy and ends with
-    the handle on the toy's left: colliding (MODEL.md), the low handle meets the toy and
+    the handle on the toy's left: colliding (docs/model.md), the low handle meets the toy and
     carries it left; as a head-only rake it went through the toy."""
     q4 = _posture(4)
     end = place_rake(torch.tensor([[0.49, -0.06]], dtype=F64), q4[None, None], arm, anchor=q4[None], iterations=300)[0]

@@ -1,4 +1,4 @@
-"""The neural maps of the model (MODEL.md, "The neural maps"): C1, C2, C3, C4 and
+"""The neural maps of the model (docs/model.md, "The maps"): C1, C2, C3, C4 and
 softmax action selection over PMC. Each map is an ``nn.Module`` whose learnt
 state lives in buffers (``state_dict`` round-trips it); learning is local, not
 backprop.

@@ -1,4 +1,4 @@
-"""The forward model a planner imagines with (MODEL.md "C3": performing a movement in mind).
+"""The forward model a planner imagines with (docs/model.md, "C3": performing a movement in mind).
 
 :class:`ForwardModel` is the interface the planning child
 (:class:`~imagery.sequencing.PlanningChild`) needs; C3's

@@ -6,7 +6,7 @@ Q(x, a) = W[a] . x is linear in the PC input. The seed's Eq. 7.1 reads
 
 which lost a sign: with "- gamma * qMax" a better next state would lower the
 value of the action leading to it. We implement the standard temporal-difference
-target (as MODEL.md asks), on the input of the previous step:
+target (as docs/model.md asks), on the input of the previous step:
 
     delta = reward + gamma * max_a Q(x_next, a) * (not terminal) - Q(x_prev, a_prev)
     W[a_prev] += eta * delta * x_prev
