@@ -21,6 +21,7 @@ import torch
 
 from .events import EVENTS, NO_EVENT, detect
 from .tasks import retrieved
+from .world import POSTURES
 
 __all__ = ["skill_outcomes", "posture4_solutions", "abilities", "TOOL_FAR"]
 
@@ -46,8 +47,8 @@ def skill_outcomes(infant) -> list[dict]:
     if not skills:
         return []
     n = len(skills)
-    postures = torch.arange(1, 5).repeat(n)  # skill-major: skill i, postures 1..4
-    dmps = [s.dmp for s in skills for _ in range(4)]
+    postures = torch.tensor(sorted(POSTURES)).repeat(n)  # skill-major: skill i, postures 1..4
+    dmps = [s.dmp for s in skills for _ in POSTURES]
     toy0 = pg.toy_start.expand(len(dmps), 2)
     first = _perform(infant, dmps, pg.posture(postures), toy0)
     events = detect(first.rollout, infant.config.events)

@@ -71,15 +71,16 @@ def _path(text: str) -> str:
 
 
 def _age(text: str) -> int:
-    from .config import AGES
+    from .config import check_age
 
     try:
         value = int(text)
     except ValueError:
-        value = None
-    if value not in AGES:
-        raise argparse.ArgumentTypeError(f"age must be one of {', '.join(map(str, AGES))} months, got {text!r}")
-    return value
+        value = text  # not a number: check_age refuses it, naming it
+    try:
+        return check_age(value)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _writable_file(path: str, flag: str = "--out") -> Path:
@@ -109,6 +110,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
+    from .sequencing import CHILDREN
 
     parser = _Parser(prog="imagery", description="A simulated iCub infant learning, through play, to use a rake "
                      "(the model: docs/model.md; usage: README).")
@@ -161,7 +163,7 @@ def _parser() -> argparse.ArgumentParser:
                 "Trains the infant's C4 (Q-learning) for --trials trials, then tests it for --tests trials of 5 "
                 "attempts each. The checkpoint is not changed; --out saves the trained infant.")
     p.add_argument("checkpoint", help="an infant's checkpoint (.safetensors)")
-    p.add_argument("--child", choices=("reactive", "planning"), required=True,
+    p.add_argument("--child", choices=CHILDREN, required=True,
                    help="reactive: acts on its choice; planning: imagines outcomes with C3 before acting")
     p.add_argument("--posture", type=int, choices=(1, 4), required=True, help="1 tool behind toy, 4 tool far from toy")
     p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")
@@ -281,6 +283,7 @@ def _infant(args) -> int:
 def _inspect(args) -> int:
     from .abilities import abilities
     from .infant import Infant
+    from .world import POSTURES
 
     infant = Infant.load(args.checkpoint)
     summary = infant.summary() | {"abilities": abilities(infant)}
@@ -291,8 +294,8 @@ def _inspect(args) -> int:
     print(f"  IM detectors: {', '.join(summary['im_detectors'])}")
     print(f"  skills ({len(summary['skills'])}, {summary['rollouts']} rollouts of play, {summary['rejected_movements']} rejected movements):")
     for s in summary["skills"]:
-        postures = " ".join(f"{p}:{r:.1f}" for p, r in zip((1, 2, 3, 4), s["by_posture"]))
-        where = "" if len(s["learnt_at"]) == 4 else f", extra DMP learnt at posture {','.join(map(str, s['learnt_at']))}"
+        postures = " ".join(f"{p}:{r:.1f}" for p, r in zip(sorted(POSTURES), s["by_posture"]))
+        where = "" if len(s["learnt_at"]) == len(POSTURES) else f", extra DMP learnt at posture {','.join(map(str, s['learnt_at']))}"
         print(f"    DMP {s['dmp']}: {s['event']:14} competence {s['competence']:.2f}  by posture {postures}  ({s['epochs']} epochs{where})")
     if summary["missing_skills"]:
         print(f"  not found: {', '.join(summary['missing_skills'])}")

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
 
 from . import pictures
 from .config import DevelopmentConfig, InfantConfig
@@ -27,8 +26,8 @@ def demo(out: Path, seed: int = 0) -> list[Path]:
     """Write the demo pictures into ``out``; returns their paths."""
     out.mkdir(parents=True, exist_ok=True)
     pg = shared_playground()
-    postures = pg.posture(torch.arange(1, 5))
-    toys = pg.toy_start.expand(4, 2)
+    postures = pg.postures
+    toys = pg.toy_start.expand(len(postures), 2)
     written = [
         pictures.save(pictures.arm_figure(pg, postures, toys), out / "postures.png"),
         pictures.save(pictures.camera_figure(pg, postures[[0, 3]], toys[:2]), out / "camera.png"),

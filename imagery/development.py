@@ -121,7 +121,7 @@ class Skill:
     #: The posture its event was discovered from, and the postures PI^BB sampled
     #: (all four for a new event; for an extra DMP, those its earlier skill missed).
     found_at: int = 0
-    learnt_at: tuple[int, ...] = (1, 2, 3, 4)
+    learnt_at: tuple[int, ...] = tuple(sorted(POSTURES))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"by_posture": list(self.by_posture), "learnt_at": list(self.learnt_at)}

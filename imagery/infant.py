@@ -48,6 +48,7 @@ from .events import EVENTS
 from .limits import show
 from .playground import shared_playground
 from .sequencing import TrialResult
+from .world import POSTURES
 
 __all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "check_age"]
 
@@ -264,7 +265,7 @@ class Infant:
 
     def summary(self) -> dict:
         """What it learnt, as JSON-able data (``imagery inspect --json``)."""
-        views = self.playground.posture_view(torch.arange(1, 5))
+        views = self.playground.posture_view(torch.tensor(sorted(POSTURES)))
         with torch.no_grad():
             affordance = self.affordance(views)
             goals = self.goals(views)

@@ -41,7 +41,7 @@ from .config import AGES
 from .events import EVENTS
 from .experiment.design import INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
 from .vision import ARM_LINKS, _TABLE_RGB, _TOY_RGB
-from .world import head_bar, to_table, to_table_frame
+from .world import POSTURES, head_bar, to_table, to_table_frame
 
 __all__ = [
     "POSTURE_NAMES",
@@ -415,7 +415,7 @@ def affordance_figure(infant) -> Figure:
     """C1 (affordance, PC -> PMC) for postures x 10 DMPs, and C2 (goals, PC -> HIP) for
     postures x 6 events, on each posture's view with the toy at its start."""
     playground = infant.playground
-    views = playground.posture_view(torch.arange(1, 5))
+    views = playground.posture_view(torch.tensor(sorted(POSTURES)))
     with torch.no_grad():
         c1 = _numpy(infant.affordance(views))
         c2 = _numpy(infant.goals(views))
@@ -424,7 +424,7 @@ def affordance_figure(infant) -> Figure:
     acquired = {s.event for s in infant.skills}
     enabled = set(infant.im_detectors)
     goal_labels = [e + (" (skill)" if e in acquired else "" if e in enabled else " (off)") for e in EVENTS[: c2.shape[1]]]
-    postures = [f"{p}: {POSTURE_NAMES[p]}" for p in range(1, 5)]
+    postures = [f"{p}: {POSTURE_NAMES[p]}" for p in sorted(POSTURES)]
     fig = _canvas((14.0, 4.0))
     grid = fig.add_gridspec(1, 2, width_ratios=[c1.shape[1] + 1.5, c2.shape[1] + 1.5], wspace=0.08)
     left, right = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])

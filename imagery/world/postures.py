@@ -102,9 +102,9 @@ def solve_postures(arm: Arm | None = None, config: TableConfig = TableConfig(), 
     """
     arm = arm if arm is not None else Arm()
     generator = torch.Generator().manual_seed(seed)
-    targets = torch.tensor([POSTURE_TARGETS[k] for k in (1, 2, 3, 4)], dtype=torch.float64)
+    targets = torch.tensor([POSTURE_TARGETS[k] for k in sorted(POSTURE_TARGETS)], dtype=torch.float64)
     q1 = place_rake(targets[:1], arm.random_configurations(64, generator)[None], arm, config)
     starts = torch.cat([q1[:, None].expand(3, 1, 7), arm.random_configurations(3 * 63, generator).view(3, 63, 7)], dim=1)
     rest = place_rake(targets[1:], starts, arm, config, anchor=q1.expand(3, 7), anchor_weight=anchor_weight)
     solutions = torch.cat([q1, rest])
-    return {k: tuple(round(float(x), 5) for x in solutions[k - 1]) for k in (1, 2, 3, 4)}
+    return {k: tuple(round(float(x), 5) for x in solutions[k - 1]) for k in sorted(POSTURE_TARGETS)}
