@@ -1,7 +1,6 @@
 """The table world: the four postures, real contact (pull, miss, bring-behind), a kinematic
 rake that pushes, a raised rake that passes over, batching, determinism, bad input."""
 
-
 import pytest
 import torch
 
