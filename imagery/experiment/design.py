@@ -1,18 +1,8 @@
-"""The experiment's design: its config, its simulated infants (jobs) and the conditions each takes part in.
+"""The experiment's design: its config, its simulated infants (:class:`Job`) and the conditions
+each takes part in (simulations 1 and 2: :mod:`imagery.experiment`).
 
-Simulation 1, IM maturation (``im``)
-    Infants of 14, 16, 18, 20, 22 months (2..6 IM detectors), each developed (stage A),
-    trained for :attr:`ExperimentConfig.im_training_trials` trials and tested on
-    postures 1 and 4, as a reactive and as a planning child.
-Simulation 2, planning maturation (``planning``)
-    Infants with all six detectors; the number of training trials stands for age:
-    0, 2, 4, 6, 8, 10 trials = 12, 14, 16, 18, 20, 22 months
-    (:data:`TRIALS_AGE`).  The same developed infants are trained afresh for every
-    level (a repeated-measures design: only the practice differs between levels).
-
-The unit of work is one simulated infant (a :class:`Job`).  Each infant's seed
-derives from the experiment's seed, its simulation, age and index, so results are
-identical whatever the number of workers, their order or the backend.
+Each infant's seed derives from the experiment's seed, its simulation, age and index,
+so results are identical whatever the number of workers, their order or the backend.
 """
 
 from __future__ import annotations
