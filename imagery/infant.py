@@ -6,7 +6,7 @@
 >>> same = Infant.load("infant.safetensors")
 
 Age sets how many of the six IM detectors are enabled (14, 16, 18, 20, 22 months
-= 2, 3, 4, 5, 6 detectors, MODEL.md); which ones is drawn from the infant's own
+= 2, 3, 4, 5, 6 detectors, docs/model.md); which ones is drawn from the infant's own
 generator, seeded by ``seed``, as is everything else it does.
 
 Its learnt state is one ``nn.Module``, the :class:`Brain`, whose state_dict names
@@ -48,6 +48,7 @@ from .events import EVENTS
 from .limits import show
 from .playground import shared_playground
 from .sequencing import TrialResult
+from .world import POSTURES
 
 __all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "check_age"]
 
@@ -65,7 +66,7 @@ MAX_ABS_VALUE = 1e9
 #: Stage B calls one infant may record (``training``).
 MAX_TRAINING_ENTRIES = 10_000
 _RATES = ("competence", "by_posture")  # Skill fields that are success rates, in [0, 1]
-#: The maps of the brain, by their state_dict name: (MODEL.md's role, default class).
+#: The maps of the brain, by their state_dict name: (docs/model.md's role, default class).
 MAPS = {
     "c1": ("affordance", AffordanceMap),
     "c2": ("goals", GoalMap),
@@ -140,7 +141,7 @@ class Brain(nn.Module):
 
 
 class _Map:
-    """An infant's map by its MODEL.md role (``infant.imagery`` is ``infant.brain.c3``); assigning replaces it."""
+    """An infant's map by its docs/model.md role (``infant.imagery`` is ``infant.brain.c3``); assigning replaces it."""
 
     def __init__(self, name: str, doc: str):
         self.name, self.__doc__ = name, doc
@@ -153,7 +154,7 @@ class _Map:
 
 
 class Infant:
-    """A simulated infant (MODEL.md): detectors, DMPs, C1 (affordance), C2 (goals), C3 (imagery), C4 (Q)."""
+    """A simulated infant (docs/model.md): detectors, DMPs, C1 (affordance), C2 (goals), C3 (imagery), C4 (Q)."""
 
     def __init__(self, age_months: int, seed: int, config: InfantConfig = InfantConfig(), maps: dict[str, type] | None = None):
         self.age_months = check_age(age_months)
@@ -196,7 +197,7 @@ class Infant:
         #: Stage B training so far: one {"child", "posture", "trials"} entry per call.
         self.training: list[dict] = []
 
-    # -- its brain, by MODEL.md's names ---------------------------------------------
+    # -- its brain, by docs/model.md's names ---------------------------------------------
     theta = property(lambda self: self.brain.theta, doc="(10, N_PARAMS) the DMPs' parameters (M1).")
     taken = property(lambda self: self.brain.taken, doc="(10,) bool: DMPs that carry a skill.")
     enabled = property(lambda self: self.brain.enabled, doc="(6,) bool: the enabled IM detectors.")
@@ -264,7 +265,7 @@ class Infant:
 
     def summary(self) -> dict:
         """What it learnt, as JSON-able data (``imagery inspect --json``)."""
-        views = self.playground.posture_view(torch.arange(1, 5))
+        views = self.playground.posture_view(torch.tensor(sorted(POSTURES)))
         with torch.no_grad():
             affordance = self.affordance(views)
             goals = self.goals(views)
@@ -385,8 +386,9 @@ def _training(path, value) -> list[dict]:
         where = f"training[{i}]"
         if not isinstance(entry, dict) or set(entry) != {"child", "posture", "trials"}:
             raise _invalid(path, where, f"must be an object with child, posture and trials, got {show(entry)}")
-        if entry["child"] not in CHILDREN:
-            raise _invalid(path, f"{where}.child", f"must be one of {', '.join(CHILDREN)}, got {show(entry['child'])}")
+        # A custom child (a Child subclass, README "Extending") records its own name: any identifier.
+        if not isinstance(entry["child"], str) or not entry["child"].isidentifier():
+            raise _invalid(path, f"{where}.child", f"must be a child's name (an identifier such as {' or '.join(CHILDREN)}), got {show(entry['child'])}")
         posture = entry["posture"]
         if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
             raise _invalid(path, f"{where}.posture", f"must be one of {', '.join(map(str, TEST_POSTURES))}, got {show(posture)}")

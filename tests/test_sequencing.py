@@ -1,4 +1,4 @@
-"""Stage B (MODEL.md "Stage B"): training and testing the reactive and planning child.
+"""Stage B (docs/model.md, "Stage B"): training and testing the reactive and planning child.
 
 Every test works on its own copy of the developed seed-0 infant (``_infants.fresh``).
 Stage B executes skills without execution noise, so its physics is deterministic:
@@ -68,7 +68,7 @@ def test_an_infant_with_a_pull_skill_solves_posture_1(child):
 
 
 def test_no_single_skill_of_the_developed_infant_solves_posture_4_but_two_do():
-    """MODEL.md: situation 4 is not solvable by any single skill; an interaction skill
+    """docs/model.md: situation 4 is not solvable by any single skill; an interaction skill
     makes the toy retrievable by a second movement (what Q-learning can find: see the
     constructed infant below, which isolates it)."""
     infant = _infants.fresh()
@@ -270,6 +270,27 @@ def test_training_and_test_records_of_the_reactive_child():
     assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
 
 
+class HesitantChild(sequencing.Child):
+    """README "Extending": a custom child, of two softmax draws the less probable."""
+
+    name = "hesitant"
+
+    def attempt(self, x, scene, live):
+        a, b = self.choose(x), self.choose(x)
+        p = self.probabilities(x)
+        pick = torch.where(p.gather(1, a[:, None])[:, 0] <= p.gather(1, b[:, None])[:, 0], a, b)
+        return self.act(x, pick, scene, live)
+
+
+def test_a_custom_childs_training_is_saved_and_reloaded(tmp_path):
+    infant = _infants.fresh()
+    sequencing.train(infant, HesitantChild, 1, 2)
+    assert infant.training == [{"child": "hesitant", "posture": 1, "trials": 2}]
+    loaded = Infant.load(infant.save(tmp_path / "hesitant.safetensors"))
+    assert loaded.training == infant.training
+    assert torch.equal(loaded.q.weight, infant.q.weight)
+
+
 def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
     infant = _infants.fresh()
     q = infant.q.weight.clone()
@@ -359,7 +380,7 @@ def _success_over_seeds(path, child: str, trials: int) -> tuple[float, list]:
 
 
 def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_posture_4(tmp_path):
-    """MODEL.md's mechanism: from posture 4 an interaction skill brings the rake behind the toy
+    """docs/model.md's mechanism: from posture 4 an interaction skill brings the rake behind the toy
     (a situation that looks like posture 1), then the pull retrieves it.  Untrained, the
     reactive child has no reason to prefer the interaction skill; Q-learning teaches it."""
     infant, dmp = _infants.with_constructed_hook()

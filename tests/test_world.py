@@ -1,13 +1,12 @@
 """The table world: the four postures, real contact (pull, miss, bring-behind), a kinematic
 rake that pushes, a raised rake that passes over, batching, determinism, bad input."""
 
-import math
-
 import pytest
 import torch
 
 from imagery.body import RAKE
-from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, _part_distances, place_rake
+from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake
+from imagery.world.frames import _part_distances
 
 F64 = torch.float64
 TOY = torch.tensor(TableConfig().toy_start, dtype=F64)
@@ -23,11 +22,7 @@ def _still(n=7, basis=4):
 
 def _bar_distance(pose, point):
     """Distance from ``point`` (2,) to the head bar's axis segment, per pose (..., 3)."""
-    angle = pose[..., 2]
-    across = torch.stack([-torch.sin(angle), torch.cos(angle)], -1)
-    rel = point - pose[..., :2]
-    s = (rel * across).sum(-1).clamp(-RAKE.head_width / 2, RAKE.head_width / 2)
-    return (rel - s[..., None] * across).norm(dim=-1)
+    return _part_distances(pose.double().numpy(), 0.0, point.double().numpy())[0]
 
 
 # -- movements (module fixtures: inverse kinematics costs a second or two per call) ------
@@ -130,7 +125,7 @@ def test_posture_4_interaction_brings_the_rake_behind_the_toy(table, dmp, behind
 
 def test_the_low_handle_pushes_the_toy_only_when_it_collides(arm, dmp):
     """A lateral sweep from posture 4 that passes the head beyond the toy and ends with
-    the handle on the toy's left: colliding (MODEL.md), the low handle meets the toy and
+    the handle on the toy's left: colliding (docs/model.md), the low handle meets the toy and
     carries it left; as a head-only rake it went through the toy."""
     q4 = _posture(4)
     end = place_rake(torch.tensor([[0.49, -0.06]], dtype=F64), q4[None, None], arm, anchor=q4[None], iterations=300)[0]
