@@ -321,6 +321,11 @@ class Arm:
         return pk.build_serial_chain_from_urdf(self._urdf, end_link_name=link, root_link_name=ROOT_LINK)
 
     @property
+    def folded(self) -> "FoldedChain":
+        """The kernel :meth:`frames` computes with, folded from pytorch-kinematics' chain."""
+        return self._folded
+
+    @property
     def limits(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Lower and upper joint limits (radians), float64 tensors of shape (7,)."""
         return self.lower, self.upper

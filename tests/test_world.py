@@ -293,10 +293,9 @@ def _every_step(table, q, dt, toy0):
     reach = state.handle_reach[0].double().numpy()
     low = state.head_height[0].numpy() < table.config.contact_height
     substeps = table._substeps(pose[None], reach[None], dt)[0]
-    touching, path, touched = [0], [tuple(toy0)], [False]
-    with table._scene(pose[0], np.asarray(toy0)) as (space, rake, toy, head, handle):
-        space.on_collision(1, 2, begin=lambda *_: touching.__setitem__(0, touching[0] + 1),
-                           separate=lambda *_: touching.__setitem__(0, touching[0] - 1))
+    path, touched = [tuple(toy0)], [False]
+    with table._scene(pose[0], np.asarray(toy0)) as world:
+        space, rake, toy, head, handle, touching = world.space, world.rake, world.toy, world.head, world.handle, world.touching
         for t in range(len(pose) - 1):
             head.filter = pymunk.ShapeFilter() if low[t] else pymunk.ShapeFilter(mask=0)
             handle.unsafe_set_endpoints((-float(reach[t]), 0.0), (0.0, 0.0))
@@ -310,7 +309,6 @@ def _every_step(table, q, dt, toy0):
                 seen |= touching[0] > 0
             path.append(tuple(toy.position))
             touched.append(seen)
-        space.on_collision(1, 2)
     return torch.tensor(path, dtype=F64), torch.tensor(touched)
 
 

@@ -139,58 +139,25 @@ class Table:
         by_time = math.ceil(dt / self.config.max_substep - 1e-9)
         return np.maximum(by_travel, by_time).astype(np.int64)
 
-    def _parts(self):
-        """The toy (disc) and the rake (head bar, handle), made once per thread and reused
-        by every scene: building them cost more than most scenes' physics."""
-        parts = getattr(self._local, "parts", None)
-        if parts is None:
-            c = self.config
-            toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
-            disc = pymunk.Circle(toy, c.toy_radius)
-            disc.friction = c.rake_friction
-            disc.collision_type = _TOY
-            rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-            # Body x runs along the handle towards the head; the head bar lies along y, the
-            # handle's low stretch along -x from the head (its length is set every step).
-            half = RAKE.head_width / 2
-            head = pymunk.Segment(rake, (0, -half), (0, half), RAKE.head_radius)
-            handle = pymunk.Segment(rake, (0, 0), (0, 0), RAKE.handle_radius)
-            for part in (head, handle):
-                part.friction = c.rake_friction
-                part.collision_type = _RAKE
-            parts = self._local.parts = (toy, disc, rake, head, handle)
-        return parts
+    def _world(self) -> "_World":
+        """This thread's space, toy and rake, made once and reused by every scene:
+        building them cost more than most scenes' physics."""
+        world = getattr(self._local, "world", None)
+        if world is None:
+            world = self._local.world = _World(self.config)
+        return world
 
     @contextmanager
     def _scene(self, pose0: np.ndarray, toy0: np.ndarray):
-        """One scene's space: the toy held by table friction, the rake's head bar and handle.
+        """One scene: the toy held by table friction at ``toy0``, the rake's head bar and handle at ``pose0``.
 
-        A new space, with new friction joints, around the reused parts reset to the
-        scene's start: nothing of an earlier scene (contacts, accumulated impulses) remains.
+        The thread's space with its parts reset to the scene's start, new friction
+        joints, and the parts' shapes inserted anew in a fixed order: nothing of an
+        earlier scene (contacts, accumulated impulses, the collision tree) remains.
         """
-        c = self.config
-        toy, disc, rake, head, handle = self._parts()
-        space = pymunk.Space()
-        space.gravity = (0.0, 0.0)
-        space.collision_slop = 0.0005  # metres: chipmunk's default (0.1) assumes pixels
-        space.iterations = 20
-        toy.position, toy.angle = tuple(toy0), 0.0
-        toy.velocity, toy.angular_velocity = (0.0, 0.0), 0.0
-        normal = c.table_friction * c.toy_mass * _GRAVITY
-        slide = pymunk.PivotJoint(space.static_body, toy, (0, 0), (0, 0))
-        slide.max_bias, slide.max_force = 0.0, normal
-        spin = pymunk.GearJoint(space.static_body, toy, 0.0, 1.0)
-        spin.max_bias, spin.max_force = 0.0, normal * c.toy_radius
-        rake.position, rake.angle = tuple(pose0[:2]), float(pose0[2])
-        rake.velocity, rake.angular_velocity = (0.0, 0.0), 0.0
-        handle.unsafe_set_endpoints((0.0, 0.0), (0.0, 0.0))
-        head.filter = handle.filter = pymunk.ShapeFilter()
-        contents = (toy, disc, slide, spin, rake, head, handle)
-        space.add(*contents)
-        try:
-            yield space, rake, toy, head, handle
-        finally:
-            space.remove(*contents)
+        world = self._world()
+        world.reset(pose0, toy0)
+        yield world
 
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
@@ -260,21 +227,13 @@ class Table:
         step that can.  Every scene is integrated on its own, so a sample's outcome
         does not depend on its batch.
         """
-        with self._scene(pose[0], toy0) as (space, rake, toy, head, handle):
-            self._step_scene(space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out)
+        with self._scene(pose[0], toy0) as world:
+            self._step_scene(world, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out)
 
-    def _step_scene(self, space, rake, toy, head, handle, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out):
+    def _step_scene(self, world, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out):
         steps = pose.shape[0]
-        touching = [0]  # open rake-toy contacts
-
-        # Callbacks fire only when a contact starts or ends, not every step.
-        def begin(_arbiter, _space, _data):
-            touching[0] += 1
-
-        def separate(_arbiter, _space, _data):
-            touching[0] -= 1
-
-        space.on_collision(_TOY, _RAKE, begin=begin, separate=separate)
+        touching = world.touching
+        space, rake, toy, head, handle = world.space, world.rake, world.toy, world.head, world.handle
         passes_over, collides = pymunk.ShapeFilter(mask=0), pymunk.ShapeFilter()
         # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
         # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_skipped_steps_and_chipmunk_layer_change_nothing):
@@ -345,8 +304,67 @@ class Table:
             contact_out[start + 1 : t + 1] = touched
             simulated_out[start + 1 : t + 1] = substeps[start:t]
             here = np.array(path[-1])
-        # Tearing the space down separates every contact: no one is listening any more.
-        space.on_collision(_TOY, _RAKE)
+
+
+class _World:
+    """A space with the toy (a disc held by two friction joints) and the rake (a kinematic
+    body with two segments: the head bar and the handle's low stretch)."""
+
+    def __init__(self, config: TableConfig):
+        c = self.config = config
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        self.space.collision_slop = 0.0005  # metres: chipmunk's default (0.1) assumes pixels
+        self.space.iterations = 20
+        self.toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
+        self.disc = pymunk.Circle(self.toy, c.toy_radius)
+        self.disc.friction = c.rake_friction
+        self.disc.collision_type = _TOY
+        self.rake = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        # Body x runs along the handle towards the head; the head bar lies along y, the
+        # handle's low stretch along -x from the head (its length is set every step).
+        half = RAKE.head_width / 2
+        self.head = pymunk.Segment(self.rake, (0, -half), (0, half), RAKE.head_radius)
+        self.handle = pymunk.Segment(self.rake, (0, 0), (0, 0), RAKE.handle_radius)
+        for part in (self.head, self.handle):
+            part.friction = c.rake_friction
+            part.collision_type = _RAKE
+        self.space.add(self.toy, self.rake)
+        self.scene: tuple = ()  # the shapes and joints of the current scene
+        #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
+        self.touching = [0]
+        self.space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
+
+    def _begin(self, _arbiter, _space, _data) -> None:
+        self.touching[0] += 1
+
+    def _separate(self, _arbiter, _space, _data) -> None:
+        self.touching[0] -= 1
+
+    def reset(self, pose0: np.ndarray, toy0: np.ndarray) -> None:
+        """Everything back to a scene's start (through pymunk's cffi layer, as the stepping loop)."""
+        c, cp = self.config, _chipmunk.lib
+        if self.scene:
+            self.space.remove(*self.scene)  # and with the shapes, every contact of the last scene
+        toy, rake = self.toy._body, self.rake._body
+        cp.cpBodySetPosition(toy, tuple(toy0.tolist()))
+        cp.cpBodySetAngle(toy, 0.0)
+        cp.cpBodySetVelocity(toy, (0.0, 0.0))
+        cp.cpBodySetAngularVelocity(toy, 0.0)
+        cp.cpBodySetPosition(rake, tuple(pose0[:2].tolist()))
+        cp.cpBodySetAngle(rake, float(pose0[2]))
+        cp.cpBodySetVelocity(rake, (0.0, 0.0))
+        cp.cpBodySetAngularVelocity(rake, 0.0)
+        cp.cpSegmentShapeSetEndpoints(self.handle._shape, (0.0, 0.0), (0.0, 0.0))
+        self.head.filter = self.handle.filter = pymunk.ShapeFilter()
+        normal = c.table_friction * c.toy_mass * _GRAVITY
+        slide = pymunk.PivotJoint(self.space.static_body, self.toy, (0, 0), (0, 0))
+        slide.max_bias, slide.max_force = 0.0, normal
+        spin = pymunk.GearJoint(self.space.static_body, self.toy, 0.0, 1.0)
+        spin.max_bias, spin.max_force = 0.0, normal * c.toy_radius
+        self.scene = (self.disc, self.head, self.handle, slide, spin)
+        self.space.add(*self.scene)
+        self.touching[0] = 0
 
 
 def _touch_margins(pose: np.ndarray, reach: np.ndarray, toy_radius: float) -> tuple[np.ndarray, np.ndarray]:
