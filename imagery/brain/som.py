@@ -3,7 +3,7 @@
 Seed (Seepanomwan 2016, ch. 7, Figure 7.5): on every successful competence
 rollout the SOM (C3) is trained 50 times; in action sequencing the planning
 child "perform[s] movement in mind through the connection C3" and gets its next
-visual input from it. MODEL.md: "give it the situation and the action and read
+visual input from it. docs/model.md, "The maps": "give it the situation and the action and read
 out the predicted situation after".
 
 Each training sample is the concatenation of a cue and an outcome,

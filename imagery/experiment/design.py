@@ -8,9 +8,14 @@ so results are identical whatever the number of workers, their order or the back
 from __future__ import annotations
 
 import hashlib
-import tomllib
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the same parser, before it joined the standard library
+    import tomli as tomllib
 
 from .. import limits, sequencing
 from ..config import AGES, ConfigError, InfantConfig, from_dict, to_dict
