@@ -272,3 +272,24 @@ def test_summarise_pools_successes_across_infants():
     shuffled = records[:]
     random.Random(0).shuffle(shuffled)
     assert summarise(config, shuffled) == table
+
+
+def test_onset_steps_do_not_depend_on_the_order_infants_finished():
+    """The bootstrap's intervals are a function of the infants, not of their completion order."""
+    import random
+
+    rng = random.Random(3)
+    records = [
+        {"job": f"im-{age}m-{i:03d}", "simulation": "im", "age_months": age,
+         "results": [{"child": child, "posture": 4, "successes": rng.randint(0, 10), "tests": 10} for child in ("reactive", "planning")]}
+        for age in (14, 16, 18) for i in range(8)
+    ]
+    rows = experiment.onset_steps(records)
+    assert [(r["child"], r["from_months"], r["to_months"]) for r in rows] == [
+        (c, a, b) for c in ("reactive", "planning") for a, b in ((14, 16), (16, 18))
+    ]
+    for r in rows:
+        assert r["ci_low"] <= r["step"] <= r["ci_high"] and r["n_from"] == r["n_to"] == 8
+    shuffled = records[:]
+    rng.shuffle(shuffled)
+    assert experiment.onset_steps(shuffled) == rows

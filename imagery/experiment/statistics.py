@@ -85,12 +85,13 @@ def onset_steps(records: list[dict], posture: int = 4, draws: int = 2000, seed: 
     same number of tests, so the rate is the mean of its infants' rates).  The
     interval is a percentile bootstrap over infants, resampled within each age: test
     trials of one infant are not independent (they share its skills), so infants are
-    the unit, not trials.
+    the unit, not trials.  The records are taken in the order of their infants' names,
+    so the interval does not depend on the order in which the infants finished.
     """
     import random
 
     by_age: dict[tuple[str, int], list[float]] = {}
-    for record in records:
+    for record in sorted(records, key=lambda r: r["job"]):
         if record["simulation"] != "im":
             continue
         for result in record["results"]:
