@@ -39,7 +39,7 @@ torch thread, and reported with its number of repeats and its spread (min, media
     on warm workers, and the peak resident memory of a worker.
 ``worker_server_start_seconds``, ``worker_start_seconds``
     Local workers fork from a server that imports torch and the model once per run
-    (:func:`imagery.experiment.worker_context`): what starting that server costs,
+    (:mod:`imagery.workers`): what starting that server costs,
     and what a worker costs after it.
 """
 
@@ -254,7 +254,8 @@ def _experiment_throughput(workers: int, infants: int) -> dict:
     """Infants per second on the quick experiment with ``workers`` local workers, and what starting them cost."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from .experiment import jobs, quick_config, run_job, worker_context
+    from .experiment import jobs, quick_config, run_job
+    from .workers import worker_context
 
     config = quick_config()
     todo = jobs(replace(config, infants=max(1, infants // len(config.ages) + 1)))[:infants]
@@ -273,7 +274,7 @@ def _worker_starts() -> tuple[float, float]:
     """(seconds to start the fork server, seconds to start one worker from it)."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from .experiment import worker_context
+    from .workers import worker_context
 
     context = worker_context()
     times = []

@@ -373,6 +373,10 @@ def _bench(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)  # before torch: --help and bad flags answer at once
+    if args.command in ("experiment", "ablation") and getattr(args, "scheduler", None) is None:
+        from .workers import start_server
+
+        start_server()  # the workers' fork server imports torch while this process does
     import torch
 
     from .checkpoint import CheckpointError

@@ -17,6 +17,7 @@ from .. import limits
 from ..checkpoint import atomic_path
 from ..config import ConfigError
 from ..limits import show
+from ..workers import worker_context
 from .design import ExperimentConfig, Job, conditions, jobs
 from .statistics import onset_steps, summarise
 from .storage import identify, prepare, store, write_steps, write_summary
@@ -136,24 +137,6 @@ class _Signals:
             if not self.deferring and self.pending is not None:
                 signum, self.pending = self.pending, None
                 raise _Stop(signum)
-
-
-#: What a worker needs, imported once by the fork server that local workers are forked from.
-_PRELOAD = ("torch", "pytorch_kinematics", "imagery.infant", "imagery.sequencing", "imagery.abilities")
-
-
-def worker_context():
-    """The start method of local workers: forked from a server that has imported torch and
-    the model once (a worker then starts in a fraction of a second instead of importing
-    them anew, and the server has started no threads, so forking it is safe), or spawned
-    where there is no fork server (Windows)."""
-    import multiprocessing
-
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("spawn")
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(list(_PRELOAD))
-    return context
 
 
 def _worker_init(environment: dict[str, str] | None = None) -> None:
@@ -344,7 +327,9 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
         every, records = prepare(config, out, resume)
         selected = [job for job in every if only is None or job.name in only]
         # Longest first (simulation 2's infants take part in 24 conditions): better load balance.
-        todo = sorted((job for job in selected if job.name not in records), key=lambda job: job.simulation != "planning")
+        # Longest first (simulation 2's infants take part in 24 conditions, older infants
+        # play longer): the workers finish together.
+        todo = sorted((job for job in selected if job.name not in records), key=lambda job: (job.simulation != "planning", -job.age_months))
         skipped = len(records)
         bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
         signals = _Signals()
