@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import threading
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import pymunk
@@ -203,9 +203,13 @@ class Table:
         if steps > 1 and n > 0:
             substeps = self._substeps(pose, reach, dt)
             margins = _touch_margins(pose, reach, c.toy_radius)
-            # Scenes in which the rake never comes near the resting toy need no physics at all.
-            for b in np.flatnonzero(_near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins).any(axis=1)):
-                self._simulate_scene(pose[b], low[b], reach[b], toy0[b], dt, substeps[b], margins[0][b], margins[1][b], toy[b], contact[b], simulated[b])
+            # Scenes in which the rake never comes near the resting toy need no physics at all;
+            # the others start at the first step that can touch it.
+            near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins)
+            first = near.argmax(axis=1)
+            scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, np.cos(pose[..., 2]), np.sin(pose[..., 2]))
+            for b in np.flatnonzero(near.any(axis=1)):
+                self._simulate_scene(scene.row(b), int(first[b]), toy0[b], dt, toy[b], contact[b], simulated[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -217,8 +221,8 @@ class Table:
             substeps=torch.from_numpy(simulated),
         )
 
-    def _simulate_scene(self, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out):
-        """One scene, stepped only where something can happen.
+    def _simulate_scene(self, scene: "_SceneData", first: int, toy0, dt, toy_out, contact_out, simulated_out):
+        """One scene, stepped only where something can happen, from step ``first`` (the first that can).
 
         A simulated control step places the rake where forward kinematics puts it
         and drives it by velocity to its next pose.  While the toy rests, a step in
@@ -227,10 +231,11 @@ class Table:
         step that can.  Every scene is integrated on its own, so a sample's outcome
         does not depend on its batch.
         """
-        with self._scene(pose[0], toy0) as world:
-            self._step_scene(world, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out)
+        with self._scene(scene.pose[0], toy0) as world:
+            self._step_scene(world, scene, first, toy0, dt, toy_out, contact_out, simulated_out)
 
-    def _step_scene(self, world, pose, low, reach, toy0, dt, substeps, bar_margin, handle_margin, toy_out, contact_out, simulated_out):
+    def _step_scene(self, world, scene: "_SceneData", first: int, toy0, dt, toy_out, contact_out, simulated_out):
+        pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
         steps = pose.shape[0]
         touching = world.touching
         space, rake, toy, head, handle = world.space, world.rake, world.toy, world.head, world.handle
@@ -242,19 +247,19 @@ class Table:
         # when what they are given changes (chipmunk's setters are idempotent).
         cp, space_p, rake_p, toy_p, head_p, handle_p = _chipmunk.lib, space._space, rake._body, toy._body, head._shape, handle._shape
         step = cp.cpSpaceStep
-        velocity = np.diff(pose, axis=0) / dt
         head_low = handle_low = None
         handle_reach = 0.0  # the handle is built with no length
         here = np.asarray(toy0, dtype=np.float64)
-        t, last = 0, steps - 1
+        t, last = first, steps - 1  # toy_out already holds the resting toy up to ``first``
         while t < last:
-            ahead = np.flatnonzero(_near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, bar_margin[t:], handle_margin[t:]))
-            if len(ahead) == 0:
-                toy_out[t + 1 :] = here
-                break
-            skip = int(ahead[0])
-            toy_out[t + 1 : t + 1 + skip] = here
-            t += skip
+            if t > first:  # after a simulated stretch: where can the rake touch the toy next?
+                ahead = np.flatnonzero(_near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, scene.bar_margin[t:], scene.handle_margin[t:]))
+                if len(ahead) == 0:
+                    toy_out[t + 1 :] = here
+                    break
+                skip = int(ahead[0])
+                toy_out[t + 1 : t + 1 + skip] = here
+                t += skip
             # Simulate until the toy rests again with no part of the rake able to touch
             # it.  Plain Python numbers from here on: numpy scalars cost more than the physics.
             start = window = t  # the steps [window, window + _WINDOW] as plain numbers
@@ -266,8 +271,8 @@ class Table:
                 if i == 0:
                     end = t + _WINDOW + 1
                     poses, lows, reaches, counts = (x[t:end].tolist() for x in (pose, low, reach, substeps))
-                    bars, handles, velocities = bar_margin[t:end].tolist(), handle_margin[t:end].tolist(), velocity[t:end].tolist()
-                    cos, sin = np.cos(pose[t:end, 2]).tolist(), np.sin(pose[t:end, 2]).tolist()
+                    bars, handles, velocities = scene.bar_margin[t:end].tolist(), scene.handle_margin[t:end].tolist(), scene.velocity[t:end].tolist()
+                    cos, sin = scene.cos[t:end].tolist(), scene.sin[t:end].tolist()
                 if lows[i] != head_low:
                     head_low = lows[i]
                     cp.cpShapeSetFilter(head_p, collides if head_low else passes_over)
@@ -304,6 +309,24 @@ class Table:
             contact_out[start + 1 : t + 1] = touched
             simulated_out[start + 1 : t + 1] = substeps[start:t]
             here = np.array(path[-1])
+
+
+@dataclass
+class _SceneData:
+    """What the stepping loop reads of a batch's scenes (leading shape (B, T) or, for one row, (T,))."""
+
+    pose: np.ndarray  # (B, T, 3) the rake's planar pose, angle unwrapped
+    low: np.ndarray  # (B, T) the head bar collides
+    reach: np.ndarray  # (B, T) the handle's low stretch
+    substeps: np.ndarray  # (B, T-1)
+    bar_margin: np.ndarray  # (B, T-1) :func:`_touch_margins`
+    handle_margin: np.ndarray
+    velocity: np.ndarray  # (B, T-1, 3) per control step
+    cos: np.ndarray  # (B, T) of the pose's angle
+    sin: np.ndarray
+
+    def row(self, b: int) -> "_SceneData":
+        return _SceneData(*(getattr(self, f.name)[b] for f in fields(self)))
 
 
 class _World:
