@@ -20,6 +20,7 @@ from __future__ import annotations
 import torch
 
 from .events import EVENTS, NO_EVENT, detect
+from .playground import N_JOINTS
 from .tasks import retrieved
 from .world import POSTURES
 
@@ -87,7 +88,7 @@ def posture4_solutions(infant) -> dict:
     if not dmps:
         return {"one_move": [], "two_moves": []}
     n = len(dmps)
-    q4 = pg.posture(TOOL_FAR).expand(n, 7)
+    q4 = pg.posture(TOOL_FAR).expand(n, N_JOINTS)
     first = _perform(infant, dmps, q4, pg.toy_start.expand(n, 2))
     alone = retrieved(first.toy_end, pg.table.config)
     second = _perform(infant, [b for _ in dmps for b in dmps], first.q_end.repeat_interleave(n, 0), first.toy_end.repeat_interleave(n, 0))

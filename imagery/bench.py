@@ -80,12 +80,12 @@ def _pibb_batch():
     """One stage-A learning batch: 10 samples x 4 postures around a smart move."""
     from .development import smart_moves
     from .motor import sample
-    from .playground import shared_playground
+    from .playground import N_BASIS, N_JOINTS, shared_playground
 
     pg = shared_playground()
     generator = torch.Generator().manual_seed(0)
     mean = smart_moves(pg.dmp, 1, 0.4, 1.0, generator)[0]
-    covariance = torch.cat([torch.full((7,), 0.25**2), torch.full((28,), 80.0**2)])
+    covariance = torch.cat([torch.full((N_JOINTS,), 0.25**2), torch.full((N_JOINTS * N_BASIS,), 80.0**2)])
     samples = sample(mean, covariance, 40, generator)
     starts = pg.posture(torch.arange(1, 5).repeat_interleave(10))
     return pg, samples, starts
@@ -118,7 +118,7 @@ def batch_floor(repeats: int = 5) -> dict:
 
     pg, samples, starts = _pibb_batch()
     q = pg.trajectories(samples, starts)
-    flat = pg.arm.clamp(q).reshape(-1, 7)
+    flat = pg.arm.clamp(q).reshape(-1, q.shape[-1])
     chain = pg.arm.folded
     rollout = pg.table.rollout(q, pg.dmp.dt)
     contact_steps = int(rollout.substeps[rollout.contact].sum())
@@ -201,9 +201,9 @@ def _dmp_comparison(repeats: int) -> dict:
 
     dmp = DMP()
     generator = torch.Generator().manual_seed(1)
-    y0 = torch.zeros(40, 7)
-    goal = torch.randn(40, 7, generator=generator) * 0.3
-    weights = torch.randn(40, 7, 4, generator=generator) * 50
+    y0 = torch.zeros(40, dmp.n_joints)
+    goal = torch.randn(40, dmp.n_joints, generator=generator) * 0.3
+    weights = torch.randn(40, dmp.n_joints, dmp.n_basis, generator=generator) * 50
     ours = _timed(lambda: dmp.rollout(y0, goal, weights), repeats)
     result = {"imagery_dmp": ours, "movement_primitives": None, "dmp_speedup_vs_movement_primitives": None}
     try:
@@ -211,7 +211,7 @@ def _dmp_comparison(repeats: int) -> dict:
     except ImportError:
         result["note"] = "movement_primitives not installed: pip install 'imagery[bench]'"
         return result
-    peer = PeerDMP(n_dims=7, execution_time=dmp.duration, dt=dmp.dt, n_weights_per_dim=4)
+    peer = PeerDMP(n_dims=dmp.n_joints, execution_time=dmp.duration, dt=dmp.dt, n_weights_per_dim=dmp.n_basis)
     g, w = goal.double().numpy(), weights.double().numpy()
 
     def theirs():

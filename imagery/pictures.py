@@ -36,7 +36,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from . import tasks
-from .body import RAKE, arm_meshes
+from .body import JOINT_NAMES, RAKE, arm_meshes
 from .config import AGES
 from .events import EVENTS
 from .experiment.design import INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
@@ -88,9 +88,9 @@ def _numpy(x) -> np.ndarray:
 def _scenes(q, toy) -> tuple[torch.Tensor, torch.Tensor]:
     """Joint configurations (K, 7) float32 and toy positions (K, 2); a single toy is shared."""
     q = torch.as_tensor(q, dtype=torch.float32)
-    q = q.reshape(1, 7) if q.ndim == 1 else q
-    if q.ndim != 2 or q.shape[1] != 7:
-        raise ValueError(f"q must have shape (7,) or (K, 7), got {tuple(q.shape)}")
+    q = q.reshape(1, -1) if q.ndim == 1 else q
+    if q.ndim != 2 or q.shape[1] != len(JOINT_NAMES):
+        raise ValueError(f"q must have shape ({len(JOINT_NAMES)},) or (K, {len(JOINT_NAMES)}), got {tuple(q.shape)}")
     toy = torch.as_tensor(toy, dtype=torch.float32)
     toy = toy.reshape(1, 2) if toy.ndim == 1 else toy
     if toy.ndim != 2 or toy.shape[1] != 2 or toy.shape[0] not in (1, q.shape[0]):

@@ -28,7 +28,7 @@ from functools import cached_property, lru_cache
 
 import torch
 
-from .body import Arm
+from .body import JOINT_NAMES, Arm
 from .motor import DMP, unpack_parameters
 from .threads import one_thread
 from .vision import Camera, CameraConfig
@@ -38,7 +38,7 @@ __all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "shared_playgroun
 
 SKILL_GOALS = ("absolute", "offset")
 
-N_JOINTS, N_BASIS = 7, 4
+N_JOINTS, N_BASIS = len(JOINT_NAMES), 4
 #: A trajectory asking for more than this beyond a joint limit (rad) is rejected.
 _MAX_BEYOND_LIMITS = math.pi
 N_PARAMS = N_JOINTS * (1 + N_BASIS)
