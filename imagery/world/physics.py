@@ -206,10 +206,9 @@ class Table:
             # Scenes in which the rake never comes near the resting toy need no physics at all;
             # the others start at the first step that can touch it.
             near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins)
-            first = near.argmax(axis=1)
             scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, np.cos(pose[..., 2]), np.sin(pose[..., 2]))
             for b in np.flatnonzero(near.any(axis=1)):
-                self._simulate_scene(scene.row(b), int(first[b]), toy0[b], dt, toy[b], contact[b], simulated[b])
+                self._simulate_scene(scene.row(b), near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -221,8 +220,9 @@ class Table:
             substeps=torch.from_numpy(simulated),
         )
 
-    def _simulate_scene(self, scene: "_SceneData", first: int, toy0, dt, toy_out, contact_out, simulated_out):
-        """One scene, stepped only where something can happen, from step ``first`` (the first that can).
+    def _simulate_scene(self, scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
+        """One scene, stepped only where something can happen (``near`` (T-1,): the steps in which the
+        rake can touch the toy resting at ``toy0``).
 
         A simulated control step places the rake where forward kinematics puts it
         and drives it by velocity to its next pose.  While the toy rests, a step in
@@ -232,9 +232,9 @@ class Table:
         does not depend on its batch.
         """
         with self._scene(scene.pose[0], toy0) as world:
-            self._step_scene(world, scene, first, toy0, dt, toy_out, contact_out, simulated_out)
+            self._step_scene(world, scene, near, toy0, dt, toy_out, contact_out, simulated_out)
 
-    def _step_scene(self, world, scene: "_SceneData", first: int, toy0, dt, toy_out, contact_out, simulated_out):
+    def _step_scene(self, world, scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
         pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
         steps = pose.shape[0]
         touching = world.touching
@@ -249,11 +249,16 @@ class Table:
         step = cp.cpSpaceStep
         head_low = handle_low = None
         handle_reach = 0.0  # the handle is built with no length
-        here = np.asarray(toy0, dtype=np.float64)
-        t, last = first, steps - 1  # toy_out already holds the resting toy up to ``first``
+        here = near_for = np.asarray(toy0, dtype=np.float64)
+        # ``near`` holds from step ``since`` on for the toy resting at ``near_for``; toy_out already
+        # holds the resting toy up to the first near step.
+        first = t = int(near.argmax())
+        since, last = 0, steps - 1
         while t < last:
             if t > first:  # after a simulated stretch: where can the rake touch the toy next?
-                ahead = np.flatnonzero(_near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, scene.bar_margin[t:], scene.handle_margin[t:]))
+                if not np.array_equal(here, near_for):  # it moved: the near steps anew
+                    near, since, near_for = _near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, scene.bar_margin[t:], scene.handle_margin[t:]), t, here
+                ahead = np.flatnonzero(near[t - since :])
                 if len(ahead) == 0:
                     toy_out[t + 1 :] = here
                     break
