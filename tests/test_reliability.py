@@ -32,13 +32,13 @@ from safetensors.torch import load_file
 
 import _dying
 import _runs
+from _geometry import bar_distance
 from imagery import experiment
 from imagery.cli import main
 from imagery.config import InfantConfig
 from imagery.body import RAKE
 from imagery.infant import Infant
 from imagery.world import POSTURES, place_rake
-from imagery.world.frames import _part_distances
 
 ENV = dict(os.environ, PYTHONWARNINGS="ignore")
 TIMEOUT = 240  # seconds: generous for a loaded 2-core machine
@@ -364,7 +364,7 @@ def test_the_rake_cannot_tunnel_through_the_toy(playground, jumps, name):
     moved = (rollout.toy[0, -1] - toy[0]).double()
     assert float(moved @ jump / jump.norm()) > 0.05, moved
     # and the toy does not end up inside the head bar
-    gap, _ = _part_distances(rollout.rake[0, -1].double().numpy(), 0.0, rollout.toy[0, -1].double().numpy())
+    gap = float(bar_distance(rollout.rake[0, -1], rollout.toy[0, -1]))
     assert gap > playground.table.config.toy_radius + RAKE.head_radius - 2e-3
 
 

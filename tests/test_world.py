@@ -8,6 +8,8 @@ from imagery.body import RAKE
 from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake
 from imagery.world.frames import _part_distances
 
+from _geometry import bar_distance
+
 F64 = torch.float64
 TOY = torch.tensor(TableConfig().toy_start, dtype=F64)
 
@@ -18,11 +20,6 @@ def _posture(k):
 
 def _still(n=7, basis=4):
     return torch.zeros(n, basis, dtype=F64)
-
-
-def _bar_distance(pose, point):
-    """Distance from ``point`` (2,) to the head bar's axis segment, per pose (..., 3)."""
-    return _part_distances(pose.double().numpy(), 0.0, point.double().numpy())[0]
 
 
 # -- movements (module fixtures: inverse kinematics costs a second or two per call) ------
@@ -183,7 +180,7 @@ def test_rake_is_driven_kinematically_by_forward_kinematics(table, dmp, pull):
     # Pushed all the way (not left behind as by a teleported body): the toy ends
     # against the head bar, on the body's side of it.
     c = table.config
-    gap = float(_bar_distance(r.rake[0, -1], r.toy[0, -1]))
+    gap = float(bar_distance(r.rake[0, -1], r.toy[0, -1]))
     assert abs(gap - (c.toy_radius + RAKE.head_radius)) < 0.003
     assert float(r.toy[0, -1, 0]) < float(r.rake[0, -1, 0])
 
@@ -202,7 +199,7 @@ def test_raised_head_passes_over_the_toy(table, dmp, raised_sweep):
     c = table.config
     assert bool((r.head_height[0] > c.contact_height).all())
     # On the table plane the bar sweeps right through the toy ...
-    overlap = _bar_distance(r.rake[0], TOY) < c.toy_radius + RAKE.head_radius
+    overlap = bar_distance(r.rake[0], TOY) < c.toy_radius + RAKE.head_radius
     assert int(overlap.sum()) > 3
     # ... yet, raised, it never touches it (the same sweep lowered is the pull above).
     assert not bool(r.contact.any())
