@@ -324,3 +324,14 @@ def test_skipped_steps_and_chipmunk_layer_change_nothing(table, dmp, six, pull, 
         skipped += int((r.substeps[0, 1:] == 0).sum())
     assert touched >= 4  # most of these movements push the toy
     assert skipped > 0
+
+
+def test_a_scene_does_not_remember_the_scenes_before_it(table, dmp, six, pull, behind):
+    """Bit for bit the same outcome whatever was simulated before, in the same thread."""
+    q6, toys = six
+    first = table.rollout(q6, dmp.dt, toy_start=toys)
+    for traj in (pull[0], behind[1][None], q6.flip(0)):  # other scenes, with contacts
+        table.rollout(traj, dmp.dt)
+    again = table.rollout(q6, dmp.dt, toy_start=toys)
+    assert bool(first.touched.any())
+    assert torch.equal(first.toy, again.toy) and torch.equal(first.contact, again.contact)

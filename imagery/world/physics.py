@@ -140,8 +140,8 @@ class Table:
         return np.maximum(by_travel, by_time).astype(np.int64)
 
     def _world(self) -> "_World":
-        """This thread's space, toy and rake, made once and reused by every scene:
-        building them cost more than most scenes' physics."""
+        """This thread's toy and rake, made once and reused by every scene: building them
+        cost more than most scenes' physics."""
         world = getattr(self._local, "world", None)
         if world is None:
             world = self._local.world = _World(self.config)
@@ -151,9 +151,9 @@ class Table:
     def _scene(self, pose0: np.ndarray, toy0: np.ndarray):
         """One scene: the toy held by table friction at ``toy0``, the rake's head bar and handle at ``pose0``.
 
-        The thread's space with its parts reset to the scene's start, new friction
-        joints, and the parts' shapes inserted anew in a fixed order: nothing of an
-        earlier scene (contacts, accumulated impulses, the collision tree) remains.
+        A new space with the thread's parts reset to the scene's start and new friction
+        joints: nothing of an earlier scene (contacts, accumulated impulses, the collision
+        tree, the shapes' numbers) remains.
         """
         world = self._world()
         world.reset(pose0, toy0)
@@ -335,15 +335,11 @@ class _SceneData:
 
 
 class _World:
-    """A space with the toy (a disc held by two friction joints) and the rake (a kinematic
-    body with two segments: the head bar and the handle's low stretch)."""
+    """The toy (a disc held by two friction joints) and the rake (a kinematic body with two
+    segments: the head bar and the handle's low stretch), and the space of the current scene."""
 
     def __init__(self, config: TableConfig):
         c = self.config = config
-        self.space = pymunk.Space()
-        self.space.gravity = (0.0, 0.0)
-        self.space.collision_slop = 0.0005  # metres: chipmunk's default (0.1) assumes pixels
-        self.space.iterations = 20
         self.toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
         self.disc = pymunk.Circle(self.toy, c.toy_radius)
         self.disc.friction = c.rake_friction
@@ -357,11 +353,10 @@ class _World:
         for part in (self.head, self.handle):
             part.friction = c.rake_friction
             part.collision_type = _RAKE
-        self.space.add(self.toy, self.rake)
-        self.scene: tuple = ()  # the shapes and joints of the current scene
+        self.space: pymunk.Space | None = None
+        self.scene: tuple = ()  # what the current scene's space holds
         #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
         self.touching = [0]
-        self.space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
 
     def _begin(self, _arbiter, _space, _data) -> None:
         self.touching[0] += 1
@@ -370,10 +365,16 @@ class _World:
         self.touching[0] -= 1
 
     def reset(self, pose0: np.ndarray, toy0: np.ndarray) -> None:
-        """Everything back to a scene's start (through pymunk's cffi layer, as the stepping loop)."""
+        """A new space around the parts, reset to a scene's start.  A new space, not the last
+        one emptied: chipmunk numbers the shapes it is given, and the order it meets them in
+        (so the order of simultaneous contacts) would depend on the scenes before."""
         c, cp = self.config, _chipmunk.lib
-        if self.scene:
-            self.space.remove(*self.scene)  # and with the shapes, every contact of the last scene
+        if self.space is not None:
+            self.space.remove(*self.scene)
+        space = self.space = pymunk.Space()
+        space.gravity = (0.0, 0.0)
+        space.collision_slop = 0.0005  # metres: chipmunk's default (0.1) assumes pixels
+        space.iterations = 20
         toy, rake = self.toy._body, self.rake._body
         cp.cpBodySetPosition(toy, tuple(toy0.tolist()))
         cp.cpBodySetAngle(toy, 0.0)
@@ -386,12 +387,13 @@ class _World:
         cp.cpSegmentShapeSetEndpoints(self.handle._shape, (0.0, 0.0), (0.0, 0.0))
         self.head.filter = self.handle.filter = pymunk.ShapeFilter()
         normal = c.table_friction * c.toy_mass * _GRAVITY
-        slide = pymunk.PivotJoint(self.space.static_body, self.toy, (0, 0), (0, 0))
+        slide = pymunk.PivotJoint(space.static_body, self.toy, (0, 0), (0, 0))
         slide.max_bias, slide.max_force = 0.0, normal
-        spin = pymunk.GearJoint(self.space.static_body, self.toy, 0.0, 1.0)
+        spin = pymunk.GearJoint(space.static_body, self.toy, 0.0, 1.0)
         spin.max_bias, spin.max_force = 0.0, normal * c.toy_radius
-        self.scene = (self.disc, self.head, self.handle, slide, spin)
-        self.space.add(*self.scene)
+        self.scene = (self.toy, self.disc, slide, spin, self.rake, self.head, self.handle)
+        space.add(*self.scene)
+        space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
         self.touching[0] = 0
 
 
