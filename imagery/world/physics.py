@@ -203,11 +203,14 @@ class Table:
         if steps > 1 and n > 0:
             substeps = self._substeps(pose, reach, dt)
             margins = _touch_margins(pose, reach, c.toy_radius)
-            # Scenes in which the rake never comes near the resting toy need no physics at all;
-            # the others start at the first step that can touch it.
+            # Scenes in which the rake never touches the resting toy need no physics at all: the
+            # toy stays where it is.  (Tested at every sub-step pose of the steps it comes near in.)
             near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins)
+            b, t = near.nonzero()
+            touched = np.zeros(n, dtype=bool)
+            touched[b[_touches(pose[b, t], pose[b, t + 1], low[b, t], reach[b, t], substeps[b, t], toy0[b], c.toy_radius)]] = True
             scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, np.cos(pose[..., 2]), np.sin(pose[..., 2]))
-            for b in np.flatnonzero(near.any(axis=1)):
+            for b in np.flatnonzero(touched):
                 self._simulate_scene(scene.row(b), near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
@@ -405,6 +408,27 @@ def _touch_margins(pose: np.ndarray, reach: np.ndarray, toy_radius: float) -> tu
     travel = np.hypot(pose[:, 1:, 0] - pose[:, :-1, 0], pose[:, 1:, 1] - pose[:, :-1, 1])
     travel = travel + np.abs(np.diff(pose[..., 2], axis=1)) * arm + np.abs(np.diff(reach, axis=1)) + toy_radius + _CONTACT_SLACK
     return travel + RAKE.head_radius, travel + RAKE.handle_radius
+
+
+def _touches(start, end, low, reach, substeps, point, toy_radius: float) -> np.ndarray:
+    """Whether a colliding part of the rake touches the toy resting at ``point`` (m, 2) in each
+    of m control steps: the rake from pose ``start`` to ``end`` (m, 3), the head bar colliding
+    where ``low``, the handle's low stretch ``reach`` long, in ``substeps`` (m,) sub-steps.
+    Chipmunk looks for contacts at each sub-step's pose (the kinematic rake moves linearly
+    from one control pose to the next), and a contact starts where a part's centre line is
+    nearer the toy's centre than the two radii; :data:`_CONTACT_SLACK` keeps the test on
+    the safe side of rounding."""
+    hits = np.zeros(len(start), dtype=bool)
+    for k in np.unique(substeps):  # a few distinct counts: a (rows, k + 1) block each
+        rows = substeps == k
+        fraction = np.arange(int(k) + 1) / k
+        a, b = start[rows], end[rows]
+        poses = a[:, None] + (b - a)[:, None] * fraction[:, None]
+        bar, stick = _part_distances(poses, reach[rows, None], point[rows, None])
+        hit = (bar < toy_radius + RAKE.head_radius + _CONTACT_SLACK) & low[rows, None]
+        hit |= (stick < toy_radius + RAKE.handle_radius + _CONTACT_SLACK) & (reach[rows, None] > 0)
+        hits[rows] = hit.any(axis=1)
+    return hits
 
 
 def _near_steps(pose, low, reach, point, bar_margin, handle_margin) -> np.ndarray:
