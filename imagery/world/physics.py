@@ -2,12 +2,14 @@
 
 Physics
     Each sample of a batch is its own scene, integrated on its own (its outcome
-    does not depend on the rest of the batch); steps in which the rake cannot
-    reach the resting toy are skipped, exactly.
+    does not depend on the rest of the batch, nor on the scenes before it); steps
+    in which the rake cannot reach the resting toy change nothing and are not
+    simulated, and a scene in which it never touches the toy is not built at all.
     The rake is a kinematic body with two colliding parts: the head bar and
     the handle.  Its planar pose comes from forward kinematics of ``rake_head``
-    projected on the table; it is driven by setting its velocity each step
-    (teleporting a kinematic body barely pushes anything).  A part touches the
+    projected on the table; each simulated step places it there and drives it by
+    velocity to the next pose (teleporting a kinematic body barely pushes
+    anything).  A part touches the
     toy where it is lower than the top of the toy
     (:attr:`TableConfig.contact_height`, from the same forward kinematics): the
     head bar while its lowest end is, the handle along the stretch from the
@@ -206,9 +208,9 @@ class Table:
             # Scenes in which the rake never touches the resting toy need no physics at all: the
             # toy stays where it is.  (Tested at every sub-step pose of the steps it comes near in.)
             near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins)
-            b, t = near.nonzero()
+            which, when = near.nonzero()
             touched = np.zeros(n, dtype=bool)
-            touched[b[_touches(pose[b, t], pose[b, t + 1], low[b, t], reach[b, t], substeps[b, t], toy0[b], c.toy_radius)]] = True
+            touched[which[_touches(pose[which, when], pose[which, when + 1], low[which, when], reach[which, when], substeps[which, when], toy0[which], c.toy_radius)]] = True
             scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, np.cos(pose[..., 2]), np.sin(pose[..., 2]))
             for b in np.flatnonzero(touched):
                 self._simulate_scene(scene.row(b), near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
