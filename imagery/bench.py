@@ -163,7 +163,7 @@ def _stopwatches(totals: dict[str, float]):
         saved.append((owner, name, function))
 
         def timed(*args, _function=function, _component=component, **kwargs):
-            if _component in inside:  # a component calling itself (learn -> train_step) counts once
+            if _component in inside:  # a timed method called from another of its component counts once
                 return _function(*args, **kwargs)
             inside.add(_component)
             start = time.perf_counter()
@@ -191,7 +191,7 @@ def stage_a_breakdown(age: int = 22, seed: int = 0) -> dict:
         start = time.perf_counter()
         infant.develop()
         total = time.perf_counter() - start
-    # The physics runs inside the rollout's forward kinematics' caller, not inside it: no overlap.
+    # The timed components do not call one another (rollout calls both rake_state and the scenes): they add up.
     totals["other"] = total - sum(totals.values())
     return {"total_s": total, "components_s": totals}
 
