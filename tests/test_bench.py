@@ -1,0 +1,30 @@
+"""``imagery bench``'s measurements: the floor is a floor, the breakdown adds up (no timing targets here)."""
+
+import torch
+
+from imagery import bench
+
+
+def test_a_batch_never_beats_its_floor():
+    report = bench.batch_floor(repeats=2)
+    subs = report["simulated_substeps"]
+    assert subs["with_contact"] > 0 and subs["without"] >= 0  # the batch pushes the toy
+    assert 0 < subs["control_steps_simulated"] < subs["control_steps"]  # and skips most steps
+    for part in ("floor_dmp", "floor_fk"):
+        assert report[part]["median_s"] > 0
+    assert report["floor_physics_s"] > 0
+    assert report["floor_s"] == report["floor_dmp"]["median_s"] + report["floor_fk"]["median_s"] + report["floor_physics_s"]
+    assert report["overhead_vs_floor"] > 1.0, report
+
+
+def test_the_breakdown_of_stage_a_adds_up():
+    from imagery.world import Table
+
+    threads, simulate = torch.get_num_threads(), Table._simulate_scene
+    report = bench.stage_a_breakdown(age=14, seed=0)
+    assert Table._simulate_scene is simulate  # the timers are taken off again
+    parts = report["components_s"]
+    assert set(parts) == {"physics", "forward kinematics", "DMP", "camera", "C1, C2", "C3", "other"}
+    assert all(seconds > 0 for seconds in parts.values()), parts  # "other" > 0: no timer counted twice
+    assert abs(sum(parts.values()) - report["total_s"]) < 1e-9
+    assert torch.get_num_threads() == threads
