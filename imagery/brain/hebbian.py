@@ -132,9 +132,15 @@ class DeltaRuleMap(nn.Module):
         """
         if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
             raise ValueError(f"repeats must be >= 1, got {repeats}")
-        prepared = self._prepared(x, unit, target)
+        x_hat, units, targets = self._prepared(x, unit, target)
+        if units.dim() == 0:  # one row: work on it in place (the same arithmetic as _step)
+            row, lr = self.weight[int(units)], self.config.lr
+            for _ in range(repeats):
+                error = targets - (row * x_hat).sum(-1)
+                row.add_(lr * error.unsqueeze(-1) * x_hat)
+            return error
         for _ in range(repeats):
-            error = self._step(*prepared)
+            error = self._step(x_hat, units, targets)
         return error
 
 
