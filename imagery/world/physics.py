@@ -46,6 +46,7 @@ from .frames import RakeState, TableConfig, _part_distances, table_direction, to
 __all__ = ["Table", "Rollout"]
 
 _TOY, _RAKE = 1, 2  # pymunk collision types
+_COLLIDES, _PASSES_OVER = pymunk.ShapeFilter(), pymunk.ShapeFilter(mask=0)
 _WINDOW = 32  # control steps converted to Python numbers at a time while the rake is near
 #: Added to the touching distance of a part (m): the travel bound and the rounding of
 #: the distances must never let a step that touches the toy be skipped.  Any small
@@ -244,7 +245,7 @@ class Table:
         steps = pose.shape[0]
         touching = world.touching
         space, rake, toy, head, handle = world.space, world.rake, world.toy, world.head, world.handle
-        passes_over, collides = pymunk.ShapeFilter(mask=0), pymunk.ShapeFilter()
+        passes_over, collides = _PASSES_OVER, _COLLIDES
         # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
         # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_skipped_steps_and_chipmunk_layer_change_nothing):
         # the same calls pymunk's setters and ``Space.step`` make, without their Python
@@ -358,6 +359,9 @@ class _World:
         for part in (self.head, self.handle):
             part.friction = c.rake_friction
             part.collision_type = _RAKE
+        #: What the toy's friction joints hold on to: a static body like a space's own
+        #: (at the origin, unrotated), made once rather than with every space.
+        self.table = pymunk.Body(body_type=pymunk.Body.STATIC)
         self.space: pymunk.Space | None = None
         self.scene: tuple = ()  # what the current scene's space holds
         #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
@@ -376,10 +380,9 @@ class _World:
         c, cp = self.config, _chipmunk.lib
         if self.space is not None:
             self.space.remove(*self.scene)
-        space = self.space = pymunk.Space()
-        space.gravity = (0.0, 0.0)
-        space.collision_slop = 0.0005  # metres: chipmunk's default (0.1) assumes pixels
-        space.iterations = 20
+        space = self.space = pymunk.Space()  # gravity (0, 0) by default: the table is horizontal
+        cp.cpSpaceSetCollisionSlop(space._space, 0.0005)  # metres: chipmunk's default (0.1) assumes pixels
+        cp.cpSpaceSetIterations(space._space, 20)
         toy, rake = self.toy._body, self.rake._body
         cp.cpBodySetPosition(toy, tuple(toy0.tolist()))
         cp.cpBodySetAngle(toy, 0.0)
@@ -390,12 +393,14 @@ class _World:
         cp.cpBodySetVelocity(rake, (0.0, 0.0))
         cp.cpBodySetAngularVelocity(rake, 0.0)
         cp.cpSegmentShapeSetEndpoints(self.handle._shape, (0.0, 0.0), (0.0, 0.0))
-        self.head.filter = self.handle.filter = pymunk.ShapeFilter()
+        cp.cpShapeSetFilter(self.head._shape, _COLLIDES)
+        cp.cpShapeSetFilter(self.handle._shape, _COLLIDES)
         normal = c.table_friction * c.toy_mass * _GRAVITY
-        slide = pymunk.PivotJoint(space.static_body, self.toy, (0, 0), (0, 0))
-        slide.max_bias, slide.max_force = 0.0, normal
-        spin = pymunk.GearJoint(space.static_body, self.toy, 0.0, 1.0)
-        spin.max_bias, spin.max_force = 0.0, normal * c.toy_radius
+        slide = pymunk.PivotJoint(self.table, self.toy, (0, 0), (0, 0))
+        spin = pymunk.GearJoint(self.table, self.toy, 0.0, 1.0)
+        for joint, force in ((slide, normal), (spin, normal * c.toy_radius)):
+            cp.cpConstraintSetMaxBias(joint._constraint, 0.0)
+            cp.cpConstraintSetMaxForce(joint._constraint, force)
         self.scene = (self.toy, self.disc, slide, spin, self.rake, self.head, self.handle)
         space.add(*self.scene)
         space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
