@@ -52,6 +52,7 @@ _WINDOW = 32  # control steps converted to Python numbers at a time while the ra
 #: the distances must never let a step that touches the toy be skipped.  Any small
 #: positive value gives the same outcomes (a skipped step is one that changes nothing).
 _CONTACT_SLACK = 1e-4
+_FIRST = 8  # a scene's near steps tested first for whether its rake touches the toy at all
 _GRAVITY = 9.81
 
 
@@ -209,9 +210,14 @@ class Table:
             # Scenes in which the rake never touches the resting toy need no physics at all: the
             # toy stays where it is.  (Tested at every sub-step pose of the steps it comes near in.)
             near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins)
-            which, when = near.nonzero()
             touched = np.zeros(n, dtype=bool)
-            touched[which[_touches(pose[which, when], pose[which, when + 1], low[which, when], reach[which, when], substeps[which, when], toy0[which], c.toy_radius)]] = True
+            order = np.cumsum(near, axis=1) * near  # 1, 2, ... along each scene's near steps
+            # A rake that touches mostly does so soon after it comes near: its first few
+            # near steps are tested first, the others only in the scenes still undecided.
+            for chosen in (order > 0) & (order <= _FIRST), order > _FIRST:
+                which, when = (chosen & ~touched[:, None]).nonzero()
+                hit = _touches(pose[which, when], pose[which, when + 1], low[which, when], reach[which, when], substeps[which, when], toy0[which], c.toy_radius)
+                touched[which[hit]] = True
             scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, np.cos(pose[..., 2]), np.sin(pose[..., 2]))
             for b in np.flatnonzero(touched):
                 self._simulate_scene(scene.row(b), near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
