@@ -100,16 +100,16 @@ def _step_cost(table, contact: bool, steps: int = 20000) -> float:
     u, v = c.toy_start
     gap = 0.0 if contact else 0.2  # metres between the bar's edge and the toy's
     pose = np.array([u + c.toy_radius + 0.01 + gap, v, 0.0])  # the bar just beyond the toy, across the forward direction
-    with table._scene(pose, np.array([u, v])) as world:
-        space, rake = world.space, world.rake
-        rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
-        step, space_p = chipmunk.lib.cpSpaceStep, space._space
-        for _ in range(10):
-            step(space_p, 0.0025)
-        start = time.perf_counter()
-        for _ in range(steps):
-            step(space_p, 0.0025)
-        return (time.perf_counter() - start) / steps
+    world = table._scene(pose, np.array([u, v]))
+    space, rake = world.space, world.rake
+    rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
+    step, space_p = chipmunk.lib.cpSpaceStep, space._space
+    for _ in range(10):
+        step(space_p, 0.0025)
+    start = time.perf_counter()
+    for _ in range(steps):
+        step(space_p, 0.0025)
+    return (time.perf_counter() - start) / steps
 
 
 def batch_floor(repeats: int = 5) -> dict:

@@ -291,21 +291,21 @@ def _every_step(table, q, dt, toy0):
     low = state.head_height[0].numpy() < table.config.contact_height
     substeps = table._substeps(pose[None], reach[None], dt)[0]
     path, touched = [tuple(toy0)], [False]
-    with table._scene(pose[0], np.asarray(toy0)) as world:
-        space, rake, toy, head, handle, touching = world.space, world.rake, world.toy, world.head, world.handle, world.touching
-        for t in range(len(pose) - 1):
-            head.filter = pymunk.ShapeFilter() if low[t] else pymunk.ShapeFilter(mask=0)
-            handle.unsafe_set_endpoints((-float(reach[t]), 0.0), (0.0, 0.0))
-            handle.filter = pymunk.ShapeFilter() if reach[t] > 0 else pymunk.ShapeFilter(mask=0)
-            rake.position, rake.angle = tuple(pose[t, :2]), float(pose[t, 2])
-            rake.velocity = tuple((pose[t + 1, :2] - pose[t, :2]) / dt)
-            rake.angular_velocity = float(pose[t + 1, 2] - pose[t, 2]) / dt
-            seen = touching[0] > 0
-            for _ in range(int(substeps[t])):
-                space.step(dt / int(substeps[t]))
-                seen |= touching[0] > 0
-            path.append(tuple(toy.position))
-            touched.append(seen)
+    world = table._scene(pose[0], np.asarray(toy0))
+    space, rake, toy, head, handle, touching = world.space, world.rake, world.toy, world.head, world.handle, world.touching
+    for t in range(len(pose) - 1):
+        head.filter = pymunk.ShapeFilter() if low[t] else pymunk.ShapeFilter(mask=0)
+        handle.unsafe_set_endpoints((-float(reach[t]), 0.0), (0.0, 0.0))
+        handle.filter = pymunk.ShapeFilter() if reach[t] > 0 else pymunk.ShapeFilter(mask=0)
+        rake.position, rake.angle = tuple(pose[t, :2]), float(pose[t, 2])
+        rake.velocity = tuple((pose[t + 1, :2] - pose[t, :2]) / dt)
+        rake.angular_velocity = float(pose[t + 1, 2] - pose[t, 2]) / dt
+        seen = touching[0] > 0
+        for _ in range(int(substeps[t])):
+            space.step(dt / int(substeps[t]))
+            seen |= touching[0] > 0
+        path.append(tuple(toy.position))
+        touched.append(seen)
     return torch.tensor(path, dtype=F64), torch.tensor(touched)
 
 

@@ -109,10 +109,15 @@ class DeltaRuleMap(nn.Module):
             raise ValueError(f"target must be a float or have shape {tuple(batch_shape)}, got {tuple(target.shape)}")
         return self._unit_normalise(x), unit.expand(batch_shape), target.expand(batch_shape)
 
-    def _step(self, x_hat: torch.Tensor, unit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """One NLMS step on :meth:`_prepared` arguments; returns the error before the update."""
-        error = target - (self.weight[unit] * x_hat).sum(-1)
-        self.weight.index_add_(0, unit.reshape(-1), (self.config.lr * error.unsqueeze(-1) * x_hat).reshape(-1, self.n_in))
+    def _step(self, x_hat: torch.Tensor, unit: torch.Tensor, target: torch.Tensor, row: torch.Tensor | None = None) -> torch.Tensor:
+        """One NLMS step on :meth:`_prepared` arguments; returns the error before the update.
+        ``row``: the one row learnt, as a view of the weights (updated in place: no gather, no scatter)."""
+        error = target - ((self.weight[unit] if row is None else row) * x_hat).sum(-1)
+        delta = self.config.lr * error.unsqueeze(-1) * x_hat
+        if row is None:
+            self.weight.index_add_(0, unit.reshape(-1), delta.reshape(-1, self.n_in))
+        else:
+            row.add_(delta)
         return error
 
     @torch.no_grad()
@@ -133,14 +138,9 @@ class DeltaRuleMap(nn.Module):
         if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
             raise ValueError(f"repeats must be >= 1, got {repeats}")
         x_hat, units, targets = self._prepared(x, unit, target)
-        if units.dim() == 0:  # one row: work on it in place (the same arithmetic as _step)
-            row, lr = self.weight[int(units)], self.config.lr
-            for _ in range(repeats):
-                error = targets - (row * x_hat).sum(-1)
-                row.add_(lr * error.unsqueeze(-1) * x_hat)
-            return error
+        rows = self.weight[int(units)] if units.dim() == 0 else None  # one row: a view to work on in place
         for _ in range(repeats):
-            error = self._step(x_hat, units, targets)
+            error = self._step(x_hat, units, targets, rows)
         return error
 
 

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import threading
-from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -151,8 +150,7 @@ class Table:
             world = self._local.world = _World(self.config)
         return world
 
-    @contextmanager
-    def _scene(self, pose0: np.ndarray, toy0: np.ndarray):
+    def _scene(self, pose0: np.ndarray, toy0: np.ndarray) -> "_World":
         """One scene: the toy held by table friction at ``toy0``, the rake's head bar and handle at ``pose0``.
 
         A new space with the thread's parts reset to the scene's start and new friction
@@ -161,7 +159,7 @@ class Table:
         """
         world = self._world()
         world.reset(pose0, toy0)
-        yield world
+        return world
 
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
@@ -220,7 +218,8 @@ class Table:
                 touched[which[hit]] = True
             scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, np.cos(pose[..., 2]), np.sin(pose[..., 2]))
             for b in np.flatnonzero(touched):
-                self._simulate_scene(scene.row(b), near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
+                row = scene.row(b)
+                self._simulate_scene(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -232,9 +231,9 @@ class Table:
             substeps=torch.from_numpy(simulated),
         )
 
-    def _simulate_scene(self, scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
-        """One scene, stepped only where something can happen (``near`` (T-1,): the steps in which the
-        rake can touch the toy resting at ``toy0``).
+    def _simulate_scene(self, world: "_World", scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
+        """One scene in ``world``, stepped only where something can happen (``near`` (T-1,): the steps
+        in which the rake can touch the toy resting at ``toy0``).
 
         A simulated control step places the rake where forward kinematics puts it
         and drives it by velocity to its next pose.  While the toy rests, a step in
@@ -243,21 +242,16 @@ class Table:
         step that can.  Every scene is integrated on its own, so a sample's outcome
         does not depend on its batch.
         """
-        with self._scene(scene.pose[0], toy0) as world:
-            self._step_scene(world, scene, near, toy0, dt, toy_out, contact_out, simulated_out)
-
-    def _step_scene(self, world, scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
         pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
         steps = pose.shape[0]
         touching = world.touching
-        space, rake, toy, head, handle = world.space, world.rake, world.toy, world.head, world.handle
-        passes_over, collides = _PASSES_OVER, _COLLIDES
         # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
         # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_skipped_steps_and_chipmunk_layer_change_nothing):
         # the same calls pymunk's setters and ``Space.step`` make, without their Python
         # overhead, which cost more than the physics.  The rake's parts are updated only
         # when what they are given changes (chipmunk's setters are idempotent).
-        cp, space_p, rake_p, toy_p, head_p, handle_p = _chipmunk.lib, space._space, rake._body, toy._body, head._shape, handle._shape
+        cp, space_p = _chipmunk.lib, world.space._space
+        rake_p, toy_p, head_p, handle_p = world.rake._body, world.toy._body, world.head._shape, world.handle._shape
         step = cp.cpSpaceStep
         head_low = handle_low = None
         handle_reach = 0.0  # the handle is built with no length
@@ -292,13 +286,13 @@ class Table:
                     cos, sin = scene.cos[t:end].tolist(), scene.sin[t:end].tolist()
                 if lows[i] != head_low:
                     head_low = lows[i]
-                    cp.cpShapeSetFilter(head_p, collides if head_low else passes_over)
+                    cp.cpShapeSetFilter(head_p, _COLLIDES if head_low else _PASSES_OVER)
                 if reaches[i] != handle_reach:
                     handle_reach = reaches[i]
                     cp.cpSegmentShapeSetEndpoints(handle_p, (-handle_reach, 0.0), (0.0, 0.0))
                 if (handle_reach > 0) != handle_low:
                     handle_low = handle_reach > 0
-                    cp.cpShapeSetFilter(handle_p, collides if handle_low else passes_over)
+                    cp.cpShapeSetFilter(handle_p, _COLLIDES if handle_low else _PASSES_OVER)
                 pu, pv, pa = poses[i]
                 cp.cpBodySetPosition(rake_p, (pu, pv))
                 cp.cpBodySetAngle(rake_p, pa)
