@@ -326,12 +326,19 @@ def test_skipped_steps_and_chipmunk_layer_change_nothing(table, dmp, six, pull, 
     assert skipped > 0
 
 
-def test_a_scene_does_not_remember_the_scenes_before_it(table, dmp, six, pull, behind):
-    """Bit for bit the same outcome whatever was simulated before, in the same thread."""
+def test_a_scene_does_not_remember_the_scenes_before_it(arm, dmp, six, pull, behind):
+    """Bit for bit the same outcome whatever was simulated before in the same thread: after
+    none, one, ... five other scenes with contacts (chipmunk files shapes by their number,
+    which cycles through its buckets as scenes are added to a space)."""
     q6, toys = six
-    first = table.rollout(q6, dmp.dt, toy_start=toys)
-    for traj in (pull[0], behind[1][None], q6.flip(0)):  # other scenes, with contacts
-        table.rollout(traj, dmp.dt)
-    again = table.rollout(q6, dmp.dt, toy_start=toys)
+    first = Table(arm).rollout(q6, dmp.dt, toy_start=toys)
     assert bool(first.touched.any())
-    assert torch.equal(first.toy, again.toy) and torch.equal(first.contact, again.contact)
+    moves = [(q6[b : b + 1], toys[b : b + 1]) for b in range(len(q6))] + [(q[None], None) for q in pull[0]] + [(behind[1][None], None)]
+    others = [(q, toy) for q, toy in moves if bool(Table(arm).rollout(q, dmp.dt, toy_start=toy).touched.all())]
+    assert len(others) >= 5
+    for k in range(6):
+        table = Table(arm)
+        for q, toy in others[:k]:
+            table.rollout(q, dmp.dt, toy_start=toy)
+        again = table.rollout(q6, dmp.dt, toy_start=toys)
+        assert torch.equal(first.toy, again.toy) and torch.equal(first.contact, again.contact), f"after {k} scenes"

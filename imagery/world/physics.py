@@ -362,8 +362,12 @@ class _World:
         #: What the toy's friction joints hold on to: a static body like a space's own
         #: (at the origin, unrotated), made once rather than with every space.
         self.table = pymunk.Body(body_type=pymunk.Body.STATIC)
-        self.space: pymunk.Space | None = None
-        self.scene: tuple = ()  # what the current scene's space holds
+        #: One space for the thread's scenes, emptied and renumbered between them (:meth:`reset`).
+        self.space = pymunk.Space()  # gravity (0, 0) by default: the table is horizontal
+        _chipmunk.lib.cpSpaceSetCollisionSlop(self.space._space, 0.0005)  # metres: chipmunk's default (0.1) assumes pixels
+        _chipmunk.lib.cpSpaceSetIterations(self.space._space, 20)
+        self.space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
+        self.scene: tuple = ()  # what the space holds
         #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
         self.touching = [0]
 
@@ -374,15 +378,17 @@ class _World:
         self.touching[0] -= 1
 
     def reset(self, pose0: np.ndarray, toy0: np.ndarray) -> None:
-        """A new space around the parts, reset to a scene's start.  A new space, not the last
-        one emptied: chipmunk numbers the shapes it is given, and the order it meets them in
-        (so the order of simultaneous contacts) would depend on the scenes before."""
-        c, cp = self.config, _chipmunk.lib
-        if self.space is not None:
-            self.space.remove(*self.scene)
-        space = self.space = pymunk.Space()  # gravity (0, 0) by default: the table is horizontal
-        cp.cpSpaceSetCollisionSlop(space._space, 0.0005)  # metres: chipmunk's default (0.1) assumes pixels
-        cp.cpSpaceSetIterations(space._space, 20)
+        """The space emptied and refilled with the parts reset to a scene's start and new
+        friction joints: nothing of an earlier scene remains.  Removing the shapes removes
+        their contacts (and accumulated impulses) and the new joints hold none; the shapes
+        are numbered from 0 again, as in a new space: chipmunk files them by number, and
+        the order it meets them in (so the order of simultaneous contacts) would otherwise
+        depend on how many scenes came before.  (A new space per scene gives the same
+        outcomes bit for bit and cost three times more than the scene's physics.)"""
+        c, cp, space = self.config, _chipmunk.lib, self.space
+        if self.scene:
+            space.remove(*self.scene)
+        cp.cpSpaceSetShapeIDCounter(space._space, 0)
         toy, rake = self.toy._body, self.rake._body
         cp.cpBodySetPosition(toy, tuple(toy0.tolist()))
         cp.cpBodySetAngle(toy, 0.0)
@@ -403,7 +409,6 @@ class _World:
             cp.cpConstraintSetMaxForce(joint._constraint, force)
         self.scene = (self.toy, self.disc, slide, spin, self.rake, self.head, self.handle)
         space.add(*self.scene)
-        space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
         self.touching[0] = 0
 
 
