@@ -35,6 +35,7 @@ The chest frame of this model: ``x`` points to the robot's left, ``y`` up,
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -249,6 +250,7 @@ class FoldedChain:
             if not torch.equal(fixed, eye):
                 self._offsets[name] = fixed.T.contiguous()
         self._cast: dict[tuple[torch.dtype, torch.device], tuple] = {}
+        self._local = threading.local()
 
     def _constants(self, dtype: torch.dtype, device: torch.device) -> tuple:
         key = (dtype, device)
@@ -274,18 +276,46 @@ class FoldedChain:
         depth = max((self.joints_above[link] for link in links), default=0)
         angles = flat[:, :depth].T
         cos, sin = torch.cos(angles), torch.sin(angles)
-        frames = [root]  # the pose of each joint's frame as columns (4, 3, N); the root's broadcasts
-        for j in range(depth):
-            parts = torch.mm(blocks[j], frames[-1].reshape(4, -1)).view(12, 3, -1)
-            frames.append(torch.addcmul(torch.addcmul(parts[8:], parts[:4], cos[j]), parts[4:8], sin[j]))
+        # Without autograd the products go to two buffers of this thread, in turn: a batch's
+        # products are megabytes, and memory that large, freshly allocated, is returned
+        # to the system and faulted in again on every call (it cost more than the arithmetic).
+        buffers = None if torch.is_grad_enabled() and q.requires_grad else self._buffers(12 * 3 * n, q.dtype, q.device)
         poses = {}
-        for link in links:
-            columns = frames[self.joints_above[link]]
-            if link in offsets:
-                columns = torch.mm(offsets[link], columns.reshape(4, -1)).view(4, 3, -1)
-            rows = columns.expand(4, 3, n).permute(2, 1, 0)  # (N, 3, 4): the top three rows of each pose
-            poses[link] = torch.cat([rows, bottom.expand(n, 1, 4)], dim=1).reshape(*batch, 4, 4)
+        frame = root  # the pose of the current joint's frame as columns (4, 3, N); the root's broadcasts
+        for j in range(depth + 1):
+            for link in links:
+                if self.joints_above[link] == j and link not in poses:
+                    columns = frame
+                    if link in offsets:
+                        columns = torch.mm(offsets[link], columns.reshape(4, -1)).view(4, 3, -1)
+                    rows = columns.expand(4, 3, n).permute(2, 1, 0)  # (N, 3, 4): the top three rows of each pose
+                    poses[link] = torch.cat([rows, bottom.expand(n, 1, 4)], dim=1).reshape(*batch, 4, 4)
+            if j == depth:
+                break
+            if buffers is None or j == 0:  # the root's product spans no batch
+                parts = torch.mm(blocks[j], frame.reshape(4, -1)).view(12, 3, -1)
+                frame = torch.addcmul(parts[8:], parts[:4], cos[j])
+            else:
+                parts = torch.mm(blocks[j], frame.reshape(4, -1), out=buffers[j % 2].view(12, -1)).view(12, 3, -1)
+                frame = parts[8:].addcmul_(parts[:4], cos[j])
+            frame = frame.addcmul_(parts[4:8], sin[j])
         return poses
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_local"}  # the buffers are per thread
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _local=threading.local())
+
+    def _buffers(self, size: int, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        """This thread's two product buffers of at least ``size`` elements (grown, never shrunk)."""
+        kept = getattr(self._local, "buffers", None)
+        if kept is None:
+            kept = self._local.buffers = {}
+        key = (dtype, device)
+        if key not in kept or kept[key][0].numel() < size:
+            kept[key] = tuple(torch.empty(size, dtype=dtype, device=device) for _ in range(2))
+        return tuple(b[:size] for b in kept[key])
 
 
 class Arm:

@@ -239,12 +239,14 @@ class Table:
         and drives it by velocity to its next pose.  While the toy rests, a step in
         which no colliding part of the rake can touch it (:func:`_touch_margins`)
         changes nothing and is not simulated: the vectorised test finds the next
-        step that can.  Every scene is integrated on its own, so a sample's outcome
-        does not depend on its batch.
+        step that can.  (The near steps before the first contact are simulated too:
+        chipmunk pairs the shapes as their bounding boxes meet, and the order of the
+        pairs, so of simultaneous contacts, depends on when that was.)  Every scene
+        is integrated on its own, so a sample's outcome does not depend on its batch.
         """
         pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
         steps = pose.shape[0]
-        touching = world.touching
+        touching, began = world.touching, world.began
         # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
         # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_skipped_steps_and_chipmunk_layer_change_nothing):
         # the same calls pymunk's setters and ``Space.step`` make, without their Python
@@ -252,13 +254,15 @@ class Table:
         # when what they are given changes (chipmunk's setters are idempotent).
         cp, space_p = _chipmunk.lib, world.space._space
         rake_p, toy_p, head_p, handle_p = world.rake._body, world.toy._body, world.head._shape, world.handle._shape
-        step = cp.cpSpaceStep
+        step, set_position, set_angle = cp.cpSpaceStep, cp.cpBodySetPosition, cp.cpBodySetAngle
+        set_velocity, set_spin = cp.cpBodySetVelocity, cp.cpBodySetAngularVelocity
+        toy_position, toy_spin = cp.cpBodyGetPosition, cp.cpBodyGetAngularVelocity
         head_low = handle_low = None
         handle_reach = 0.0  # the handle is built with no length
         here = near_for = np.asarray(toy0, dtype=np.float64)
         # ``near`` holds from step ``since`` on for the toy resting at ``near_for``; toy_out already
-        # holds the resting toy up to the first near step.
-        first = t = int(near.argmax())
+        # holds the resting toy up to the first step simulated.
+        t = first = int(near.argmax())
         since, last = 0, steps - 1
         while t < last:
             if t > first:  # after a simulated stretch: where can the rake touch the toy next?
@@ -282,7 +286,9 @@ class Table:
                 if i == 0:
                     end = t + _WINDOW + 1
                     poses, lows, reaches, counts = (x[t:end].tolist() for x in (pose, low, reach, substeps))
-                    bars, handles, velocities = scene.bar_margin[t:end].tolist(), scene.handle_margin[t:end].tolist(), scene.velocity[t:end].tolist()
+                    bars, handles = scene.bar_margin[t:end].tolist(), scene.handle_margin[t:end].tolist()
+                    places, angles = scene.pose[t:end, :2].tolist(), scene.pose[t:end, 2].tolist()
+                    moves, spins = scene.velocity[t:end, :2].tolist(), scene.velocity[t:end, 2].tolist()
                     cos, sin = scene.cos[t:end].tolist(), scene.sin[t:end].tolist()
                 if lows[i] != head_low:
                     head_low = lows[i]
@@ -293,24 +299,23 @@ class Table:
                 if (handle_reach > 0) != handle_low:
                     handle_low = handle_reach > 0
                     cp.cpShapeSetFilter(handle_p, _COLLIDES if handle_low else _PASSES_OVER)
-                pu, pv, pa = poses[i]
-                cp.cpBodySetPosition(rake_p, (pu, pv))
-                cp.cpBodySetAngle(rake_p, pa)
-                vu, vv, w = velocities[i]
-                cp.cpBodySetVelocity(rake_p, (vu, vv))
-                cp.cpBodySetAngularVelocity(rake_p, w)
-                seen = touching[0] > 0
+                set_position(rake_p, places[i])
+                set_angle(rake_p, angles[i])
+                set_velocity(rake_p, moves[i])
+                set_spin(rake_p, spins[i])
+                # In contact during the step: at its start, or a contact began in one of its
+                # sub-steps (one that begins does not end in the same sub-step).
+                began[0] = touching[0] > 0
                 k = counts[i]
                 h = dt / k
                 for _ in range(k):
                     step(space_p, h)
-                    seen = seen or touching[0] > 0
-                touched.append(seen)
-                p = cp.cpBodyGetPosition(toy_p)
+                touched.append(began[0])
+                p = toy_position(toy_p)
                 u, v = p.x, p.y
                 path.append((u, v))
                 t += 1
-                if touching[0] == 0 and abs(cp.cpBodyGetAngularVelocity(toy_p)) < 1e-4:
+                if touching[0] == 0 and abs(toy_spin(toy_p)) < 1e-4:
                     speed = cp.cpBodyGetVelocity(toy_p)
                     if math.sqrt(speed.x**2 + speed.y**2) < 1e-6 and (
                         t >= last or not _near(poses[i + 1], cos[i + 1], sin[i + 1], lows[i + 1], reaches[i + 1], u, v, bars[i + 1], handles[i + 1])
@@ -370,9 +375,11 @@ class _World:
         self.scene: tuple = ()  # what the space holds
         #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
         self.touching = [0]
+        self.began = [False]  # set when a contact begins
 
     def _begin(self, _arbiter, _space, _data) -> None:
         self.touching[0] += 1
+        self.began[0] = True
 
     def _separate(self, _arbiter, _space, _data) -> None:
         self.touching[0] -= 1
@@ -430,17 +437,19 @@ def _touches(start, end, low, reach, substeps, point, toy_radius: float) -> np.n
     from one control pose to the next), and a contact starts where a part's centre line is
     nearer the toy's centre than the two radii; :data:`_CONTACT_SLACK` keeps the test on
     the safe side of rounding."""
-    hits = np.zeros(len(start), dtype=bool)
-    for k in np.unique(substeps):  # a few distinct counts: a (rows, k + 1) block each
-        rows = substeps == k
-        fraction = np.arange(int(k) + 1) / k
-        a, b = start[rows], end[rows]
-        poses = a[:, None] + (b - a)[:, None] * fraction[:, None]
-        bar, stick = _part_distances(poses, reach[rows, None], point[rows, None])
-        hit = (bar < toy_radius + RAKE.head_radius + _CONTACT_SLACK) & low[rows, None]
-        hit |= (stick < toy_radius + RAKE.handle_radius + _CONTACT_SLACK) & (reach[rows, None] > 0)
-        hits[rows] = hit.any(axis=1)
-    return hits
+    if len(start) == 0:
+        return np.zeros(0, dtype=bool)
+    # Every sub-step pose of every step in one flat block: step r's k_r + 1 poses in a row.
+    counts = substeps.astype(np.int64) + 1
+    row = np.repeat(np.arange(len(start)), counts)
+    first = np.cumsum(counts) - counts
+    fraction = (np.arange(len(row)) - first[row]) / substeps[row]  # 0, 1/k, ..., 1
+    a = start[row]
+    poses = a + (end[row] - a) * fraction[:, None]
+    bar, stick = _part_distances(poses, reach[row], point[row])
+    hit = (bar < toy_radius + RAKE.head_radius + _CONTACT_SLACK) & low[row]
+    hit |= (stick < toy_radius + RAKE.handle_radius + _CONTACT_SLACK) & (reach[row] > 0)
+    return np.logical_or.reduceat(hit, first)
 
 
 def _near_steps(pose, low, reach, point, bar_margin, handle_margin) -> np.ndarray:
