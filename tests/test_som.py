@@ -128,6 +128,8 @@ def test_schedule_goes_from_start_to_end_values():
     assert som.schedule(10_000) == pytest.approx((0.05, 0.5))
     lr_mid, sigma_mid = som.schedule(50)
     assert 0.05 < lr_mid < 0.5 and 0.5 < sigma_mid < 1.0
+    # What learning uses, many steps at a time, is this schedule to the last bit.
+    assert som._schedules(40, 80) == [som.schedule(t) for t in range(40, 120)]
 
 
 @pytest.mark.parametrize(

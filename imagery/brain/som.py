@@ -158,6 +158,12 @@ class ImagerySOM(nn.Module):
         frac = min(step / c.decay_steps, 1.0)
         return c.lr_start * (c.lr_end / c.lr_start) ** frac, c.sigma_start * (c.sigma_end / c.sigma_start) ** frac
 
+    def _schedules(self, start: int, n: int) -> list[tuple[float, float]]:
+        """:meth:`schedule` of steps ``start`` ... ``start + n - 1``, the same arithmetic in one pass."""
+        c = self.config
+        lr_ratio, sigma_ratio, decay = c.lr_end / c.lr_start, c.sigma_end / c.sigma_start, c.decay_steps
+        return [(c.lr_start * lr_ratio**frac, c.sigma_start * sigma_ratio**frac) for frac in (min(t / decay, 1.0) for t in range(start, start + n))]
+
     def _situation(self, x: torch.Tensor, name: str) -> torch.Tensor:
         x = torch.as_tensor(x, dtype=self.prototypes.dtype, device=self.prototypes.device)
         if x.dim() < 1 or x.shape[-1] != self.n_pc:
@@ -260,7 +266,7 @@ class ImagerySOM(nn.Module):
         """
         k = len(afters)
         start = int(self.steps)
-        schedule = torch.tensor([self.schedule(t) for t in range(start, start + repeats * k)], dtype=self.prototypes.dtype, device=self.prototypes.device)
+        schedule = torch.tensor(self._schedules(start, repeats * k), dtype=self.prototypes.dtype, device=self.prototypes.device)
         lr, sigma = schedule[:, 0, None], schedule[:, 1, None]  # (T, 1)
         winner = (self.prototypes[:, : self.n_cue] - cue).square().sum(-1).argmin()
         own = self.band == action

@@ -125,10 +125,11 @@ class RakeState:
         )
 
 
-def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (...,) from ``point`` (..., 2) to the head bar's and to the low handle's centre lines."""
+def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray, cos_sin: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (...,) from ``point`` (..., 2) to the head bar's and to the low handle's centre lines
+    (``cos_sin``: the cosine and sine of the pose's angle, where already known)."""
     half = RAKE.head_width / 2
-    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    c, s = (np.cos(pose[..., 2]), np.sin(pose[..., 2])) if cos_sin is None else cos_sin
     ru, rv = point[..., 0] - pose[..., 0], point[..., 1] - pose[..., 1]
     across = np.clip(-s * ru + c * rv, -half, half)  # along the bar (body y)
     bar = np.hypot(ru + across * s, rv - across * c)

@@ -207,7 +207,8 @@ class Table:
             margins = _touch_margins(pose, reach, c.toy_radius)
             # Scenes in which the rake never touches the resting toy need no physics at all: the
             # toy stays where it is.  (Tested at every sub-step pose of the steps it comes near in.)
-            near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins)
+            cos, sin = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+            near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins, (cos[:, :-1], sin[:, :-1]))
             touched = np.zeros(n, dtype=bool)
             order = np.cumsum(near, axis=1) * near  # 1, 2, ... along each scene's near steps
             # A rake that touches mostly does so soon after it comes near: its first few
@@ -216,7 +217,7 @@ class Table:
                 which, when = (chosen & ~touched[:, None]).nonzero()
                 hit = _touches(pose[which, when], pose[which, when + 1], low[which, when], reach[which, when], substeps[which, when], toy0[which], c.toy_radius)
                 touched[which[hit]] = True
-            scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, np.cos(pose[..., 2]), np.sin(pose[..., 2]))
+            scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, cos, sin)
             for b in np.flatnonzero(touched):
                 row = scene.row(b)
                 self._simulate_scene(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
@@ -267,7 +268,7 @@ class Table:
         while t < last:
             if t > first:  # after a simulated stretch: where can the rake touch the toy next?
                 if not np.array_equal(here, near_for):  # it moved: the near steps anew
-                    near, since, near_for = _near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, scene.bar_margin[t:], scene.handle_margin[t:]), t, here
+                    near, since, near_for = _near_steps(pose[t:-1], low[t:-1], reach[t:-1], here, scene.bar_margin[t:], scene.handle_margin[t:], (scene.cos[t:-1], scene.sin[t:-1])), t, here
                 ahead = np.flatnonzero(near[t - since :])
                 if len(ahead) == 0:
                     toy_out[t + 1 :] = here
@@ -452,9 +453,9 @@ def _touches(start, end, low, reach, substeps, point, toy_radius: float) -> np.n
     return np.logical_or.reduceat(hit, first)
 
 
-def _near_steps(pose, low, reach, point, bar_margin, handle_margin) -> np.ndarray:
+def _near_steps(pose, low, reach, point, bar_margin, handle_margin, cos_sin=None) -> np.ndarray:
     """Whether a colliding part of the rake at ``pose`` (..., 3) is within its margin of ``point``."""
-    bar, stick = _part_distances(pose, reach, point)
+    bar, stick = _part_distances(pose, reach, point, cos_sin)
     return ((bar < bar_margin) & low) | ((stick < handle_margin) & (reach > 0))
 
 
