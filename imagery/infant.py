@@ -31,6 +31,7 @@ reports (:class:`~imagery.development.DevelopmentReport`,
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -282,6 +283,17 @@ class Infant:
             "affordance": {str(p + 1): [round(float(a), 4) for a in affordance[p]] for p in range(4)},
             "goals": {str(p + 1): {EVENTS[g]: round(float(goals[p, g]), 4) for g in range(len(EVENTS))} for p in range(4)},
         }
+
+    def copy(self) -> "Infant":
+        """An independent infant equal to this one saved and loaded again, without the file
+        (what each stage-B condition of an experiment starts from): its own brain and
+        generator state, the same playground (shared, stateless)."""
+        twin = copy.copy(self)
+        twin.brain = copy.deepcopy(self.brain)
+        twin.generator = torch.Generator().set_state(self.generator.get_state())
+        twin.skills, twin.missing, twin.training = list(self.skills), list(self.missing), [dict(t) for t in self.training]
+        twin.discarded = [dict(d) for d in self.discarded]
+        return twin
 
     # -- checkpoints -----------------------------------------------------------------
     def _tensors(self) -> dict[str, torch.Tensor]:

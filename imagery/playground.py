@@ -22,7 +22,9 @@ path of the arm and rake (DMP, then forward kinematics), without the table.
 from __future__ import annotations
 
 import math
+import threading
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
@@ -42,6 +44,9 @@ N_JOINTS, N_BASIS = len(JOINT_NAMES), 4
 #: A trajectory asking for more than this beyond a joint limit (rad) is rejected.
 _MAX_BEYOND_LIMITS = math.pi
 N_PARAMS = N_JOINTS * (1 + N_BASIS)
+#: End states :meth:`Playground.end_states` keeps (least recently used dropped first):
+#: an infant's stage B makes a few dozen distinct movements; each costs about 0.6 kB.
+END_STATES_KEPT = 4096
 
 
 @dataclass
@@ -85,6 +90,14 @@ class Playground:
         self.postures = torch.tensor([POSTURES[k] for k in sorted(POSTURES)], dtype=torch.float32)
         self.toy_start = torch.tensor(table.toy_start, dtype=torch.float32)
         self._posture_views = self.camera.see(self.postures, self.toy_start.expand(len(POSTURES), 2))
+        self._end_states: OrderedDict[bytes, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = OrderedDict()
+        self._end_states_lock = threading.Lock()
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_end_states", "_end_states_lock")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _end_states=OrderedDict(), _end_states_lock=threading.Lock())
 
     @property
     def n_pc(self) -> int:
@@ -136,6 +149,43 @@ class Playground:
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
         return Outcome(rollout, q_end, toy_end, rejected, self.camera)
+
+
+    def end_states(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Where skills ``theta`` (B, 35) performed from ``start`` (B, 7) with the toy at ``toy``
+        (B, 2) leave the arm, the toy and the eyes: :meth:`perform`'s ``q_end``, ``toy_end``
+        and ``seen_after``, each movement remembered once made.
+
+        Exact: the physics and the camera are deterministic and a sample's outcome does
+        not depend on the rest of its batch (tests/test_playground.py), so a movement
+        already made from the same state (the same bits) is not simulated again, and
+        those that are new are performed as one batch.  Stage B repeats a few movements
+        from a few states hundreds of times.  Keeps :data:`END_STATES_KEPT` end states.
+        """
+        keys = [b"|".join(parts) for parts in zip(*(_row_bytes(t) for t in (theta, start, toy)))]
+        with self._end_states_lock:
+            known = [self._end_states.get(k) for k in keys]
+            for k, found in zip(keys, known):
+                if found is not None:
+                    self._end_states.move_to_end(k)
+        new = [b for b, found in enumerate(known) if found is None]
+        if new:
+            rows = torch.tensor(new)
+            outcome = self.perform(theta[rows], start[rows], toy[rows])
+            with self._end_states_lock:
+                for b, *end in zip(new, outcome.q_end, outcome.toy_end, outcome.seen_after):
+                    known[b] = self._end_states[keys[b]] = tuple(x.clone() for x in end)
+                while len(self._end_states) > END_STATES_KEPT:
+                    self._end_states.popitem(last=False)
+        q_end, toy_end, seen = (torch.stack(parts) for parts in zip(*known))
+        return q_end, toy_end, seen
+
+
+def _row_bytes(t: torch.Tensor) -> list[bytes]:
+    """Each row of ``t`` (B, ...) as its dtype's name and its bytes: what makes two inputs the same."""
+    rows = t.detach().cpu().contiguous().reshape(t.shape[0], -1)
+    name = str(rows.dtype).encode()
+    return [name + r.view(torch.uint8).numpy().tobytes() for r in rows]
 
 
 @lru_cache(maxsize=4)

@@ -172,9 +172,9 @@ class _Scene:
 
     def perform(self, theta: torch.Tensor, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Perform skills ``theta`` (B, N_PARAMS) in the live trials: (x1, retrieved)."""
-        outcome = self.playground.perform(theta, self.q[live], self.toy[live])
-        self.q[live], self.toy[live] = outcome.q_end, outcome.toy_end
-        return outcome.seen_after, retrieved(outcome.toy_end, self.playground.table.config)
+        q_end, toy_end, seen = self.playground.end_states(theta, self.q[live], self.toy[live])
+        self.q[live], self.toy[live] = q_end, toy_end
+        return seen, retrieved(toy_end, self.playground.table.config)
 
 
 class Child:

@@ -84,6 +84,23 @@ def test_an_infant_developed_in_memory_round_trips_exactly(tmp_path):
     assert_same_behaviour(infant, loaded)
 
 
+def test_a_copy_is_the_infant_loaded_again_and_independent(saved):
+    """What an experiment's conditions start from: a copy trains and tests exactly as the
+    infant loaded from its file does, and leaves the original as it was."""
+    original = Infant.load(saved)
+    before = {k: v.clone() for k, v in original.brain.state_dict().items()}
+    for child, posture in (("reactive", 1), ("planning", 4)):
+        twin, loaded = original.copy(), Infant.load(saved)
+        assert_same_infant(twin, loaded)
+        sequencing.train(twin, child, posture, 4)
+        sequencing.train(loaded, child, posture, 4)
+        assert_same_infant(twin, loaded)
+        ra, rb = sequencing.evaluate(twin, child, posture, 3), sequencing.evaluate(loaded, child, posture, 3)
+        assert [x.to_dict() for x in ra.attempts] == [x.to_dict() for x in rb.attempts]
+    assert_same_infant(original, Infant.load(saved))
+    assert all(torch.equal(v, before[k]) for k, v in original.brain.state_dict().items())
+
+
 def test_an_undeveloped_infant_round_trips(tmp_path):
     infant = Infant(14, 9)
     loaded = Infant.load(infant.save(tmp_path / "baby.safetensors"))

@@ -113,3 +113,42 @@ def test_seen_retrieval_reads_the_toy_off_the_situation(playground):
     near = playground.camera.see(playground.posture(1)[None], torch.tensor([table.reach_centre]))
     assert tasks.seen_retrieved(near, playground.camera, table).tolist() == [True]
     assert tasks.seen_retrieved(torch.zeros_like(views), playground.camera, table).tolist() == [False] * 4
+
+
+def test_a_sample_does_the_same_in_any_batch(playground):
+    """What lets stage B remember end states: a sample's outcome, bit for bit, alone or in
+    any batch (the DMP, forward kinematics, physics and camera are per sample)."""
+    infant = Infant(22, 3)
+    generator = torch.Generator().manual_seed(1)
+    theta = infant.theta[torch.randint(10, (12,), generator=generator)]
+    start = playground.posture(torch.randint(1, 5, (12,), generator=generator))
+    toy = playground.toy_start + 0.02 * torch.randn(12, 2, generator=generator)
+    together = playground.perform(theta, start, toy)
+    assert bool(together.rollout.touched.any())
+    for b in range(12):
+        _same_as_alone(together, playground.perform(theta, start, toy), b)
+        alone = playground.perform(theta[b : b + 1], start[b : b + 1], toy[b : b + 1])
+        for name in ("q_end", "toy_end", "seen_after"):
+            assert torch.equal(getattr(together, name)[b], getattr(alone, name)[0]), (b, name)
+
+
+def test_end_states_are_performs_remembered(playground, monkeypatch):
+    import imagery.playground as module
+
+    infant = Infant(22, 4)
+    theta = infant.theta[torch.tensor([0, 1, 0, 2, 1])]
+    start = playground.posture(torch.tensor([1, 4, 1, 2, 4]))
+    toy = playground.toy_start.expand(5, 2)
+    made = playground.perform(theta, start, toy)
+    for rows in ([0, 1, 2, 3, 4], [2], [4, 3, 0], [1, 1]):  # new, repeated within and across calls
+        q_end, toy_end, seen = playground.end_states(theta[rows], start[rows], toy[rows])
+        assert torch.equal(q_end, made.q_end[rows]) and torch.equal(toy_end, made.toy_end[rows])
+        assert torch.equal(seen, made.seen_after[rows])
+    seen[0] += 1.0  # what it returns is the caller's
+    assert torch.equal(playground.end_states(theta[:1], start[:1], toy[:1])[2], made.seen_after[:1])
+    # The same numbers in another dtype are another input (computed in that dtype), and the memory is bounded.
+    monkeypatch.setattr(module, "END_STATES_KEPT", 3)
+    wide = [x[:2].double() for x in (theta, start, toy)]
+    assert torch.equal(playground.end_states(*wide)[0], playground.perform(*wide).q_end)
+    assert not torch.equal(playground.perform(*wide).q_end, made.q_end[:2])
+    assert len(playground._end_states) == 3

@@ -50,7 +50,7 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
                     "paths": dict.fromkeys(sequencing.PATHS, 0),
                 })
                 continue
-            subject = Infant.load(checkpoint)  # every condition starts from the developed infant
+            subject = infant.copy()  # every condition starts from the developed infant
             sequencing.train(subject, child, posture, trials)
             outcome = sequencing.evaluate(subject, child, posture, config.tests)
             results.append({
