@@ -373,7 +373,7 @@ class _World:
         _chipmunk.lib.cpSpaceSetCollisionSlop(self.space._space, 0.0005)  # metres: chipmunk's default (0.1) assumes pixels
         _chipmunk.lib.cpSpaceSetIterations(self.space._space, 20)
         self.space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
-        self.scene: tuple = ()  # what the space holds
+        self.scene: tuple = ()  # the current scene's friction joints
         #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
         self.touching = [0]
         self.began = [False]  # set when a contact begins
@@ -389,14 +389,20 @@ class _World:
         """The space emptied and refilled with the parts reset to a scene's start and new
         friction joints: nothing of an earlier scene remains.  Removing the shapes removes
         their contacts (and accumulated impulses) and the new joints hold none; the shapes
-        are numbered from 0 again, as in a new space: chipmunk files them by number, and
-        the order it meets them in (so the order of simultaneous contacts) would otherwise
-        depend on how many scenes came before.  (A new space per scene gives the same
-        outcomes bit for bit and cost three times more than the scene's physics.)"""
-        c, cp, space = self.config, _chipmunk.lib, self.space
+        are numbered from 0 again, as in a new space (chipmunk files shapes in hash sets by
+        number: renumbered, every scene files them alike).  A new space per scene gives the
+        same outcomes bit for bit (tests/test_world.py) and cost more than most scenes' physics."""
+        c, cp, space = self.config, _chipmunk.lib, self.space._space
+        # Through chipmunk's own calls (pymunk's add and remove cost more than the rest of
+        # the scene's set-up); pymunk's finalizers take a part out of its space before freeing it.
         if self.scene:
-            space.remove(*self.scene)
-        cp.cpSpaceSetShapeIDCounter(space._space, 0)
+            for shape in (self.disc, self.head, self.handle):
+                cp.cpSpaceRemoveShape(space, shape._shape)
+            for joint in self.scene:
+                cp.cpSpaceRemoveConstraint(space, joint._constraint)
+            cp.cpSpaceRemoveBody(space, self.toy._body)
+            cp.cpSpaceRemoveBody(space, self.rake._body)
+        cp.cpSpaceSetShapeIDCounter(space, 0)
         toy, rake = self.toy._body, self.rake._body
         cp.cpBodySetPosition(toy, tuple(toy0.tolist()))
         cp.cpBodySetAngle(toy, 0.0)
@@ -415,8 +421,14 @@ class _World:
         for joint, force in ((slide, normal), (spin, normal * c.toy_radius)):
             cp.cpConstraintSetMaxBias(joint._constraint, 0.0)
             cp.cpConstraintSetMaxForce(joint._constraint, force)
-        self.scene = (self.toy, self.disc, slide, spin, self.rake, self.head, self.handle)
-        space.add(*self.scene)
+        self.scene = (slide, spin)  # the scene's own parts; the bodies and shapes are the thread's
+        cp.cpSpaceAddBody(space, toy)
+        cp.cpSpaceAddBody(space, rake)
+        cp.cpSpaceAddShape(space, self.disc._shape)  # shapes numbered 0, 1, 2, as in a new space
+        cp.cpSpaceAddConstraint(space, slide._constraint)
+        cp.cpSpaceAddConstraint(space, spin._constraint)
+        cp.cpSpaceAddShape(space, self.head._shape)
+        cp.cpSpaceAddShape(space, self.handle._shape)
         self.touching[0] = 0
 
 
