@@ -241,9 +241,9 @@ class PlanningChild(Child):
         """Predicted situations after ``action`` (B,) in ``x`` (B, n_pc); unfamiliar pairs change nothing."""
         model = self.forward_model
         with torch.no_grad():
-            predicted = model.imagine(x, action)
-            familiar = model.match_distance(x, action) <= self.config.familiarity
-        return torch.where(familiar[:, None], predicted, x)
+            recall = getattr(model, "recall", None)  # both at once, where the model can
+            predicted, distance = recall(x, action) if recall is not None else (model.imagine(x, action), model.match_distance(x, action))
+        return torch.where((distance <= self.config.familiarity)[:, None], predicted, x)
 
     def practise(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
         """In training the planning child practises on imagined transitions: nothing moves."""

@@ -202,6 +202,26 @@ def test_the_planning_childs_choices_follow_c3s_predictions(imagined_after, tmp_
         assert not any(e["rewarding"] for e in a.imagined[: candidates.index(target)])
 
 
+def test_a_forward_model_of_ones_own_plans_as_c3_does():
+    """Any module with imagine and match_distance stands in for C3 (which answers both at once, recall)."""
+    infant = _infants.fresh()
+
+    class TwoQuestions:
+        def imagine(self, before, action):
+            return infant.imagery.imagine(before, action)
+
+        def match_distance(self, before, action):
+            return infant.imagery.match_distance(before, action)
+
+    x = infant.playground.posture_view(torch.tensor([1, 4]))
+    state = infant.generator.get_state()
+    chosen, thoughts = PlanningChild(infant).plan(x)
+    infant.generator.set_state(state)
+    again, thought_again = PlanningChild(infant, TwoQuestions()).plan(x)
+    assert torch.equal(again, chosen) and thought_again == thoughts
+    assert any(e["rewarding"] for e in thoughts[0])  # from posture 1 it imagines the pull retrieving
+
+
 def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
     infant = _infants.fresh()
     x1 = infant.playground.posture_view(1)[None]

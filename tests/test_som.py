@@ -78,6 +78,9 @@ def test_batched_imagine_and_bmu_match_single_calls():
     for i in range(5):
         assert torch.equal(som.imagine(before[i], int(action[i])), batched[i])
         assert som.bmu(before[i], action[i]).shape == ()
+    # recall: both of a planner's questions from one match
+    imagined, distance = som.recall(before, action)
+    assert torch.equal(imagined, batched) and torch.equal(distance, som.match_distance(before, action))
 
 
 def test_batched_learn_equals_successive_calls():

@@ -3,7 +3,9 @@
 :class:`ForwardModel` is the interface the planning child
 (:class:`~imagery.sequencing.PlanningChild`) needs; C3's
 :class:`~imagery.brain.som.ImagerySOM` implements it, and any other module with
-these two methods (an MLP, a physics oracle) can stand in for it.
+these two methods (an MLP, a physics oracle) can stand in for it.  A model may also
+have ``recall(before, action) -> (imagined, distance)``, both from one computation:
+the planner then calls it instead of the two (C3 has it).
 """
 
 from __future__ import annotations

@@ -207,6 +207,11 @@ class ImagerySOM(nn.Module):
         """Predicted situation after doing ``action`` in ``before``, shape (..., n_pc): the BMU's after part."""
         return self.prototypes[self.bmu(before, action), self.n_cue :]
 
+    def recall(self, before: torch.Tensor, action: int | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`imagine` and :meth:`match_distance` from one match: (situation (..., n_pc), distance (...,))."""
+        unit, distance = self._match(before, action)
+        return self.prototypes[unit, self.n_cue :], distance
+
     @torch.no_grad()
     def learn(self, before: torch.Tensor, action: int | torch.Tensor, after: torch.Tensor, repeats: int = 1) -> torch.Tensor:
         """Online Kohonen update(s) on (before, action, after) samples, each presented
