@@ -5,10 +5,11 @@ torch thread, and reported with its number of repeats and its spread (min, media
 
 ``infant_seconds``, ``stage_a``
     Stage A of a 22-month infant (seed 0), and where its time goes, measured in one
-    more run with a timer around each component: the physics (chipmunk and the
-    stepping loop, per scene), the forward kinematics of the rake (and what is
-    projected on the table), the DMP, the camera, the Hebbian maps C1 and C2, the
-    SOM C3, and the rest (events, PI^BB, bookkeeping).
+    more run with a timer around each component: the physics (chipmunk, the stepping
+    loop, setting up each scene, the sub-step counts and the tests that find the steps
+    and scenes in which the rake can touch the toy), the forward kinematics of the rake
+    (and what is projected on the table), the DMP, the camera, the Hebbian maps C1 and
+    C2, the SOM C3, and the rest (events, PI^BB, the rollout's bookkeeping).
 ``stage_b_seconds``
     The same infant trained (10 trials) and tested (10 trials) by both children
     on postures 1 and 4: an infant's conditions in simulation 1.
@@ -149,10 +150,12 @@ def _stopwatches(totals: dict[str, float]):
     from .brain.som import ImagerySOM
     from .playground import Playground
     from .vision import Camera
-    from .world import Table
+    from .world import Table, physics
 
     targets = [
-        (Table, "_simulate_scene", "physics"), (Table, "rake_state", "forward kinematics"),
+        (Table, "_simulate_scene", "physics"), (Table, "_scene", "physics"), (Table, "_substeps", "physics"),
+        (physics, "_touch_margins", "physics"), (physics, "_near_steps", "physics"), (physics, "_touches", "physics"),
+        (Table, "rake_state", "forward kinematics"),
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
         (DeltaRuleMap, "learn", "C1, C2"), (ImagerySOM, "learn", "C3"), (ImagerySOM, "learn_outcomes", "C3"),
     ]

@@ -108,9 +108,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"imagery: error: {message} (see: {self.prog} --help)\n")
 
 
+class _Children:
+    """The children's names (``--child`` choices), read from :mod:`imagery.sequencing` only when
+    argparse needs them: importing it imports torch, and ``imagery --help`` answers without."""
+
+    @staticmethod
+    def _names() -> tuple[str, ...]:
+        from .sequencing import CHILDREN
+
+        return CHILDREN
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
-    from .sequencing import CHILDREN
 
     parser = _Parser(prog="imagery", description="A simulated iCub infant learning, through play, to use a rake "
                      "(the model: docs/model.md; usage: README).")
@@ -163,7 +179,7 @@ def _parser() -> argparse.ArgumentParser:
                 "Trains the infant's C4 (Q-learning) for --trials trials, then tests it for --tests trials of 5 "
                 "attempts each. The checkpoint is not changed; --out saves the trained infant.")
     p.add_argument("checkpoint", help="an infant's checkpoint (.safetensors)")
-    p.add_argument("--child", choices=CHILDREN, required=True,
+    p.add_argument("--child", choices=_Children(), metavar="CHILD", required=True,
                    help="reactive: acts on its choice; planning: imagines outcomes with C3 before acting")
     p.add_argument("--posture", type=int, choices=(1, 4), required=True, help="1 tool behind toy, 4 tool far from toy")
     p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")

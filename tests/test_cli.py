@@ -164,6 +164,16 @@ def test_version_and_help(capsys):
             assert action.help, f"imagery {name} {action.option_strings or action.dest}: no help"
 
 
+def test_help_and_bad_flags_answer_without_importing_torch():
+    """``imagery --help`` (and a sub-command's, and a misspelt flag) answer before torch is imported."""
+    probe = ("import sys\nfrom imagery.cli import main\n"
+             "for argv in (['--help'], ['experiment', '--help'], ['experiment', '--bogus']):\n"
+             "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
+             "print('torch' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.stdout.strip().splitlines()[-1] == "False", done.stdout + done.stderr
+
+
 def test_sequence_seed_and_out(checkpoint, tmp_path, capsys):
     out = tmp_path / "trained.safetensors"
     argv = ["sequence", checkpoint, "--child", "reactive", "--posture", "1", "--trials", "2", "--tests", "4", "--seed", "3"]
