@@ -153,9 +153,9 @@ class Table:
     def _scene(self, pose0: np.ndarray, toy0: np.ndarray) -> "_World":
         """One scene: the toy held by table friction at ``toy0``, the rake's head bar and handle at ``pose0``.
 
-        A new space with the thread's parts reset to the scene's start and new friction
-        joints: nothing of an earlier scene (contacts, accumulated impulses, the collision
-        tree, the shapes' numbers) remains.
+        The thread's space, emptied and refilled with its parts reset to the scene's start
+        and new friction joints: nothing of an earlier scene (contacts, accumulated
+        impulses, the shapes' numbers) remains (:meth:`_World.reset`).
         """
         world = self._world()
         world.reset(pose0, toy0)
@@ -348,7 +348,7 @@ class _SceneData:
 
 class _World:
     """The toy (a disc held by two friction joints) and the rake (a kinematic body with two
-    segments: the head bar and the handle's low stretch), and the space of the current scene."""
+    segments: the head bar and the handle's low stretch), and the space their scenes run in."""
 
     def __init__(self, config: TableConfig):
         c = self.config = config
