@@ -328,8 +328,9 @@ def test_skipped_steps_and_chipmunk_layer_change_nothing(table, dmp, six, pull, 
 
 def test_a_scene_does_not_remember_the_scenes_before_it(arm, dmp, six, pull, behind):
     """Bit for bit the same outcome whatever was simulated before in the same thread: after
-    none, one, ... five other scenes with contacts (chipmunk files shapes by their number,
-    which cycles through its buckets as scenes are added to a space)."""
+    none, one, ... five other scenes with contacts in the thread's one space.  (The space
+    also renumbers its shapes between scenes, as a new space would number them; no scene
+    found so far comes out differently without that, so this test does not cover it.)"""
     q6, toys = six
     first = Table(arm).rollout(q6, dmp.dt, toy_start=toys)
     assert bool(first.touched.any())
