@@ -150,7 +150,6 @@ class Playground:
         toy_end = rollout.toy[:, -1].float()
         return Outcome(rollout, q_end, toy_end, rejected, self.camera)
 
-
     def end_states(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Where skills ``theta`` (B, 35) performed from ``start`` (B, 7) with the toy at ``toy``
         (B, 2) leave the arm, the toy and the eyes: :meth:`perform`'s ``q_end``, ``toy_end``

@@ -373,7 +373,7 @@ class _World:
         _chipmunk.lib.cpSpaceSetCollisionSlop(self.space._space, 0.0005)  # metres: chipmunk's default (0.1) assumes pixels
         _chipmunk.lib.cpSpaceSetIterations(self.space._space, 20)
         self.space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
-        self.scene: tuple = ()  # the current scene's friction joints
+        self.joints: tuple = ()  # the current scene's friction joints
         #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
         self.touching = [0]
         self.began = [False]  # set when a contact begins
@@ -395,10 +395,10 @@ class _World:
         c, cp, space = self.config, _chipmunk.lib, self.space._space
         # Through chipmunk's own calls (pymunk's add and remove cost more than the rest of
         # the scene's set-up); pymunk's finalizers take a part out of its space before freeing it.
-        if self.scene:
+        if self.joints:
             for shape in (self.disc, self.head, self.handle):
                 cp.cpSpaceRemoveShape(space, shape._shape)
-            for joint in self.scene:
+            for joint in self.joints:
                 cp.cpSpaceRemoveConstraint(space, joint._constraint)
             cp.cpSpaceRemoveBody(space, self.toy._body)
             cp.cpSpaceRemoveBody(space, self.rake._body)
@@ -421,7 +421,7 @@ class _World:
         for joint, force in ((slide, normal), (spin, normal * c.toy_radius)):
             cp.cpConstraintSetMaxBias(joint._constraint, 0.0)
             cp.cpConstraintSetMaxForce(joint._constraint, force)
-        self.scene = (slide, spin)  # the scene's own parts; the bodies and shapes are the thread's
+        self.joints = (slide, spin)  # the scene's own parts; the bodies and shapes are the thread's
         cp.cpSpaceAddBody(space, toy)
         cp.cpSpaceAddBody(space, rake)
         cp.cpSpaceAddShape(space, self.disc._shape)  # shapes numbered 0, 1, 2, as in a new space
