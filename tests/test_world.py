@@ -292,7 +292,7 @@ def _every_step(table, q, dt, toy0):
     substeps = table._substeps(pose[None], reach[None], dt)[0]
     path, touched = [tuple(toy0)], [False]
     world = table._scene(pose[0], np.asarray(toy0))
-    space, rake, toy, head, handle, touching = world.space, world.rake, world.toy, world.head, world.handle, world.touching
+    space, rake, toy, head, handle, contacts = world.space, world.rake, world.toy, world.head, world.handle, world.contacts
     for t in range(len(pose) - 1):
         head.filter = pymunk.ShapeFilter() if low[t] else pymunk.ShapeFilter(mask=0)
         handle.unsafe_set_endpoints((-float(reach[t]), 0.0), (0.0, 0.0))
@@ -300,10 +300,10 @@ def _every_step(table, q, dt, toy0):
         rake.position, rake.angle = tuple(pose[t, :2]), float(pose[t, 2])
         rake.velocity = tuple((pose[t + 1, :2] - pose[t, :2]) / dt)
         rake.angular_velocity = float(pose[t + 1, 2] - pose[t, 2]) / dt
-        seen = touching[0] > 0
+        seen = contacts[0] > 0
         for _ in range(int(substeps[t])):
             space.step(dt / int(substeps[t]))
-            seen |= touching[0] > 0
+            seen |= contacts[0] > 0
         path.append(tuple(toy.position))
         touched.append(seen)
     return torch.tensor(path, dtype=F64), torch.tensor(touched)

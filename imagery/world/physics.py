@@ -42,10 +42,16 @@ import torch
 from ..body import RAKE, Arm
 from .frames import RakeState, TableConfig, _part_distances, table_direction, to_table
 
-__all__ = ["Table", "Rollout"]
+try:
+    from . import _stepping
+except ImportError:  # installed without a C compiler (see setup.py)
+    _stepping = None
+
+__all__ = ["Table", "Rollout", "COMPILED"]
 
 _TOY, _RAKE = 1, 2  # pymunk collision types
 _COLLIDES, _PASSES_OVER = pymunk.ShapeFilter(), pymunk.ShapeFilter(mask=0)
+_FILTERS = {True: tuple(_COLLIDES), False: tuple(_PASSES_OVER)}  # as (group, categories, mask), for the compiled loop
 _WINDOW = 32  # control steps converted to Python numbers at a time while the rake is near
 #: Added to the touching distance of a part (m): the travel bound and the rounding of
 #: the distances must never let a step that touches the toy be skipped.  Any small
@@ -53,6 +59,27 @@ _WINDOW = 32  # control steps converted to Python numbers at a time while the ra
 _CONTACT_SLACK = 1e-4
 _FIRST = 8  # a scene's near steps tested first for whether its rake touches the toy at all
 _GRAVITY = 9.81
+
+
+def _compiled_loop():
+    """The compiled stepping loop, if it was built and declares chipmunk's structs as
+    pymunk's cffi layer does (it reaches chipmunk through that layer's addresses)."""
+    if _stepping is None:
+        return None
+    ffi = _chipmunk.ffi
+    expected = {
+        "cpVect": ffi.sizeof("cpVect"),
+        "cpShapeFilter": ffi.sizeof("cpShapeFilter"),
+        "cpShapeFilter.categories": ffi.offsetof("cpShapeFilter", "categories"),
+        "cpShapeFilter.mask": ffi.offsetof("cpShapeFilter", "mask"),
+    }
+    return _stepping if _stepping.layout() == expected else None
+
+
+_LOOP = _compiled_loop()
+#: Whether scenes are stepped by the compiled loop (``imagery/world/_stepping.c``) or by the
+#: reference loop in Python, :meth:`Table._simulate_scene`: the same results bit for bit.
+COMPILED = _LOOP is not None
 
 
 @dataclass
@@ -218,9 +245,10 @@ class Table:
                 hit = _touches(pose[which, when], pose[which, when + 1], low[which, when], reach[which, when], substeps[which, when], toy0[which], c.toy_radius)
                 touched[which[hit]] = True
             scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, cos, sin)
+            simulate = self._simulate_scene if _LOOP is None else self._simulate_compiled
             for b in np.flatnonzero(touched):
                 row = scene.row(b)
-                self._simulate_scene(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
+                simulate(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -232,12 +260,21 @@ class Table:
             substeps=torch.from_numpy(simulated),
         )
 
+    def _simulate_compiled(self, world: "_World", scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
+        """:meth:`_simulate_scene` by the compiled loop (``_stepping.c``): the same, bit for bit."""
+        u, v = toy0.tolist()
+        _LOOP.simulate(
+            world.addresses, _FILTERS[True], _FILTERS[False], world.contacts, *scene.arrays(), near,
+            toy_out, contact_out, simulated_out, u, v, dt, RAKE.head_width / 2,
+        )
+
     def _simulate_scene(self, world: "_World", scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
         """One scene in ``world``, stepped only where something can happen (``near`` (T-1,): the steps
         in which the rake can touch the toy resting at ``toy0``).
 
         A simulated control step places the rake where forward kinematics puts it
-        and drives it by velocity to its next pose.  While the toy rests, a step in
+        and drives it by velocity to its next pose.  This is the reference loop: the
+        compiled one (:data:`COMPILED`, ``_stepping.c``) does the same, bit for bit.  While the toy rests, a step in
         which no colliding part of the rake can touch it (:func:`_touch_margins`)
         changes nothing and is not simulated: the vectorised test finds the next
         step that can.  (The near steps before the first contact are simulated too:
@@ -247,7 +284,7 @@ class Table:
         """
         pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
         steps = pose.shape[0]
-        touching, began = world.touching, world.began
+        contacts = world.contacts  # [open rake-toy contacts, a contact began]
         # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
         # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_skipped_steps_and_chipmunk_layer_change_nothing):
         # the same calls pymunk's setters and ``Space.step`` make, without their Python
@@ -306,17 +343,17 @@ class Table:
                 set_spin(rake_p, spins[i])
                 # In contact during the step: at its start, or a contact began in one of its
                 # sub-steps (one that begins does not end in the same sub-step).
-                began[0] = touching[0] > 0
+                contacts[1] = contacts[0] > 0
                 k = counts[i]
                 h = dt / k
                 for _ in range(k):
                     step(space_p, h)
-                touched.append(began[0])
+                touched.append(bool(contacts[1]))
                 p = toy_position(toy_p)
                 u, v = p.x, p.y
                 path.append((u, v))
                 t += 1
-                if touching[0] == 0 and abs(toy_spin(toy_p)) < 1e-4:
+                if contacts[0] == 0 and abs(toy_spin(toy_p)) < 1e-4:
                     speed = cp.cpBodyGetVelocity(toy_p)
                     if math.sqrt(speed.x**2 + speed.y**2) < 1e-6 and (
                         t >= last or not _near(poses[i + 1], cos[i + 1], sin[i + 1], lows[i + 1], reaches[i + 1], u, v, bars[i + 1], handles[i + 1])
@@ -344,6 +381,10 @@ class _SceneData:
 
     def row(self, b: int) -> "_SceneData":
         return _SceneData(*(getattr(self, f.name)[b] for f in fields(self)))
+
+    def arrays(self) -> tuple:
+        """The arrays in the order the compiled loop takes them."""
+        return self.pose, self.low, self.reach, self.substeps, self.bar_margin, self.handle_margin, self.velocity, self.cos, self.sin
 
 
 class _World:
@@ -374,16 +415,24 @@ class _World:
         _chipmunk.lib.cpSpaceSetIterations(self.space._space, 20)
         self.space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
         self.joints: tuple = ()  # the current scene's friction joints
-        #: Open rake-toy contacts: the callbacks fire only when a contact starts or ends.
-        self.touching = [0]
-        self.began = [False]  # set when a contact begins
+        #: [open rake-toy contacts, a contact began]: the callbacks fire only when a contact
+        #: starts or ends; an array, so that the compiled loop reads it too.
+        self.contacts = np.zeros(2, dtype=np.int64)
+        #: chipmunk's functions (pymunk's cffi layer) and this world's objects, for the compiled loop.
+        ffi, lib = _chipmunk.ffi, _chipmunk.lib
+        functions = (
+            "cpSpaceStep", "cpBodySetPosition", "cpBodySetAngle", "cpBodySetVelocity", "cpBodySetAngularVelocity",
+            "cpBodyGetPosition", "cpBodyGetAngularVelocity", "cpBodyGetVelocity", "cpShapeSetFilter", "cpSegmentShapeSetEndpoints",
+        )
+        objects = (self.space._space, self.rake._body, self.toy._body, self.head._shape, self.handle._shape)
+        self.addresses = tuple(int(ffi.cast("uintptr_t", x)) for x in [ffi.addressof(lib, f) for f in functions] + list(objects))
 
     def _begin(self, _arbiter, _space, _data) -> None:
-        self.touching[0] += 1
-        self.began[0] = True
+        self.contacts[0] += 1
+        self.contacts[1] = 1
 
     def _separate(self, _arbiter, _space, _data) -> None:
-        self.touching[0] -= 1
+        self.contacts[0] -= 1
 
     def reset(self, pose0: np.ndarray, toy0: np.ndarray) -> None:
         """The space emptied and refilled with the parts reset to a scene's start and new
@@ -429,7 +478,7 @@ class _World:
         cp.cpSpaceAddConstraint(space, spin._constraint)
         cp.cpSpaceAddShape(space, self.head._shape)
         cp.cpSpaceAddShape(space, self.handle._shape)
-        self.touching[0] = 0
+        self.contacts[0] = 0
 
 
 def _touch_margins(pose: np.ndarray, reach: np.ndarray, toy_radius: float) -> tuple[np.ndarray, np.ndarray]:
