@@ -153,7 +153,7 @@ def _stopwatches(totals: dict[str, float]):
     from .world import Table, physics
 
     targets = [
-        (Table, "_simulate_scene", "physics"), (Table, "_simulate_compiled", "physics"), (Table, "_scene", "physics"), (Table, "_substeps", "physics"),
+        (Table, "_simulate_reference", "physics"), (Table, "_simulate_compiled", "physics"), (Table, "_scene", "physics"), (Table, "_substeps", "physics"),
         (physics, "_touch_margins", "physics"), (physics, "_near_steps", "physics"), (physics, "_touches", "physics"),
         (Table, "rake_state", "forward kinematics"),
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),

@@ -20,9 +20,9 @@ def test_a_batch_never_beats_its_floor():
 def test_the_breakdown_of_stage_a_adds_up():
     from imagery.world import Table, physics
 
-    threads, simulate, touches = torch.get_num_threads(), Table._simulate_scene, physics._touches
+    threads, simulate, touches = torch.get_num_threads(), Table._simulate_compiled, physics._touches
     report = bench.stage_a_breakdown(age=14, seed=0)
-    assert Table._simulate_scene is simulate and physics._touches is touches  # the timers are taken off again
+    assert Table._simulate_compiled is simulate and physics._touches is touches  # the timers are taken off again
     parts = report["components_s"]
     assert set(parts) == {"physics", "forward kinematics", "DMP", "camera", "C1, C2", "C3", "other"}
     assert all(seconds > 0 for seconds in parts.values()), parts  # "other" > 0: no timer counted twice

@@ -1,5 +1,5 @@
-"""The compiled stepping loop (``imagery/world/_stepping.c``) against the reference loop in
-Python (:meth:`imagery.world.Table._simulate_scene`): the same paths, contacts and
+"""The compiled physics (``imagery/world/_stepping.c``) against the reference in numpy and
+Python (:meth:`imagery.world.Table._simulate_reference`): the same paths, contacts and
 sub-steps bit for bit, on scenes that push, turn, miss and pass over the toy; and bad
 arguments refused, not read out of bounds."""
 
@@ -57,56 +57,73 @@ def test_the_compiled_loop_steps_as_the_reference_loop(exploration, monkeypatch)
         assert torch.equal(getattr(fast, name), getattr(reference, name)), name
 
 
-def _one_scene(table, q, dt):
-    """The arguments the compiled loop takes for the first scene of ``q`` (1, T, 7)."""
+def _batch(table, q, toy, dt):
+    """The arguments the compiled physics takes for the batch ``q`` (B, T, 7) with the toys at
+    ``toy`` (B, 2), outputs cleared."""
     r = table.rollout(q, dt)
     state = table.rake_state(r.q)
     pose = state.pose.double().numpy().copy()
     pose[..., 2] = np.unwrap(pose[..., 2], axis=1)
     reach = state.handle_reach.double().numpy()
     low = state.head_height.numpy() < table.config.contact_height
-    margins = physics._touch_margins(pose, reach, table.config.toy_radius)
-    cos, sin = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    scene = physics._SceneData(pose, low, reach, table._substeps(pose, reach, dt), *margins, np.diff(pose, axis=1) / dt, cos, sin).row(0)
-    steps = pose.shape[1]
-    outputs = np.zeros((steps, 2)), np.zeros(steps, dtype=bool), np.zeros(steps, dtype=np.int64)
-    return scene, np.ones(steps - 1, dtype=bool), outputs
+    n, steps = pose.shape[:2]
+    toy0 = toy.numpy().copy()
+    inputs = [toy0, pose, low, reach, table._substeps(pose, reach, dt), np.cos(pose[..., 2]), np.sin(pose[..., 2])]
+    toy = np.repeat(toy0[:, None], steps, axis=1)
+    return inputs, [toy, np.zeros((n, steps), dtype=bool), np.zeros((n, steps), dtype=np.int64)]
 
 
 @compiled
 def test_bad_arguments_are_refused(exploration):
-    pg, q, _ = exploration
+    pg, q, toy = exploration
     table = Table(pg.arm, pg.table.config)
-    scene, near, (toy_out, contact_out, simulated_out) = _one_scene(table, q[:1], pg.dmp.dt)
-    world = table._scene(scene.pose[0], np.array(table.config.toy_start))
+    inputs, outputs = _batch(table, q[:12], toy[:12], pg.dmp.dt)
+    world = table._world()
     filters = physics._FILTERS[True], physics._FILTERS[False]
+    geometry = (0.1, 0.03, 0.01, 0.008, 1e-4)
+    scenes = []
 
-    def call(arrays=scene.arrays(), near=near, toy_out=toy_out, dt=pg.dmp.dt, addresses=world.addresses):
-        physics._stepping.simulate(addresses, *filters, world.contacts, *arrays, near, toy_out, contact_out, simulated_out, 0.43, -0.1, dt, 0.1)
+    def reset(b):
+        scenes.append(b)
+        world.reset(inputs[1][b, 0], inputs[0][b])
 
-    call()  # well-formed: runs
-    arrays = list(scene.arrays())
+    def call(inputs=inputs, outputs=outputs, dt=pg.dmp.dt, addresses=world.addresses, reset=reset, geometry=geometry):
+        physics._stepping.simulate(addresses, *filters, world.contacts, reset, geometry, dt, *inputs, *outputs)
+
+    call()  # well-formed: runs, and resets the world for each scene it builds
+    assert len(scenes) >= 3 and scenes == sorted(set(scenes))
+    toy0, pose, low, reach, substeps, cos, sin = inputs
     with pytest.raises(ValueError, match="substeps"):
-        call(arrays=arrays[:3] + [arrays[3].astype(np.float64)] + arrays[4:])  # int64 expected
+        call(inputs=inputs[:4] + [substeps.astype(np.float64)] + inputs[5:])  # int64 expected
     with pytest.raises(ValueError, match="reach"):
-        call(arrays=arrays[:2] + [arrays[2][:-1]] + arrays[3:])  # one step short
+        call(inputs=inputs[:3] + [reach[:, :-1].copy()] + inputs[4:])  # one step short
     with pytest.raises(ValueError, match="toy_out"):
-        call(toy_out=toy_out.astype(np.float32))
+        call(outputs=[outputs[0].astype(np.float32)] + outputs[1:])
     with pytest.raises(ValueError, match="contiguous"):
-        call(arrays=[arrays[0][::-1]] + arrays[1:])
-    with pytest.raises((ValueError, TypeError)):
-        call(toy_out=np.zeros_like(toy_out)[None].repeat(2, 0))  # more rows than the scene's steps
+        call(inputs=inputs[:1] + [pose[:, ::-1]] + inputs[2:])
+    with pytest.raises(ValueError, match="toy0 .B, 2. and pose"):
+        call(inputs=[toy0[:-1]] + inputs[1:])  # a toy fewer than scenes
     with pytest.raises(ValueError, match="dt"):
         call(dt=float("nan"))
+    with pytest.raises(ValueError, match="geometry"):
+        call(geometry=geometry[:4] + (float("nan"),))
     with pytest.raises(ValueError, match="null"):
         call(addresses=(0,) + world.addresses[1:])
-    zero = arrays[3].copy()
-    zero[5] = 0
+    with pytest.raises(TypeError, match="reset"):
+        call(reset=None)
+    zero = substeps.copy()
+    zero[1, 5] = 0
     with pytest.raises(ValueError, match="at least 1"):
-        call(arrays=arrays[:3] + [zero] + arrays[4:])
+        call(inputs=inputs[:4] + [zero] + inputs[5:])
     with pytest.raises(TypeError):
         physics._stepping.simulate(world.addresses)
-    read_only = toy_out.copy()
+    read_only = outputs[0].copy()
     read_only.flags.writeable = False
     with pytest.raises(ValueError, match="read-only"):
-        call(toy_out=read_only)
+        call(outputs=[read_only] + outputs[1:])
+
+    def failing(b):
+        raise RuntimeError(f"no scene {b}")
+
+    with pytest.raises(RuntimeError, match="no scene"):  # an error in reset stops the batch and surfaces
+        call(reset=failing)

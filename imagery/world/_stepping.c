@@ -1,14 +1,20 @@
-/* The stepping loop of one scene (imagery.world.physics.Table._simulate_scene), compiled.
+/* The physics of a batch of scenes (imagery.world.physics.Table._simulate_reference), compiled.
  *
- * The same chipmunk calls in the same order with the same double arithmetic as the
- * Python loop it replaces, which stays the reference (tests/test_stepping.py checks the
- * two bit for bit).  Chipmunk itself is pymunk's: the functions are reached through the
- * addresses pymunk's cffi layer gives (pymunk._chipmunk_cffi, pinned by pymunk>=7,<8),
- * so nothing here links against chipmunk.  The struct layouts below are chipmunk's and
- * are checked against pymunk's cffi definitions before this module is used.
+ * Per scene: the steps in which the rake can touch the resting toy, whether it touches it
+ * at all, and the stepping loop, as the reference in Python does them, which stays the
+ * specification (tests/test_stepping.py checks the two bit for bit).  The chipmunk calls
+ * are the same, in the same order, with the same double arithmetic.  The distances that
+ * decide which steps can touch the toy use the C library's hypot, cos and sin where the
+ * reference uses numpy's or Python's, which may differ in the last bit: those distances
+ * are only compared with margins that hold a slack of 1e-4 m (physics._CONTACT_SLACK).
  *
- * Built with -ffp-contract=off: a fused multiply-add would round differently from
- * Python's and numpy's separate products and sums.
+ * Chipmunk itself is pymunk's: its functions are reached through the addresses pymunk's
+ * cffi layer gives (pymunk._chipmunk_cffi, pinned by pymunk>=7,<8), so nothing here links
+ * against chipmunk.  The struct layouts below are chipmunk's; physics._compiled_loop
+ * checks them against pymunk's cffi declarations before this module is used.
+ *
+ * Built with -ffp-contract=off: a fused multiply-add rounds differently from the separate
+ * products and sums of Python and numpy.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -39,63 +45,95 @@ typedef struct {
     set_endpoints_f set_endpoints;
     void *space, *rake, *toy, *head, *handle;
     cpShapeFilter collides, passes_over;
+    volatile int64_t *contacts; /* [open rake-toy contacts, a contact began], kept by the callbacks */
 } World;
 
-/* One scene's arrays (physics._SceneData of one row) and its outputs. */
+/* The rake's and the toy's sizes (m) and the control step (s). */
 typedef struct {
-    const double *pose;        /* (T, 3) */
-    const uint8_t *low;        /* (T,) bool */
-    const double *reach;       /* (T,) */
-    const int64_t *substeps;   /* (T-1,) */
-    const double *bar_margin;  /* (T-1,) */
-    const double *handle_margin;
-    const double *velocity;    /* (T-1, 3) */
-    const double *cos, *sin;   /* (T,) */
-    const uint8_t *near;       /* (T-1,) bool, for the toy resting where it starts */
-    double *toy_out;           /* (T, 2) */
-    uint8_t *contact_out;      /* (T,) bool */
-    int64_t *simulated_out;    /* (T,) */
-    volatile int64_t *contacts; /* [open rake-toy contacts, a contact began], kept by the callbacks */
+    double half_width;    /* of the head bar */
+    double toy_radius, head_radius, handle_radius;
+    double slack;         /* physics._CONTACT_SLACK */
+    double head_touch;    /* toy_radius + head_radius + slack, as Python sums it */
+    double handle_touch;  /* toy_radius + handle_radius + slack */
+    double dt;
+} Geometry;
+
+/* One scene: a row of the batch's arrays. */
+typedef struct {
+    const double *pose;      /* (T, 3) angle unwrapped */
+    const uint8_t *low;      /* (T,) the head bar collides */
+    const double *reach;     /* (T,) the handle's low stretch */
+    const int64_t *substeps; /* (T-1,) */
+    const double *cos, *sin; /* (T,) of the pose's angle (numpy's, as the reference) */
+    double *toy_out;         /* (T, 2) */
+    uint8_t *contact_out;    /* (T,) */
+    int64_t *simulated_out;  /* (T,) */
     Py_ssize_t steps;
-    double half_width; /* RAKE.head_width / 2 */
 } Scene;
 
-/* physics._near: whether a colliding part of the rake at step t can touch the toy at (u, v). */
-static int near_at(const Scene *s, Py_ssize_t t, double u, double v) {
-    const double *pose = s->pose + 3 * t;
-    double cos = s->cos[t], sin = s->sin[t], reach = s->reach[t];
+/* physics._part_distances: from (u, v) to the head bar's and the low handle's centre lines. */
+static void distances(const double *pose, double cos, double sin, double reach, double half, double u, double v, double *bar, double *stick) {
     double ru = u - pose[0], rv = v - pose[1];
-    if (s->low[t]) {
-        double across = fmin(fmax(-sin * ru + cos * rv, -s->half_width), s->half_width);
-        if (hypot(ru + across * sin, rv - across * cos) < s->bar_margin[t]) return 1;
-    }
-    if (reach > 0) {
-        double along = fmin(fmax(cos * ru + sin * rv, -reach), 0.0);
-        return hypot(ru - along * cos, rv - along * sin) < s->handle_margin[t];
+    double across = fmin(fmax(-sin * ru + cos * rv, -half), half);
+    *bar = hypot(ru + across * sin, rv - across * cos);
+    double along = fmin(fmax(cos * ru + sin * rv, -reach), 0.0);
+    *stick = hypot(ru - along * cos, rv - along * sin);
+}
+
+/* physics._near_steps with physics._touch_margins, for step t: whether a colliding part of
+ * the rake, starting the step at its pose, is within its margin of the toy at (u, v). */
+static int near_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, double v) {
+    const double *a = s->pose + 3 * t, *b = a + 3;
+    double reach = s->reach[t];
+    if (!s->low[t] && !(reach > 0)) return 0;
+    double arm = fmax(g->half_width, fmax(s->reach[t + 1], reach));
+    double travel = hypot(b[0] - a[0], b[1] - a[1]);
+    travel = travel + fabs(b[2] - a[2]) * arm + fabs(s->reach[t + 1] - reach) + g->toy_radius + g->slack;
+    double bar, stick;
+    distances(a, s->cos[t], s->sin[t], reach, g->half_width, u, v, &bar, &stick);
+    return (bar < travel + g->head_radius && s->low[t]) || (stick < travel + g->handle_radius && reach > 0);
+}
+
+/* physics._touches for step t: whether a colliding part touches the toy resting at (u, v) at
+ * one of the step's sub-step poses (the rake moves linearly from one control pose to the next). */
+static int touches_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, double v) {
+    const double *a = s->pose + 3 * t, *b = a + 3;
+    int64_t k = s->substeps[t];
+    double reach = s->reach[t];
+    for (int64_t i = 0; i <= k; i++) {
+        double f = (double)i / (double)k, pose[3], bar, stick;
+        for (int c = 0; c < 3; c++) pose[c] = a[c] + (b[c] - a[c]) * f;
+        distances(pose, cos(pose[2]), sin(pose[2]), reach, g->half_width, u, v, &bar, &stick);
+        if ((bar < g->head_touch && s->low[t]) || (stick < g->handle_touch && reach > 0)) return 1;
     }
     return 0;
 }
 
-static void simulate(const World *w, const Scene *s, double toy_u, double toy_v, double dt) {
-    Py_ssize_t last = s->steps - 1, t = 0, first;
+/* The first step from t on in which the rake can touch the toy at (u, v); the last step if none. */
+static Py_ssize_t next_near(const Scene *s, const Geometry *g, Py_ssize_t t, double u, double v) {
+    Py_ssize_t last = s->steps - 1;
+    while (t < last && !near_at(s, g, t, u, v)) t++;
+    return t;
+}
+
+/* Whether the rake touches the toy resting at (u, v) in any step (tested in its near steps). */
+static int touched(const Scene *s, const Geometry *g, double u, double v) {
+    for (Py_ssize_t t = next_near(s, g, 0, u, v); t < s->steps - 1; t = next_near(s, g, t + 1, u, v))
+        if (touches_at(s, g, t, u, v)) return 1;
+    return 0;
+}
+
+/* physics.Table._simulate_scene: step the scene where something can happen, in a space reset
+ * to its start.  The toy rests at (u, v) until the rake first comes near. */
+static void simulate(const World *w, const Scene *s, const Geometry *g, double u, double v) {
+    Py_ssize_t last = s->steps - 1, t = next_near(s, g, 0, u, v);
     int head_low = -1, handle_low = -1; /* unknown: set at the first simulated step */
     double handle_reach = 0.0;          /* the handle is built with no length */
-    double here_u = toy_u, here_v = toy_v;
-    /* ``s->near`` holds for the toy resting at (near_u, near_v) while ``given``; after the
-     * toy has moved, the near steps are tested one by one for where it rests. */
-    double near_u = toy_u, near_v = toy_v;
-    int given = 1;
-    while (t < last && !s->near[t]) t++;
-    first = t = t < last ? t : 0; /* numpy's argmax of no near step */
+    double here_u = u, here_v = v;
+    Py_ssize_t first = t;
     while (t < last) {
         if (t > first) { /* after a simulated stretch: where can the rake touch the toy next? */
-            if (here_u != near_u || here_v != near_v) {
-                near_u = here_u;
-                near_v = here_v;
-                given = 0;
-            }
-            Py_ssize_t next = t;
-            while (next < last && !(given ? s->near[next] : near_at(s, next, near_u, near_v))) next++;
+            Py_ssize_t next = next_near(s, g, t, here_u, here_v);
             for (Py_ssize_t r = t + 1; r <= next; r++) { /* the toy rests until then (or to the end) */
                 s->toy_out[2 * r] = here_u;
                 s->toy_out[2 * r + 1] = here_v;
@@ -105,6 +143,7 @@ static void simulate(const World *w, const Scene *s, double toy_u, double toy_v,
         }
         /* Simulate until the toy rests again with no part of the rake able to touch it. */
         while (t < last) {
+            const double *pose = s->pose + 3 * t;
             int low = s->low[t] != 0;
             double reach = s->reach[t];
             if (low != head_low) {
@@ -120,29 +159,30 @@ static void simulate(const World *w, const Scene *s, double toy_u, double toy_v,
                 handle_low = handle_reach > 0;
                 w->set_filter(w->handle, handle_low ? w->collides : w->passes_over);
             }
-            cpVect place = {s->pose[3 * t], s->pose[3 * t + 1]};
-            cpVect move = {s->velocity[3 * t], s->velocity[3 * t + 1]};
+            /* Placed at its pose and driven by velocity to the next: numpy's diff / dt. */
+            cpVect place = {pose[0], pose[1]};
+            cpVect move = {(pose[3] - pose[0]) / g->dt, (pose[4] - pose[1]) / g->dt};
             w->set_position(w->rake, place);
-            w->set_angle(w->rake, s->pose[3 * t + 2]);
+            w->set_angle(w->rake, pose[2]);
             w->set_velocity(w->rake, move);
-            w->set_spin(w->rake, s->velocity[3 * t + 2]);
+            w->set_spin(w->rake, (pose[5] - pose[2]) / g->dt);
             /* In contact during the step: at its start, or a contact began in one of its sub-steps. */
-            s->contacts[1] = s->contacts[0] > 0;
+            w->contacts[1] = w->contacts[0] > 0;
             int64_t k = s->substeps[t];
-            double h = dt / (double)k;
+            double h = g->dt / (double)k;
             for (int64_t j = 0; j < k; j++) w->step(w->space, h);
             t += 1;
-            s->contact_out[t] = s->contacts[1] != 0;
+            s->contact_out[t] = w->contacts[1] != 0;
             s->simulated_out[t] = k;
             cpVect p = w->get_position(w->toy);
             here_u = p.x;
             here_v = p.y;
             s->toy_out[2 * t] = here_u;
             s->toy_out[2 * t + 1] = here_v;
-            if (s->contacts[0] == 0 && fabs(w->get_spin(w->toy)) < 1e-4) {
+            if (w->contacts[0] == 0 && fabs(w->get_spin(w->toy)) < 1e-4) {
                 cpVect speed = w->get_velocity(w->toy);
                 /* pow as Python's ``**`` computes it */
-                if (sqrt(pow(speed.x, 2.0) + pow(speed.y, 2.0)) < 1e-6 && (t >= last || !near_at(s, t, here_u, here_v))) break;
+                if (sqrt(pow(speed.x, 2.0) + pow(speed.y, 2.0)) < 1e-6 && (t >= last || !near_at(s, g, t, here_u, here_v))) break;
             }
         }
     }
@@ -171,6 +211,10 @@ static int get(PyObject *obj, Py_buffer *view, Py_ssize_t count, char kind, int 
 static int to_filter(PyObject *t, cpShapeFilter *f) {
     unsigned long long group;
     unsigned int categories, mask;
+    if (!PyTuple_Check(t)) {
+        PyErr_SetString(PyExc_TypeError, "a filter must be a (group, categories, mask) tuple");
+        return -1;
+    }
     if (!PyArg_ParseTuple(t, "KII", &group, &categories, &mask)) return -1;
     f->group = (uintptr_t)group;
     f->categories = categories;
@@ -178,91 +222,146 @@ static int to_filter(PyObject *t, cpShapeFilter *f) {
     return 0;
 }
 
-/* What each array argument holds: items per step, item size, one item fewer than the
- * scene's steps (per control step, not per time point), written. */
+/* The array arguments: name, items per sample and time point (per control step where
+ * ``short_by_one``: one fewer), format, written. */
 typedef struct { const char *name; Py_ssize_t per_step; char kind; int short_by_one, writable; } Slot;
 static const Slot SLOTS[] = {
-    {"pose", 3, 'd', 0, 0},       {"low", 1, '?', 0, 0},           {"reach", 1, 'd', 0, 0},    {"substeps", 1, 'q', 1, 0},
-    {"bar_margin", 1, 'd', 1, 0}, {"handle_margin", 1, 'd', 1, 0}, {"velocity", 3, 'd', 1, 0}, {"cos", 1, 'd', 0, 0},
-    {"sin", 1, 'd', 0, 0},        {"near", 1, '?', 1, 0},          {"toy_out", 2, 'd', 0, 1},  {"contact_out", 1, '?', 0, 1},
-    {"simulated_out", 1, 'q', 0, 1},
+    {"toy0", 2, 'd', -1, 0},         {"pose", 3, 'd', 0, 0},        {"low", 1, '?', 0, 0},         {"reach", 1, 'd', 0, 0},
+    {"substeps", 1, 'q', 1, 0},      {"cos", 1, 'd', 0, 0},         {"sin", 1, 'd', 0, 0},         {"toy_out", 2, 'd', 0, 1},
+    {"contact_out", 1, '?', 0, 1},   {"simulated_out", 1, 'q', 0, 1},
 };
 #define N_ARRAYS ((int)(sizeof(SLOTS) / sizeof(SLOTS[0])))
 #define N_ADDRESSES 15
+#define N_GEOMETRY 5
 
 PyDoc_STRVAR(simulate_doc,
-             "simulate(addresses, collides, passes_over, contacts, pose, low, reach, substeps, bar_margin, handle_margin,\n"
-             "         velocity, cos, sin, near, toy_out, contact_out, simulated_out, toy_u, toy_v, dt, half_width)\n\n"
-             "One scene's stepping loop (physics.Table._simulate_scene); the arrays are one row of\n"
-             "physics._SceneData and the scene's outputs, C-contiguous.");
+             "simulate(addresses, collides, passes_over, contacts, reset, geometry, dt,\n"
+             "         toy0, pose, low, reach, substeps, cos, sin, toy_out, contact_out, simulated_out)\n\n"
+             "The physics of a batch of B scenes of T time points (physics.Table._simulate_reference).\n"
+             "addresses: chipmunk's functions and the world's objects (physics._World.addresses);\n"
+             "collides, passes_over: shape filters as (group, categories, mask); contacts: the world's\n"
+             "int64 [open contacts, a contact began]; reset(b): resets the world to scene b's start;\n"
+             "geometry: (half head width, toy radius, head radius, handle radius, slack) in metres.\n"
+             "Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T) bool, reach (B, T),\n"
+             "substeps (B, T-1) int64, cos and sin (B, T); written: toy_out (B, T, 2) holding the\n"
+             "resting toy, contact_out (B, T) bool and simulated_out (B, T) int64 holding zeros.");
 
 static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
-    PyObject *addresses, *collides, *passes_over, *contacts_obj, *arrays[N_ARRAYS];
-    double toy_u, toy_v, dt;
-    if (PyTuple_GET_SIZE(args) != 4 + N_ARRAYS + 4)
-        return PyErr_Format(PyExc_TypeError, "simulate takes %d arguments, got %zd", 4 + N_ARRAYS + 4, PyTuple_GET_SIZE(args));
+    PyObject *addresses, *collides, *passes_over, *contacts_obj, *reset, *geometry, *arrays[N_ARRAYS];
+    double dt;
+    const Py_ssize_t n_args = 7 + N_ARRAYS;
+    if (PyTuple_GET_SIZE(args) != n_args) return PyErr_Format(PyExc_TypeError, "simulate takes %zd arguments, got %zd", n_args, PyTuple_GET_SIZE(args));
     addresses = PyTuple_GET_ITEM(args, 0);
     collides = PyTuple_GET_ITEM(args, 1);
     passes_over = PyTuple_GET_ITEM(args, 2);
     contacts_obj = PyTuple_GET_ITEM(args, 3);
-    for (int i = 0; i < N_ARRAYS; i++) arrays[i] = PyTuple_GET_ITEM(args, 4 + i);
-    toy_u = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 4 + N_ARRAYS));
-    toy_v = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 5 + N_ARRAYS));
-    dt = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 6 + N_ARRAYS));
-    double half_width = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 7 + N_ARRAYS));
+    reset = PyTuple_GET_ITEM(args, 4);
+    geometry = PyTuple_GET_ITEM(args, 5);
+    dt = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 6));
+    for (int i = 0; i < N_ARRAYS; i++) arrays[i] = PyTuple_GET_ITEM(args, 7 + i);
     if (PyErr_Occurred()) return NULL;
     if (!(isfinite(dt) && dt > 0)) return PyErr_Format(PyExc_ValueError, "dt must be a positive number");
+    if (!PyCallable_Check(reset)) return PyErr_Format(PyExc_TypeError, "reset must be callable");
+
+    World w;
+    void *slots[N_ADDRESSES];
     if (!PyTuple_Check(addresses) || PyTuple_GET_SIZE(addresses) != N_ADDRESSES)
         return PyErr_Format(PyExc_ValueError, "expected a tuple of %d addresses", N_ADDRESSES);
-    void *slots[N_ADDRESSES];
     for (int i = 0; i < N_ADDRESSES; i++) {
         unsigned long long a = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(addresses, i));
         if (PyErr_Occurred()) return NULL;
         if (a == 0) return PyErr_Format(PyExc_ValueError, "address %d is null", i);
         slots[i] = (void *)(uintptr_t)a;
     }
-    World w = {
-        .step = (space_step_f)slots[0], .set_position = (set_vect_f)slots[1], .set_angle = (set_double_f)slots[2],
-        .set_velocity = (set_vect_f)slots[3], .set_spin = (set_double_f)slots[4], .get_position = (get_vect_f)slots[5],
-        .get_spin = (get_double_f)slots[6], .get_velocity = (get_vect_f)slots[7], .set_filter = (set_filter_f)slots[8],
-        .set_endpoints = (set_endpoints_f)slots[9], .space = slots[10], .rake = slots[11], .toy = slots[12],
-        .head = slots[13], .handle = slots[14],
-    };
-    if (!PyTuple_Check(collides) || !PyTuple_Check(passes_over))
-        return PyErr_Format(PyExc_TypeError, "the filters must be (group, categories, mask) tuples");
+    w.step = (space_step_f)slots[0];
+    w.set_position = (set_vect_f)slots[1];
+    w.set_angle = (set_double_f)slots[2];
+    w.set_velocity = (set_vect_f)slots[3];
+    w.set_spin = (set_double_f)slots[4];
+    w.get_position = (get_vect_f)slots[5];
+    w.get_spin = (get_double_f)slots[6];
+    w.get_velocity = (get_vect_f)slots[7];
+    w.set_filter = (set_filter_f)slots[8];
+    w.set_endpoints = (set_endpoints_f)slots[9];
+    w.space = slots[10];
+    w.rake = slots[11];
+    w.toy = slots[12];
+    w.head = slots[13];
+    w.handle = slots[14];
     if (to_filter(collides, &w.collides) < 0 || to_filter(passes_over, &w.passes_over) < 0) return NULL;
 
+    Geometry g;
+    double sizes[N_GEOMETRY];
+    if (!PyTuple_Check(geometry) || PyTuple_GET_SIZE(geometry) != N_GEOMETRY)
+        return PyErr_Format(PyExc_ValueError, "geometry must be a tuple of %d numbers", N_GEOMETRY);
+    for (int i = 0; i < N_GEOMETRY; i++) {
+        sizes[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(geometry, i));
+        if (PyErr_Occurred()) return NULL;
+        if (!(isfinite(sizes[i]) && sizes[i] > 0)) return PyErr_Format(PyExc_ValueError, "geometry[%d] must be a positive number", i);
+    }
+    g.half_width = sizes[0];
+    g.toy_radius = sizes[1];
+    g.head_radius = sizes[2];
+    g.handle_radius = sizes[3];
+    g.slack = sizes[4];
+    g.head_touch = g.toy_radius + g.head_radius + g.slack;
+    g.handle_touch = g.toy_radius + g.handle_radius + g.slack;
+    g.dt = dt;
+
     Py_buffer views[N_ARRAYS], contacts;
-    int held = 0;
+    int held = 0, have_contacts = 0;
     PyObject *result = NULL;
-    if (PyObject_GetBuffer(arrays[0], &views[0], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
-    held = 1;
-    Py_ssize_t steps = views[0].len / (3 * (Py_ssize_t)sizeof(double));
-    if (!is_kind(&views[0], 'd') || views[0].len != 3 * 8 * steps || steps < 2) {
-        PyErr_Format(PyExc_ValueError, "pose: expected (T, 3) float64 with T >= 2");
-        goto done;
+    /* The batch's shape from pose (B, T, 3) and toy0 (B, 2). */
+    Py_ssize_t batch, steps;
+    {
+        Py_buffer toy0, pose;
+        if (PyObject_GetBuffer(arrays[0], &toy0, PyBUF_ND) < 0) return NULL;
+        batch = toy0.ndim == 2 ? toy0.shape[0] : -1;
+        PyBuffer_Release(&toy0);
+        if (PyObject_GetBuffer(arrays[1], &pose, PyBUF_ND) < 0) return NULL;
+        steps = pose.ndim == 3 && pose.shape[0] == batch && pose.shape[2] == 3 ? pose.shape[1] : -1;
+        PyBuffer_Release(&pose);
+        if (batch < 0 || steps < 2) return PyErr_Format(PyExc_ValueError, "expected toy0 (B, 2) and pose (B, T, 3) with T >= 2");
     }
     for (; held < N_ARRAYS; held++) {
         const Slot *a = &SLOTS[held];
-        if (get(arrays[held], &views[held], a->per_step * (steps - a->short_by_one), a->kind, a->writable, a->name) < 0) goto done;
+        Py_ssize_t count = a->short_by_one < 0 ? a->per_step * batch : a->per_step * batch * (steps - a->short_by_one);
+        if (get(arrays[held], &views[held], count, a->kind, a->writable, a->name) < 0) goto done;
     }
     if (get(contacts_obj, &contacts, 2, 'q', 1, "contacts") < 0) goto done;
-    Scene s = {
-        .pose = views[0].buf, .low = views[1].buf, .reach = views[2].buf, .substeps = views[3].buf,
-        .bar_margin = views[4].buf, .handle_margin = views[5].buf, .velocity = views[6].buf, .cos = views[7].buf,
-        .sin = views[8].buf, .near = views[9].buf, .toy_out = views[10].buf, .contact_out = views[11].buf,
-        .simulated_out = views[12].buf, .contacts = contacts.buf, .steps = steps, .half_width = half_width,
-    };
-    for (Py_ssize_t t = 0; t + 1 < steps; t++)
-        if (s.substeps[t] < 1) {
-            PyErr_Format(PyExc_ValueError, "substeps must be at least 1, got %lld at step %zd", (long long)s.substeps[t], t);
-            PyBuffer_Release(&contacts);
+    have_contacts = 1;
+    w.contacts = contacts.buf;
+    const int64_t *substeps = views[4].buf;
+    for (Py_ssize_t i = 0; i < batch * (steps - 1); i++)
+        if (substeps[i] < 1) {
+            PyErr_Format(PyExc_ValueError, "substeps must be at least 1, got %lld", (long long)substeps[i]);
             goto done;
         }
-    simulate(&w, &s, toy_u, toy_v, dt);
-    PyBuffer_Release(&contacts);
+    const double *toy0 = views[0].buf;
+    for (Py_ssize_t b = 0; b < batch; b++) {
+        Scene s = {
+            .pose = (const double *)views[1].buf + 3 * steps * b,
+            .low = (const uint8_t *)views[2].buf + steps * b,
+            .reach = (const double *)views[3].buf + steps * b,
+            .substeps = substeps + (steps - 1) * b,
+            .cos = (const double *)views[5].buf + steps * b,
+            .sin = (const double *)views[6].buf + steps * b,
+            .toy_out = (double *)views[7].buf + 2 * steps * b,
+            .contact_out = (uint8_t *)views[8].buf + steps * b,
+            .simulated_out = (int64_t *)views[9].buf + steps * b,
+            .steps = steps,
+        };
+        double u = toy0[2 * b], v = toy0[2 * b + 1];
+        if (!touched(&s, &g, u, v)) continue; /* the toy stays where it is: no scene built */
+        PyObject *index = PyLong_FromSsize_t(b), *out = index ? PyObject_CallOneArg(reset, index) : NULL;
+        Py_XDECREF(index);
+        if (out == NULL) goto done;
+        Py_DECREF(out);
+        simulate(&w, &s, &g, u, v);
+    }
     result = Py_NewRef(Py_None);
 done:
+    if (have_contacts) PyBuffer_Release(&contacts);
     for (int i = 0; i < held; i++) PyBuffer_Release(&views[i]);
     return result;
 }
@@ -281,7 +380,7 @@ static PyMethodDef methods[] = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, .m_name = "_stepping", .m_doc = "The compiled stepping loop of imagery.world.physics.", .m_size = -1, .m_methods = methods,
+    PyModuleDef_HEAD_INIT, .m_name = "_stepping", .m_doc = "The compiled physics of imagery.world.physics.", .m_size = -1, .m_methods = methods,
 };
 
 PyMODINIT_FUNC PyInit__stepping(void) { return PyModule_Create(&module); }

@@ -78,7 +78,7 @@ def _compiled_loop():
 
 _LOOP = _compiled_loop()
 #: Whether scenes are stepped by the compiled loop (``imagery/world/_stepping.c``) or by the
-#: reference loop in Python, :meth:`Table._simulate_scene`: the same results bit for bit.
+#: reference in numpy and Python, :meth:`Table._simulate_reference`: the same results bit for bit.
 COMPILED = _LOOP is not None
 
 
@@ -231,24 +231,9 @@ class Table:
         simulated = np.zeros((n, steps), dtype=np.int64)
         if steps > 1 and n > 0:
             substeps = self._substeps(pose, reach, dt)
-            margins = _touch_margins(pose, reach, c.toy_radius)
-            # Scenes in which the rake never touches the resting toy need no physics at all: the
-            # toy stays where it is.  (Tested at every sub-step pose of the steps it comes near in.)
             cos, sin = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-            near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins, (cos[:, :-1], sin[:, :-1]))
-            touched = np.zeros(n, dtype=bool)
-            order = np.cumsum(near, axis=1) * near  # 1, 2, ... along each scene's near steps
-            # A rake that touches mostly does so soon after it comes near: its first few
-            # near steps are tested first, the others only in the scenes still undecided.
-            for chosen in (order > 0) & (order <= _FIRST), order > _FIRST:
-                which, when = (chosen & ~touched[:, None]).nonzero()
-                hit = _touches(pose[which, when], pose[which, when + 1], low[which, when], reach[which, when], substeps[which, when], toy0[which], c.toy_radius)
-                touched[which[hit]] = True
-            scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, cos, sin)
-            simulate = self._simulate_scene if _LOOP is None else self._simulate_compiled
-            for b in np.flatnonzero(touched):
-                row = scene.row(b)
-                simulate(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy[b], contact[b], simulated[b])
+            simulate = self._simulate_reference if _LOOP is None else self._simulate_compiled
+            simulate(pose, low, reach, substeps, cos, sin, toy0, dt, toy, contact, simulated)
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -260,12 +245,40 @@ class Table:
             substeps=torch.from_numpy(simulated),
         )
 
-    def _simulate_compiled(self, world: "_World", scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
-        """:meth:`_simulate_scene` by the compiled loop (``_stepping.c``): the same, bit for bit."""
-        u, v = toy0.tolist()
+    def _simulate_reference(self, pose, low, reach, substeps, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
+        """The physics of a batch: its scenes' toy paths, contacts and sub-steps into the outputs
+        (B, T, ...), which hold the resting toy, no contact and no sub-steps.
+
+        The reference: numpy and Python; :meth:`_simulate_compiled` does the same.  The
+        arrays are those of :meth:`rollout`: the rake's planar pose (B, T, 3), angle
+        unwrapped, and its cosine and sine (B, T), where the head bar collides (B, T),
+        the handle's low stretch (B, T), the sub-steps per control step (B, T-1).
+        """
+        c = self.config
+        margins = _touch_margins(pose, reach, c.toy_radius)
+        # Scenes in which the rake never touches the resting toy need no physics at all: the
+        # toy stays where it is.  (Tested at every sub-step pose of the steps it comes near in.)
+        near = _near_steps(pose[:, :-1], low[:, :-1], reach[:, :-1], toy0[:, None], *margins, (cos[:, :-1], sin[:, :-1]))
+        touched = np.zeros(len(pose), dtype=bool)
+        order = np.cumsum(near, axis=1) * near  # 1, 2, ... along each scene's near steps
+        # A rake that touches mostly does so soon after it comes near: its first few
+        # near steps are tested first, the others only in the scenes still undecided.
+        for chosen in (order > 0) & (order <= _FIRST), order > _FIRST:
+            which, when = (chosen & ~touched[:, None]).nonzero()
+            hit = _touches(pose[which, when], pose[which, when + 1], low[which, when], reach[which, when], substeps[which, when], toy0[which], c.toy_radius)
+            touched[which[hit]] = True
+        scene = _SceneData(pose, low, reach, substeps, *margins, np.diff(pose, axis=1) / dt, cos, sin)
+        for b in np.flatnonzero(touched):
+            row = scene.row(b)
+            self._simulate_scene(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy_out[b], contact_out[b], simulated_out[b])
+
+    def _simulate_compiled(self, pose, low, reach, substeps, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
+        """:meth:`_simulate_reference` by the compiled loop (``_stepping.c``): the same, bit for bit."""
+        world = self._world()
+        geometry = (RAKE.head_width / 2, self.config.toy_radius, RAKE.head_radius, RAKE.handle_radius, _CONTACT_SLACK)
         _LOOP.simulate(
-            world.addresses, _FILTERS[True], _FILTERS[False], world.contacts, *scene.arrays(), near,
-            toy_out, contact_out, simulated_out, u, v, dt, RAKE.head_width / 2,
+            world.addresses, _FILTERS[True], _FILTERS[False], world.contacts, lambda b: world.reset(pose[b, 0], toy0[b]),
+            geometry, dt, toy0, pose, low, reach, substeps, cos, sin, toy_out, contact_out, simulated_out,
         )
 
     def _simulate_scene(self, world: "_World", scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
@@ -381,10 +394,6 @@ class _SceneData:
 
     def row(self, b: int) -> "_SceneData":
         return _SceneData(*(getattr(self, f.name)[b] for f in fields(self)))
-
-    def arrays(self) -> tuple:
-        """The arrays in the order the compiled loop takes them."""
-        return self.pose, self.low, self.reach, self.substeps, self.bar_margin, self.handle_margin, self.velocity, self.cos, self.sin
 
 
 class _World:
