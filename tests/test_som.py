@@ -132,7 +132,9 @@ def test_schedule_goes_from_start_to_end_values():
     lr_mid, sigma_mid = som.schedule(50)
     assert 0.05 < lr_mid < 0.5 and 0.5 < sigma_mid < 1.0
     # What learning uses, many steps at a time, is this schedule to the last bit.
-    assert som._schedules(40, 80) == [som.schedule(t) for t in range(40, 120)]
+    # (decay_steps is 100 here: within the decay, across its end, after it.)
+    for start, n in ((10, 30), (40, 80), (100, 5), (300, 7)):
+        assert som._schedules(start, n) == [som.schedule(t) for t in range(start, start + n)], (start, n)
 
 
 @pytest.mark.parametrize(

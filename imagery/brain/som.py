@@ -162,7 +162,9 @@ class ImagerySOM(nn.Module):
         """:meth:`schedule` of steps ``start`` ... ``start + n - 1``, the same arithmetic in one pass."""
         c = self.config
         lr_ratio, sigma_ratio, decay = c.lr_end / c.lr_start, c.sigma_end / c.sigma_start, c.decay_steps
-        return [(c.lr_start * lr_ratio**frac, c.sigma_start * sigma_ratio**frac) for frac in (min(t / decay, 1.0) for t in range(start, start + n))]
+        decaying = range(start, max(start, min(start + n, decay)))  # from decay_steps on, frac is 1.0: one value
+        values = [(c.lr_start * lr_ratio**frac, c.sigma_start * sigma_ratio**frac) for frac in (min(t / decay, 1.0) for t in decaying)]
+        return values + [(c.lr_start * lr_ratio**1.0, c.sigma_start * sigma_ratio**1.0)] * (n - len(values))
 
     def _situation(self, x: torch.Tensor, name: str) -> torch.Tensor:
         x = torch.as_tensor(x, dtype=self.prototypes.dtype, device=self.prototypes.device)
