@@ -73,6 +73,31 @@ def _batch(table, q, toy, dt):
     return inputs, [toy, np.zeros((n, steps), dtype=bool), np.zeros((n, steps), dtype=np.int64)]
 
 
+def _in_space(world) -> list[bool]:
+    """Whether each of the world's parts is in its space, as chipmunk sees it."""
+    import pymunk._chipmunk_cffi as chipmunk
+
+    cp, space = chipmunk.lib, world.space._space
+    return [bool(cp.cpSpaceContainsBody(space, b._body)) for b in (world.toy, world.rake)] + [
+        bool(cp.cpSpaceContainsShape(space, s._shape)) for s in (world.disc, world.head, world.handle)
+    ]
+
+
+@compiled
+def test_the_compiled_physics_starts_and_leaves_the_space_empty(exploration):
+    """Whatever the space held (a scene set up in Python, as imagery bench does), a batch
+    comes out as in a new table, and leaves its space empty: no joint of its own is left."""
+    pg, q, toy = exploration
+    fresh = Table(pg.arm, pg.table.config).rollout(q[:12], pg.dmp.dt, toy_start=toy[:12])
+    table = Table(pg.arm, pg.table.config)
+    world = table._scene(np.array([0.4, -0.1, 0.0]), np.array(table.config.toy_start))
+    assert all(_in_space(world))
+    again = table.rollout(q[:12], pg.dmp.dt, toy_start=toy[:12])
+    assert bool(fresh.touched.any())
+    assert torch.equal(fresh.toy, again.toy) and torch.equal(fresh.contact, again.contact)
+    assert not any(_in_space(world)) and world.joints == ()
+
+
 @compiled
 def test_bad_arguments_are_refused(exploration):
     pg, q, toy = exploration
@@ -81,17 +106,12 @@ def test_bad_arguments_are_refused(exploration):
     world = table._world()
     filters = physics._FILTERS[True], physics._FILTERS[False]
     geometry = (0.1, 0.03, 0.01, 0.008, 1e-4)
-    scenes = []
 
-    def reset(b):
-        scenes.append(b)
-        world.reset(inputs[1][b, 0], inputs[0][b])
+    def call(inputs=inputs, outputs=outputs, dt=pg.dmp.dt, addresses=world.addresses, forces=world.friction_forces, geometry=geometry):
+        physics._stepping.simulate(addresses, *filters, world.contacts, forces, geometry, dt, *inputs, *outputs)
 
-    def call(inputs=inputs, outputs=outputs, dt=pg.dmp.dt, addresses=world.addresses, reset=reset, geometry=geometry):
-        physics._stepping.simulate(addresses, *filters, world.contacts, reset, geometry, dt, *inputs, *outputs)
-
-    call()  # well-formed: runs, and resets the world for each scene it builds
-    assert len(scenes) >= 3 and scenes == sorted(set(scenes))
+    call()  # well-formed: runs
+    assert bool(outputs[1].any()), "the batch should push the toy"
     toy0, pose, low, reach, substeps, cos, sin = inputs
     with pytest.raises(ValueError, match="substeps"):
         call(inputs=inputs[:4] + [substeps.astype(np.float64)] + inputs[5:])  # int64 expected
@@ -109,8 +129,10 @@ def test_bad_arguments_are_refused(exploration):
         call(geometry=geometry[:4] + (float("nan"),))
     with pytest.raises(ValueError, match="null"):
         call(addresses=(0,) + world.addresses[1:])
-    with pytest.raises(TypeError, match="reset"):
-        call(reset=None)
+    with pytest.raises(ValueError, match="addresses"):
+        call(addresses=world.addresses[:-1])
+    with pytest.raises(TypeError):
+        call(forces=(1.0,))
     zero = substeps.copy()
     zero[1, 5] = 0
     with pytest.raises(ValueError, match="at least 1"):
@@ -121,9 +143,23 @@ def test_bad_arguments_are_refused(exploration):
     read_only.flags.writeable = False
     with pytest.raises(ValueError, match="read-only"):
         call(outputs=[read_only] + outputs[1:])
+    assert not any(_in_space(world))  # refused calls touch nothing
 
-    def failing(b):
-        raise RuntimeError(f"no scene {b}")
 
-    with pytest.raises(RuntimeError, match="no scene"):  # an error in reset stops the batch and surfaces
-        call(reset=failing)
+def test_the_compiled_loop_is_used_only_if_it_matches_pymunk(monkeypatch):
+    """A compiled loop declaring other struct layouts or function types than pymunk's cffi
+    layer is not used: the reference runs instead."""
+    if physics._stepping is None:
+        pytest.skip("not built")
+    assert physics._compiled_loop() is physics._stepping
+    signatures = list(physics._stepping.SIGNATURES)
+    signatures[0] = "void(*)(struct cpSpace *, float)"
+
+    class Other:
+        FUNCTIONS, SIGNATURES, OBJECTS, layout = physics._stepping.FUNCTIONS, tuple(signatures), physics._stepping.OBJECTS, physics._stepping.layout
+
+    monkeypatch.setattr(physics, "_stepping", Other)
+    assert physics._compiled_loop() is None
+    Other.SIGNATURES = physics._LOOP.SIGNATURES
+    Other.layout = staticmethod(lambda: {"cpVect": 8})
+    assert physics._compiled_loop() is None

@@ -33,20 +33,113 @@ typedef cpVect (*get_vect_f)(void *);
 typedef double (*get_double_f)(void *);
 typedef void (*set_filter_f)(void *, cpShapeFilter);
 typedef void (*set_endpoints_f)(void *, cpVect, cpVect);
+typedef void *(*space_part_f)(void *, void *); /* cpSpaceAdd...: returns the part */
+typedef void (*space_remove_f)(void *, void *);
+typedef void (*set_counter_f)(void *, uintptr_t);
+typedef void *(*pivot_new_f)(void *, void *, cpVect, cpVect);
+typedef void *(*gear_new_f)(void *, void *, double, double);
+typedef void (*free_f)(void *);
 
-/* The chipmunk functions and objects of one thread's world (physics._World). */
+/* The chipmunk functions and objects of one thread's world (physics._World), in the order
+ * of FUNCTIONS and OBJECTS below, which physics._World reads to give their addresses. */
+static const char *FUNCTIONS[] = {
+    "cpSpaceStep", "cpBodySetPosition", "cpBodySetAngle", "cpBodySetVelocity", "cpBodySetAngularVelocity",
+    "cpBodyGetPosition", "cpBodyGetAngularVelocity", "cpBodyGetVelocity", "cpShapeSetFilter", "cpSegmentShapeSetEndpoints",
+    "cpSpaceAddBody", "cpSpaceAddShape", "cpSpaceAddConstraint", "cpSpaceRemoveBody", "cpSpaceRemoveShape",
+    "cpSpaceRemoveConstraint", "cpSpaceSetShapeIDCounter", "cpPivotJointNew2", "cpGearJointNew", "cpConstraintSetMaxBias",
+    "cpConstraintSetMaxForce", "cpConstraintFree",
+};
+/* Their C types as cffi names them: physics._compiled_loop checks them against pymunk's. */
+static const char *SIGNATURES[] = {
+    "void(*)(struct cpSpace *, double)", "void(*)(struct cpBody *, struct cpVect)", "void(*)(struct cpBody *, double)",
+    "void(*)(struct cpBody *, struct cpVect)", "void(*)(struct cpBody *, double)", "struct cpVect(*)(struct cpBody *)",
+    "double(*)(struct cpBody *)", "struct cpVect(*)(struct cpBody *)", "void(*)(struct cpShape *, struct cpShapeFilter)",
+    "void(*)(struct cpShape *, struct cpVect, struct cpVect)", "struct cpBody *(*)(struct cpSpace *, struct cpBody *)",
+    "struct cpShape *(*)(struct cpSpace *, struct cpShape *)", "struct cpConstraint *(*)(struct cpSpace *, struct cpConstraint *)",
+    "void(*)(struct cpSpace *, struct cpBody *)", "void(*)(struct cpSpace *, struct cpShape *)",
+    "void(*)(struct cpSpace *, struct cpConstraint *)", "void(*)(struct cpSpace *, uintptr_t)",
+    "struct cpConstraint *(*)(struct cpBody *, struct cpBody *, struct cpVect, struct cpVect)",
+    "struct cpConstraint *(*)(struct cpBody *, struct cpBody *, double, double)", "void(*)(struct cpConstraint *, double)",
+    "void(*)(struct cpConstraint *, double)", "void(*)(struct cpConstraint *)",
+};
+static const char *OBJECTS[] = {"space", "table", "toy", "disc", "rake", "head", "handle"};
+#define N_FUNCTIONS ((int)(sizeof(FUNCTIONS) / sizeof(FUNCTIONS[0])))
+_Static_assert(sizeof(SIGNATURES) == sizeof(FUNCTIONS), "a signature per function");
+#define N_ADDRESSES (N_FUNCTIONS + (int)(sizeof(OBJECTS) / sizeof(OBJECTS[0])))
+
 typedef struct {
     space_step_f step;
-    set_vect_f set_position, set_velocity;
-    set_double_f set_angle, set_spin;
-    get_vect_f get_position, get_velocity;
+    set_vect_f set_position;
+    set_double_f set_angle;
+    set_vect_f set_velocity;
+    set_double_f set_spin;
+    get_vect_f get_position;
     get_double_f get_spin;
+    get_vect_f get_velocity;
     set_filter_f set_filter;
     set_endpoints_f set_endpoints;
-    void *space, *rake, *toy, *head, *handle;
+    space_part_f add_body, add_shape, add_constraint;
+    space_remove_f remove_body, remove_shape, remove_constraint;
+    set_counter_f set_shape_counter;
+    pivot_new_f pivot_new;
+    gear_new_f gear_new;
+    set_double_f set_max_bias, set_max_force;
+    free_f free_constraint;
+    void *space, *table, *toy, *disc, *rake, *head, *handle;
     cpShapeFilter collides, passes_over;
-    volatile int64_t *contacts; /* [open rake-toy contacts, a contact began], kept by the callbacks */
+    double slide_force, spin_force; /* the toy's friction joints' bounded forces */
+    volatile int64_t *contacts;     /* [open rake-toy contacts, a contact began], kept by the callbacks */
+    void *slide, *spin;             /* the current scene's friction joints, made here; NULL: none */
 } World;
+
+/* Take the current scene out of the space and free its joints: the space is empty. */
+static void clear(World *w) {
+    if (w->slide == NULL) return;
+    w->remove_shape(w->space, w->disc);
+    w->remove_shape(w->space, w->head);
+    w->remove_shape(w->space, w->handle);
+    w->remove_constraint(w->space, w->slide);
+    w->remove_constraint(w->space, w->spin);
+    w->remove_body(w->space, w->toy);
+    w->remove_body(w->space, w->rake);
+    w->free_constraint(w->slide);
+    w->free_constraint(w->spin);
+    w->slide = w->spin = NULL;
+}
+
+/* physics._World.reset: the space emptied and refilled with the parts at a scene's start
+ * (the rake at ``pose``, the toy at (u, v)) and new friction joints, the same calls in
+ * the same order. */
+static void reset(World *w, const double *pose, double u, double v) {
+    cpVect zero = {0.0, 0.0}, toy = {u, v}, rake = {pose[0], pose[1]};
+    clear(w);
+    w->set_shape_counter(w->space, 0);
+    w->set_position(w->toy, toy);
+    w->set_angle(w->toy, 0.0);
+    w->set_velocity(w->toy, zero);
+    w->set_spin(w->toy, 0.0);
+    w->set_position(w->rake, rake);
+    w->set_angle(w->rake, pose[2]);
+    w->set_velocity(w->rake, zero);
+    w->set_spin(w->rake, 0.0);
+    w->set_endpoints(w->handle, zero, zero);
+    w->set_filter(w->head, w->collides);
+    w->set_filter(w->handle, w->collides);
+    w->slide = w->pivot_new(w->table, w->toy, zero, zero);
+    w->spin = w->gear_new(w->table, w->toy, 0.0, 1.0);
+    w->set_max_bias(w->slide, 0.0);
+    w->set_max_force(w->slide, w->slide_force);
+    w->set_max_bias(w->spin, 0.0);
+    w->set_max_force(w->spin, w->spin_force);
+    w->add_body(w->space, w->toy);
+    w->add_body(w->space, w->rake);
+    w->add_shape(w->space, w->disc);
+    w->add_constraint(w->space, w->slide);
+    w->add_constraint(w->space, w->spin);
+    w->add_shape(w->space, w->head);
+    w->add_shape(w->space, w->handle);
+    w->contacts[0] = 0;
+}
 
 /* The rake's and the toy's sizes (m) and the control step (s). */
 typedef struct {
@@ -231,23 +324,23 @@ static const Slot SLOTS[] = {
     {"contact_out", 1, '?', 0, 1},   {"simulated_out", 1, 'q', 0, 1},
 };
 #define N_ARRAYS ((int)(sizeof(SLOTS) / sizeof(SLOTS[0])))
-#define N_ADDRESSES 15
 #define N_GEOMETRY 5
 
 PyDoc_STRVAR(simulate_doc,
-             "simulate(addresses, collides, passes_over, contacts, reset, geometry, dt,\n"
+             "simulate(addresses, collides, passes_over, contacts, forces, geometry, dt,\n"
              "         toy0, pose, low, reach, substeps, cos, sin, toy_out, contact_out, simulated_out)\n\n"
              "The physics of a batch of B scenes of T time points (physics.Table._simulate_reference).\n"
-             "addresses: chipmunk's functions and the world's objects (physics._World.addresses);\n"
-             "collides, passes_over: shape filters as (group, categories, mask); contacts: the world's\n"
-             "int64 [open contacts, a contact began]; reset(b): resets the world to scene b's start;\n"
-             "geometry: (half head width, toy radius, head radius, handle radius, slack) in metres.\n"
+             "addresses: those of FUNCTIONS in pymunk's cffi layer, then of the world's OBJECTS, whose\n"
+             "space must be empty (physics._World.clear); it is empty again on return.  collides,\n"
+             "passes_over: shape filters as (group, categories, mask); contacts: the world's int64\n"
+             "[open contacts, a contact began]; forces: the toy's friction joints' maximum force and\n"
+             "torque; geometry: (half head width, toy radius, head radius, handle radius, slack) in m.\n"
              "Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T) bool, reach (B, T),\n"
              "substeps (B, T-1) int64, cos and sin (B, T); written: toy_out (B, T, 2) holding the\n"
              "resting toy, contact_out (B, T) bool and simulated_out (B, T) int64 holding zeros.");
 
 static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
-    PyObject *addresses, *collides, *passes_over, *contacts_obj, *reset, *geometry, *arrays[N_ARRAYS];
+    PyObject *addresses, *collides, *passes_over, *contacts_obj, *forces, *geometry, *arrays[N_ARRAYS];
     double dt;
     const Py_ssize_t n_args = 7 + N_ARRAYS;
     if (PyTuple_GET_SIZE(args) != n_args) return PyErr_Format(PyExc_TypeError, "simulate takes %zd arguments, got %zd", n_args, PyTuple_GET_SIZE(args));
@@ -255,13 +348,12 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     collides = PyTuple_GET_ITEM(args, 1);
     passes_over = PyTuple_GET_ITEM(args, 2);
     contacts_obj = PyTuple_GET_ITEM(args, 3);
-    reset = PyTuple_GET_ITEM(args, 4);
+    forces = PyTuple_GET_ITEM(args, 4);
     geometry = PyTuple_GET_ITEM(args, 5);
     dt = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 6));
     for (int i = 0; i < N_ARRAYS; i++) arrays[i] = PyTuple_GET_ITEM(args, 7 + i);
     if (PyErr_Occurred()) return NULL;
     if (!(isfinite(dt) && dt > 0)) return PyErr_Format(PyExc_ValueError, "dt must be a positive number");
-    if (!PyCallable_Check(reset)) return PyErr_Format(PyExc_TypeError, "reset must be callable");
 
     World w;
     void *slots[N_ADDRESSES];
@@ -273,22 +365,39 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
         if (a == 0) return PyErr_Format(PyExc_ValueError, "address %d is null", i);
         slots[i] = (void *)(uintptr_t)a;
     }
-    w.step = (space_step_f)slots[0];
-    w.set_position = (set_vect_f)slots[1];
-    w.set_angle = (set_double_f)slots[2];
-    w.set_velocity = (set_vect_f)slots[3];
-    w.set_spin = (set_double_f)slots[4];
-    w.get_position = (get_vect_f)slots[5];
-    w.get_spin = (get_double_f)slots[6];
-    w.get_velocity = (get_vect_f)slots[7];
-    w.set_filter = (set_filter_f)slots[8];
-    w.set_endpoints = (set_endpoints_f)slots[9];
-    w.space = slots[10];
-    w.rake = slots[11];
-    w.toy = slots[12];
-    w.head = slots[13];
-    w.handle = slots[14];
+    int i = 0;
+    w.step = (space_step_f)slots[i++];
+    w.set_position = (set_vect_f)slots[i++];
+    w.set_angle = (set_double_f)slots[i++];
+    w.set_velocity = (set_vect_f)slots[i++];
+    w.set_spin = (set_double_f)slots[i++];
+    w.get_position = (get_vect_f)slots[i++];
+    w.get_spin = (get_double_f)slots[i++];
+    w.get_velocity = (get_vect_f)slots[i++];
+    w.set_filter = (set_filter_f)slots[i++];
+    w.set_endpoints = (set_endpoints_f)slots[i++];
+    w.add_body = (space_part_f)slots[i++];
+    w.add_shape = (space_part_f)slots[i++];
+    w.add_constraint = (space_part_f)slots[i++];
+    w.remove_body = (space_remove_f)slots[i++];
+    w.remove_shape = (space_remove_f)slots[i++];
+    w.remove_constraint = (space_remove_f)slots[i++];
+    w.set_shape_counter = (set_counter_f)slots[i++];
+    w.pivot_new = (pivot_new_f)slots[i++];
+    w.gear_new = (gear_new_f)slots[i++];
+    w.set_max_bias = (set_double_f)slots[i++];
+    w.set_max_force = (set_double_f)slots[i++];
+    w.free_constraint = (free_f)slots[i++];
+    w.space = slots[i++];
+    w.table = slots[i++];
+    w.toy = slots[i++];
+    w.disc = slots[i++];
+    w.rake = slots[i++];
+    w.head = slots[i++];
+    w.handle = slots[i++];
+    w.slide = w.spin = NULL;
     if (to_filter(collides, &w.collides) < 0 || to_filter(passes_over, &w.passes_over) < 0) return NULL;
+    if (!PyArg_ParseTuple(forces, "dd", &w.slide_force, &w.spin_force)) return NULL;
 
     Geometry g;
     double sizes[N_GEOMETRY];
@@ -353,12 +462,10 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
         };
         double u = toy0[2 * b], v = toy0[2 * b + 1];
         if (!touched(&s, &g, u, v)) continue; /* the toy stays where it is: no scene built */
-        PyObject *index = PyLong_FromSsize_t(b), *out = index ? PyObject_CallOneArg(reset, index) : NULL;
-        Py_XDECREF(index);
-        if (out == NULL) goto done;
-        Py_DECREF(out);
+        reset(&w, s.pose, u, v);
         simulate(&w, &s, &g, u, v);
     }
+    clear(&w);
     result = Py_NewRef(Py_None);
 done:
     if (have_contacts) PyBuffer_Release(&contacts);
@@ -373,6 +480,19 @@ static PyObject *py_layout(PyObject *Py_UNUSED(self), PyObject *Py_UNUSED(unused
                          (Py_ssize_t)offsetof(cpShapeFilter, mask));
 }
 
+static PyObject *names(const char **list, Py_ssize_t n) {
+    PyObject *t = PyTuple_New(n);
+    for (Py_ssize_t i = 0; t != NULL && i < n; i++) {
+        PyObject *name = PyUnicode_FromString(list[i]);
+        if (name == NULL) {
+            Py_CLEAR(t);
+            break;
+        }
+        PyTuple_SET_ITEM(t, i, name);
+    }
+    return t;
+}
+
 static PyMethodDef methods[] = {
     {"simulate", py_simulate, METH_VARARGS, simulate_doc},
     {"layout", py_layout, METH_NOARGS, "Sizes and offsets of the chipmunk structs as this module declares them."},
@@ -383,4 +503,20 @@ static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, .m_name = "_stepping", .m_doc = "The compiled physics of imagery.world.physics.", .m_size = -1, .m_methods = methods,
 };
 
-PyMODINIT_FUNC PyInit__stepping(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__stepping(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m == NULL) return NULL;
+    const char **lists[] = {FUNCTIONS, SIGNATURES, OBJECTS};
+    const char *attributes[] = {"FUNCTIONS", "SIGNATURES", "OBJECTS"};
+    Py_ssize_t sizes[] = {N_FUNCTIONS, N_FUNCTIONS, N_ADDRESSES - N_FUNCTIONS};
+    for (int i = 0; i < 3; i++) {
+        PyObject *t = names(lists[i], sizes[i]);
+        int failed = t == NULL || PyModule_AddObjectRef(m, attributes[i], t) < 0;
+        Py_XDECREF(t);
+        if (failed) {
+            Py_DECREF(m);
+            return NULL;
+        }
+    }
+    return m;
+}

@@ -66,14 +66,15 @@ def _compiled_loop():
     pymunk's cffi layer does (it reaches chipmunk through that layer's addresses)."""
     if _stepping is None:
         return None
-    ffi = _chipmunk.ffi
+    ffi, lib = _chipmunk.ffi, _chipmunk.lib
     expected = {
         "cpVect": ffi.sizeof("cpVect"),
         "cpShapeFilter": ffi.sizeof("cpShapeFilter"),
         "cpShapeFilter.categories": ffi.offsetof("cpShapeFilter", "categories"),
         "cpShapeFilter.mask": ffi.offsetof("cpShapeFilter", "mask"),
     }
-    return _stepping if _stepping.layout() == expected else None
+    signatures = tuple(ffi.typeof(getattr(lib, name, None) or ffi.NULL).cname for name in _stepping.FUNCTIONS)
+    return _stepping if _stepping.layout() == expected and signatures == _stepping.SIGNATURES else None
 
 
 _LOOP = _compiled_loop()
@@ -275,9 +276,10 @@ class Table:
     def _simulate_compiled(self, pose, low, reach, substeps, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
         """:meth:`_simulate_reference` by the compiled loop (``_stepping.c``): the same, bit for bit."""
         world = self._world()
+        world.clear()  # the compiled loop builds its scenes in an empty space, and leaves it empty
         geometry = (RAKE.head_width / 2, self.config.toy_radius, RAKE.head_radius, RAKE.handle_radius, _CONTACT_SLACK)
         _LOOP.simulate(
-            world.addresses, _FILTERS[True], _FILTERS[False], world.contacts, lambda b: world.reset(pose[b, 0], toy0[b]),
+            world.addresses, _FILTERS[True], _FILTERS[False], world.contacts, world.friction_forces,
             geometry, dt, toy0, pose, low, reach, substeps, cos, sin, toy_out, contact_out, simulated_out,
         )
 
@@ -427,14 +429,17 @@ class _World:
         #: [open rake-toy contacts, a contact began]: the callbacks fire only when a contact
         #: starts or ends; an array, so that the compiled loop reads it too.
         self.contacts = np.zeros(2, dtype=np.int64)
-        #: chipmunk's functions (pymunk's cffi layer) and this world's objects, for the compiled loop.
-        ffi, lib = _chipmunk.ffi, _chipmunk.lib
-        functions = (
-            "cpSpaceStep", "cpBodySetPosition", "cpBodySetAngle", "cpBodySetVelocity", "cpBodySetAngularVelocity",
-            "cpBodyGetPosition", "cpBodyGetAngularVelocity", "cpBodyGetVelocity", "cpShapeSetFilter", "cpSegmentShapeSetEndpoints",
-        )
-        objects = (self.space._space, self.rake._body, self.toy._body, self.head._shape, self.handle._shape)
-        self.addresses = tuple(int(ffi.cast("uintptr_t", x)) for x in [ffi.addressof(lib, f) for f in functions] + list(objects))
+        normal = c.table_friction * c.toy_mass * _GRAVITY
+        #: The friction joints' maximum force (sliding) and torque (spinning).
+        self.friction_forces = (normal, normal * c.toy_radius)
+        if _LOOP is not None:  # chipmunk's functions (pymunk's cffi layer) and this world's objects, for the compiled loop
+            ffi, lib = _chipmunk.ffi, _chipmunk.lib
+            objects = {
+                "space": self.space._space, "table": self.table._body, "toy": self.toy._body, "disc": self.disc._shape,
+                "rake": self.rake._body, "head": self.head._shape, "handle": self.handle._shape,
+            }
+            parts = [ffi.addressof(lib, f) for f in _LOOP.FUNCTIONS] + [objects[name] for name in _LOOP.OBJECTS]
+            self.addresses = tuple(int(ffi.cast("uintptr_t", x)) for x in parts)
 
     def _begin(self, _arbiter, _space, _data) -> None:
         self.contacts[0] += 1
@@ -443,6 +448,21 @@ class _World:
     def _separate(self, _arbiter, _space, _data) -> None:
         self.contacts[0] -= 1
 
+    def clear(self) -> None:
+        """The current scene taken out of the space, which is then empty.  Through chipmunk's
+        own calls (pymunk's add and remove cost more than the rest of a scene's set-up);
+        pymunk's finalizers take a part out of its space before freeing it."""
+        if not self.joints:
+            return
+        cp, space = _chipmunk.lib, self.space._space
+        for shape in (self.disc, self.head, self.handle):
+            cp.cpSpaceRemoveShape(space, shape._shape)
+        for joint in self.joints:
+            cp.cpSpaceRemoveConstraint(space, joint._constraint)
+        cp.cpSpaceRemoveBody(space, self.toy._body)
+        cp.cpSpaceRemoveBody(space, self.rake._body)
+        self.joints = ()
+
     def reset(self, pose0: np.ndarray, toy0: np.ndarray) -> None:
         """The space emptied and refilled with the parts reset to a scene's start and new
         friction joints: nothing of an earlier scene remains.  Removing the shapes removes
@@ -450,16 +470,8 @@ class _World:
         are numbered from 0 again, as in a new space (chipmunk files shapes in hash sets by
         number: renumbered, every scene files them alike).  A new space per scene gives the
         same outcomes bit for bit (tests/test_world.py) and cost more than most scenes' physics."""
-        c, cp, space = self.config, _chipmunk.lib, self.space._space
-        # Through chipmunk's own calls (pymunk's add and remove cost more than the rest of
-        # the scene's set-up); pymunk's finalizers take a part out of its space before freeing it.
-        if self.joints:
-            for shape in (self.disc, self.head, self.handle):
-                cp.cpSpaceRemoveShape(space, shape._shape)
-            for joint in self.joints:
-                cp.cpSpaceRemoveConstraint(space, joint._constraint)
-            cp.cpSpaceRemoveBody(space, self.toy._body)
-            cp.cpSpaceRemoveBody(space, self.rake._body)
+        cp, space = _chipmunk.lib, self.space._space
+        self.clear()
         cp.cpSpaceSetShapeIDCounter(space, 0)
         toy, rake = self.toy._body, self.rake._body
         cp.cpBodySetPosition(toy, tuple(toy0.tolist()))
@@ -473,10 +485,9 @@ class _World:
         cp.cpSegmentShapeSetEndpoints(self.handle._shape, (0.0, 0.0), (0.0, 0.0))
         cp.cpShapeSetFilter(self.head._shape, _COLLIDES)
         cp.cpShapeSetFilter(self.handle._shape, _COLLIDES)
-        normal = c.table_friction * c.toy_mass * _GRAVITY
         slide = pymunk.PivotJoint(self.table, self.toy, (0, 0), (0, 0))
         spin = pymunk.GearJoint(self.table, self.toy, 0.0, 1.0)
-        for joint, force in ((slide, normal), (spin, normal * c.toy_radius)):
+        for joint, force in zip((slide, spin), self.friction_forces):
             cp.cpConstraintSetMaxBias(joint._constraint, 0.0)
             cp.cpConstraintSetMaxForce(joint._constraint, force)
         self.joints = (slide, spin)  # the scene's own parts; the bodies and shapes are the thread's
