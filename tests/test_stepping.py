@@ -68,7 +68,7 @@ def _batch(table, q, toy, dt):
     low = state.head_height.numpy() < table.config.contact_height
     n, steps = pose.shape[:2]
     toy0 = toy.numpy().copy()
-    inputs = [toy0, pose, low, reach, table._substeps(pose, reach, dt), np.cos(pose[..., 2]), np.sin(pose[..., 2])]
+    inputs = [toy0, pose, low, reach, np.cos(pose[..., 2]), np.sin(pose[..., 2])]
     toy = np.repeat(toy0[:, None], steps, axis=1)
     return inputs, [toy, np.zeros((n, steps), dtype=bool), np.zeros((n, steps), dtype=np.int64)]
 
@@ -105,16 +105,16 @@ def test_bad_arguments_are_refused(exploration):
     inputs, outputs = _batch(table, q[:12], toy[:12], pg.dmp.dt)
     world = table._world()
     filters = physics._FILTERS[True], physics._FILTERS[False]
-    geometry = (0.1, 0.03, 0.01, 0.008, 1e-4)
+    geometry = (0.1, 0.03, 0.01, 0.008, 1e-4, 0.004)
 
-    def call(inputs=inputs, outputs=outputs, dt=pg.dmp.dt, addresses=world.addresses, forces=world.friction_forces, geometry=geometry):
-        physics._stepping.simulate(addresses, *filters, world.contacts, forces, geometry, dt, *inputs, *outputs)
+    def call(inputs=inputs, outputs=outputs, dt=pg.dmp.dt, by_time=1, addresses=world.addresses, forces=world.friction_forces, geometry=geometry):
+        physics._stepping.simulate(addresses, *filters, world.contacts, forces, geometry, dt, by_time, *inputs, *outputs)
 
     call()  # well-formed: runs
     assert bool(outputs[1].any()), "the batch should push the toy"
-    toy0, pose, low, reach, substeps, cos, sin = inputs
-    with pytest.raises(ValueError, match="substeps"):
-        call(inputs=inputs[:4] + [substeps.astype(np.float64)] + inputs[5:])  # int64 expected
+    toy0, pose, low, reach, cos, sin = inputs
+    with pytest.raises(ValueError, match="low"):
+        call(inputs=inputs[:2] + [low.astype(np.int64)] + inputs[3:])  # bool expected
     with pytest.raises(ValueError, match="reach"):
         call(inputs=inputs[:3] + [reach[:, :-1].copy()] + inputs[4:])  # one step short
     with pytest.raises(ValueError, match="toy_out"):
@@ -133,10 +133,8 @@ def test_bad_arguments_are_refused(exploration):
         call(addresses=world.addresses[:-1])
     with pytest.raises(TypeError):
         call(forces=(1.0,))
-    zero = substeps.copy()
-    zero[1, 5] = 0
     with pytest.raises(ValueError, match="at least 1"):
-        call(inputs=inputs[:4] + [zero] + inputs[5:])
+        call(by_time=0)
     with pytest.raises(TypeError):
         physics._stepping.simulate(world.addresses)
     read_only = outputs[0].copy()

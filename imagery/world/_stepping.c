@@ -148,6 +148,8 @@ typedef struct {
     double slack;         /* physics._CONTACT_SLACK */
     double head_touch;    /* toy_radius + head_radius + slack, as Python sums it */
     double handle_touch;  /* toy_radius + handle_radius + slack */
+    double travel_unit;   /* the most a point of the rake travels in a sub-step */
+    int64_t by_time;      /* the fewest sub-steps of a control step */
     double dt;
 } Geometry;
 
@@ -156,7 +158,6 @@ typedef struct {
     const double *pose;      /* (T, 3) angle unwrapped */
     const uint8_t *low;      /* (T,) the head bar collides */
     const double *reach;     /* (T,) the handle's low stretch */
-    const int64_t *substeps; /* (T-1,) */
     const double *cos, *sin; /* (T,) of the pose's angle (numpy's, as the reference) */
     double *toy_out;         /* (T, 2) */
     uint8_t *contact_out;    /* (T,) */
@@ -173,15 +174,25 @@ static void distances(const double *pose, double cos, double sin, double reach, 
     *stick = hypot(ru - along * cos, rv - along * sin);
 }
 
+/* The longest arm of the rake about its pose in step t: the head bar's half or the low handle. */
+static double arm_at(const Scene *s, const Geometry *g, Py_ssize_t t) { return fmax(g->half_width, fmax(s->reach[t + 1], s->reach[t])); }
+
+/* physics.Table._substeps for step t: enough sub-steps that no point of the rake jumps over the toy. */
+static int64_t substeps_at(const Scene *s, const Geometry *g, Py_ssize_t t) {
+    const double *a = s->pose + 3 * t, *b = a + 3;
+    double travel = hypot(b[0] - a[0], b[1] - a[1]) + fabs(b[2] - a[2]) * arm_at(s, g, t) + fabs(s->reach[t + 1] - s->reach[t]);
+    double by_travel = ceil(travel / g->travel_unit);
+    return by_travel > (double)g->by_time ? (int64_t)by_travel : g->by_time;
+}
+
 /* physics._near_steps with physics._touch_margins, for step t: whether a colliding part of
  * the rake, starting the step at its pose, is within its margin of the toy at (u, v). */
 static int near_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, double v) {
     const double *a = s->pose + 3 * t, *b = a + 3;
     double reach = s->reach[t];
     if (!s->low[t] && !(reach > 0)) return 0;
-    double arm = fmax(g->half_width, fmax(s->reach[t + 1], reach));
     double travel = hypot(b[0] - a[0], b[1] - a[1]);
-    travel = travel + fabs(b[2] - a[2]) * arm + fabs(s->reach[t + 1] - reach) + g->toy_radius + g->slack;
+    travel = travel + fabs(b[2] - a[2]) * arm_at(s, g, t) + fabs(s->reach[t + 1] - reach) + g->toy_radius + g->slack;
     double bar, stick;
     distances(a, s->cos[t], s->sin[t], reach, g->half_width, u, v, &bar, &stick);
     return (bar < travel + g->head_radius && s->low[t]) || (stick < travel + g->handle_radius && reach > 0);
@@ -191,7 +202,7 @@ static int near_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, do
  * one of the step's sub-step poses (the rake moves linearly from one control pose to the next). */
 static int touches_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, double v) {
     const double *a = s->pose + 3 * t, *b = a + 3;
-    int64_t k = s->substeps[t];
+    int64_t k = substeps_at(s, g, t);
     double reach = s->reach[t];
     for (int64_t i = 0; i <= k; i++) {
         double f = (double)i / (double)k, pose[3], bar, stick;
@@ -261,7 +272,7 @@ static void simulate(const World *w, const Scene *s, const Geometry *g, double u
             w->set_spin(w->rake, (pose[5] - pose[2]) / g->dt);
             /* In contact during the step: at its start, or a contact began in one of its sub-steps. */
             w->contacts[1] = w->contacts[0] > 0;
-            int64_t k = s->substeps[t];
+            int64_t k = substeps_at(s, g, t);
             double h = g->dt / (double)k;
             for (int64_t j = 0; j < k; j++) w->step(w->space, h);
             t += 1;
@@ -319,30 +330,31 @@ static int to_filter(PyObject *t, cpShapeFilter *f) {
  * ``short_by_one``: one fewer), format, written. */
 typedef struct { const char *name; Py_ssize_t per_step; char kind; int short_by_one, writable; } Slot;
 static const Slot SLOTS[] = {
-    {"toy0", 2, 'd', -1, 0},         {"pose", 3, 'd', 0, 0},        {"low", 1, '?', 0, 0},         {"reach", 1, 'd', 0, 0},
-    {"substeps", 1, 'q', 1, 0},      {"cos", 1, 'd', 0, 0},         {"sin", 1, 'd', 0, 0},         {"toy_out", 2, 'd', 0, 1},
-    {"contact_out", 1, '?', 0, 1},   {"simulated_out", 1, 'q', 0, 1},
+    {"toy0", 2, 'd', -1, 0},     {"pose", 3, 'd', 0, 0},          {"low", 1, '?', 0, 0},  {"reach", 1, 'd', 0, 0},
+    {"cos", 1, 'd', 0, 0},       {"sin", 1, 'd', 0, 0},           {"toy_out", 2, 'd', 0, 1},
+    {"contact_out", 1, '?', 0, 1}, {"simulated_out", 1, 'q', 0, 1},
 };
 #define N_ARRAYS ((int)(sizeof(SLOTS) / sizeof(SLOTS[0])))
-#define N_GEOMETRY 5
+#define N_GEOMETRY 6
 
 PyDoc_STRVAR(simulate_doc,
-             "simulate(addresses, collides, passes_over, contacts, forces, geometry, dt,\n"
-             "         toy0, pose, low, reach, substeps, cos, sin, toy_out, contact_out, simulated_out)\n\n"
+             "simulate(addresses, collides, passes_over, contacts, forces, geometry, dt, by_time,\n"
+             "         toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out)\n\n"
              "The physics of a batch of B scenes of T time points (physics.Table._simulate_reference).\n"
              "addresses: those of FUNCTIONS in pymunk's cffi layer, then of the world's OBJECTS, whose\n"
              "space must be empty (physics._World.clear); it is empty again on return.  collides,\n"
              "passes_over: shape filters as (group, categories, mask); contacts: the world's int64\n"
              "[open contacts, a contact began]; forces: the toy's friction joints' maximum force and\n"
-             "torque; geometry: (half head width, toy radius, head radius, handle radius, slack) in m.\n"
-             "Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T) bool, reach (B, T),\n"
-             "substeps (B, T-1) int64, cos and sin (B, T); written: toy_out (B, T, 2) holding the\n"
-             "resting toy, contact_out (B, T) bool and simulated_out (B, T) int64 holding zeros.");
+             "torque; geometry: (half head width, toy radius, head radius, handle radius, slack, the\n"
+             "most a point of the rake travels in a sub-step) in metres; by_time: the fewest sub-steps\n"
+             "of a control step.  Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T) bool,\n"
+             "reach (B, T), cos and sin (B, T); written: toy_out (B, T, 2) holding the resting toy,\n"
+             "contact_out (B, T) bool and simulated_out (B, T) int64 holding zeros.");
 
 static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     PyObject *addresses, *collides, *passes_over, *contacts_obj, *forces, *geometry, *arrays[N_ARRAYS];
     double dt;
-    const Py_ssize_t n_args = 7 + N_ARRAYS;
+    const Py_ssize_t n_args = 8 + N_ARRAYS;
     if (PyTuple_GET_SIZE(args) != n_args) return PyErr_Format(PyExc_TypeError, "simulate takes %zd arguments, got %zd", n_args, PyTuple_GET_SIZE(args));
     addresses = PyTuple_GET_ITEM(args, 0);
     collides = PyTuple_GET_ITEM(args, 1);
@@ -351,9 +363,11 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     forces = PyTuple_GET_ITEM(args, 4);
     geometry = PyTuple_GET_ITEM(args, 5);
     dt = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 6));
-    for (int i = 0; i < N_ARRAYS; i++) arrays[i] = PyTuple_GET_ITEM(args, 7 + i);
+    long long by_time = PyLong_AsLongLong(PyTuple_GET_ITEM(args, 7));
+    for (int i = 0; i < N_ARRAYS; i++) arrays[i] = PyTuple_GET_ITEM(args, 8 + i);
     if (PyErr_Occurred()) return NULL;
     if (!(isfinite(dt) && dt > 0)) return PyErr_Format(PyExc_ValueError, "dt must be a positive number");
+    if (by_time < 1) return PyErr_Format(PyExc_ValueError, "by_time must be at least 1 sub-step, got %lld", by_time);
 
     World w;
     void *slots[N_ADDRESSES];
@@ -415,6 +429,8 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     g.slack = sizes[4];
     g.head_touch = g.toy_radius + g.head_radius + g.slack;
     g.handle_touch = g.toy_radius + g.handle_radius + g.slack;
+    g.travel_unit = sizes[5];
+    g.by_time = by_time;
     g.dt = dt;
 
     Py_buffer views[N_ARRAYS], contacts;
@@ -440,24 +456,17 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     if (get(contacts_obj, &contacts, 2, 'q', 1, "contacts") < 0) goto done;
     have_contacts = 1;
     w.contacts = contacts.buf;
-    const int64_t *substeps = views[4].buf;
-    for (Py_ssize_t i = 0; i < batch * (steps - 1); i++)
-        if (substeps[i] < 1) {
-            PyErr_Format(PyExc_ValueError, "substeps must be at least 1, got %lld", (long long)substeps[i]);
-            goto done;
-        }
     const double *toy0 = views[0].buf;
     for (Py_ssize_t b = 0; b < batch; b++) {
         Scene s = {
             .pose = (const double *)views[1].buf + 3 * steps * b,
             .low = (const uint8_t *)views[2].buf + steps * b,
             .reach = (const double *)views[3].buf + steps * b,
-            .substeps = substeps + (steps - 1) * b,
-            .cos = (const double *)views[5].buf + steps * b,
-            .sin = (const double *)views[6].buf + steps * b,
-            .toy_out = (double *)views[7].buf + 2 * steps * b,
-            .contact_out = (uint8_t *)views[8].buf + steps * b,
-            .simulated_out = (int64_t *)views[9].buf + steps * b,
+            .cos = (const double *)views[4].buf + steps * b,
+            .sin = (const double *)views[5].buf + steps * b,
+            .toy_out = (double *)views[6].buf + 2 * steps * b,
+            .contact_out = (uint8_t *)views[7].buf + steps * b,
+            .simulated_out = (int64_t *)views[8].buf + steps * b,
             .steps = steps,
         };
         double u = toy0[2 * b], v = toy0[2 * b + 1];

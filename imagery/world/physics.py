@@ -161,14 +161,17 @@ class Table:
     def _substeps(self, pose: np.ndarray, reach: np.ndarray, dt: float) -> np.ndarray:
         """Physics sub-steps per scene and control step (B, T-1): no point of the rake jumps over the toy."""
         delta = np.diff(pose, axis=1)
-        turn = np.abs(np.angle(np.exp(1j * delta[..., 2])))
+        turn = np.abs(delta[..., 2])  # the angle is unwrapped: no step turns by more than pi
         # The pose is the head bar's centre: the bar's ends and the handle's low end move most.
         arm = np.maximum(RAKE.head_width / 2, np.maximum(reach[:, 1:], reach[:, :-1]))
         travel = np.hypot(delta[..., 0], delta[..., 1]) + turn * arm + np.abs(np.diff(reach, axis=1))
+        unit, by_time = self._substep_bounds(dt)
+        return np.maximum(np.ceil(travel / unit), by_time).astype(np.int64)
+
+    def _substep_bounds(self, dt: float) -> tuple[float, int]:
+        """The most a point of the rake may travel in a sub-step (m), and the fewest sub-steps of a control step."""
         thinnest = min(RAKE.head_radius, RAKE.handle_radius) if self.config.handle_contact else RAKE.head_radius
-        by_travel = np.ceil(travel / (self.config.max_travel_fraction * thinnest))
-        by_time = math.ceil(dt / self.config.max_substep - 1e-9)
-        return np.maximum(by_travel, by_time).astype(np.int64)
+        return self.config.max_travel_fraction * thinnest, math.ceil(dt / self.config.max_substep - 1e-9)
 
     def _world(self) -> "_World":
         """This thread's toy and rake, made once and reused by every scene: building them
@@ -231,10 +234,9 @@ class Table:
         contact = np.zeros((n, steps), dtype=bool)
         simulated = np.zeros((n, steps), dtype=np.int64)
         if steps > 1 and n > 0:
-            substeps = self._substeps(pose, reach, dt)
             cos, sin = np.cos(pose[..., 2]), np.sin(pose[..., 2])
             simulate = self._simulate_reference if _LOOP is None else self._simulate_compiled
-            simulate(pose, low, reach, substeps, cos, sin, toy0, dt, toy, contact, simulated)
+            simulate(pose, low, reach, cos, sin, toy0, dt, toy, contact, simulated)
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
@@ -246,16 +248,17 @@ class Table:
             substeps=torch.from_numpy(simulated),
         )
 
-    def _simulate_reference(self, pose, low, reach, substeps, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
+    def _simulate_reference(self, pose, low, reach, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
         """The physics of a batch: its scenes' toy paths, contacts and sub-steps into the outputs
         (B, T, ...), which hold the resting toy, no contact and no sub-steps.
 
         The reference: numpy and Python; :meth:`_simulate_compiled` does the same.  The
         arrays are those of :meth:`rollout`: the rake's planar pose (B, T, 3), angle
         unwrapped, and its cosine and sine (B, T), where the head bar collides (B, T),
-        the handle's low stretch (B, T), the sub-steps per control step (B, T-1).
+        the handle's low stretch (B, T).
         """
         c = self.config
+        substeps = self._substeps(pose, reach, dt)
         margins = _touch_margins(pose, reach, c.toy_radius)
         # Scenes in which the rake never touches the resting toy need no physics at all: the
         # toy stays where it is.  (Tested at every sub-step pose of the steps it comes near in.)
@@ -273,14 +276,15 @@ class Table:
             row = scene.row(b)
             self._simulate_scene(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy_out[b], contact_out[b], simulated_out[b])
 
-    def _simulate_compiled(self, pose, low, reach, substeps, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
+    def _simulate_compiled(self, pose, low, reach, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
         """:meth:`_simulate_reference` by the compiled loop (``_stepping.c``): the same, bit for bit."""
         world = self._world()
         world.clear()  # the compiled loop builds its scenes in an empty space, and leaves it empty
-        geometry = (RAKE.head_width / 2, self.config.toy_radius, RAKE.head_radius, RAKE.handle_radius, _CONTACT_SLACK)
+        unit, by_time = self._substep_bounds(dt)
+        geometry = (RAKE.head_width / 2, self.config.toy_radius, RAKE.head_radius, RAKE.handle_radius, _CONTACT_SLACK, unit)
         _LOOP.simulate(
             world.addresses, _FILTERS[True], _FILTERS[False], world.contacts, world.friction_forces,
-            geometry, dt, toy0, pose, low, reach, substeps, cos, sin, toy_out, contact_out, simulated_out,
+            geometry, dt, by_time, toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out,
         )
 
     def _simulate_scene(self, world: "_World", scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
