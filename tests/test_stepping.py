@@ -73,6 +73,22 @@ def _batch(table, q, toy, dt):
     return inputs, [toy, np.zeros((n, steps), dtype=bool), np.zeros((n, steps), dtype=np.int64)]
 
 
+def test_threads_roll_out_at_once_as_one_thread_alone(exploration):
+    """Each thread steps its own space (and the compiled physics lets go of the GIL while it
+    does): batches rolled out by four threads at once come out as rolled out one by one."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pg, q, toy = exploration
+    table = Table(pg.arm, pg.table.config)
+    parts = [(q[i : i + 15], toy[i : i + 15]) for i in range(0, 60, 15)]
+    alone = [table.rollout(part, pg.dmp.dt, toy_start=where) for part, where in parts]
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(lambda p: table.rollout(p[0], pg.dmp.dt, toy_start=p[1]), parts * 3))
+    for k, r in enumerate(together):
+        expected = alone[k % 4]
+        assert torch.equal(r.toy, expected.toy) and torch.equal(r.contact, expected.contact), k
+
+
 def _in_space(world) -> list[bool]:
     """Whether each of the world's parts is in its space, as chipmunk sees it."""
     import pymunk._chipmunk_cffi as chipmunk

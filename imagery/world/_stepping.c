@@ -457,6 +457,10 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     have_contacts = 1;
     w.contacts = contacts.buf;
     const double *toy0 = views[0].buf;
+    /* Without the GIL: another thread may run meanwhile (each thread has its own world,
+     * physics._World); pymunk's collision callbacks take the GIL themselves, as they do
+     * when its cffi layer calls chipmunk (cffi releases the GIL around a C call). */
+    Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t b = 0; b < batch; b++) {
         Scene s = {
             .pose = (const double *)views[1].buf + 3 * steps * b,
@@ -475,6 +479,7 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
         simulate(&w, &s, &g, u, v);
     }
     clear(&w);
+    Py_END_ALLOW_THREADS
     result = Py_NewRef(Py_None);
 done:
     if (have_contacts) PyBuffer_Release(&contacts);
