@@ -28,8 +28,11 @@ torch thread, and reported with its number of repeats and its spread (min, media
       toy for the steps with contact, passing beside it for the others).
 
     What the floor leaves out is what a faster implementation could remove: the
-    stepping loop in Python, building each scene, the skip tests, the table
-    projection.  It cannot be beaten by this model: the sub-steps are what keeps
+    rollout's bookkeeping in torch and numpy (clamping, the solid table, unwrapping
+    the angle), the table projection, the events, and around chipmunk the stepping
+    loop, the skip tests and building each scene (compiled, ``_stepping.c``, unless
+    the package was installed without a C compiler: ``physics`` in the report says
+    which ran).  It cannot be beaten by this model: the sub-steps are what keeps
     the rake from passing through the toy, and skipped steps are already free.
 ``dmp_speedup_vs_movement_primitives``
     The batched DMP (7 joints, 4 basis functions, 200 steps, 40 samples) against
@@ -295,11 +298,15 @@ def measure(quick: bool = False, progress=print) -> dict:
     from .infant import Infant
     from .threads import one_thread
 
+    from .world import physics
+
     repeats = 3 if quick else 10
     report: dict = {
         "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                     "python": platform.python_version(), "torch": torch.__version__},
         "quick": quick,
+        # Which physics ran (imagery.world.physics.COMPILED): the figures differ by about a third.
+        "physics": "compiled" if physics.COMPILED else "reference",
     }
     progress("worker start-up ...")
     # First, before this process has run torch: the fork server is started from here.
@@ -338,7 +345,7 @@ def rows(report: dict) -> list[tuple[str, str]]:
     """The report as (figure, value) lines, as ``imagery bench`` prints them."""
     batch = report["batch"]
     out = [
-        ("infant_seconds (stage A, 22 months, seed 0)", f"{report['infant_seconds']:.2f} ({report['infant']['rollouts']} rollouts)"),
+        ("infant_seconds (stage A, 22 months, seed 0)", f"{report['infant_seconds']:.2f} ({report['infant']['rollouts']} rollouts, {report['physics']} physics)"),
     ]
     out += [(f"  {name}", f"{seconds:.2f}") for name, seconds in sorted(report["stage_a"]["components_s"].items(), key=lambda kv: -kv[1])]
     out += [

@@ -79,7 +79,11 @@ def _compiled_loop():
 
 _LOOP = _compiled_loop()
 #: Whether scenes are stepped by the compiled loop (``imagery/world/_stepping.c``) or by the
-#: reference in numpy and Python, :meth:`Table._simulate_reference`: the same results bit for bit.
+#: reference in numpy and Python, :meth:`Table._simulate_reference`.  The same chipmunk calls
+#: with the same arithmetic; only the distances that decide which steps can touch the toy may
+#: differ in their last bit (the C library's hypot against Python's), and those are compared
+#: with margins that hold 0.1 mm of slack.  Bit for bit the same in every comparison made
+#: (tests/test_stepping.py; stage A of 58 infants; the default experiment's outputs).
 COMPILED = _LOOP is not None
 
 
