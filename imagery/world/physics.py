@@ -26,6 +26,12 @@ Solid table
     classic top-down friction of Chipmunk), so it stops soon after the rake stops.
     Sub-steps are chosen per call so that nothing travels more than a fraction
     of the thinnest part per sub-step: the rake cannot tunnel through the toy.
+Compiled
+    Around chipmunk, the tests of which steps and scenes can touch the toy, setting
+    up each scene and the stepping loop are compiled (``_stepping.c``, built by
+    ``pip install`` where there is a C compiler); :meth:`Table._simulate_reference`,
+    in numpy and Python, is their specification and runs where they were not built
+    (:data:`COMPILED`).
 """
 
 from __future__ import annotations
@@ -281,7 +287,9 @@ class Table:
             self._simulate_scene(self._scene(row.pose[0], toy0[b]), row, near[b], toy0[b], dt, toy_out[b], contact_out[b], simulated_out[b])
 
     def _simulate_compiled(self, pose, low, reach, cos, sin, toy0, dt, toy_out, contact_out, simulated_out) -> None:
-        """:meth:`_simulate_reference` by the compiled loop (``_stepping.c``): the same, bit for bit."""
+        """:meth:`_simulate_reference` by the compiled loop (``_stepping.c``; :data:`COMPILED`
+        says how the two compare), which calls chipmunk through pymunk's private cffi layer
+        (pinned by pymunk>=7,<8; checked by :func:`_compiled_loop` and tests/test_stepping.py)."""
         world = self._world()
         world.clear()  # the compiled loop builds its scenes in an empty space, and leaves it empty
         unit, by_time = self._substep_bounds(dt)
@@ -296,8 +304,8 @@ class Table:
         in which the rake can touch the toy resting at ``toy0``).
 
         A simulated control step places the rake where forward kinematics puts it
-        and drives it by velocity to its next pose.  This is the reference loop: the
-        compiled one (:data:`COMPILED`, ``_stepping.c``) does the same, bit for bit.  While the toy rests, a step in
+        and drives it by velocity to its next pose (the reference for the compiled loop,
+        ``_stepping.c``: :data:`COMPILED`).  While the toy rests, a step in
         which no colliding part of the rake can touch it (:func:`_touch_margins`)
         changes nothing and is not simulated: the vectorised test finds the next
         step that can.  (The near steps before the first contact are simulated too:
