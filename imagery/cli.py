@@ -387,7 +387,26 @@ def _bench(args) -> int:
     return bench(quick=args.quick, json_path=args.json)
 
 
+def _physics_environment() -> str | None:
+    """What is wrong with ``IMAGERY_PHYSICS`` (imagery.world.physics), found before anything
+    imports the physics: argparse would take the import's error for a bad flag value."""
+    from importlib.machinery import EXTENSION_SUFFIXES
+
+    wanted = os.environ.get("IMAGERY_PHYSICS", "")
+    if wanted not in ("", "compiled", "reference"):
+        return f"IMAGERY_PHYSICS must be 'compiled' or 'reference' (or unset), got {wanted!r}"
+    # Looked for as a file: finding the module's spec would import imagery.world, and torch.
+    built = any((Path(__file__).parent / "world" / f"_stepping{suffix}").is_file() for suffix in EXTENSION_SUFFIXES)
+    if wanted == "compiled" and not built:
+        return "IMAGERY_PHYSICS=compiled, but imagery.world._stepping was not built (no C compiler at install?)"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
+    problem = _physics_environment()
+    if problem is not None:
+        print(f"imagery: error: {problem}", file=sys.stderr)
+        return 2
     args = _parser().parse_args(argv)  # before torch: --help and bad flags answer at once
     if args.command in ("experiment", "ablation") and getattr(args, "scheduler", None) is None:
         from .workers import start_server

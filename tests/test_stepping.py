@@ -4,6 +4,8 @@ sub-steps bit for bit, on scenes that push, turn, miss and pass over the toy; an
 arguments refused, not read out of bounds."""
 
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -12,18 +14,40 @@ import torch
 from imagery.world import Table, physics
 
 compiled = pytest.mark.skipif(
-    not physics.COMPILED and not os.environ.get("IMAGERY_REQUIRE_COMPILED"),
-    reason="the package was installed without its compiled stepping loop (no C compiler): the reference loop runs",
+    not physics.COMPILED, reason="the compiled physics was not built (no C compiler) or IMAGERY_PHYSICS=reference: the reference runs"
 )
 
 
 def test_the_compiled_loop_is_built_where_required():
-    """CI sets IMAGERY_REQUIRE_COMPILED: there the extension must have been built and its
-    structs must match pymunk's cffi declarations (else the reference loop runs, slower)."""
-    if not os.environ.get("IMAGERY_REQUIRE_COMPILED"):
-        pytest.skip("IMAGERY_REQUIRE_COMPILED is not set")
-    assert physics._stepping is not None, "imagery.world._stepping was not built"
-    assert physics.COMPILED, "the compiled loop's struct layout differs from pymunk's"
+    """CI sets IMAGERY_PHYSICS=compiled: there the extension must have been built and match
+    pymunk's cffi declarations (importing imagery.world fails otherwise)."""
+    if os.environ.get("IMAGERY_PHYSICS") != "compiled":
+        pytest.skip("IMAGERY_PHYSICS is not 'compiled'")
+    assert physics._stepping is not None and physics.COMPILED
+
+
+def _physics_in_a_fresh_process(value: str) -> subprocess.CompletedProcess:
+    code = "import imagery.world.physics as p; print(p.COMPILED)"
+    return subprocess.run([sys.executable, "-c", code], env=os.environ | {"IMAGERY_PHYSICS": value}, capture_output=True, text=True, timeout=120)
+
+
+def test_the_environment_chooses_the_physics():
+    """IMAGERY_PHYSICS=reference runs the reference even where the loop is built (to work on the
+    physics in Python); a misspelt value is refused, not ignored."""
+    reference = _physics_in_a_fresh_process("reference")
+    assert reference.returncode == 0 and reference.stdout.strip() == "False", reference.stderr
+    wrong = _physics_in_a_fresh_process("fast")
+    assert wrong.returncode != 0 and "IMAGERY_PHYSICS must be 'compiled' or 'reference'" in wrong.stderr
+    cli = subprocess.run(
+        [sys.executable, "-m", "imagery.cli", "infant", "--age", "22"], env=os.environ | {"IMAGERY_PHYSICS": "fast"},
+        capture_output=True, text=True, timeout=120,
+    )
+    assert cli.returncode == 2 and cli.stderr.strip().splitlines() == ["imagery: error: IMAGERY_PHYSICS must be 'compiled' or 'reference' (or unset), got 'fast'"]
+    required = _physics_in_a_fresh_process("compiled")
+    if physics._stepping is not None:
+        assert required.returncode == 0 and required.stdout.strip() == "True", required.stderr
+    else:
+        assert required.returncode != 0 and "was not built" in required.stderr
 
 
 @pytest.fixture(scope="module")
@@ -162,9 +186,11 @@ def test_bad_arguments_are_refused(exploration):
 
 def test_the_compiled_loop_is_used_only_if_it_matches_pymunk(monkeypatch):
     """A compiled loop declaring other struct layouts or function types than pymunk's cffi
-    layer is not used: the reference runs instead."""
+    layer is not used: the reference runs instead (or, if IMAGERY_PHYSICS=compiled asks for
+    it, importing the physics fails)."""
     if physics._stepping is None:
         pytest.skip("not built")
+    monkeypatch.delenv("IMAGERY_PHYSICS", raising=False)
     assert physics._compiled_loop() is physics._stepping
     signatures = list(physics._stepping.SIGNATURES)
     signatures[0] = "void(*)(struct cpSpace *, float)"
@@ -177,3 +203,6 @@ def test_the_compiled_loop_is_used_only_if_it_matches_pymunk(monkeypatch):
     Other.SIGNATURES = physics._LOOP.SIGNATURES
     Other.layout = staticmethod(lambda: {"cpVect": 8})
     assert physics._compiled_loop() is None
+    monkeypatch.setenv("IMAGERY_PHYSICS", "compiled")
+    with pytest.raises(ValueError, match="declares chipmunk unlike"):
+        physics._compiled_loop()

@@ -37,6 +37,7 @@ Compiled
 from __future__ import annotations
 
 import math
+import os
 import threading
 from dataclasses import dataclass, field, fields
 
@@ -68,9 +69,18 @@ _GRAVITY = 9.81
 
 
 def _compiled_loop():
-    """The compiled stepping loop, if it was built and declares chipmunk's structs as
-    pymunk's cffi layer does (it reaches chipmunk through that layer's addresses)."""
+    """The compiled stepping loop, if it was built and declares chipmunk's structs and
+    functions as pymunk's cffi layer does (it reaches chipmunk through that layer's
+    addresses), unless the environment variable ``IMAGERY_PHYSICS`` asks for the
+    ``reference``; ``compiled`` requires it (else ValueError)."""
+    wanted = os.environ.get("IMAGERY_PHYSICS", "")
+    if wanted not in ("", "compiled", "reference"):
+        raise ValueError(f"IMAGERY_PHYSICS must be 'compiled' or 'reference' (or unset), got {wanted!r}")
+    if wanted == "reference":
+        return None
     if _stepping is None:
+        if wanted == "compiled":
+            raise ValueError("IMAGERY_PHYSICS=compiled, but imagery.world._stepping was not built (no C compiler at install?)")
         return None
     ffi, lib = _chipmunk.ffi, _chipmunk.lib
     expected = {
@@ -80,12 +90,17 @@ def _compiled_loop():
         "cpShapeFilter.mask": ffi.offsetof("cpShapeFilter", "mask"),
     }
     signatures = tuple(ffi.typeof(getattr(lib, name, None) or ffi.NULL).cname for name in _stepping.FUNCTIONS)
-    return _stepping if _stepping.layout() == expected and signatures == _stepping.SIGNATURES else None
+    if _stepping.layout() == expected and signatures == _stepping.SIGNATURES:
+        return _stepping
+    if wanted == "compiled":
+        raise ValueError("IMAGERY_PHYSICS=compiled, but imagery.world._stepping declares chipmunk unlike this pymunk's cffi layer")
+    return None
 
 
 _LOOP = _compiled_loop()
 #: Whether scenes are stepped by the compiled loop (``imagery/world/_stepping.c``) or by the
-#: reference in numpy and Python, :meth:`Table._simulate_reference`.  The same chipmunk calls
+#: reference in numpy and Python, :meth:`Table._simulate_reference` (where the loop was not
+#: built, or with ``IMAGERY_PHYSICS=reference`` in the environment).  The same chipmunk calls
 #: with the same arithmetic; only the distances that decide which steps can touch the toy may
 #: differ in their last bit (the C library's hypot against Python's), and those are compared
 #: with margins that hold 0.1 mm of slack.  Bit for bit the same in every comparison made
