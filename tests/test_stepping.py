@@ -81,6 +81,38 @@ def test_the_compiled_loop_steps_as_the_reference_loop(exploration, monkeypatch)
         assert torch.equal(getattr(fast, name), getattr(reference, name)), name
 
 
+@compiled
+def test_the_compiled_physics_equals_the_reference_on_random_play(monkeypatch):
+    """400 movements of play: around smart moves, from random postures, with goal noise of
+    0.1 to 0.6 rad and the toy anywhere within 2 cm of its start (a wider run of 24,000
+    such movements came out the same too)."""
+    from imagery.development import smart_moves
+    from imagery.motor import sample
+    from imagery.playground import N_BASIS, N_JOINTS, shared_playground
+
+    pg = shared_playground()
+    generator = torch.Generator().manual_seed(123)
+    batches = []
+    for k in range(10):
+        means = smart_moves(pg.dmp, 2, 0.5, 1.0, generator)
+        std = (0.1, 0.3, 0.6)[k % 3]
+        covariance = torch.cat([torch.full((N_JOINTS,), std**2), torch.full((N_JOINTS * N_BASIS,), 120.0**2)])
+        theta = torch.cat([sample(mean, covariance, 20, generator) for mean in means])
+        q = pg.trajectories(theta, pg.posture(torch.randint(1, 5, (40,), generator=generator)))
+        toy = torch.tensor(pg.table.config.toy_start, dtype=torch.float64) + 0.04 * (torch.rand(40, 2, generator=generator, dtype=torch.float64) - 0.5)
+        batches.append((q, toy))
+    fast = [pg.table.rollout(q, pg.dmp.dt, toy_start=toy) for q, toy in batches]
+    monkeypatch.setattr(physics, "_LOOP", None)
+    reference = Table(pg.arm, pg.table.config)
+    pushed = 0
+    for k, ((q, toy), r) in enumerate(zip(batches, fast)):
+        expected = reference.rollout(q, pg.dmp.dt, toy_start=toy)
+        for name in ("toy", "contact", "substeps", "rake", "q"):
+            assert torch.equal(getattr(r, name), getattr(expected, name)), (k, name)
+        pushed += int((expected.displacement.norm(dim=1) > 0.01).sum())
+    assert pushed >= 50
+
+
 def _batch(table, q, toy, dt):
     """The arguments the compiled physics takes for the batch ``q`` (B, T, 7) with the toys at
     ``toy`` (B, 2), outputs cleared."""
