@@ -35,7 +35,6 @@ import _runs
 from _geometry import bar_distance
 from imagery import experiment
 from imagery.cli import main
-from imagery.config import InfantConfig
 from imagery.body import RAKE
 from imagery.infant import Infant
 from imagery.world import POSTURES, place_rake

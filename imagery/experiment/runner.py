@@ -204,7 +204,6 @@ def _local(config, todo, workers, on_done, signals, retries=1):
     (retried ``retries`` times, then reported).  On a signal the workers are stopped
     at once and whatever finished is stored.
     """
-    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
