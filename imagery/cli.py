@@ -392,14 +392,15 @@ def _physics_environment() -> str | None:
     imports the physics: argparse would take the import's error for a bad flag value."""
     from importlib.machinery import EXTENSION_SUFFIXES
 
-    wanted = os.environ.get("IMAGERY_PHYSICS", "")
-    if wanted not in ("", "compiled", "reference"):
-        return f"IMAGERY_PHYSICS must be 'compiled' or 'reference' (or unset), got {wanted!r}"
+    from .environment import NOT_BUILT, physics_choice
+
+    try:
+        wanted = physics_choice()
+    except ValueError as error:
+        return str(error)
     # Looked for as a file: finding the module's spec would import imagery.world, and torch.
     built = any((Path(__file__).parent / "world" / f"_stepping{suffix}").is_file() for suffix in EXTENSION_SUFFIXES)
-    if wanted == "compiled" and not built:
-        return "IMAGERY_PHYSICS=compiled, but imagery.world._stepping was not built (no C compiler at install?)"
-    return None
+    return NOT_BUILT if wanted == "compiled" and not built else None
 
 
 def main(argv: list[str] | None = None) -> int:

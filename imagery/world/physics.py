@@ -37,7 +37,6 @@ Compiled
 from __future__ import annotations
 
 import math
-import os
 import threading
 from dataclasses import dataclass, field, fields
 
@@ -47,6 +46,7 @@ import pymunk._chipmunk_cffi as _chipmunk
 import torch
 
 from ..body import RAKE, Arm
+from ..environment import NOT_BUILT, physics_choice
 from .frames import RakeState, TableConfig, _part_distances, table_direction, to_table
 
 try:
@@ -73,14 +73,12 @@ def _compiled_loop():
     functions as pymunk's cffi layer does (it reaches chipmunk through that layer's
     addresses), unless the environment variable ``IMAGERY_PHYSICS`` asks for the
     ``reference``; ``compiled`` requires it (else ValueError)."""
-    wanted = os.environ.get("IMAGERY_PHYSICS", "")
-    if wanted not in ("", "compiled", "reference"):
-        raise ValueError(f"IMAGERY_PHYSICS must be 'compiled' or 'reference' (or unset), got {wanted!r}")
+    wanted = physics_choice()
     if wanted == "reference":
         return None
     if _stepping is None:
         if wanted == "compiled":
-            raise ValueError("IMAGERY_PHYSICS=compiled, but imagery.world._stepping was not built (no C compiler at install?)")
+            raise ValueError(NOT_BUILT)
         return None
     ffi, lib = _chipmunk.ffi, _chipmunk.lib
     expected = {
