@@ -41,7 +41,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from . import checkpoint, limits
+from . import checkpoint, limits, provenance
 from .brain import AffordanceMap, GoalMap, ImagerySOM, QMap
 from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
 from .development import DevelopmentReport, Skill, develop, smart_moves
@@ -197,6 +197,9 @@ class Infant:
         self.developed = False
         #: Stage B training so far: one {"child", "posture", "trials"} entry per call.
         self.training: list[dict] = []
+        #: The build and CPU that wrote the checkpoint this infant was loaded from
+        #: (:func:`imagery.provenance.machine`); None for an infant made in this process.
+        self.machine: dict[str, str] | None = None
 
     # -- its brain, by docs/model.md's names ---------------------------------------------
     theta = property(lambda self: self.brain.theta, doc="(10, N_PARAMS) the DMPs' parameters (M1).")
@@ -312,6 +315,7 @@ class Infant:
             "discarded": list(self.discarded),
             "developed": self.developed,
             "training": list(self.training),
+            "machine": provenance.machine(),  # what wrote these bits (imagery.provenance)
         }
 
     def save(self, path: str | Path) -> Path:
@@ -408,6 +412,14 @@ def _training(path, value) -> list[dict]:
     return [dict(entry) for entry in value]
 
 
+def _machine(path, value) -> dict[str, str]:
+    """The build and CPU that wrote the file (:func:`imagery.provenance.machine`): short strings by name."""
+    if not (isinstance(value, dict) and len(value) <= 32
+            and all(isinstance(k, str) and isinstance(v, str) and len(k) <= 40 and len(v) <= 200 for k, v in value.items())):
+        raise _invalid(path, "machine", f"must map names to short strings (imagery.provenance.machine()), got {show(value)}")
+    return dict(value)
+
+
 def _maps(path, value) -> dict[str, type]:
     """The map classes a checkpoint names: each an ``nn.Module`` subclass of an already imported module."""
     if not isinstance(value, dict) or set(value) != set(MAPS):
@@ -421,7 +433,7 @@ def _maps(path, value) -> dict[str, type]:
     return classes
 
 
-_VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training"}
+_VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training", "machine"}
 
 
 def _plain(path, field: str, value, initial):
@@ -463,6 +475,7 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
         raise _invalid(path, "developed", f"must be true or false, got {show(meta['developed'])}")
     infant.developed = meta["developed"]
     infant.training = _training(path, meta["training"])
+    infant.machine = _machine(path, meta["machine"])
     # Fields this loader has no validator of its own for (added by a newer Infant): checked
     # against the type of their initial value, bounded, and copied.  Give a new field that is
     # read back into the model a validator above.

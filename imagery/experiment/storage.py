@@ -36,11 +36,15 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
 
 def identify(config: ExperimentConfig, record: dict, data: bytes) -> dict:
     """``record`` with what makes the run folder self-describing: the config and the imagery
-    version that produced the infant, and its checkpoint's SHA-256 (added by the caller, so
-    every backend records the same)."""
-    from .. import __version__
+    version that produced the infant, its checkpoint's SHA-256 (added by the caller, so
+    every backend records the same) and the build and CPU of the process that stores it
+    (:func:`imagery.provenance.machine`; a Dask worker's own is in the checkpoint)."""
+    from .. import __version__, provenance
 
-    return record | {"config": to_dict(config), "imagery_version": __version__, "checkpoint_sha256": hashlib.sha256(data).hexdigest()}
+    return record | {
+        "config": to_dict(config), "imagery_version": __version__, "checkpoint_sha256": hashlib.sha256(data).hexdigest(),
+        "machine": provenance.machine(),
+    }
 
 
 def store(out: Path, record: dict, data: bytes) -> None:
