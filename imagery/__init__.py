@@ -11,7 +11,7 @@ table's physics) is :func:`rake_path`; the Gymnasium task is :mod:`imagery.envs`
 
 import importlib
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 #: Public name -> the module that defines it.  Imported when first used (PEP 562), so
 #: that ``import imagery`` and ``imagery --help`` do not pay for torch.

@@ -1,6 +1,6 @@
 """The shipped checkpoints: one developed infant per age, for notebooks and quick looks.
 
-The package ships ``imagery/checkpoints/infant-{age}m.safetensors`` for the ages 14,
+The package ships ``infant-{age}m.safetensors`` for the ages 14,
 16, 18, 20 and 22 months (2 to 6 IM detectors): each is an
 :class:`~imagery.infant.Infant` with the default
 :class:`~imagery.config.InfantConfig` and seed 0, after stage A (play) and no
@@ -8,11 +8,12 @@ stage B training.  They are regenerated, bit for bit, by::
 
     python -m imagery.shipped [FOLDER]
 
-(``FOLDER`` defaults to the package's ``checkpoints/``, :data:`FOLDER`), or
-from Python with :func:`regenerate`.  The files are package data, inside the
-package, so :func:`path` finds them after a plain ``pip install .`` as after an
-editable install (then :data:`FOLDER` is the repository's ``imagery/checkpoints/``,
-where regenerating writes them).
+(``FOLDER`` defaults to :data:`FOLDER`), or from Python with :func:`regenerate`.
+They live in the repository's top-level ``checkpoints/`` and are installed as package
+data, ``imagery/checkpoints/`` (setup.py maps the one onto the other), so :func:`path`
+finds them after a plain ``pip install .`` as after an editable install or from a
+clone (then :data:`FOLDER` is the repository's ``checkpoints/``, where regenerating
+writes them).
 Development runs with one torch thread, so the result does not depend on the
 machine's core count; it takes about 5-10 s per infant.
 Regenerate them whenever a change to the model changes what an infant learns
@@ -37,8 +38,10 @@ __all__ = ["AGES", "SEED", "FOLDER", "path", "regenerate", "main"]
 
 #: The seed of every shipped infant.
 SEED = 0
-#: The package's checkpoints/ folder (package data: installed with the package).
-FOLDER = Path(__file__).resolve().parent / "checkpoints"
+_PACKAGE = Path(__file__).resolve().parent
+#: Where the shipped infants are: the installed package's ``checkpoints/`` (package data) or,
+#: in a clone and an editable install, the repository's top-level ``checkpoints/``.
+FOLDER = _PACKAGE / "checkpoints" if (_PACKAGE / "checkpoints").is_dir() else _PACKAGE.parent / "checkpoints"
 
 
 def _age(age) -> int:

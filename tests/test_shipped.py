@@ -1,4 +1,4 @@
-"""The shipped checkpoints (``imagery/checkpoints/infant-{age}m.safetensors``) load and are reproducible.
+"""The shipped checkpoints (``checkpoints/infant-{age}m.safetensors``) load and are reproducible.
 
 What "reproducible" means (:mod:`imagery.provenance`): on the build and kind of CPU
 that wrote a file, bit for bit; on any other (another instruction set, another
@@ -23,7 +23,7 @@ from imagery import provenance, shipped
 from imagery.config import AGES, InfantConfig
 from imagery.infant import Infant
 
-FOLDER = Path(__file__).resolve().parent.parent / "imagery" / "checkpoints"  # the repository's, whatever the install
+FOLDER = Path(__file__).resolve().parent.parent / "checkpoints"  # the repository's, whatever the install
 
 
 @pytest.mark.parametrize("age", sorted(AGES))
@@ -41,7 +41,7 @@ def test_shipped_checkpoint_loads(age):
 def test_path():
     assert shipped.path(14, FOLDER) == FOLDER / "infant-14m.safetensors"
     assert shipped.path(22).name == "infant-22m.safetensors"
-    assert shipped.path(22).parent == Path(shipped.__file__).resolve().parent / "checkpoints"
+    assert shipped.path(22).parent == shipped.FOLDER == FOLDER  # from the clone: the repository's checkpoints/
     for bad in (15, "22", 22.0, True):
         with pytest.raises(ValueError, match="age must be one of"):
             shipped.path(bad)
