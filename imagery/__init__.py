@@ -26,16 +26,27 @@ _EXPORTS = {
     "Infant": "infant",
 }
 
+#: The public modules, reachable as attributes after ``import imagery`` (``imagery.shipped.path(22)``),
+#: imported when first used like the names above.
+MODULES = (
+    "abilities", "ablation", "bench", "body", "brain", "checkpoint", "config", "demo", "development",
+    "environment", "envs", "events", "experiment", "infant", "limits", "motor", "pictures", "playground",
+    "provenance", "rollout", "sequencing", "shipped", "tasks", "threads", "vision", "workers", "world",
+)
+
 __all__ = list(_EXPORTS)
 
 
 def __getattr__(name: str):
     if name in _EXPORTS:
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value  # once: later lookups do not come here
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    elif name in MODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value  # once: later lookups do not come here
+    return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+    return sorted(set(globals()) | set(_EXPORTS) | set(MODULES))

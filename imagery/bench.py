@@ -37,7 +37,7 @@ torch thread, and reported with its number of repeats and its spread (min, media
 ``dmp_speedup_vs_movement_primitives``
     The batched DMP (7 joints, 4 basis functions, 200 steps, 40 samples) against
     DFKI's movement_primitives DMP doing the same 40 samples in its own loop
-    (``pip install 'imagery[bench]'``; null if it is not installed).
+    (the extra ``bench``, ``pip install -e ".[bench]"`` in a clone; null if it is not installed).
 ``experiment_infants_per_second_1_worker``, ``..._2_workers``, ``worker_peak_rss_mb``
     The quick experiment's infants with 1 and with 2 local worker processes, timed
     on warm workers, and the peak resident memory of a worker.
@@ -215,7 +215,7 @@ def _dmp_comparison(repeats: int) -> dict:
     try:
         from movement_primitives.dmp import DMP as PeerDMP
     except ImportError:
-        result["note"] = "movement_primitives not installed: pip install 'imagery[bench]'"
+        result["note"] = "movement_primitives not installed: pip install -e '.[bench]' in a clone, 'icub-imagery[bench]' otherwise"
         return result
     peer = PeerDMP(n_dims=dmp.n_joints, execution_time=dmp.duration, dt=dmp.dt, n_weights_per_dim=dmp.n_basis)
     g, w = goal.double().numpy(), weights.double().numpy()

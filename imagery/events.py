@@ -7,16 +7,16 @@ displacement is at least :attr:`EventConfig.min_displacement`, falls in one of s
 60-degree sectors of direction on the table.  Directions are measured
 counter-clockwise from "away from the body" (``+u``), ``+v`` being the robot's left:
 
-=====  ===============  ==============
+=====  ===============  ==========================
 index  event            sector centre
-=====  ===============  ==============
-0      pull             180 deg (towards the body)
-1      towards-left     120 deg
-2      away-left         60 deg
-3      push               0 deg (away from the body)
-4      away-right       -60 deg
-5      towards-right   -120 deg
-=====  ===============  ==============
+=====  ===============  ==========================
+0      pull              180 deg (towards the body)
+1      towards-left      120 deg
+2      away-left          60 deg
+3      push                0 deg (away from the body)
+4      away-right        -60 deg
+5      towards-right    -120 deg
+=====  ===============  ==========================
 
 An infant has a subset of the six detectors enabled (its age); a detector fires
 when its event happens.

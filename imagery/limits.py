@@ -6,7 +6,7 @@ validation, an option's parsing, a checkpoint's header) before any output is
 created or any memory is allocated.  The defaults are far inside every bound;
 the bounds are there so that a typo (``infants = 1000000000``) or a hostile file
 (``camera.resolution = 65536``) is refused in one line instead of running out of
-memory or time.  README "Limits" lists them.
+memory or time.  docs/reliability.md ("Limits") lists them.
 
 Nothing here imports the model: the checks read a config's fields by name.
 """
@@ -88,8 +88,8 @@ MAX_DMP_JOINTS = 64
 #: at most 50 times the default count by travel (max_travel_fraction 0.5).
 MIN_SUBSTEP = 1e-4
 MIN_TRAVEL_FRACTION = 0.01
-#: A worker process's peak resident memory with margin (measured 448 MB, README
-#: "Benchmarks"), for the estimate of ``--workers``.
+#: A worker process's peak resident memory with margin (measured 448 MB, docs/benchmarks.md
+#: lists today's), for the estimate of ``--workers``.
 WORKER_BYTES = 600 << 20
 #: A checkpoint's JSON header (ours is about 10 kB), a results file (about 5 kB) and
 #: an experiment config (about 2 kB), read before anything else is done with them.

@@ -41,6 +41,8 @@ SEED = 0
 _PACKAGE = Path(__file__).resolve().parent
 #: Where the shipped infants are: the installed package's ``checkpoints/`` (package data) or,
 #: in a clone and an editable install, the repository's top-level ``checkpoints/``.
+#:
+#: :meta hide-value:
 FOLDER = _PACKAGE / "checkpoints" if (_PACKAGE / "checkpoints").is_dir() else _PACKAGE.parent / "checkpoints"
 
 

@@ -25,7 +25,7 @@ the same in postures 1 to 4 and only the rake tells them apart; C1 and C4 are
 linear in PC, and what they learn about one posture carries over to another in
 proportion to the overlap of the two PC vectors.  A small toy share keeps the
 postures apart, so that a pull's value, learnt behind the toy, does not carry over
-to posture 4, where pulling fails (the measurements: README, "Measurements behind
+to posture 4, where pulling fails (the measurements: docs/choices.md, "Measurements behind
 the defaults").  The toy's position is still read back from the red half alone
 (:meth:`Camera.locate_toy`), whatever its share.
 """

@@ -63,23 +63,23 @@ _MIN_NORM = 1e-12
 class SOMConfig:
     """Options of an :class:`ImagerySOM`.
 
-    rows, cols: grid size; default 10 x 10 = 100 units, 10 per action, more than
-        the 4 postures plus imagined situations each skill has to keep apart.
-    lr_start, lr_end: learning rate at step 0 and from ``decay_steps`` on, in (0, 1].
-    sigma_start, sigma_end: neighbourhood radius in grid units, same schedule.
-    decay_steps: training steps over which lr and sigma go geometrically from their
-        start to their end values; constant afterwards. Defaults lr 0.5 -> 0.1,
-        sigma 1 -> 0.5 over 1000 steps (20 successes at 50 presentations each): a
-        plastic map for the first successes, then a nearly winner-take-all one
-        that keeps the outcomes of different postures and skills apart (a
-        neighbour one cell away still gets exp(-2) = 13.5 % of the update, so
-        neighbours become blends that the next new situation recruits instead of
-        overwriting a unit in use). The measurements behind them are in the
-        README ("Measurements behind the defaults").
-    action_weight: length of the action code in the cue, relative to the
-        unit-normalised situation; default 2 (see the module doc: >= 1 keeps
-        actions apart).
-    init_scale: standard deviation of the initial situation part, around zero.
+    - rows, cols: grid size; default 10 x 10 = 100 units, 10 per action, more than
+      the 4 postures plus imagined situations each skill has to keep apart.
+    - lr_start, lr_end: learning rate at step 0 and from ``decay_steps`` on, in (0, 1].
+    - sigma_start, sigma_end: neighbourhood radius in grid units, same schedule.
+    - decay_steps: training steps over which lr and sigma go geometrically from their
+      start to their end values; constant afterwards. Defaults lr 0.5 -> 0.1,
+      sigma 1 -> 0.5 over 1000 steps (20 successes at 50 presentations each): a
+      plastic map for the first successes, then a nearly winner-take-all one
+      that keeps the outcomes of different postures and skills apart (a
+      neighbour one cell away still gets exp(-2) = 13.5 % of the update, so
+      neighbours become blends that the next new situation recruits instead of
+      overwriting a unit in use). The measurements behind them are in the
+      docs/choices.md ("Measurements behind the defaults").
+    - action_weight: length of the action code in the cue, relative to the
+      unit-normalised situation; default 2 (see the module doc: >= 1 keeps
+      actions apart).
+    - init_scale: standard deviation of the initial situation part, around zero.
     """
 
     rows: int = 10

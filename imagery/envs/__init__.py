@@ -1,4 +1,7 @@
-"""Gymnasium environments of the rake-and-toy task (``pip install "imagery[gym]"``).
+"""Gymnasium environments of the rake-and-toy task (the extra ``gym``).
+
+Install Gymnasium with the package: ``pip install -e ".[gym]"`` in a clone,
+``pip install "icub-imagery[gym]"`` otherwise.
 
 Importing this package registers them:
 

@@ -259,7 +259,7 @@ def connect(scheduler: str):
     try:
         from dask.distributed import Client
     except ImportError:
-        raise ConfigError("--scheduler needs Dask: pip install 'imagery[cluster]'") from None
+        raise ConfigError("--scheduler needs Dask: pip install -e '.[cluster]' in a clone, 'icub-imagery[cluster]' otherwise") from None
     try:
         return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT}s")
     except Exception as error:  # malformed, unreachable, refused, timed out: all one-line refusals

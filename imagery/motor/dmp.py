@@ -158,14 +158,14 @@ def critically_damped(y0: Tensor, goal: Tensor, t: Tensor, alpha_y: float) -> Te
 class DMP:
     """A set of n_joints one-dimensional DMPs sharing one canonical system (Eqs. 7.2-7.5).
 
-    n_joints: degrees of freedom (7 for the iCub's right arm).
-    n_basis: Gaussian basis functions per joint (>= 2, the widths need a neighbour).
-    duration: movement length in seconds; must be a whole number of steps dt.
-    dt: time step in seconds; rollouts have T = round(duration / dt) + 1 samples.
-    alpha_y: spring-damper gain in 1/s.
-    beta_y: stiffness ratio; None gives alpha_y / 4 (critical damping).
-    alpha_x: phase decay rate in 1/s; None gives -ln(0.01) / duration, so that the
-        phase (and with it the forcing) has decayed to x(duration) = 0.01.
+    - n_joints: degrees of freedom (7 for the iCub's right arm).
+    - n_basis: Gaussian basis functions per joint (>= 2, the widths need a neighbour).
+    - duration: movement length in seconds; must be a whole number of steps dt.
+    - dt: time step in seconds; rollouts have T = round(duration / dt) + 1 samples.
+    - alpha_y: spring-damper gain in 1/s.
+    - beta_y: stiffness ratio; None gives alpha_y / 4 (critical damping).
+    - alpha_x: phase decay rate in 1/s; None gives -ln(0.01) / duration, so that the
+      phase (and with it the forcing) has decayed to x(duration) = 0.01.
     """
 
     n_joints: int = 7
@@ -288,7 +288,7 @@ def fit_dmp(dmp: DMP, trajectory: Tensor) -> tuple[Tensor, Tensor]:
 
         w_i = sum_t s_t psi_i(x_t) f_t / sum_t s_t psi_i(x_t) s_t,  s_t = x_t (g - y0).
 
-    A joint with g == y0 (|g - y0| <= sqrt(machine eps)) has no forcing at all in this
+    A joint with g == y0 (``|g - y0| <= sqrt(machine eps)``) has no forcing at all in this
     formulation (it is scaled by g - y0), so its weights are set to 0 instead of 0 / 0.
     Returns goal (..., n_joints) and weights (..., n_joints, n_basis).
     """

@@ -29,15 +29,15 @@ from torch import Tensor
 class PIBBConfig:
     """Options of PI^BB, with the defaults used by the model.
 
-    n_samples: K, samples per update (10, as in the seed).
-    eliteness: h of Eq. 7.7 (10, Stulp & Sigaud's usual value; 0 = plain average).
-    initial_std: isotropic exploration std used when no covariance is given; 0.05 is
-        about 3 degrees on joint goals in radians. Parameters on other scales (DMP
-        shape weights) should be given their own diagonal covariance instead.
-    decay: factor multiplying the covariance (the variance, not the std) after each
-        update, in (0, 1]; 0.9 leaves 0.9^40 ~ 1.5 % of the variance after the 40
-        updates of a full learning phase (10 epochs x 4 postures).
-    min_std: floor on every principal standard deviation after decay (0 = none).
+    - n_samples: K, samples per update (10, as in the seed).
+    - eliteness: h of Eq. 7.7 (10, Stulp & Sigaud's usual value; 0 = plain average).
+    - initial_std: isotropic exploration std used when no covariance is given; 0.05 is
+      about 3 degrees on joint goals in radians. Parameters on other scales (DMP
+      shape weights) should be given their own diagonal covariance instead.
+    - decay: factor multiplying the covariance (the variance, not the std) after each
+      update, in (0, 1]; 0.9 leaves 0.9^40 ~ 1.5 % of the variance after the 40
+      updates of a full learning phase (10 epochs x 4 postures).
+    - min_std: floor on every principal standard deviation after decay (0 = none).
     """
 
     n_samples: int = 10

@@ -112,7 +112,7 @@ class RakeState:
 
     pose: torch.Tensor  # (*S, 3) head-bar centre (u, v) and handle direction (angle)
     head_height: torch.Tensor  # (*S,) lowest point of the head bar above the table
-    #: (*S,) table length of the handle's stretch from the head that is lower than
+    #: ``(*S,)`` table length of the handle's stretch from the head that is lower than
     #: the toy's top (what of the handle can touch the toy); 0 without handle contact.
     handle_reach: torch.Tensor
     lowest: torch.Tensor  # (*S,) lowest point of the whole rake above the table

@@ -14,11 +14,12 @@ __all__ = ["POSTURES", "POSTURE_TARGETS", "POSTURE_HEAD_HEIGHT", "place_rake", "
 #: the toy at its start (0.43, -0.10), radius 0.03, and the head bar 0.20 wide, lying
 #: across the forward direction just above the table.  The handle lies low for its
 #: first 10-13 cm from the head and collides, so no posture puts it through the toy:
-#: 1 tool behind toy: the head beyond the toy, the handle 1.2 cm to the toy's right:
+#:
+#: - 1 tool behind toy: the head beyond the toy, the handle 1.2 cm to the toy's right:
 #:   the toy sits in the pocket between handle and head (pulling drags it in);
-#: 2 tool behind toy, the handle 6 cm further right (the toy near the head's left end);
-#: 3 tool behind toy, the handle on the toy's left (the toy in the other pocket);
-#: 4 tool far from toy: the IK gets the head's centre to (0.454, -0.358), its left end
+#: - 2 tool behind toy, the handle 6 cm further right (the toy near the head's left end);
+#: - 3 tool behind toy, the handle on the toy's left (the toy in the other pocket);
+#: - 4 tool far from toy: the IK gets the head's centre to (0.454, -0.358), its left end
 #:   12 cm to the right of the toy, as far right as the arm reaches; pulling misses.  With a 10 cm gap (-0.33) 1 of 10
 #:   22-month infants (seeds 100-109) could solve it in one move, here none of them.
 POSTURE_TARGETS = {
