@@ -77,7 +77,13 @@ def ablation_config(override: dict, infants: int = 12, seed: int = 0):
 
 def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = False, progress: bool = True,
         rows: tuple[str, ...] | None = None) -> Path:
-    """Run every row (or the named ``rows``) into ``out/<row>`` and write ``out/ablation.md``; returns its path."""
+    """Run every row (or the named ``rows``) into ``out/<row>`` and write ``out/ablation.md``; returns its path.
+
+    ``out`` is locked for the whole ablation (each row's folder also for its row), so a second
+    ablation of it is refused.  SIGINT and SIGTERM raise
+    :class:`~imagery.experiment.ExperimentInterrupted` as in :func:`imagery.experiment.run`,
+    ``kept`` counting the finished infants of every row run so far.
+    """
     from . import experiment
     from .checkpoint import atomic_path
 
@@ -86,13 +92,19 @@ def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = Fal
     unknown = sorted(set(rows or ()) - set(every))
     if unknown:
         raise ValueError(f"unknown ablation row {unknown[0]!r}; rows are {', '.join(every)}")
-    for name, (_, override) in every.items():
-        if rows is not None and name not in rows:
-            continue
-        experiment.run(ablation_config(override, infants), out / _folder(name), workers=workers, resume=resume, progress=progress)
-    text = table(out)
-    with atomic_path(out / "ablation.md") as tmp:
-        Path(tmp).write_text(text)
+    with experiment.locked(out):
+        kept = 0  # finished infants of the rows before this one
+        for name, (_, override) in every.items():
+            if rows is not None and name not in rows:
+                continue
+            try:
+                outcome = experiment.run(ablation_config(override, infants), out / _folder(name), workers=workers, resume=resume, progress=progress)
+            except experiment.ExperimentInterrupted as stop:
+                raise experiment.ExperimentInterrupted(stop.signum, kept + stop.kept) from None
+            kept += outcome["done"] + outcome["skipped"]
+        text = table(out)
+        with atomic_path(out / "ablation.md") as tmp:
+            Path(tmp).write_text(text)
     return out / "ablation.md"
 
 

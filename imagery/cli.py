@@ -160,6 +160,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
     p.add_argument("--resume", action="store_true", help="keep the rows and infants already finished in DIR")
     p.add_argument("--rows", nargs="+", metavar="ROW", help="only these rows (earlier, earlier+handle, ..., all, all-handle, ..., all+absolute-goals; default: every row)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = command("infant", "develop one infant (stage A) and save it",
                 "The infant plays (exploration, PI^BB learning of one skill per event it finds interesting) and "
@@ -230,10 +231,7 @@ def _experiment(args) -> int:
         outcome = run(config, out, workers=workers, scheduler=args.scheduler, resume=args.resume,
                       progress=not args.no_progress, only=args.only)
     except ExperimentInterrupted as stop:
-        name = signal.Signals(stop.signum).name
-        kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
-        print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
-        return 128 + stop.signum
+        return _stopped(stop, out, again)
     if outcome["table"]:
         print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'}")
         print(f"{_infants(outcome['done'])} developed and tested in this run, {outcome['skipped']} reused from an earlier run (--resume)")
@@ -254,11 +252,26 @@ def _experiment(args) -> int:
     return 0
 
 
+def _stopped(stop, out: Path, again: list[str]) -> int:
+    """A run stopped by SIGINT / SIGTERM: one line (what was kept, the command that continues), 130 / 143."""
+    name = signal.Signals(stop.signum).name
+    kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
+    print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
+    return 128 + stop.signum
+
+
 def _ablation(args) -> int:
     from . import ablation
+    from .experiment import ExperimentInterrupted
 
     rows = tuple(args.rows) if args.rows else None
-    path = ablation.run(args.out, infants=args.infants, workers=args.workers or os.cpu_count() or 1, resume=args.resume, rows=rows)
+    again = ["imagery", "ablation", "--out", str(args.out), "--infants", str(args.infants)]
+    again += (["--workers", str(args.workers)] if args.workers else []) + ["--resume"] + (["--rows", *rows] if rows else [])
+    try:
+        path = ablation.run(args.out, infants=args.infants, workers=args.workers or os.cpu_count() or 1, resume=args.resume,
+                            progress=not args.no_progress, rows=rows)
+    except ExperimentInterrupted as stop:
+        return _stopped(stop, Path(args.out), again)
     print(path.read_text(), end="")
     print(f"wrote {path}")
     return 0

@@ -2,12 +2,14 @@
 
 * SIGKILL at any moment loses nothing finished: every result on disk is whole and its
   checkpoint loads, and ``--resume`` keeps those infants (files untouched) and ends
-  with the summary of an uninterrupted run, byte for byte.
+  with the summary of an uninterrupted run, byte for byte.  SIGKILL of the run alone
+  (the OOM killer) takes its workers, fork server and resource tracker along.
 * Ctrl-C (SIGINT to the process group, as a terminal sends it), SIGINT or SIGTERM to
-  the main process stop the workers at once (under a few seconds, no process or
-  semaphore left), keep what finished, exit 130 / 143 with the resume command,
-  quoted.  An infant that fails is reported with the command that reruns it; the
-  others are kept (``tests/_faulty.py``).
+  the main process of ``imagery experiment`` or ``imagery ablation`` stop the workers
+  at once (a stalled infant is not waited for; no process or semaphore left), keep what
+  finished, exit 130 / 143 with the resume command, quoted.  An infant that fails is
+  reported with the command that reruns it; the others are kept (``tests/_faulty.py``).
+* A run folder is locked while a run uses it: a second run or ``--resume`` is refused.
 * A worker process that dies costs only its own infant (``tests/_dying.py``).
 * The same seed gives the same infant, tensor for tensor; another seed another one.
 * Numbers: NaN parameters are refused by name; a sample whose integration overflows
@@ -124,9 +126,12 @@ def test_sigkill_loses_nothing_finished_and_resume_completes(tmp_path, config_fi
 
 # -- Ctrl-C, SIGTERM: the workers stop at once, what finished is kept ----------------------------
 
-#: Seconds an interrupted run may take to exit.  Measured: 0.3 s (2 cores, one of them busy);
-#: the bound leaves room for a loaded machine.  Before issue 15 it took 26-33 s.
-STOP_WITHIN = 5.0
+#: Deadlines (seconds), generous for a loaded machine; no test measures a time.  The interrupt tests
+#: stall an infant for an hour (tests/_faulty.py), so a run that exits at all within STOP_DEADLINE
+#: stopped its workers instead of waiting for them (before issue 15 it waited for the running infants).
+STOP_DEADLINE = 60
+#: How long what a run started (workers, fork server, resource tracker) may take to go after it.
+LEFT_BEHIND_DEADLINE = 30
 
 
 def _processes_in_group(group: int) -> list[int]:
@@ -152,7 +157,7 @@ def cheap_file(tmp_path):
 
 def _interrupt(tmp_path, config_file, how: str):
     """Start a 2-worker run whose im infant never ends (tests/_faulty.py); once the planning infant
-    is stored and the other is running, signal it.  (seconds to exit, status, stdout, stderr, out)."""
+    is stored and the other is running, signal it.  (status, stdout, stderr, out)."""
     out = tmp_path / "run with spaces"  # the printed resume command must quote it
     stall = tmp_path / "stall"
     stall.mkdir()
@@ -166,31 +171,35 @@ def _interrupt(tmp_path, config_file, how: str):
         lambda: (out / "results" / "planning-22m-000.json").exists() and (stall / "started-im-14m-000").exists(),
         "the planning infant stored and the stalled one started",
     )
+    return (*_signal(process, how), out)
+
+
+def _signal(process: subprocess.Popen, how: str) -> tuple[int, str, str]:
+    """Interrupt ``process`` (started in a session of its own) ``how``; once it exits, check that
+    nothing it started is left: (status, stdout, stderr)."""
     sig = signal.SIGTERM if how == "sigterm" else signal.SIGINT
-    start = time.monotonic()
     if how == "ctrl-c":
         os.killpg(process.pid, sig)  # what a terminal's Ctrl-C does: the whole foreground group
     else:
         os.kill(process.pid, sig)  # the main process only (kill -INT / kill -TERM PID)
     try:
-        stdout, stderr = process.communicate(timeout=60)
+        stdout, stderr = process.communicate(timeout=STOP_DEADLINE)
     except subprocess.TimeoutExpired:
         os.killpg(process.pid, signal.SIGKILL)
         process.communicate()
-        raise AssertionError(f"still running 60 s after {how}")
-    seconds = time.monotonic() - start
+        raise AssertionError(f"still running {STOP_DEADLINE} s after {how}: it waited for its stalled worker") from None
     # No worker, resource tracker or anything else of the run is left behind.
-    deadline = time.monotonic() + STOP_WITHIN
+    deadline = time.monotonic() + LEFT_BEHIND_DEADLINE
     while _processes_in_group(process.pid) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert _processes_in_group(process.pid) == [], "processes of the run were left behind"
-    return seconds, process.returncode, stdout, stderr, out
+    left = _processes_in_group(process.pid)
+    assert left == [], f"processes of the run were left behind: {_describe(left)}"
+    return process.returncode, stdout, stderr
 
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigint-to-main", "sigterm"])
 def test_an_interrupt_stops_at_once_and_keeps_what_finished(tmp_path, cheap_file, how):
-    seconds, code, stdout, stderr, out = _interrupt(tmp_path, cheap_file, how)
-    assert seconds < STOP_WITHIN, f"took {seconds:.1f} s to stop after {how}"
+    code, stdout, stderr, out = _interrupt(tmp_path, cheap_file, how)
     assert code == (143 if how == "sigterm" else 130), (stdout, stderr)
     assert "Traceback" not in stderr + stdout and "leaked" not in stderr, stderr
     lines = [line for line in stderr.splitlines() if line.strip()]
@@ -206,10 +215,63 @@ def test_an_interrupt_stops_at_once_and_keeps_what_finished(tmp_path, cheap_file
     assert sorted(p.name for p in (out / "results").iterdir() if not p.name.startswith(".")) == ["planning-22m-000.json"]
 
 
+def _describe(pids: list[int]) -> list[str]:
+    """What each process is (its command line), for a failure message."""
+    out = []
+    for pid in pids:
+        try:
+            out.append(f"{pid}: {Path(f'/proc/{pid}/cmdline').read_bytes().replace(bytes(1), b' ').decode()[:200]}")
+        except OSError:
+            out.append(f"{pid}: (gone)")
+    return out
+
+
+def test_sigkill_of_the_run_takes_its_workers_fork_server_and_resource_tracker_along(tmp_path, cheap_file, capsys):
+    """kill -9 of the run (what the OOM killer does) leaves nothing behind: the workers (forked from the
+    fork server, so not the run's children), the fork server and multiprocessing's resource tracker all
+    exit; and the killed run's lock does not block --resume."""
+    out = tmp_path / "run"
+    stall = tmp_path / "stall"
+    stall.mkdir()
+    names = [job.name for job in experiment.jobs(_runs.CHEAP)]
+    env = ENV | {"IMAGERY_TEST_STALL": ",".join(names), "IMAGERY_TEST_STALL_DIR": str(stall)}
+    argv = [sys.executable, str(Path(_runs.__file__).with_name("_faulty.py")), "experiment", "--config", str(cheap_file),
+            "--workers", "2", "--no-progress", "--out", str(out)]
+    process = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait_until(process, lambda: all((stall / f"started-{name}").exists() for name in names), "both workers running")
+        workers = {int((stall / f"started-{name}").read_text()) for name in names}
+        others = set(_processes_in_group(process.pid)) - {process.pid}
+        # The two workers, the fork server and the resource tracker, at least.
+        assert workers <= others and len(others) >= 4, _describe(sorted(others))
+        # The live run holds its folder: a --resume beside it is refused, naming it, and changes nothing.
+        before = _runs.snapshot(out)
+        capsys.readouterr()
+        assert main(["experiment", "--config", str(cheap_file), "--workers", "1", "--no-progress", "--out", str(out), "--resume"]) == 2
+        assert capsys.readouterr().err == f"imagery: error: --out {out}: in use by another imagery run (process {process.pid}); wait for it to end, or stop it, then --resume\n"
+        assert _runs.snapshot(out) == before
+        os.kill(process.pid, signal.SIGKILL)  # the run alone: nothing can clean up after it
+        process.wait(timeout=60)  # (not communicate: what is left behind holds its stderr open)
+        assert process.returncode == -signal.SIGKILL
+        deadline = time.monotonic() + LEFT_BEHIND_DEADLINE
+        while _processes_in_group(process.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = _processes_in_group(process.pid)
+        assert left == [], f"left behind after kill -9 of the run: {_describe(left)}"
+    finally:
+        if _processes_in_group(process.pid):
+            os.killpg(process.pid, signal.SIGKILL)
+        process.communicate()
+    # The killed run's lock is stale: the kernel released it with the run, so --resume goes ahead.
+    capsys.readouterr()
+    assert main(["experiment", "--config", str(cheap_file), "--workers", "1", "--no-progress", "--out", str(out), "--resume"]) == 0
+    assert "2 infants developed and tested in this run" in capsys.readouterr().out
+
+
 def test_ctrl_c_stops_cleanly(tmp_path, cheap_file, capsys):
     """Ctrl-C in the middle of a run, then the printed command finishes it."""
-    seconds, code, stdout, stderr, out = _interrupt(tmp_path, cheap_file, "ctrl-c")
-    assert code == 130 and seconds < STOP_WITHIN, (seconds, stderr)
+    code, stdout, stderr, out = _interrupt(tmp_path, cheap_file, "ctrl-c")
+    assert code == 130, stderr
     kept = out / "results" / "planning-22m-000.json"
     mtime = kept.stat().st_mtime_ns
     command = shlex.split(stderr.split("Continue with: ", 1)[1])
@@ -218,6 +280,68 @@ def test_ctrl_c_stops_cleanly(tmp_path, cheap_file, capsys):
     assert "1 infant developed and tested in this run, 1 reused from an earlier run" in capsys.readouterr().out
     assert kept.stat().st_mtime_ns == mtime
     assert all(experiment.finished(out, job, _runs.CHEAP) is not None for job in experiment.jobs(_runs.CHEAP))
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_an_interrupted_ablation_stops_like_the_experiment(tmp_path, how):
+    """It used to end in an ExperimentInterrupted traceback, status 1, no resume command."""
+    from imagery import ablation
+
+    out = tmp_path / "ablation run"
+    stall = tmp_path / "stall"
+    stall.mkdir()
+    names = [job.name for job in experiment.jobs(ablation.ablation_config({}, infants=1))]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}  # a leaked semaphore would warn
+    env |= {"IMAGERY_TEST_STALL": ",".join(names), "IMAGERY_TEST_STALL_DIR": str(stall)}
+    argv = [sys.executable, str(Path(_runs.__file__).with_name("_faulty.py")), "ablation", "--out", str(out),
+            "--infants", "1", "--workers", "2", "--rows", "all", "--no-progress"]
+    process = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _wait_until(process, lambda: len(list(stall.iterdir())) == 2, "both workers running")
+    code, stdout, stderr = _signal(process, how)
+    assert code == (143 if how == "sigterm" else 130), (stdout, stderr)
+    assert "Traceback" not in stderr + stdout and "leaked" not in stderr, stderr
+    name = "SIGTERM" if how == "sigterm" else "SIGINT"
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"imagery: stopped by {name}; 0 finished infants kept in "), stderr
+    command = shlex.split(lines[0].split("Continue with: ", 1)[1])
+    assert command == ["imagery", "ablation", "--out", str(out), "--infants", "1", "--workers", "2", "--resume", "--rows", "all"]
+    assert not (out / experiment.LOCK_NAME).exists() and not (out / "all" / experiment.LOCK_NAME).exists()
+
+
+def test_a_folder_in_use_is_refused_in_one_line(tmp_path, cheap_file, capsys):
+    """A second run or --resume beside a live one used to redo its unfinished infants alongside it."""
+    out = tmp_path / "run"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from imagery import experiment\n"
+                               "with experiment.locked(sys.argv[1]):\n print('locked', flush=True); sys.stdin.read()", str(out)],
+                              env=ENV, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "locked\n"
+        before = _runs.snapshot(out)
+        refusal = f"--out {out}: in use by another imagery run (process {holder.pid}); wait for it to end, or stop it, then --resume"
+        for argv in (["experiment", "--config", str(cheap_file), "--out", str(out), "--workers", "1", "--no-progress"],
+                     ["experiment", "--config", str(cheap_file), "--out", str(out), "--workers", "1", "--no-progress", "--resume"],
+                     ["ablation", "--out", str(out), "--rows", "all", "--infants", "1", "--no-progress"]):
+            capsys.readouterr()
+            assert main(argv) == 2, argv
+            assert capsys.readouterr().err == f"imagery: error: {refusal}\n", argv
+        assert _runs.snapshot(out) == before  # nothing written, nothing taken
+    finally:
+        holder.communicate("")  # its stdin closes: it releases the lock and ends
+    assert holder.returncode == 0
+    assert not (out / experiment.LOCK_NAME).exists()  # removed on release
+    with experiment.locked(out):  # and free again
+        assert (out / experiment.LOCK_NAME).read_text() == str(os.getpid())
+
+
+def test_a_refused_ablation_leaves_no_folder_behind(tmp_path, capsys):
+    """The ablation's lock creates its folder before its first row checks its options; a row that
+    refuses them takes the folders the lock made away again."""
+    out = tmp_path / "new" / "ablation"
+    capsys.readouterr()
+    assert main(["ablation", "--out", str(out), "--rows", "all", "--infants", "1", "--workers", "100000", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("imagery: error: ") and "workers" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "new").exists()
 
 
 # -- an infant that fails -------------------------------------------------------------------------

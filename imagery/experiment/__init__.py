@@ -3,6 +3,7 @@
 One room per concept: :mod:`~imagery.experiment.design` (the config, the infants, their
 conditions), :mod:`~imagery.experiment.runner` (local worker processes or Dask, signals),
 :mod:`~imagery.experiment.storage` (the run folder, ``--resume``'s checks, the CSV files),
+:mod:`~imagery.experiment.lock` (one run at a time in a folder),
 :mod:`~imagery.experiment.statistics` (Wilson and bootstrap intervals); the figure is
 :func:`imagery.pictures.experiment_figure`.  Every public name is importable from here.
 
@@ -48,6 +49,7 @@ from .design import (
     load_config,
     quick_config,
 )
+from .lock import LOCK_NAME, FolderInUse, locked
 from .runner import SCHEDULER_TIMEOUT, ExperimentInterrupted, connect, run, run_job, worker_context
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS, onset_steps, summarise, wilson
 from .storage import ResumeError, check_output_folder, check_record, finished, identify, prepare, store, write_steps, write_summary
@@ -55,6 +57,7 @@ from .storage import ResumeError, check_output_folder, check_record, finished, i
 __all__ = [
     "ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config",
     "ExperimentInterrupted", "SCHEDULER_TIMEOUT", "connect", "run", "run_job", "worker_context",
+    "LOCK_NAME", "FolderInUse", "locked",
     "SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson",
     "ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "store", "write_steps", "write_summary",
 ]

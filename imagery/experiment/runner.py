@@ -19,6 +19,7 @@ from ..config import ConfigError
 from ..limits import show
 from ..workers import worker_context
 from .design import ExperimentConfig, Job, conditions, jobs
+from .lock import locked
 from .statistics import onset_steps, summarise
 from .storage import identify, prepare, store, write_steps, write_summary
 
@@ -139,25 +140,29 @@ class _Signals:
                 raise _Stop(signum)
 
 
-def _worker_init(environment: dict[str, str] | None = None) -> None:
+def _worker_init(environment: dict[str, str], run_alive) -> None:
     """Worker initializer.  The run's environment, as a spawned worker would have it (a fork
     server keeps the one it started with).  Ctrl-C reaches the whole process group: the parent
     handles it (it stops the workers); a worker that took it would report it as the result of
-    its infant and go on to the next one.  And: end this worker if the run that started it dies
-    (SIGKILL, OOM): a killed parent cannot shut its pool down, and its workers would go on
-    computing infants nobody will store."""
-    if environment is not None:
-        os.environ.clear()
-        os.environ.update(environment)
+    its infant and go on to the next one.
+
+    And: end this worker when the run dies (SIGKILL, the OOM killer), which cannot shut its pool
+    down.  ``run_alive`` is the read end of a pipe whose write end only the run holds: it reads
+    end-of-file once the run is gone, zombie or not.  (The worker's parent is the fork server,
+    not the run; and the fork server and multiprocessing's resource tracker exit only once
+    every worker has closed its end of their pipes, so this takes them along too.)"""
+    os.environ.clear()
+    os.environ.update(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.getppid()
 
     def watch():
-        while os.getppid() == parent:
-            time.sleep(0.5)
+        try:
+            run_alive.recv_bytes()  # nothing is ever sent: this returns at the run's death
+        except (EOFError, OSError):
+            pass
         os._exit(1)
 
-    threading.Thread(target=watch, daemon=True, name="imagery-exit-with-parent").start()
+    threading.Thread(target=watch, daemon=True, name="imagery-exit-with-run").start()
 
 
 def _stop_workers(pool) -> None:
@@ -209,11 +214,12 @@ def _local(config, todo, workers, on_done, signals, retries=1):
 
     context = worker_context()
     failed: dict[str, str] = {}
+    run_alive, alive = context.Pipe(duplex=False)  # see _worker_init; closed when the workers are done
 
     def pool_run(jobs_, size):
         broken = []
         handled = set()
-        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init, initargs=(dict(os.environ),))
+        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init, initargs=(dict(os.environ), run_alive))
         futures = {}
         try:
             for job in jobs_:
@@ -245,12 +251,16 @@ def _local(config, todo, workers, on_done, signals, retries=1):
                 pool.shutdown(wait=True, cancel_futures=True)
         return broken
 
-    for job in pool_run(todo, min(workers, len(todo))):
-        for _ in range(retries + 1):
-            if not pool_run([job], 1):  # finished, or failed with an error of its own
-                break
-        else:
-            failed[job.name] = "its worker process died"
+    try:
+        for job in pool_run(todo, min(workers, len(todo))):
+            for _ in range(retries + 1):
+                if not pool_run([job], 1):  # finished, or failed with an error of its own
+                    break
+            else:
+                failed[job.name] = "its worker process died"
+    finally:
+        run_alive.close()
+        alive.close()
     return failed
 
 
@@ -302,8 +312,11 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     ``only``: names of the infants to run (the others are neither run nor required;
     those already finished in ``out`` still count in the summary).  Every check
     (config, workers, scheduler, output folder, the finished infants on resume)
-    comes before anything is written.  SIGINT and SIGTERM stop the workers and raise
-    :class:`ExperimentInterrupted` once every finished infant is stored.
+    comes before anything is written.  ``out`` is locked for the run
+    (:func:`~imagery.experiment.lock.locked`): another run of it, or a ``--resume``
+    while this one runs, is refused with :class:`~imagery.experiment.lock.FolderInUse`.
+    SIGINT and SIGTERM stop the workers and raise :class:`ExperimentInterrupted` once
+    every finished infant is stored (and, at the end, once the summary is whole).
     """
     from tqdm import tqdm
 
@@ -323,45 +336,48 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
             raise ConfigError(f"--only {show(name)}: not an infant of this experiment (names look like {min(names)})")
     client = connect(scheduler) if scheduler else None  # reachable, before any output
     try:
-        every, records = prepare(config, out, resume)
-        selected = [job for job in every if only is None or job.name in only]
-        # Longest first (simulation 2's infants take part in 24 conditions): better load balance.
-        # Longest first (simulation 2's infants take part in 24 conditions, older infants
-        # play longer): the workers finish together.
-        todo = sorted((job for job in selected if job.name not in records), key=lambda job: (job.simulation != "planning", -job.age_months))
-        skipped = len(records)
-        bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
-        signals = _Signals()
+        with locked(out):
+            every, records = prepare(config, out, resume)
+            selected = [job for job in every if only is None or job.name in only]
+            # Longest first (simulation 2's infants take part in 24 conditions, older infants
+            # play longer): the workers finish together.
+            todo = sorted((job for job in selected if job.name not in records), key=lambda job: (job.simulation != "planning", -job.age_months))
+            skipped = len(records)
+            bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
+            signals = _Signals()
 
-        def on_done(record, data):
-            record = identify(config, record, data)
-            with signals.deferred():  # a signal now waits until both files are whole
-                store(out, record, data)
-                records[record["job"]] = record
-            bar.update(1)
+            def on_done(record, data):
+                record = identify(config, record, data)
+                with signals.deferred():  # a signal now waits until both files are whole
+                    store(out, record, data)
+                    records[record["job"]] = record
+                bar.update(1)
 
-        try:
-            with signals.installed():
-                try:
-                    if not todo:
-                        failed = {}
-                    elif client is not None:
-                        failed = _dask(config, todo, client, on_done, signals)
-                    else:
-                        failed = _local(config, todo, workers, on_done, signals)
-                except _Stop as stop:
-                    raise ExperimentInterrupted(stop.signum, len(records)) from None
-        finally:
-            bar.close()
+            try:
+                with signals.installed():
+                    try:
+                        if not todo:
+                            failed = {}
+                        elif client is not None:
+                            failed = _dask(config, todo, client, on_done, signals)
+                        else:
+                            failed = _local(config, todo, workers, on_done, signals)
+                        table = None
+                        if records:  # else nothing finished: no summary to write, say why instead
+                            with signals.deferred():
+                                table = summarise(config, list(records.values()))
+                                write_summary(out, table)
+                                write_steps(out, onset_steps(list(records.values())))
+                                fig = experiment_figure(table)
+                                with atomic_path(out / "figure.png") as tmp:
+                                    fig.savefig(tmp, dpi=120, format="png")
+                    except _Stop as stop:
+                        raise ExperimentInterrupted(stop.signum, len(records)) from None
+            finally:
+                bar.close()
     finally:
         if client is not None:
             client.close()
-    if not records:  # nothing finished: no summary to write, say why instead
+    if table is None:
         return {"table": [], "failed": failed, "done": 0, "skipped": 0}
-    table = summarise(config, list(records.values()))
-    write_summary(out, table)
-    write_steps(out, onset_steps(list(records.values())))
-    fig = experiment_figure(table)
-    with atomic_path(out / "figure.png") as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
     return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}
