@@ -13,9 +13,10 @@
 Every option is checked before any work starts (sizes against
 :mod:`imagery.limits`, ``--scheduler`` by connecting, output paths by writing a
 probe); a bad one gets a one-line ``imagery: error: ...`` and exit status 2, never
-a traceback.  ``experiment`` exits 1 when infants failed (the others are kept),
-and 130 / 143 on Ctrl-C / SIGTERM after stopping its workers and keeping what
-finished.
+a traceback.  ``experiment`` exits 1 when infants failed (the others are kept);
+``experiment`` and ``ablation`` exit 130 / 143 on Ctrl-C / SIGTERM after stopping
+their workers and keeping what finished, and refuse (status 2) a folder that
+another run is using.
 """
 
 from __future__ import annotations

@@ -25,6 +25,6 @@ def test_the_breakdown_of_stage_a_adds_up():
     assert Table._simulate_compiled is simulate and physics._touches is touches  # the timers are taken off again
     parts = report["components_s"]
     assert set(parts) == {"physics", "forward kinematics", "DMP", "camera", "C1, C2", "C3", "other"}
-    assert all(seconds > 0 for seconds in parts.values()), parts  # "other" > 0: no timer counted twice
-    assert abs(sum(parts.values()) - report["total_s"]) < 1e-9
+    # Every component was timed, and none twice: "other" (the total less the timed components) is left over.
+    assert all(seconds > 0 for seconds in parts.values()), parts
     assert torch.get_num_threads() == threads

@@ -207,7 +207,6 @@ def test_sequence_json(checkpoint, capsys):
     assert code == 0, err
     result = json.loads(out)
     test = result["test"]
-    assert 0.0 <= result["success_rate"] <= 1.0
     assert result["success_rate"] == pytest.approx(test["successes"] / test["trials"])
     assert (test["trials"], test["child"], test["posture"]) == (10, "planning", 4)
     attempts = test["attempts"]

@@ -92,19 +92,25 @@ def test_quick_summary_has_exactly_the_columns_and_every_condition(quick):
 
 
 def test_quick_summary_rates_and_intervals(quick):
+    """Each row pools its condition's results as stored (results/*.json): the successes of its
+    infants out of n_infants x tests, and the Wilson interval of those."""
     out, _ = quick
     config = quick_config()
     _, rows = _rows(out / "summary.csv")
+    records = [json.loads(path.read_text()) for path in (out / "results").glob("*.json")]
     for row in rows:
         assert int(row["n_infants"]) == config.infants
-        rate, low, high = float(row["success_rate"]), float(row["ci_low"]), float(row["ci_high"])
-        assert 0.0 <= low <= rate <= high <= 1.0, row
-        # Pooled over the condition's infants: a whole number of successes out of n_infants x tests.
-        n = config.infants * config.tests
-        successes = round(rate * n)
-        assert successes == pytest.approx(rate * n, abs=1e-3), row
-        expected = wilson(successes, n)
-        assert (low, high) == pytest.approx(expected, abs=1e-4), row
+        key = (int(row["training_trials"]), row["child"], int(row["posture"]))
+        pooled = [
+            result for record in records
+            if record["simulation"] == row["simulation"] and (row["simulation"] == "planning" or record["age_months"] == int(row["age_months"]))
+            for result in record["results"] if (result["training_trials"], result["child"], result["posture"]) == key
+        ]
+        assert len(pooled) == config.infants, row
+        successes, n = sum(r["successes"] for r in pooled), sum(r["tests"] for r in pooled)
+        assert n == config.infants * config.tests, row
+        assert float(row["success_rate"]) == pytest.approx(successes / n, abs=5e-5), row  # written to 4 decimals
+        assert (float(row["ci_low"]), float(row["ci_high"])) == pytest.approx(wilson(successes, n), abs=1e-4), row
 
 
 def test_quick_figure_is_a_png(quick):

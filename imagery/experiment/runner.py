@@ -1,7 +1,7 @@
 """Running the experiment: each infant developed and tested in a worker (local processes or
 Dask), stored as it finishes; an infant that fails is reported (its error, the command
 that reruns it) while the others go on; Ctrl-C or SIGTERM stops the workers at once and
-keeps every infant that finished."""
+keeps every infant that finished; a run killed outright (SIGKILL) takes its workers along."""
 
 from __future__ import annotations
 
