@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from .brain import DeltaRuleConfig, QConfig, SOMConfig
 from .development import DevelopmentConfig
 from .events import EventConfig
-from .limits import MAX_SHOWN, ConfigError, show
+from .limits import MAX_SHOWN, MAX_TD_STEP, ConfigError, show
 from .sequencing import SequencingConfig
 from .vision import CameraConfig
 from .world import TableConfig
@@ -69,6 +69,11 @@ class InfantConfig:
             raise ConfigError(f"detectors must be one of {', '.join(DETECTOR_CHOICES)}, got {self.detectors!r}")
         if self.skill_goals not in ("absolute", "offset"):
             raise ConfigError(f"skill_goals must be 'absolute' or 'offset', got {self.skill_goals!r}")
+        gain = self.q.lr * self.camera.pc_norm**2  # the share of the TD error one update closes
+        if not gain < MAX_TD_STEP:
+            raise ConfigError(
+                f"q.lr x camera.pc_norm**2 = {gain:.6g} must be < {MAX_TD_STEP:g} (imagery.limits.MAX_TD_STEP: Q-learning "
+                f"diverges beyond it; at camera.pc_norm = {self.camera.pc_norm:.6g}, q.lr < {MAX_TD_STEP / self.camera.pc_norm**2:.3g})")
 
 
 def to_dict(config) -> dict:

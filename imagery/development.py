@@ -26,14 +26,13 @@ Competence
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 import torch
 
 from .events import EVENTS, EventConfig, detect
-from .limits import ConfigError, check_positive
+from .limits import ConfigError, check_floats, check_positive
 from .motor import PIBB, PIBBConfig, fit_dmp, pack_parameters
 from .playground import N_JOINTS, N_PARAMS, Playground
 from .tasks import EventTask, retrieved
@@ -94,12 +93,7 @@ class DevelopmentConfig:
     def __post_init__(self):
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
             check_positive("development", name, getattr(self, name), integer=True)
-        for name in ("smart_move_std", "goal_std", "weight_std"):
-            check_positive("development", name, getattr(self, name))
-        for name in ("smart_move_bend", "exploration_goal_std", "execution_noise", "min_competence_change"):
-            check_positive("development", name, getattr(self, name), allow_zero=True)
-        if not (math.isfinite(self.hip_threshold) and 0.0 < self.hip_threshold < 1.0):
-            raise ConfigError(f"development.hip_threshold must be in (0, 1), got {self.hip_threshold!r}")
+        check_floats(self)
         if self.c3_learns not in ("all", "successes"):
             raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
         if self.min_epochs > self.epochs:

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import torch
 
+from .limits import check_floats
+
 __all__ = ["EVENTS", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index"]
 
 EVENTS = ("pull", "towards-left", "away-left", "push", "away-right", "towards-right")
@@ -43,8 +45,7 @@ class EventConfig:
     min_displacement: float = 0.05
 
     def __post_init__(self):
-        if not (math.isfinite(self.min_displacement) and self.min_displacement > 0):
-            raise ValueError(f"EventConfig.min_displacement must be a positive number, got {self.min_displacement!r}")
+        check_floats(self)
 
 
 def event_index(name: str) -> int:

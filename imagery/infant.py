@@ -46,12 +46,12 @@ from .brain import AffordanceMap, GoalMap, ImagerySOM, QMap
 from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
 from .development import DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS
-from .limits import show
+from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
 from .playground import shared_playground
 from .sequencing import TrialResult
 from .world import POSTURES
 
-__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "check_age"]
+__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map"]
 
 N_DMPS = 10
 #: 3: the metadata records each map's class (``maps``), so that a user's own map loads
@@ -61,9 +61,6 @@ _MAX_SEED = 2**63 - 1
 #: Largest count a checkpoint may hold (rollouts, epochs, C3's steps): far beyond any
 #: run (a 22-month infant plays about 4,400 rollouts), small enough to stay exact in a float.
 MAX_COUNT = 2**53
-#: Largest magnitude of a learnt value: the largest in the shipped infants is 5.5e3
-#: (a DMP shape weight); at 1e9 every map's output stays far from float32's range.
-MAX_ABS_VALUE = 1e9
 #: Stage B calls one infant may record (``training``).
 MAX_TRAINING_ENTRIES = 10_000
 _RATES = ("competence", "by_posture")  # Skill fields that are success rates, in [0, 1]
@@ -93,11 +90,50 @@ def check_config(config) -> InfantConfig:
     return config
 
 
-def class_path(cls: type) -> str:
-    """``module:qualname`` of a map class, or ValueError where loading could not find it again."""
+#: Classes :func:`register_map` declared as maps, by role: a checkpoint may name them
+#: although they are not subclasses of the role's own map.
+_REGISTERED: dict[str, set[type]] = {name: set() for name in MAPS}
+
+
+def register_map(role: str):
+    """Declare a class of one's own (not a subclass of the role's map, e.g. an MLP with C4's
+    methods) as a map for ``role`` ("c1" to "c4"), so that a checkpoint naming it may load::
+
+        @register_map("c4")
+        class MLPQ(nn.Module): ...
+
+    Loading lets a file choose only among the role's map and its subclasses and the classes
+    registered for the role: any other class is refused before its ``__init__`` runs.
+    """
+    if role not in MAPS:
+        raise ValueError(f"register_map: role must be one of {', '.join(MAPS)}, got {show(role)}")
+
+    def register(cls: type) -> type:
+        if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
+            raise TypeError(f"register_map({role!r}): a map must be an nn.Module subclass, got {show(cls)}")
+        _REGISTERED[role].add(cls)
+        return cls
+
+    return register
+
+
+def may_be(role: str, cls: type) -> bool:
+    """Whether a checkpoint may name ``cls`` as map ``role``: a subclass of the role's map, or registered for it."""
+    return issubclass(cls, MAPS[role][1]) or cls in _REGISTERED[role]
+
+
+def _why_not(role: str, cls: type) -> str:
+    return (f"{cls.__module__}.{cls.__qualname__} is neither a subclass of {MAPS[role][1].__name__} nor registered "
+            f"as a {role} map (imagery.infant.register_map)")
+
+
+def class_path(cls: type, role: str) -> str:
+    """``module:qualname`` of map ``role``'s class, or ValueError where loading could not find or accept it again."""
     path = f"{cls.__module__}:{cls.__qualname__}"
     if "<locals>" in cls.__qualname__ or resolve_class(path) is not cls:
         raise ValueError(f"{cls.__module__}.{cls.__qualname__} cannot be saved: a map's class must be defined at the top level of a module, so that loading can find it by name")
+    if not may_be(role, cls):
+        raise ValueError(f"{role} cannot be saved, loading would refuse its class: {_why_not(role, cls)}")
     return path
 
 
@@ -138,7 +174,7 @@ class Brain(nn.Module):
 
     def map_classes(self) -> dict[str, str]:
         """Each map's class by import path (:func:`class_path`; ValueError for one that cannot be saved)."""
-        return {name: class_path(type(getattr(self, name))) for name in MAPS}
+        return {name: class_path(type(getattr(self, name)), name) for name in MAPS}
 
 
 class _Map:
@@ -244,7 +280,16 @@ class Infant:
             raise RuntimeError("this infant has already developed (stage A runs once)")
         report = develop(self.playground, self.config.development, self.config.events, self.generator,
                          self.affordance, self.goals, self.imagery, self.theta, self.enabled, progress, discovered)
+        self.check_state("stage A", {"theta": report.theta})
         return self.apply(report)
+
+    def check_state(self, stage: str, extra: dict[str, torch.Tensor] | None = None) -> None:
+        """:class:`NonFiniteError` if the brain (and ``extra``) holds a NaN, an infinity or a value
+        beyond :data:`MAX_ABS_VALUE`: the infant has failed in ``stage``, and nothing of it may be
+        stored or counted.  The message names the tensor and its map."""
+        tensors = dict(self.brain.state_dict()) | (extra or {})
+        named = {f"{k} ({k[:2].upper()}, {MAPS[k[:2]][0]})" if k[:2] in MAPS else k: t for k, t in tensors.items()}
+        check_values(named, f"{self.age_months}-month infant, seed {self.seed}, failed in {stage}: ")
 
     def apply(self, report: DevelopmentReport | TrialResult) -> "Infant":
         """Take in what a stage reports: stage A's skills and DMPs, or a stage B training run."""
@@ -315,7 +360,9 @@ class Infant:
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write the infant to ``path`` (safetensors, atomically); ValueError for a map class that cannot be saved."""
+        """Write the infant to ``path`` (safetensors, atomically); ValueError for a map class that cannot be
+        saved, :class:`NonFiniteError` (nothing written) for a state that :meth:`load` would refuse."""
+        self.check_state("saving (nothing written)")
         return checkpoint.write(path, self._tensors(), self._metadata(), FORMAT_VERSION)
 
     @classmethod
@@ -409,7 +456,8 @@ def _training(path, value) -> list[dict]:
 
 
 def _maps(path, value) -> dict[str, type]:
-    """The map classes a checkpoint names: each an ``nn.Module`` subclass of an already imported module."""
+    """The map classes a checkpoint names: each an ``nn.Module`` subclass of an already imported module,
+    and a map of its role (:func:`may_be`), checked before any of them is built."""
     if not isinstance(value, dict) or set(value) != set(MAPS):
         raise _invalid(path, "maps", f"must name the class of each of {', '.join(MAPS)}, got {show(value)}")
     classes = {}
@@ -417,7 +465,10 @@ def _maps(path, value) -> dict[str, type]:
         where = value[name]
         if not isinstance(where, str) or len(where) > 300 or resolve_class(where) is None:
             raise _invalid(path, f"maps.{name}", f"must name an nn.Module subclass of an imported module (import it before loading), got {show(where)}")
-        classes[name] = resolve_class(where)
+        cls = resolve_class(where)
+        if not may_be(name, cls):
+            raise _invalid(path, f"maps.{name}", f"names a class that is not a map: {_why_not(name, cls)}")
+        classes[name] = cls
     return classes
 
 
@@ -488,13 +539,12 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
 def _check_tensors(path, infant: Infant, tensors: dict[str, torch.Tensor]) -> None:
     """The values of the tensors (their names, dtypes and shapes were checked before they were read)."""
     bad = checkpoint.CheckpointError
+    try:
+        check_values(tensors, f"{path}: ")
+    except NonFiniteError as error:
+        raise bad(str(error)) from None
     for name, got in tensors.items():
-        if got.is_floating_point():
-            if not bool(torch.isfinite(got).all()):
-                raise bad(f"{path}: tensor {name} holds NaN or infinite values")
-            if got.numel() and float(got.abs().max()) > MAX_ABS_VALUE:
-                raise bad(f"{path}: tensor {name} holds values beyond +-{MAX_ABS_VALUE:g} (imagery.infant.MAX_ABS_VALUE)")
-        elif got.dtype == torch.bool and got.numel() and int(got.view(torch.uint8).max()) > 1:
+        if got.dtype == torch.bool and got.numel() and int(got.view(torch.uint8).max()) > 1:
             raise bad(f"{path}: tensor {name} holds bytes that are not booleans")
         elif got.dtype == torch.int64 and got.numel() and not 0 <= int(got.min()) <= int(got.max()) <= MAX_COUNT:
             raise bad(f"{path}: tensor {name} must count in [0, {MAX_COUNT}]")

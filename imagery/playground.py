@@ -30,13 +30,14 @@ from functools import cached_property, lru_cache
 
 import torch
 
+from . import limits
 from .body import JOINT_NAMES, Arm
 from .motor import DMP, unpack_parameters
 from .threads import one_thread
 from .vision import Camera, CameraConfig
 from .world import POSTURES, Rollout, Table, TableConfig
 
-__all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "shared_playground"]
+__all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "shared_playground", "check_tensor"]
 
 SKILL_GOALS = ("absolute", "offset")
 
@@ -47,6 +48,25 @@ N_PARAMS = N_JOINTS * (1 + N_BASIS)
 #: End states :meth:`Playground.end_states` keeps (least recently used dropped first):
 #: an infant's stage B makes a few dozen distinct movements; each costs about 0.6 kB.
 END_STATES_KEPT = 4096
+
+
+def check_tensor(where: str, name: str, value, width: int, batch: int | None = None, single: bool = False) -> torch.Tensor:
+    """``value`` unchanged if it is a real float32 or float64 tensor of shape (B, ``width``) (also
+    (``width``,) with ``single``), with B = ``batch`` if given, holding no NaN or infinity; otherwise a
+    one-line TypeError (not a tensor) or ValueError naming ``where`` and ``name``.  A complex tensor is
+    refused, never silently made real."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{where}: {name} must be a torch tensor, got {type(value).__name__}")
+    if value.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"{where}: {name} must be float32 or float64, got {value.dtype}")
+    shapes = f"(B, {width})" + (f" or ({width},)" if single else "")
+    if value.shape[-1:] != (width,) or value.ndim > 2 or (value.ndim == 1 and not single):
+        raise ValueError(f"{where}: {name} must have shape {shapes}, got {tuple(value.shape)}")
+    if batch is not None and value.ndim == 2 and value.shape[0] != batch:
+        raise ValueError(f"{where}: {name} must have shape ({batch}, {width}) (one row per skill), got {tuple(value.shape)}")
+    if not bool(torch.isfinite(value).all()):
+        raise ValueError(f"{where}: {name} holds NaN or infinite values")
+    return value
 
 
 @dataclass
@@ -125,17 +145,24 @@ class Playground:
         that require grad get a :class:`UserWarning` saying so. The rake's path
         without the physics is differentiable end to end: :func:`imagery.rollout.rake_path`.
         """
+        where = "Playground.perform"
+        check_tensor(where, "theta (skill parameters)", theta, N_PARAMS)
+        batch = theta.shape[0]
+        # Refused, not chunked: the outcome itself (every step of every rollout) grows with the
+        # batch, and the model's own batches are bounded by its config (imagery.limits.check_infant).
+        limits.check_batch(where, batch, self.camera.config.resolution)
+        check_tensor(where, "start", start, N_JOINTS, batch)
+        if start.dtype != theta.dtype:
+            raise ValueError(f"{where}: start ({start.dtype}) and theta ({theta.dtype}) must share one dtype")
+        if toy is not None:
+            check_tensor(where, "toy", toy, 2, batch)
         if theta.requires_grad or start.requires_grad:
             warnings.warn(
                 "Playground.perform: the table's physics (pymunk) is not differentiable, so the outcome "
                 "has no gradient; for a differentiable rake path use imagery.rollout.rake_path",
                 stacklevel=2,
             )
-        if theta.ndim != 2 or theta.shape[1] != N_PARAMS:
-            raise ValueError(f"theta must have shape (B, {N_PARAMS}), got {tuple(theta.shape)}")
-        if not bool(torch.isfinite(theta).all()):
-            raise ValueError("skill parameters hold NaN or infinite values")
-        toy = self.toy_start.expand(theta.shape[0], 2) if toy is None else toy
+        toy = self.toy_start.expand(batch, 2) if toy is None else toy
         q = self.trajectories(theta, start)
         # Finite parameters can still overflow float32 in the integration, or ask for
         # a trajectory far beyond the joints' range (absurd shape weights): such a

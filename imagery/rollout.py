@@ -39,7 +39,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .playground import N_JOINTS, N_PARAMS, Playground, shared_playground
+from .limits import check_batch
+from .playground import N_JOINTS, N_PARAMS, Playground, check_tensor, shared_playground
 
 __all__ = ["RakePath", "rake_path"]
 
@@ -70,18 +71,15 @@ def rake_path(theta: torch.Tensor, start: torch.Tensor, playground: Playground |
     float64; the result has ``theta``'s dtype and keeps its autograd graph.
     """
     pg = playground if playground is not None else shared_playground(goals="offset")
-    if not isinstance(theta, torch.Tensor) or not isinstance(start, torch.Tensor):
-        raise TypeError("theta and start must be torch tensors")
-    if theta.shape[-1:] != (N_PARAMS,) or theta.ndim > 2:
-        raise ValueError(f"theta must have shape (B, {N_PARAMS}) or ({N_PARAMS},), got {tuple(theta.shape)}")
-    if start.shape[-1:] != (N_JOINTS,) or start.ndim > 2:
-        raise ValueError(f"start must have shape (B, {N_JOINTS}) or ({N_JOINTS},), got {tuple(start.shape)}")
-    if not theta.is_floating_point():
-        raise ValueError(f"theta must be float32 or float64, got {theta.dtype}")
+    check_tensor("rake_path", "theta", theta, N_PARAMS, single=True)
+    check_tensor("rake_path", "start", start, N_JOINTS, single=True)
     theta, start = theta.reshape(-1, N_PARAMS), start.reshape(-1, N_JOINTS).to(theta.dtype)
     if len(theta) != len(start) and 1 not in (len(theta), len(start)):
-        raise ValueError(f"theta's batch ({len(theta)}) and start's batch ({len(start)}) differ")
+        raise ValueError(f"rake_path: theta's batch ({len(theta)}) and start's batch ({len(start)}) differ")
     n = max(len(theta), len(start))
+    # Refused, not chunked: the result keeps its autograd graph, which grows with the batch
+    # whichever way it is computed.  No camera here (resolution 0 in the estimate).
+    check_batch("rake_path", n, 0)
     theta, start = theta.expand(n, N_PARAMS), start.expand(n, N_JOINTS)
     q = pg.trajectories(theta, start)
     if clamp:

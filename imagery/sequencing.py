@@ -44,7 +44,7 @@ import torch
 
 from . import limits
 from .brain import ForwardModel, softmax_probabilities
-from .limits import check_positive, show
+from .limits import NonFiniteError, check_floats, check_positive, show
 from .tasks import retrieved, seen_retrieved
 
 __all__ = [
@@ -78,9 +78,7 @@ class SequencingConfig:
     def __post_init__(self):
         for name in ("attempts", "planning_candidates", "planning_depth"):
             check_positive("sequencing", name, getattr(self, name), integer=True)
-        check_positive("sequencing", "temperature", self.temperature)
-        check_positive("sequencing", "affordance_weight", self.affordance_weight, allow_zero=True)
-        check_positive("sequencing", "familiarity", self.familiarity)
+        check_floats(self)
 
 
 @dataclass
@@ -203,7 +201,12 @@ class Child:
         """Softmax over PMC activation (C1 affordance + C4 value), acquired skills only: (B, 10)."""
         with torch.no_grad():
             activation = self.config.affordance_weight * self.infant.affordance(x) + self.infant.q(x)
-        return softmax_probabilities(activation, self.config.temperature, self.mask)
+        probabilities = softmax_probabilities(activation, self.config.temperature, self.mask)
+        if not bool(probabilities.isfinite().all()):  # a map gone NaN or an overflowing softmax: the infant has failed
+            raise NonFiniteError(
+                f"the {self.name} child's choice is NaN: PMC activation (C1 affordance + C4 Q-values) of "
+                f"{show(activation.flatten()[:4].tolist())}... at temperature {self.config.temperature:g}")
+        return probabilities
 
     def choose(self, x: torch.Tensor) -> torch.Tensor:
         return torch.multinomial(self.probabilities(x), 1, generator=self.generator).flatten()
@@ -366,6 +369,7 @@ def train(infant, child, posture: int, trials: int) -> TrialResult:
     training (:meth:`~imagery.infant.Infant.apply`)."""
     strategy = _check(infant, child, posture, trials, "trials")
     result = _trials(strategy, "train", posture, trials, 1, strategy.practise, _learn_c4)
+    infant.check_state(f"stage B training ({strategy.name} child, posture {posture})")
     infant.apply(result)
     return result
 

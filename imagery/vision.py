@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from .body import RAKE, Arm
-from .limits import MAX_GRID, MAX_RESOLUTION, show
+from .limits import MAX_GRID, MAX_RESOLUTION, check_floats, show
 from .threads import one_thread
 from .world import TableConfig, to_table
 
@@ -67,8 +67,11 @@ class CameraConfig:
     arm_radius: float = 0.025
 
     def __post_init__(self):
+        if not isinstance(self.view, tuple) or len(self.view) != 4:
+            raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max), got {show(self.view)}")
+        check_floats(self)
         u0, u1, v0, v1 = self.view
-        if not (all(math.isfinite(x) for x in self.view) and u1 > u0 and v1 > v0):
+        if not (u1 > u0 and v1 > v0):
             raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max) with max > min, got {self.view}")
         # Sizes first (before the modulo below): an image is resolution**2 pixels per sample.
         for name, low, high in (("resolution", 8, MAX_RESOLUTION), ("grid", 1, MAX_GRID)):
@@ -77,10 +80,6 @@ class CameraConfig:
                 raise ValueError(f"CameraConfig.{name} must be an integer in [{low}, {high}] (imagery.limits), got {show(value)}")
         if self.resolution % self.grid:
             raise ValueError(f"CameraConfig.resolution ({self.resolution}) must be >= 8 and a multiple of grid ({self.grid})")
-        if not (math.isfinite(self.pc_norm) and self.pc_norm > 0):
-            raise ValueError(f"CameraConfig.pc_norm must be positive, got {self.pc_norm!r}")
-        if not 0.0 < self.toy_share < 1.0:
-            raise ValueError(f"CameraConfig.toy_share must be in (0, 1), got {self.toy_share!r}")
 
     @property
     def n_pc(self) -> int:

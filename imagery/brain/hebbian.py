@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from imagery.limits import check_floats
+
 # Inputs with a smaller norm are treated as "nothing seen": zero output, no update.
 _MIN_NORM = 1e-12
 
@@ -47,8 +49,7 @@ class DeltaRuleConfig:
     lr: float = 0.2
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.lr <= 1.0:
-            raise ValueError(f"lr must be in (0, 1], got {self.lr}")
+        check_floats(self)
 
 
 class DeltaRuleMap(nn.Module):

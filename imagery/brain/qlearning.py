@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from imagery.brain.hebbian import N_AFFORDANCES
+from imagery.limits import check_floats
 
 
 @dataclass(frozen=True)
@@ -35,10 +36,7 @@ class QConfig:
     discount: float = 0.8
 
     def __post_init__(self) -> None:
-        if not self.lr > 0.0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        if not 0.0 <= self.discount <= 1.0:
-            raise ValueError(f"discount must be in [0, 1], got {self.discount}")
+        check_floats(self)
 
 
 class QMap(nn.Module):

@@ -54,6 +54,7 @@ import torch
 from torch import nn
 
 from imagery.brain.hebbian import N_AFFORDANCES
+from imagery.limits import check_floats
 
 # A situation with a smaller norm is "nothing seen": its cue has a zero situation part.
 _MIN_NORM = 1e-12
@@ -96,14 +97,7 @@ class SOMConfig:
         for name in ("rows", "cols", "decay_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("lr_start", "lr_end"):
-            if not 0.0 < getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
-        for name in ("sigma_start", "sigma_end", "action_weight"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.init_scale >= 0.0:
-            raise ValueError(f"init_scale must be >= 0, got {self.init_scale}")
+        check_floats(self)
 
 
 class ImagerySOM(nn.Module):

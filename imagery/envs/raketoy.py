@@ -36,6 +36,7 @@ import torch
 from gymnasium import spaces
 
 from .. import tasks
+from ..limits import show
 from ..playground import N_PARAMS, shared_playground
 from ..sequencing import TEST_POSTURES
 
@@ -50,6 +51,17 @@ GOAL_RANGE = 1.0
 WEIGHT_RANGE = 200.0
 
 
+def _posture(where: str, posture, allow_none: bool):
+    """A test posture as a Python int (1 or 4; None where allowed): a bool or a float is not a posture,
+    however it compares (``True == 1``, ``4.0 == 4``)."""
+    if posture is None and allow_none:
+        return None
+    if isinstance(posture, (bool, np.bool_)) or not isinstance(posture, (int, np.integer)) or int(posture) not in TEST_POSTURES:
+        either = ", or None (either, drawn at reset)" if allow_none else ""
+        raise ValueError(f"{where} must be the integer 1 or 4{either}, got {show(posture)}")
+    return int(posture)
+
+
 class RakeToyEnv(gym.Env):
     """Pull the toy within reach with the rake, in at most 5 movements (module docstring)."""
 
@@ -59,8 +71,7 @@ class RakeToyEnv(gym.Env):
                  render_mode: str | None = None):
         if actions not in ACTIONS:
             raise ValueError(f"actions must be one of {', '.join(ACTIONS)}, got {actions!r}")
-        if posture is not None and posture not in TEST_POSTURES:
-            raise ValueError(f"posture must be 1, 4 or None (either, drawn at reset), got {posture!r}")
+        posture = _posture("posture", posture, allow_none=True)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.actions, self.posture, self.render_mode = actions, posture, render_mode
@@ -86,6 +97,7 @@ class RakeToyEnv(gym.Env):
         self._scale = torch.cat([torch.full((7,), GOAL_RANGE), torch.full((N_PARAMS - 7,), WEIGHT_RANGE)])
         self._q = self._toy = self._seen = None
         self._attempt = 0
+        self._ended = False  # terminated or truncated: step() needs a reset() first
 
     def _observation(self) -> np.ndarray:
         high = self.observation_space.high
@@ -96,17 +108,19 @@ class RakeToyEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        posture = (options or {}).get("posture", self.posture)
+        if options is not None and "posture" in options:
+            posture = _posture("options['posture']", options["posture"], allow_none=True)
+        else:
+            posture = self.posture
         if posture is None:
             posture = int(self.np_random.choice(TEST_POSTURES))
-        if posture not in TEST_POSTURES:
-            raise ValueError(f"options['posture'] must be 1 or 4, got {posture!r}")
         pg = self.playground
         self._start = posture
         self._q = pg.posture(posture)[None].clone()
         self._toy = pg.toy_start[None].clone()
         self._seen = pg.posture_view(posture)[None].clone()
         self._attempt = 0
+        self._ended = False
         return self._observation(), self._info()
 
     def _theta(self, action) -> tuple[torch.Tensor, dict]:
@@ -123,6 +137,8 @@ class RakeToyEnv(gym.Env):
     def step(self, action):
         if self._q is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:
+            raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
         theta, info = self._theta(action)
         with torch.no_grad():
             outcome = self.playground.perform(theta, self._q, self._toy)
@@ -131,6 +147,7 @@ class RakeToyEnv(gym.Env):
         retrieved = bool(tasks.retrieved(self._toy, self.playground.table.config)[0])
         truncated = not retrieved and self._attempt >= ATTEMPTS_PER_EPISODE
         info = self._info() | info | {"retrieved": retrieved, "rejected": bool(outcome.rejected[0])}
+        self._ended = retrieved or truncated
         return self._observation(), 1.0 if retrieved else 0.0, retrieved, truncated, info
 
     def render(self):

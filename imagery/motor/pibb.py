@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from imagery.limits import check_floats
+
 
 @dataclass(frozen=True)
 class PIBBConfig:
@@ -49,17 +51,8 @@ class PIBBConfig:
     def __post_init__(self) -> None:
         if isinstance(self.n_samples, bool) or not isinstance(self.n_samples, int) or self.n_samples < 1:
             raise ValueError(f"n_samples must be an int >= 1, got {self.n_samples!r}")
-        _check_real("eliteness", self.eliteness)
-        if self.eliteness < 0:
-            raise ValueError(f"eliteness must be >= 0, got {self.eliteness}")
-        _check_real("initial_std", self.initial_std)
-        if self.initial_std <= 0:
-            raise ValueError(f"initial_std must be > 0, got {self.initial_std}")
-        _check_real("decay", self.decay)
-        if not 0 < self.decay <= 1:
-            raise ValueError(f"decay must be in (0, 1], got {self.decay}")
-        _check_real("min_std", self.min_std)
-        if not 0 <= self.min_std <= self.initial_std:
+        check_floats(self)
+        if not self.min_std <= self.initial_std:
             raise ValueError(
                 f"min_std must be in [0, initial_std = {self.initial_std}], got {self.min_std}"
             )

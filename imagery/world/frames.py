@@ -13,13 +13,13 @@ Rake over the table
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from ..body import RAKE
+from ..limits import check_floats, show
 
 __all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar"]
 
@@ -66,18 +66,11 @@ class TableConfig:
     max_travel_fraction: float = 0.5
 
     def __post_init__(self):
-        for name in ("toy_radius", "toy_mass", "contact_height", "reach_radius", "max_substep", "max_travel_fraction"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"TableConfig.{name} must be a positive number, got {value!r}")
-        for name in ("table_friction", "rake_friction", "table_tolerance"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"TableConfig.{name} must be >= 0, got {value!r}")
         for name in ("toy_start", "reach_centre"):
             value = getattr(self, name)
-            if len(value) != 2 or not all(math.isfinite(x) for x in value):
-                raise ValueError(f"TableConfig.{name} must be two finite numbers, got {value!r}")
+            if not isinstance(value, tuple) or len(value) != 2:
+                raise ValueError(f"TableConfig.{name} must be two numbers (u, v), got {show(value)}")
+        check_floats(self)
 
 
 
