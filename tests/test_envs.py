@@ -88,9 +88,43 @@ def test_bad_input():
         RakeToyEnv(actions="joints")
     with pytest.raises(ValueError, match="posture"):
         RakeToyEnv(actions="dmp", posture=2)
+    # A bool or a float compares equal to a posture (True == 1, 4.0 == 4) and used to fail inside torch at reset().
+    for bad in (True, 4.0, np.float64(1.0), "4"):
+        with pytest.raises(ValueError, match=r"^posture must be the integer 1 or 4, or None"):
+            RakeToyEnv(actions="dmp", posture=bad)
+    assert RakeToyEnv(actions="dmp", posture=np.int64(4)).reset(seed=0)[1]["posture"] == 4
     env = RakeToyEnv(actions="dmp")
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros(35, np.float32))
     env.reset(seed=0)
     with pytest.raises(ValueError, match="35 finite"):
         env.step(np.full(35, np.nan, np.float32))
+
+
+def test_options_posture_must_be_an_integer():
+    env = RakeToyEnv(actions="dmp")
+    for bad in (1.0, True, np.bool_(True), [4]):
+        with pytest.raises(ValueError, match=r"^options\['posture'\] must be the integer 1 or 4"):
+            env.reset(seed=0, options={"posture": bad})
+    assert env.reset(seed=0, options={"posture": None})[1]["posture"] in (1, 4)  # drawn
+
+
+def test_step_after_the_episode_ended_raises(skills_env):
+    """Gymnasium's convention: after terminated or truncated, reset() before step().  A terminated
+    episode used to pay reward 1.0 again on every further step."""
+    env = skills_env.unwrapped
+    pull = next(i for i, s in enumerate(env.infant.skills) if s.event == "pull")
+    env.reset(seed=0, options={"posture": 1})
+    _, reward, terminated, truncated, _ = env.step(pull)  # the shipped 22-month infant's pull retrieves from posture 1
+    assert (reward, terminated, truncated) == (1.0, True, False)
+    with pytest.raises(RuntimeError, match="the episode has ended"):
+        env.step(pull)
+    box = RakeToyEnv(actions="dmp")
+    box.reset(seed=0, options={"posture": 4})
+    still = np.zeros(35, np.float32)
+    ends = [box.step(still)[3] for _ in range(ATTEMPTS_PER_EPISODE)]
+    assert ends == [False] * (ATTEMPTS_PER_EPISODE - 1) + [True]  # truncated
+    with pytest.raises(RuntimeError, match="the episode has ended"):
+        box.step(still)
+    box.reset(seed=1)
+    box.step(still)  # a new episode steps again

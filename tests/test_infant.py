@@ -13,7 +13,7 @@ import _infants
 from imagery.config import AGES, DevelopmentConfig, InfantConfig, from_dict, to_dict
 from imagery.events import EVENTS
 from imagery.brain import QMap
-from imagery.infant import Infant
+from imagery.infant import Infant, NonFiniteError, register_map
 
 
 @pytest.mark.parametrize("age, n", [(14, 2), (16, 3), (18, 4), (20, 5), (22, 6)])
@@ -119,8 +119,9 @@ class DoubledQ(QMap):
         return 2 * super().forward(x)
 
 
+@register_map("c4")
 class MLPQ(nn.Module):
-    """Not a QMap: an MLP with C4's interface (forward, learn)."""
+    """Not a QMap: an MLP with C4's interface (forward, learn), registered as a C4 map."""
 
     def __init__(self, n_pc, n_actions, config):
         super().__init__()
@@ -131,6 +132,29 @@ class MLPQ(nn.Module):
 
     def learn(self, x_prev, action, reward, x_next, terminal, mask=None):
         return torch.zeros(())
+
+
+class UnregisteredQ(nn.Module):
+    """An nn.Module with C4's interface that nobody registered as a map."""
+
+    def __init__(self, n_pc, n_actions, config):
+        super().__init__()
+        self.register_buffer("weight", torch.zeros(n_actions, n_pc))
+
+    def forward(self, x):
+        return x @ self.weight.T
+
+
+#: Classes whose __init__ ran (a hostile checkpoint must never get that far).
+BUILT: list[str] = []
+
+
+class Trap(nn.Module):
+    """An nn.Module that records being built: what a file naming it must not achieve."""
+
+    def __init__(self, *args, **kwargs):
+        BUILT.append(type(self).__name__)
+        super().__init__()
 
 
 def test_the_brain_state_dict_has_stable_names():
@@ -172,6 +196,77 @@ def test_a_checkpoint_naming_a_module_not_imported_is_refused(tmp_path):
         with pytest.raises(CheckpointError, match="maps.c4 must name an nn.Module subclass of an imported module"):
             Infant.load(path)
     assert "antigravity" not in sys.modules
+
+
+def _with_map(tmp_path, role: str, path: str):
+    from imagery import checkpoint
+    from imagery.infant import FORMAT_VERSION
+
+    saved = Infant(14, 0).save(tmp_path / "plain.safetensors")
+    tensors, meta = checkpoint.read(saved, FORMAT_VERSION)
+    return checkpoint.write(tmp_path / "hostile.safetensors", tensors, meta | {"maps": meta["maps"] | {role: path}}, FORMAT_VERSION)
+
+
+@pytest.mark.parametrize("role, path, base", [
+    ("c1", "torch.nn:MultiheadAttention", "AffordanceMap"),  # the red team's: its __init__ asserted on our arguments
+    ("c4", f"{__name__}:Trap", "QMap"),
+    ("c2", "imagery.brain:QMap", "GoalMap"),  # a map, but another role's
+    ("c4", f"{__name__}:UnregisteredQ", "QMap"),
+])
+def test_a_checkpoint_naming_a_class_that_is_not_a_map_is_refused_before_it_is_built(tmp_path, role, path, base):
+    from imagery.checkpoint import CheckpointError
+
+    BUILT.clear()
+    with pytest.raises(CheckpointError) as error:
+        Infant.load(_with_map(tmp_path, role, path))
+    message = str(error.value)
+    assert f"maps.{role} names a class that is not a map" in message and f"neither a subclass of {base}" in message
+    assert "imagery.infant.register_map" in message and "\n" not in message
+    assert BUILT == []
+
+
+def test_an_unregistered_map_is_not_saved(tmp_path):
+    """A registered one round-trips (test_a_map_of_ones_own_loads_back_as_its_class)."""
+    infant = Infant(14, 0, maps={"c4": UnregisteredQ})  # code may build any module...
+    with pytest.raises(ValueError, match="c4 cannot be saved, loading would refuse its class"):
+        infant.save(tmp_path / "unregistered.safetensors")  # ...but no file loading would refuse is written
+    assert not (tmp_path / "unregistered.safetensors").exists()
+    with pytest.raises(ValueError, match="role must be one of c1, c2, c3, c4"):
+        register_map("c5")
+    with pytest.raises(TypeError, match="must be an nn.Module subclass"):
+        register_map("c4")(dict)
+
+
+def test_an_infant_whose_maps_become_nan_fails_by_name_and_keeps_nothing(monkeypatch, tmp_path):
+    """The red team's camera.pc_norm = 1e30, let past the limit: C3's squared distances overflow.
+    develop() raises (naming the map) instead of returning an infant with NaN maps."""
+    import imagery.config
+    from imagery import limits
+    from imagery.experiment import quick_config
+    from imagery.vision import CameraConfig
+
+    monkeypatch.setitem(limits.FLOAT_RANGES["CameraConfig"], "pc_norm", limits.Range(0.01, 1e31))
+    monkeypatch.setattr(imagery.config, "MAX_TD_STEP", float("inf"))
+    config = InfantConfig(development=quick_config().infant.development, camera=CameraConfig(pc_norm=1e30))
+    infant = Infant(22, 0, config)
+    with pytest.raises(NonFiniteError, match=r"^22-month infant, seed 0, failed in stage A: tensor c3.prototypes \(C3, imagery\) holds NaN or infinite values$"):
+        infant.develop()
+    assert not infant.developed and not infant.skills
+    with pytest.raises(NonFiniteError, match="failed in saving"):
+        infant.save(tmp_path / "nan.safetensors")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_saving_refuses_what_loading_would_refuse(tmp_path):
+    infant = _infants.fresh()
+    infant.theta[0, 8] = 2e9  # finite, beyond MAX_ABS_VALUE
+    with pytest.raises(NonFiniteError, match=r"tensor theta holds values beyond \+-1e\+09 \(imagery.limits.MAX_ABS_VALUE\)"):
+        infant.save(tmp_path / "big.safetensors")
+    infant = _infants.fresh()
+    infant.goals.weight[1, 2] = float("nan")
+    with pytest.raises(NonFiniteError, match=r"tensor c2.weight \(C2, goals\) holds NaN"):
+        infant.save(tmp_path / "nan.safetensors")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_bad_maps_are_refused():

@@ -152,3 +152,46 @@ def test_end_states_are_performs_remembered(playground, monkeypatch):
     assert torch.equal(playground.end_states(*wide)[0], playground.perform(*wide).q_end)
     assert not torch.equal(playground.perform(*wide).q_end, made.q_end[:2])
     assert len(playground._end_states) == 3
+
+
+def _complex(t):
+    return t.to(torch.complex64)
+
+
+BAD_MOVEMENTS = {
+    "theta not a tensor": (lambda th, s, y: (th.tolist(), s, y), TypeError, "Playground.perform: theta (skill parameters) must be a torch tensor, got list"),
+    "theta float16": (lambda th, s, y: (th.half(), s, y), ValueError, "theta (skill parameters) must be float32 or float64, got torch.float16"),
+    "theta one skill": (lambda th, s, y: (th[0], s, y), ValueError, "theta (skill parameters) must have shape (B, 35), got (35,)"),
+    "start complex": (lambda th, s, y: (th, _complex(s), y), ValueError, "start must be float32 or float64, got torch.complex64"),
+    "start 6 joints": (lambda th, s, y: (th, s[:, :6], y), ValueError, "start must have shape (B, 7), got (3, 6)"),
+    "start 2 rows": (lambda th, s, y: (th, s[:2], y), ValueError, "start must have shape (3, 7) (one row per skill), got (2, 7)"),
+    "start NaN": (lambda th, s, y: (th, s.clone().fill_(float("nan")), y), ValueError, "start holds NaN or infinite values"),
+    "start float64": (lambda th, s, y: (th, s.double(), y), ValueError, "start (torch.float64) and theta (torch.float32) must share one dtype"),
+    "toy (u, v, h)": (lambda th, s, y: (th, s, torch.zeros(3, 3)), ValueError, "toy must have shape (B, 2), got (3, 3)"),
+    "toy complex": (lambda th, s, y: (th, s, _complex(y)), ValueError, "toy must be float32 or float64, got torch.complex64"),
+    "toy integer": (lambda th, s, y: (th, s, y.long()), ValueError, "toy must be float32 or float64, got torch.int64"),
+    "toy infinite": (lambda th, s, y: (th, s, y.clone().fill_(float("inf"))), ValueError, "toy holds NaN or infinite values"),
+}
+
+
+@pytest.mark.parametrize("case", BAD_MOVEMENTS)
+def test_bad_movements_are_refused_in_one_line(playground, skills, case):
+    """Raw torch errors (or a complex start silently made real) before; now one line naming the tensor."""
+    theta, start, _ = skills
+    change, kind, message = BAD_MOVEMENTS[case]
+    toy = playground.toy_start.expand(3, 2).clone()
+    with pytest.raises(kind) as error:
+        playground.perform(*change(theta, start, toy))
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_batch_beyond_the_limit_is_refused_before_it_is_simulated(playground):
+    """B = 4096 took 1.2 GB, B = 100,000 died allocating 2.9 GB.  Refused rather than chunked: the
+    Outcome keeps every step of every rollout, so its own size grows with B however it is computed;
+    2,048 (the model's own largest batch, imagery.limits.MAX_BATCH) peaks at about 0.4 GB."""
+    from imagery.limits import MAX_BATCH, LimitError
+
+    for n in (MAX_BATCH + 1, 100_000):
+        theta, start = torch.zeros(n, 35), playground.posture(1).expand(n, 7)
+        with pytest.raises(LimitError, match=rf"Playground.perform: {n} movements in one batch, at most {MAX_BATCH} \(imagery.limits.MAX_BATCH\)"):
+            playground.perform(theta, start)

@@ -252,16 +252,89 @@ def test_a_failing_infant_is_reported_and_the_others_kept(tmp_path, cheap_file, 
     assert all(experiment.finished(out, job, _runs.CHEAP) is not None for job in experiment.jobs(_runs.CHEAP))
 
 
-def test_values_the_validator_accepts_can_still_fail_an_infant(tmp_path, capsys):
-    """The issue's trigger: a softmax temperature of 1e-300 makes every choice NaN."""
-    config = replace(_runs.CHEAP, infant=replace(_runs.CHEAP.infant, sequencing=replace(_runs.CHEAP.infant.sequencing, temperature=1e-300)))
-    path = tmp_path / "cold.toml"
-    path.write_text(experiment.dump_toml(config))
+RED_TEAM = {"pc_norm": ("camera", 1e30), "weight_std": ("development", 1e12), "smart_move_std": ("development", 1e30),
+            "temperature": ("sequencing", 1e-300)}
+
+
+def _red_team_config(field: str) -> str:
+    """CHEAP as TOML with one of the red team's values (validation would refuse to build it)."""
+    import tomli_w
+
+    from imagery.config import to_dict
+
+    section, value = RED_TEAM[field]
+    data = to_dict(_runs.CHEAP)
+    data["infant"][section][field] = value
+    return tomli_w.dumps(data)
+
+
+@pytest.mark.parametrize("field", RED_TEAM)
+def test_values_that_make_the_model_non_finite_are_refused_before_anything_runs(tmp_path, capsys, field):
+    """They used to be accepted: NaN maps stored as finished infants and counted, or a
+    torch.multinomial traceback.  Now one line names the field and the limit, nothing is written."""
+    path = tmp_path / "extreme.toml"
+    path.write_text(_red_team_config(field))
     capsys.readouterr()
-    code = main(["experiment", "--config", str(path), "--out", str(tmp_path / "run"), "--workers", "2", "--no-progress"])
-    _, stderr = capsys.readouterr()
+    for argv in (["experiment", "--config", str(path), "--out", str(tmp_path / "run"), "--workers", "1", "--no-progress"],
+                 ["infant", "--age", "14", "--seed", "0", "--config", str(path), "--out", str(tmp_path / "infant.safetensors")]):
+        assert main(argv) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and f".{field} must be in " in lines[0] and "imagery.limits.FLOAT_RANGES" in lines[0], lines
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["extreme.toml"]
+
+
+@pytest.fixture
+def looser_limit(monkeypatch, tmp_path):
+    """development.weight_std = 1e12 let past its limit (as a value the bounds missed would be): the
+    learnt DMP weights reach 8e11, beyond what any checkpoint may hold (MAX_ABS_VALUE)."""
+    from imagery import limits
+
+    monkeypatch.setitem(limits.FLOAT_RANGES["DevelopmentConfig"], "weight_std", limits.Range(0.0, 1e13, open_low=True))
+    path = tmp_path / "loose.toml"
+    path.write_text(_red_team_config("weight_std"))
+    return path
+
+
+def test_an_infant_that_becomes_non_finite_anyway_is_not_written(tmp_path, capsys, looser_limit):
+    out = tmp_path / "infant.safetensors"
+    capsys.readouterr()
+    assert main(["infant", "--age", "14", "--seed", "0", "--config", str(looser_limit), "--out", str(out)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[-1] == ("imagery: error: 14-month infant, seed 0, failed in stage A: tensor theta holds values beyond "
+                         "+-1e+09 (imagery.limits.MAX_ABS_VALUE)"), lines
+    assert not out.exists() and not list(tmp_path.glob("*.tmp*"))
+
+
+def test_an_infant_that_becomes_non_finite_anyway_fails_and_is_never_counted(tmp_path, capsys, looser_limit):
+    out = tmp_path / "run"
+    capsys.readouterr()
+    code = main(["experiment", "--config", str(looser_limit), "--out", str(out), "--workers", "1", "--no-progress"])
+    stderr = capsys.readouterr().err
     assert code == 1 and "Traceback" not in stderr
-    assert stderr.count("failed: RuntimeError") == 2 and "2 infants failed" in stderr
+    for job in experiment.jobs(_runs.CHEAP):
+        assert f"infant {job.name} failed: NonFiniteError: {job.age_months}-month infant, seed {job.seed}, failed in stage A: tensor theta" in stderr
+        assert f"--only {job.name}" in stderr  # the command that reruns it
+    assert "2 infants failed, 0 finished and kept" in stderr
+    assert list((out / "results").glob("*")) == [] and not (out / "summary.csv").exists()
+
+
+def test_a_map_gone_nan_fails_stage_b_by_name(small_infants):
+    """Stage B checks what it reads (the PMC activation) and what it learnt (C4) rather than
+    drawing from NaN probabilities (a torch.multinomial RuntimeError) or storing NaN values."""
+    from imagery import sequencing
+    from imagery.limits import NonFiniteError
+
+    infant = next(i for i in small_infants if i.skills).copy()
+    infant.q.weight[infant.skills[0].dmp] = float("nan")
+    for child in sequencing.CHILDREN:
+        with pytest.raises(NonFiniteError, match=rf"^the {child} child's choice is NaN: PMC activation \(C1 affordance \+ C4 Q-values\)"):
+            sequencing.evaluate(infant.copy(), child, 4, 2)
+    infant = next(i for i in small_infants if i.skills).copy()
+    free = int((~infant.skill_dmps).nonzero()[0])
+    infant.q.weight[free] = float("nan")  # masked out of every choice: training runs, but C4 is not finite
+    with pytest.raises(NonFiniteError, match=r"failed in stage B training \(reactive child, posture 1\): tensor c4.weight \(C4, q\) holds NaN"):
+        sequencing.train(infant, "reactive", 1, 2)
+    assert infant.training == []  # not recorded
 
 
 # -- a worker that dies -------------------------------------------------------------------------

@@ -96,3 +96,18 @@ def test_perform_warns_that_physics_is_not_differentiable(pg):
         warnings.simplefilter("error")
         pg.perform(theta.detach(), pg.posture(1)[None])
     assert "not differentiable" in pg.perform.__doc__
+
+
+def test_bad_tensors_and_batches_are_refused_in_one_line(pg):
+    from imagery.limits import MAX_BATCH, LimitError
+
+    with pytest.raises(ValueError, match=r"^rake_path: start must be float32 or float64, got torch.complex64$"):
+        rake_path(torch.zeros(35), pg.posture(1).to(torch.complex64), pg)  # used to be made real silently
+    with pytest.raises(ValueError, match=r"^rake_path: theta holds NaN or infinite values$"):
+        rake_path(torch.full((2, 35), float("nan")), pg.posture(1), pg)
+    with pytest.raises(TypeError, match=r"^rake_path: theta must be a torch tensor, got list$"):
+        rake_path([0.0] * 35, pg.posture(1), pg)
+    # Refused rather than chunked: the result keeps its autograd graph, which grows with the batch
+    # anyway (2,048 paths with their backward pass peak at about 0.7 GB; 5,000 took 0.87 GB forward only).
+    with pytest.raises(LimitError, match=rf"^rake_path: 5000 movements in one batch, at most {MAX_BATCH} \(imagery.limits.MAX_BATCH\)$"):
+        rake_path(torch.zeros(5000, 35), pg.posture(1), pg)
