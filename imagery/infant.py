@@ -22,7 +22,14 @@ A map can be replaced by the user's own module (a C4 subclass, an MLP with the
 same methods): ``Infant(22, 0, maps={"c4": MyQ})``.  It is built like the map it
 replaces (``cls(n_pc, n_out, config)``, C3 also with the generator), saved under
 its import path, and loaded back as that class.  Loading never imports anything:
-the class must be an ``nn.Module`` subclass in a module already imported.
+the class must be an ``nn.Module`` subclass in a module already imported, and a map
+of its role: the map it replaces or a subclass of it, or a class registered for the
+role (:func:`register_map`, e.g. an MLP with C4's methods).  Any other class a file
+names is refused before its ``__init__`` runs; saving refuses what loading would.
+
+An infant whose state becomes non-finite (or beyond :data:`MAX_ABS_VALUE`) has failed:
+:meth:`Infant.develop`, stage B training and :meth:`Infant.save` raise
+:class:`NonFiniteError` naming the tensor and its map, and nothing of it is stored.
 
 The stages never write into an infant: stage A and stage B training return
 reports (:class:`~imagery.development.DevelopmentReport`,

@@ -12,6 +12,9 @@
 * The same seed gives the same infant, tensor for tensor; another seed another one.
 * Numbers: NaN parameters are refused by name; a sample whose integration overflows
   is rejected alone; joint limits hold; the rake cannot tunnel through the toy.
+* Nothing non-finite is stored: the red team's configs are refused when read (the limit
+  named); an infant that goes non-finite anyway fails as an infant (one line, nothing
+  written; in an experiment reported with its rerun command and never counted).
 """
 
 from __future__ import annotations
