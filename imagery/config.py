@@ -30,6 +30,7 @@ __all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError
 
 AGES = {14: 2, 16: 3, 18: 4, 20: 5, 22: 6}  # months -> number of IM detectors (docs/model.md)
 DETECTOR_CHOICES = ("pull-first", "random")
+DETECTOR_ORDERS = ("drawn", "fixed")
 
 
 def check_age(age_months) -> int:
@@ -47,6 +48,17 @@ class InfantConfig:
     #: so it is always enabled, plus a random subset of the 5 interaction detectors) or
     #: "random" (a random subset of all 6, the earlier reading).
     detectors: str = "pull-first"
+    #: The order in which the detectors mature (an age has the first 2..6 of it;
+    #: :meth:`~imagery.infant.Infant.mature` enables the next ones): "drawn" once per infant
+    #: from its seed (the seed says nothing of an order; infants differ), or "fixed", the
+    #: order of :data:`imagery.events.EVENTS` for every infant (a species-typical order).
+    detector_order: str = "drawn"
+    #: Longitudinal design, IM maturation: whether what stage B taught C4 at one age is
+    #: kept at the next.  False (default): every age is trained afresh for
+    #: ``im_training_trials``, as in the cross-sectional design, so that under IM maturation
+    #: only the detectors change with age; planning maturation always keeps it (its
+    #: practice is its age).
+    keep_practice: bool = False
     #: How a skill's 7 goal parameters are read (:data:`imagery.playground.SKILL_GOALS`):
     #: "absolute" joint angles (the seed's words) or "offset"s from the start posture.
     #: Offsets by default: a pull repeated from where the last one ended pulls further
@@ -67,6 +79,8 @@ class InfantConfig:
     def __post_init__(self):
         if self.detectors not in DETECTOR_CHOICES:
             raise ConfigError(f"detectors must be one of {', '.join(DETECTOR_CHOICES)}, got {self.detectors!r}")
+        if self.detector_order not in DETECTOR_ORDERS:
+            raise ConfigError(f"detector_order must be one of {', '.join(DETECTOR_ORDERS)}, got {self.detector_order!r}")
         if self.skill_goals not in ("absolute", "offset"):
             raise ConfigError(f"skill_goals must be 'absolute' or 'offset', got {self.skill_goals!r}")
 

@@ -308,22 +308,28 @@ class Development:
         return mean, test, epoch
 
     def run(self, theta: torch.Tensor, enabled: torch.Tensor, progress: Callable[[Skill], None] | None = None,
-            discovered: Callable[[int, int, torch.Tensor], None] | None = None) -> DevelopmentReport:
+            discovered: Callable[[int, int, torch.Tensor], None] | None = None,
+            before: DevelopmentReport | None = None) -> DevelopmentReport:
         """Play from DMP parameters ``theta`` (n_dmps, N_PARAMS) with the IM detectors ``enabled`` (6,).
 
         ``progress(skill)`` is called as each skill is acquired, ``discovered(dmp, event,
-        parameters)`` as each event is found, before PI^BB learns it.
+        parameters)`` as each event is found, before PI^BB learns it.  ``before``: play goes
+        on from an earlier stage A (an infant that matures): its skills and DMPs are kept,
+        the enabled events it has no skill for are wanted, and the report holds both.
         """
         c = self.config
         theta, taken = theta.clone(), torch.zeros(theta.shape[0], dtype=torch.bool)
         skills: list[Skill] = []
         discarded: list[dict] = []
         wanted = enabled.clone()
-        desired = int(wanted.sum())
+        if before is not None:
+            taken, skills, discarded = before.taken.clone(), list(before.skills), list(before.discarded)
+            for skill in skills:
+                wanted[EVENTS.index(skill.event)] = False
         batches = 0
         current = None
         spent_exploring = 0
-        while int((enabled & ~wanted).sum()) < desired and batches < c.max_exploration_batches:
+        while bool(wanted.any()) and batches < c.max_exploration_batches:
             free = (~taken).nonzero().flatten()
             if len(free) == 0:
                 break
@@ -368,6 +374,7 @@ class Development:
 
 
 def develop(playground: Playground, config: DevelopmentConfig, events: EventConfig, generator: torch.Generator,
-            affordance, goals, imagery, theta: torch.Tensor, enabled: torch.Tensor, progress=None, discovered=None) -> DevelopmentReport:
+            affordance, goals, imagery, theta: torch.Tensor, enabled: torch.Tensor, progress=None, discovered=None,
+            before: DevelopmentReport | None = None) -> DevelopmentReport:
     """Stage A from DMP parameters ``theta`` with the detectors ``enabled``: see :meth:`Development.run`."""
-    return Development(playground, config, events, generator, affordance, goals, imagery).run(theta, enabled, progress, discovered)
+    return Development(playground, config, events, generator, affordance, goals, imagery).run(theta, enabled, progress, discovered, before)

@@ -166,13 +166,16 @@ class Infant:
         self.playground = shared_playground(config.table, config.camera, config.skill_goals)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
-        n = AGES[age_months]
-        if config.detectors == "pull-first":  # pull (event 0) plus n - 1 interaction detectors
-            chosen = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.randperm(len(EVENTS) - 1, generator=self.generator)[: n - 1]])
+        if config.detectors == "pull-first":  # pull (event 0), then the interaction detectors
+            order = [0] + (1 + torch.randperm(len(EVENTS) - 1, generator=self.generator)).tolist()
         else:
-            chosen = torch.randperm(len(EVENTS), generator=self.generator)[:n]
+            order = torch.randperm(len(EVENTS), generator=self.generator).tolist()
+        #: The order in which its detectors mature (event indices): an age has the first
+        #: :data:`~imagery.config.AGES` of them (InfantConfig.detector_order; drawn even when
+        #: fixed, so that the rest of the infant is the same either way).
+        self.detector_order: list[int] = order if config.detector_order == "drawn" else list(range(len(EVENTS)))
         enabled = torch.zeros(len(EVENTS), dtype=torch.bool)
-        enabled[chosen] = True
+        enabled[self.detector_order[: AGES[age_months]]] = True
         dev = config.development
         # Absolute goals: each smart move is a reach from one of the postures.
         home = None
@@ -197,6 +200,9 @@ class Infant:
         self.developed = False
         #: Stage B training so far: one {"child", "posture", "trials"} entry per call.
         self.training: list[dict] = []
+        #: Its stage A, age by age (:meth:`develop`, then each :meth:`mature`): one
+        #: {"age_months", "detectors", "acquired", "missing", "rollouts"} entry per age.
+        self.history: list[dict] = []
 
     # -- its brain, by docs/model.md's names ---------------------------------------------
     theta = property(lambda self: self.brain.theta, doc="(10, N_PARAMS) the DMPs' parameters (M1).")
@@ -246,9 +252,32 @@ class Infant:
                          self.affordance, self.goals, self.imagery, self.theta, self.enabled, progress, discovered)
         return self.apply(report)
 
+    def mature(self, age_months: int, progress=None, discovered=None) -> "Infant":
+        """Grow to an older age: enable its detectors (the next ones of :attr:`detector_order`)
+        and play again, with ``progress`` and ``discovered`` as in :meth:`develop`.
+
+        DMPs, skills and maps (C4 included) are kept and nothing played is replayed: stage A
+        goes on for the enabled events without a skill (new, or missed at an earlier age)
+        and, through the extra DMPs, where HIP now says an acquired one is unknown.  An age
+        with no such event plays nothing.  The history records the age and what it acquired.
+        """
+        age = check_age(age_months)
+        if not self.developed:
+            raise RuntimeError("this infant has not developed yet: develop() it (stage A) before it matures")
+        if age <= self.age_months:
+            raise ValueError(f"an infant matures to an older age: this one is {self.age_months} months, got {age}")
+        self.enabled[self.detector_order[: AGES[age]]] = True
+        before = DevelopmentReport(self.theta, self.taken, list(self.skills), list(self.missing), 0, 0, list(self.discarded))
+        report = develop(self.playground, self.config.development, self.config.events, self.generator,
+                         self.affordance, self.goals, self.imagery, self.theta, self.enabled, progress, discovered, before)
+        self.age_months = age
+        return self.apply(report)
+
     def apply(self, report: DevelopmentReport | TrialResult) -> "Infant":
         """Take in what a stage reports: stage A's skills and DMPs, or a stage B training run."""
         if isinstance(report, DevelopmentReport):
+            acquired = [s.event for s in report.skills if s not in self.skills]
+            self.history.append(self._stage(acquired, report.missing, report.rollouts))
             self.theta.copy_(report.theta)
             self.taken.copy_(report.taken)
             self.skills = list(report.skills)
@@ -263,6 +292,11 @@ class Infant:
         else:
             raise TypeError(f"an infant applies a DevelopmentReport or a training TrialResult, got {show(report)}")
         return self
+
+    def _stage(self, acquired: list[str], missing: list[str], rollouts: int) -> dict:
+        """The history entry of a stage A at this age."""
+        return {"age_months": self.age_months, "detectors": self.im_detectors, "acquired": list(acquired),
+                "missing": list(missing), "rollouts": rollouts}
 
     def summary(self) -> dict:
         """What it learnt, as JSON-able data (``imagery inspect --json``)."""
@@ -280,6 +314,7 @@ class Infant:
             "rejected_movements": self.rejected,
             "discarded_skills": list(self.discarded),
             "training": list(self.training),
+            "history": [dict(h) for h in self.history],
             "affordance": {str(p + 1): [round(float(a), 4) for a in affordance[p]] for p in range(4)},
             "goals": {str(p + 1): {EVENTS[g]: round(float(goals[p, g]), 4) for g in range(len(EVENTS))} for p in range(4)},
         }
@@ -293,6 +328,7 @@ class Infant:
         twin.generator = torch.Generator().set_state(self.generator.get_state())
         twin.skills, twin.missing, twin.training = list(self.skills), list(self.missing), [dict(t) for t in self.training]
         twin.discarded = [dict(d) for d in self.discarded]
+        twin.history = copy.deepcopy(self.history)
         return twin
 
     # -- checkpoints -----------------------------------------------------------------
@@ -312,6 +348,7 @@ class Infant:
             "discarded": list(self.discarded),
             "developed": self.developed,
             "training": list(self.training),
+            "history": list(self.history),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -341,6 +378,8 @@ class Infant:
         _check_tensors(path, infant, tensors)
         infant.generator.set_state(tensors.pop("generator"))
         infant.brain.load_state_dict(tensors, strict=True)
+        if infant.history is None:  # written before infants recorded it: its one development
+            infant.history = [infant._stage([s.event for s in infant.skills], infant.missing, infant.rollouts)] if infant.developed else []
         return infant
 
 
@@ -421,7 +460,44 @@ def _maps(path, value) -> dict[str, type]:
     return classes
 
 
-_VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training"}
+def _history(path, value, infant: Infant) -> list[dict]:
+    """Its stage A age by age: ages rising, each with its age's number of detectors (each age's
+    among the next one's), what it acquired adding up to its skills, and its rollouts to its own."""
+    if not isinstance(value, list) or len(value) > len(AGES) or bool(value) != infant.developed:
+        raise _invalid(path, "history", f"must list one entry per age it developed at (at most {len(AGES)}; none before it develops), got {show(value)}")
+    keys = set(infant._stage([], [], 0))
+    previous: dict = {"age_months": 0, "detectors": []}
+    for i, entry in enumerate(value):
+        where = f"history[{i}]"
+        if not isinstance(entry, dict) or set(entry) != keys:
+            raise _invalid(path, where, f"must be an object with {', '.join(sorted(keys))}, got {show(entry)}")
+        age = entry["age_months"]
+        if isinstance(age, bool) or not isinstance(age, int) or age not in AGES or age <= previous["age_months"]:
+            raise _invalid(path, f"{where}.age_months", f"must be an age of {', '.join(map(str, AGES))} after the one before, got {show(age)}")
+        detectors = _events(path, f"{where}.detectors", entry["detectors"])
+        if len(detectors) != AGES[age] or not set(previous["detectors"]) <= set(detectors):
+            raise _invalid(path, f"{where}.detectors", f"must be {AGES[age]} detectors, the earlier age's among them, got {show(detectors)}")
+        acquired = entry["acquired"]
+        if not isinstance(acquired, list) or len(acquired) > N_DMPS or not all(isinstance(e, str) and e in detectors for e in acquired):
+            raise _invalid(path, f"{where}.acquired", f"must list at most {N_DMPS} events among its detectors, got {show(acquired)}")
+        if not set(_events(path, f"{where}.missing", entry["missing"])) <= set(detectors):
+            raise _invalid(path, f"{where}.missing", "lists events that are not among its detectors")
+        _count(path, f"{where}.rollouts", entry["rollouts"])
+        previous = entry
+    if value:
+        last = value[-1]
+        if last["age_months"] != infant.age_months or last["missing"] != infant.missing:
+            raise _invalid(path, "history", f"ends at {last['age_months']} months missing {last['missing']}, the infant is {infant.age_months} months missing {infant.missing}")
+        if sorted(e for h in value for e in h["acquired"]) != sorted(s.event for s in infant.skills):
+            raise _invalid(path, "history", "acquired other skills than the infant has")
+        if sum(h["rollouts"] for h in value) != infant.rollouts:
+            raise _invalid(path, "history", f"spent other rollouts than the infant played ({infant.rollouts})")
+    return [dict(entry) for entry in value]
+
+
+_VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training", "history"}
+#: Metadata a checkpoint may lack, having been written before infants recorded it.
+_OPTIONAL = {"history"}
 
 
 def _plain(path, field: str, value, initial):
@@ -450,7 +526,7 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
     except (ConfigError, ValueError, TypeError) as error:
         raise checkpoint.CheckpointError(f"{path}: invalid infant metadata: {str(error)[:300]}") from None
     expected = set(infant._metadata())
-    if set(meta) != expected:
+    if not expected - _OPTIONAL <= set(meta) <= expected:
         missing, extra = sorted(expected - set(meta)), sorted(map(show, set(meta) - expected))[:3]
         raise _invalid(path, "fields", f"differ from an infant's (missing {missing}, unknown {extra})")
     if not isinstance(meta["skills"], list) or len(meta["skills"]) > N_DMPS:
@@ -463,6 +539,7 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
         raise _invalid(path, "developed", f"must be true or false, got {show(meta['developed'])}")
     infant.developed = meta["developed"]
     infant.training = _training(path, meta["training"])
+    infant.history = _history(path, meta["history"], infant) if "history" in meta else None  # None: filled in by load()
     # Fields this loader has no validator of its own for (added by a newer Infant): checked
     # against the type of their initial value, bounded, and copied.  Give a new field that is
     # read back into the model a validator above.
@@ -507,6 +584,8 @@ def _check_tensors(path, infant: Infant, tensors: dict[str, torch.Tensor]) -> No
             raise bad(f"{path}: invalid infant metadata: skills[{i}].event {skill.event} is not among its IM detectors ({', '.join(sorted(on))})")
     if not set(infant.missing) <= on:
         raise bad(f"{path}: invalid infant metadata: missing lists events that are not among its IM detectors")
+    if infant.history and set(infant.history[-1]["detectors"]) != on:
+        raise bad(f"{path}: invalid infant metadata: history ends with other detectors than its IM detectors")
     if sorted(taken.nonzero().flatten().tolist()) != sorted(s.dmp for s in infant.skills):
         raise bad(f"{path}: tensor taken does not mark exactly the DMPs of its skills")
     try:
