@@ -1,6 +1,6 @@
 """The ``imagery`` command line.
 
-    imagery experiment [--quick] [--config FILE.toml] [--infants N] [--workers K]
+    imagery experiment [--quick] [--config FILE.toml] [--design NAME] [--infants N] [--workers K]
                        [--scheduler ADDRESS] [--out DIR] [--resume] [--only NAME]
     imagery infant --age 22 --seed 0 --out infant.safetensors
     imagery inspect infant.safetensors [--json]
@@ -143,7 +143,9 @@ def _parser() -> argparse.ArgumentParser:
                 "config.toml and one checkpoint per infant; a run interrupted or failed is finished with --resume.")
     p.add_argument("--config", metavar="FILE.toml", help="experiment configuration (default: the thesis-scale run)")
     p.add_argument("--quick", action="store_true", help="a small configuration for tests and CI (a minute or two)")
-    p.add_argument("--infants", type=_int(1, limits.MAX_INFANTS), metavar="N", help=f"infants per condition (overrides the config; at most {limits.MAX_INFANTS})")
+    p.add_argument("--design", metavar="NAME", help="cross-sectional (default: a fresh infant per age) or longitudinal "
+                   "(one infant followed through the ages; writes curves.csv, infants.csv, suddenness.csv, means.csv); overrides the config")
+    p.add_argument("--infants", type=_int(1, limits.MAX_INFANTS), metavar="N", help=f"infants per condition (longitudinal: per hypothesis; overrides the config; at most {limits.MAX_INFANTS})")
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores; at most 4 per core, and what memory holds)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port); connected to before any work")
     p.add_argument("--out", type=_path, default="runs/experiment", metavar="DIR", help="output folder (default: runs/experiment)")
@@ -212,6 +214,8 @@ def _experiment(args) -> int:
         config = ExperimentConfig()
     if args.infants is not None:
         config = replace(config, infants=args.infants)
+    if args.design is not None:
+        config = replace(config, design=args.design)
     if args.seed is not None:
         config = replace(config, seed=args.seed)
     workers = args.workers or os.cpu_count() or 1
@@ -234,15 +238,13 @@ def _experiment(args) -> int:
         kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
         print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
         return 128 + stop.signum
-    if outcome["table"]:
-        print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'}")
-        print(f"{_infants(outcome['done'])} developed and tested in this run, {outcome['skipped']} reused from an earlier run (--resume)")
-        _print_table(outcome["table"])
-        from .experiment import onset_steps
+    if outcome["records"]:
+        from .experiment import design_of
 
-        print("simulation 1, posture 4: step in success from one age to the next (95% bootstrap interval over infants)")
-        for r in onset_steps(outcome["records"]):
-            print(f"  {r['child']:9} {r['from_months']}->{r['to_months']} months: {r['step']:+.2f}  [{r['ci_low']:+.2f}, {r['ci_high']:+.2f}]")
+        print(f"wrote {', '.join(map(str, outcome['wrote']))}, {out / 'checkpoints'}")
+        print(f"{_infants(outcome['done'])} developed and tested in this run, {outcome['skipped']} reused from an earlier run (--resume)")
+        for line in design_of(config).describe(outcome):
+            print(line)
     if outcome["failed"]:
         for name, why in sorted(outcome["failed"].items()):
             alone = shlex.join(base + ["--only", name] + (backend if args.scheduler else ["--workers", "1"]))
@@ -266,14 +268,6 @@ def _ablation(args) -> int:
 
 def _infants(n: int) -> str:
     return f"{n} infant{'s' if n != 1 else ''}"
-
-
-def _print_table(table) -> None:
-    print("success: share of the test trials that retrieved the toy, pooled over the n infants x their tests; "
-          "95% CI: Wilson interval over those trials")
-    print(f"{'simulation':10} {'age':>4} {'IMs':>3} {'trials':>6} {'child':9} {'posture':>7} {'n':>3} {'success':>7}  95% CI")
-    for r in table:
-        print(f"{r['simulation']:10} {r['age_months']:>4} {r['im_detectors']:>3} {r['training_trials']:>6} {r['child']:9} {r['posture']:>7} {r['n_infants']:>3} {r['success_rate']:>7.2f}  [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
 
 
 def _infant(args) -> int:

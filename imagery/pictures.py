@@ -39,7 +39,7 @@ from . import tasks
 from .body import JOINT_NAMES, RAKE, arm_meshes
 from .config import AGES
 from .events import EVENTS
-from .experiment.design import INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
+from .experiment.design import CHILDREN, INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
 from .vision import ARM_LINKS, _TABLE_RGB, _TOY_RGB
 from .world import POSTURES, head_bar, to_table, to_table_frame
 
@@ -51,6 +51,7 @@ __all__ = [
     "affordance_figure",
     "rollout_animation",
     "experiment_figure",
+    "longitudinal_figure",
     "save",
 ]
 
@@ -480,4 +481,56 @@ def experiment_figure(table: list[dict]) -> Figure:
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     if handles:
         fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9, frameon=False)
+    return fig
+
+
+def longitudinal_figure(curves: list[dict], cross_sectional: list[dict] | None = None, posture: int = 4) -> Figure:
+    """The longitudinal design (its ``figure.png``): every infant's success against age at
+    ``posture``, one thin line per infant (as Fagard, Rat-Fischer & O'Regan 2014 show their
+    infants), the population mean over them in black, one panel per hypothesis (rows) and
+    child (columns).
+
+    ``curves``: the rows of ``curves.csv`` (numbers, or the strings ``csv`` reads).
+    ``cross_sectional``: the rows of a cross-sectional ``summary.csv``, drawn beside the
+    longitudinal mean in each panel (dashed, with their Wilson intervals).  Each infant's
+    line is shifted up or down a little (at most 0.015) so that equal curves stay visible.
+    """
+    fig = _canvas((10, 7))
+    axes = fig.subplots(2, 2, sharey=True, squeeze=False)
+    rows = {"im": "IM maturation\n(detectors arrive with age)", "planning": "planning maturation\n(practice accumulates)"}
+    for i, hypothesis in enumerate(SIMULATIONS):
+        for j, child in enumerate(CHILDREN):
+            ax = axes[i][j]
+            mine = [r for r in curves if r["hypothesis"] == hypothesis and r["child"] == child and int(r["posture"]) == posture]
+            infants = sorted({int(r["infant"]) for r in mine})
+            by_age: dict[int, list[float]] = {}
+            for k, infant in enumerate(infants):
+                curve = sorted((int(r["age_months"]), int(r["successes"]) / int(r["tests"])) for r in mine if int(r["infant"]) == infant)
+                for age, rate in curve:
+                    by_age.setdefault(age, []).append(rate)
+                shift = 0.015 * (2 * k / max(len(infants) - 1, 1) - 1) if len(infants) > 1 else 0.0
+                ax.plot([a for a, _ in curve], [r + shift for _, r in curve], color="tab:blue", alpha=max(0.15, min(0.6, 6 / max(len(infants), 1))), lw=0.8)
+            if by_age:
+                ages = sorted(by_age)
+                ax.plot(ages, [sum(by_age[a]) / len(by_age[a]) for a in ages], color="k", marker="o", lw=2.2, label=f"longitudinal mean ({len(infants)} infants)")
+            beside = [r for r in cross_sectional or () if r["simulation"] == hypothesis and r["child"] == child and int(r["posture"]) == posture]
+            if beside:
+                beside.sort(key=lambda r: int(r["age_months"]))
+                rate = [float(r["success_rate"]) for r in beside]
+                ax.errorbar([int(r["age_months"]) + 0.2 for r in beside], rate,
+                            yerr=[[x - float(r["ci_low"]) for x, r in zip(rate, beside)], [float(r["ci_high"]) - x for x, r in zip(rate, beside)]],
+                            color="tab:red", marker="s", linestyle="--", capsize=3, lw=1.5, label="cross-sectional (95% CI)")
+            if posture == 4:
+                ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
+            if i == 0:
+                ax.set_title(f"{child} child, posture {posture}: {POSTURE_NAMES[posture]}", fontsize=10)
+            if j == 0:
+                ax.set_ylabel(f"{rows[hypothesis]}\nsuccess rate", fontsize=9)
+            ax.set_xlabel("age (months)", fontsize=9)
+            ax.set_xticks(sorted(AGES) if hypothesis == "im" else sorted(TRIALS_AGE.values()))
+            ax.set_ylim(-0.04, 1.04)
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7, loc="upper left", frameon=False)
+    fig.tight_layout()
     return fig

@@ -48,12 +48,15 @@ from .design import (
     load_config,
     quick_config,
 )
+from .designs import DESIGNS, Design, design_of, register
+from .longitudinal import CURVE_COLUMNS, Longitudinal, LongitudinalJob, onset_month, suddenness
 from .runner import SCHEDULER_TIMEOUT, ExperimentInterrupted, connect, run, run_job, worker_context
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS, onset_steps, summarise, wilson
 from .storage import ResumeError, check_output_folder, check_record, finished, identify, prepare, store, write_steps, write_summary
 
 __all__ = [
     "ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config",
+    "Design", "DESIGNS", "design_of", "register", "Longitudinal", "LongitudinalJob", "CURVE_COLUMNS", "onset_month", "suddenness",
     "ExperimentInterrupted", "SCHEDULER_TIMEOUT", "connect", "run", "run_job", "worker_context",
     "SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson",
     "ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "store", "write_steps", "write_summary",

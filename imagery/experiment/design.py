@@ -46,6 +46,9 @@ class ExperimentConfig:
     #: Test trials per infant and condition.
     tests: int = 10
     infant: InfantConfig = field(default_factory=InfantConfig)
+    #: How infants are followed over the ages (:mod:`imagery.experiment.designs`):
+    #: "cross-sectional", a fresh infant per age, or "longitudinal", one infant through them.
+    design: str = "cross-sectional"
 
     def __post_init__(self):
         for name in ("seed", "im_training_trials", "tests"):
@@ -67,6 +70,10 @@ class ExperimentConfig:
             raise ConfigError(f"experiment.ages must be distinct ages among {', '.join(map(str, AGES))}, got {show(self.ages)}")
         if not isinstance(self.training_levels, tuple) or not self.training_levels or any(t not in TRIALS_AGE for t in self.training_levels) or len(set(self.training_levels)) != len(self.training_levels):
             raise ConfigError(f"experiment.training_levels must be distinct values among {', '.join(map(str, TRIALS_AGE))}, got {show(self.training_levels)}")
+        from .designs import DESIGNS  # the registry imports this module
+
+        if self.design not in DESIGNS:
+            raise ConfigError(f"experiment.design must be one of {', '.join(DESIGNS)}, got {show(self.design)}")
         if not isinstance(self.infant, InfantConfig):
             raise ConfigError(f"experiment.infant must be an InfantConfig, got {show(self.infant)}")
         try:

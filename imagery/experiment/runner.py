@@ -14,13 +14,12 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from .. import limits
-from ..checkpoint import atomic_path
 from ..config import ConfigError
 from ..limits import show
 from ..workers import worker_context
-from .design import ExperimentConfig, Job, conditions, jobs
-from .statistics import onset_steps, summarise
-from .storage import identify, prepare, store, write_steps, write_summary
+from .design import ExperimentConfig, Job, conditions
+from .designs import design_of, dispatch
+from .storage import identify, prepare, store
 
 __all__ = ["ExperimentInterrupted", "SCHEDULER_TIMEOUT", "STOP_GRACE", "connect", "run", "run_job", "worker_context"]
 
@@ -217,7 +216,7 @@ def _local(config, todo, workers, on_done, signals, retries=1):
         futures = {}
         try:
             for job in jobs_:
-                futures[pool.submit(run_job, config, job)] = job
+                futures[pool.submit(dispatch, config, job)] = job
             for future in as_completed(futures):
                 job = futures[future]
                 handled.add(future)
@@ -270,7 +269,7 @@ def _dask(config, todo, client, on_done, signals, retries=1):
     from dask.distributed import as_completed
 
     failed: dict[str, str] = {}
-    futures = {client.submit(run_job, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
+    futures = {client.submit(dispatch, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
     handled = set()
     try:
         for future in as_completed(futures):
@@ -307,8 +306,6 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     """
     from tqdm import tqdm
 
-    from ..pictures import experiment_figure
-
     out = Path(out)
     if not isinstance(config, ExperimentConfig):
         raise ConfigError(f"config must be an ExperimentConfig, got {show(config)}")
@@ -317,7 +314,8 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
             limits.check_workers(workers)
         except limits.LimitError as error:
             raise ConfigError(str(error)) from None
-    names = {job.name for job in jobs(config)}
+    design = design_of(config)
+    names = {job.name for job in design.jobs(config)}
     for name in only or ():
         if name not in names:
             raise ConfigError(f"--only {show(name)}: not an infant of this experiment (names look like {min(names)})")
@@ -325,10 +323,7 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     try:
         every, records = prepare(config, out, resume)
         selected = [job for job in every if only is None or job.name in only]
-        # Longest first (simulation 2's infants take part in 24 conditions): better load balance.
-        # Longest first (simulation 2's infants take part in 24 conditions, older infants
-        # play longer): the workers finish together.
-        todo = sorted((job for job in selected if job.name not in records), key=lambda job: (job.simulation != "planning", -job.age_months))
+        todo = sorted((job for job in selected if job.name not in records), key=design.priority)  # longest first
         skipped = len(records)
         bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
         signals = _Signals()
@@ -357,11 +352,6 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
         if client is not None:
             client.close()
     if not records:  # nothing finished: no summary to write, say why instead
-        return {"table": [], "failed": failed, "done": 0, "skipped": 0}
-    table = summarise(config, list(records.values()))
-    write_summary(out, table)
-    write_steps(out, onset_steps(list(records.values())))
-    fig = experiment_figure(table)
-    with atomic_path(out / "figure.png") as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}
+        return {"table": [], "failed": failed, "done": 0, "skipped": 0, "records": []}
+    outputs = design.finish(config, out, list(records.values()))
+    return {"table": [], **outputs, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}

@@ -7,7 +7,7 @@ from ..config import AGES
 from ..events import EVENTS
 from .design import CHILDREN, SIMULATIONS, TRIALS_AGE, ExperimentConfig
 
-__all__ = ["SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson"]
+__all__ = ["SUMMARY_COLUMNS", "STEP_COLUMNS", "bootstrap_mean", "onset_steps", "summarise", "wilson"]
 
 SUMMARY_COLUMNS = (
     "simulation", "age_months", "im_detectors", "training_trials", "child", "posture",
@@ -29,6 +29,18 @@ def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, flo
 
     interval = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
     return float(interval.low), float(interval.high)
+
+
+def bootstrap_mean(values: list[float], draws: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of ``values`` with its 95% percentile bootstrap interval
+    (``draws`` resamples, a generator seeded with ``seed``: the same values give the same interval)."""
+    import random
+
+    if not values:
+        raise ValueError("bootstrap_mean: no values")
+    rng = random.Random(seed)
+    boot = sorted(sum(rng.choices(values, k=len(values))) / len(values) for _ in range(draws))
+    return round(sum(values) / len(values), 4), round(boot[int(0.025 * draws)], 4), round(boot[int(0.975 * draws) - 1], 4)
 
 
 def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:

@@ -23,10 +23,10 @@ from .. import limits
 from ..checkpoint import atomic_path, probe_writable
 from ..config import AGES, ConfigError, to_dict
 from ..limits import show
-from .design import ExperimentConfig, Job, conditions, dump_toml, jobs, load_config
+from .design import ExperimentConfig, Job, conditions, dump_toml, load_config
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS
 
-__all__ = ["ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "store", "write_steps", "write_summary"]
+__all__ = ["ResumeError", "check_output_folder", "check_header", "check_record", "finished", "write_csv", "identify", "prepare", "store", "write_steps", "write_summary"]
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename: never half a file."""
@@ -69,17 +69,19 @@ def _integer(value, low: int, high: int) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
 
 
-def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict:
-    """A results file's record, validated as if hostile: every key the experiment uses, by type,
-    range and consistency with ``job`` and ``config``.  Extra keys are allowed (and kept).
-    Raises :class:`ResumeError` naming the file and the field."""
+def _bad(path: Path):
+    return lambda why: ResumeError(f"--resume: {path}: {why}")
+
+
+def check_header(path: Path, record, config: ExperimentConfig, job: Job) -> dict:
+    """What every design's results record holds, validated as if hostile: the keys, the version
+    and config that produced it, the job it is (name, simulation, age, index, seed), the
+    infant's detectors and skills at its last age and its checkpoint's SHA-256."""
     from .. import __version__
     from ..events import EVENTS
     from ..infant import N_DMPS
 
-    def bad(why: str) -> ResumeError:
-        return ResumeError(f"--resume: {path}: {why}")
-
+    bad = _bad(path)
     if not isinstance(record, dict):
         raise bad(f"not a results record (a JSON {type(record).__name__})")
     for key in ("job", "simulation", "age_months", "index", "seed", "im_detectors", "skills", "results", "config", "imagery_version", "checkpoint_sha256"):
@@ -102,6 +104,15 @@ def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict
         raise bad(f"skills must be a list of at most {N_DMPS} events, got {show(skills)}")
     if not isinstance(record["checkpoint_sha256"], str) or not re.fullmatch(r"[0-9a-f]{64}", record["checkpoint_sha256"]):
         raise bad(f"checkpoint_sha256 is not a SHA-256, got {show(record['checkpoint_sha256'])}")
+    return record
+
+
+def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict:
+    """A cross-sectional results file's record, validated as if hostile: every key the experiment
+    uses, by type, range and consistency with ``job`` and ``config``.  Extra keys are allowed
+    (and kept).  Raises :class:`ResumeError` naming the file and the field."""
+    record = check_header(path, record, config, job)
+    bad = _bad(path)
     results = record["results"]
     wanted = conditions(config, job)
     if not isinstance(results, list) or len(results) != len(wanted):
@@ -166,7 +177,9 @@ def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
     path = out / "results" / f"{job.name}.json"
     if not path.exists() and not path.is_symlink():
         return None
-    record = check_record(path, _read_record(path), config, job)
+    from .designs import design_of
+
+    record = design_of(config).check_results(path, _read_record(path), config, job)
     checkpoint = out / "checkpoints" / f"{job.name}.safetensors"
     redo = f"delete {path} to have {job.name} redone"
     try:
@@ -185,7 +198,7 @@ def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
     return record
 
 
-def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> Path:
+def write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> Path:
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
@@ -195,11 +208,11 @@ def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> Path:
 
 
 def write_summary(out: Path, table: list[dict]) -> Path:
-    return _write_csv(out / "summary.csv", SUMMARY_COLUMNS, table)
+    return write_csv(out / "summary.csv", SUMMARY_COLUMNS, table)
 
 
 def write_steps(out: Path, rows: list[dict]) -> Path:
-    return _write_csv(out / "steps.csv", STEP_COLUMNS, rows)
+    return write_csv(out / "steps.csv", STEP_COLUMNS, rows)
 
 
 def _stale_temporaries(out: Path) -> list[Path]:
@@ -245,9 +258,11 @@ def prepare(config: ExperimentConfig, out: Path, resume: bool) -> tuple[list[Job
     folder: (every job, the records kept).  Nothing is written before every check has passed."""
     from .. import __version__
 
+    from .designs import design_of
+
     config_path = out / "config.toml"
     check_output_folder(out)
-    every = jobs(config)
+    every = design_of(config).jobs(config)
     records: dict[str, dict] = {}
     if resume:
         _check_config_file(config_path, config)

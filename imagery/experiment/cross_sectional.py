@@ -1,0 +1,56 @@
+"""The cross-sectional design (Rat-Fischer, O'Regan & Fagard 2012): a fresh infant per age
+(simulation 1) or per population (simulation 2), every condition trained afresh from the
+developed infant (:mod:`imagery.experiment`)."""
+
+from __future__ import annotations
+
+from .design import jobs
+from .designs import Design, register, write_figure
+from .statistics import onset_steps, summarise
+
+__all__ = ["CrossSectional"]
+
+
+@register
+class CrossSectional(Design):
+    """Simulations 1 and 2 as in the seed: one job per infant, developed once, tested per condition."""
+
+    name = "cross-sectional"
+
+    def jobs(self, config):
+        return jobs(config)
+
+    def run_job(self, config, job):
+        from .runner import run_job
+
+        return run_job(config, job)
+
+    def check_results(self, path, record, config, job):
+        from .storage import check_record
+
+        return check_record(path, record, config, job)
+
+    def priority(self, job):
+        # Simulation 2's infants take part in 24 conditions, older infants play longer.
+        return (job.simulation != "planning", -job.age_months)
+
+    def finish(self, config, out, records):
+        from ..pictures import experiment_figure
+        from .storage import write_steps, write_summary
+
+        table = summarise(config, records)
+        steps = onset_steps(records)
+        wrote = [write_summary(out, table), write_steps(out, steps), write_figure(out / "figure.png", experiment_figure(table))]
+        return {"table": table, "steps": steps, "wrote": wrote}
+
+    def describe(self, outcome):
+        lines = ["success: share of the test trials that retrieved the toy, pooled over the n infants x their tests; "
+                 "95% CI: Wilson interval over those trials",
+                 f"{'simulation':10} {'age':>4} {'IMs':>3} {'trials':>6} {'child':9} {'posture':>7} {'n':>3} {'success':>7}  95% CI"]
+        for r in outcome["table"]:
+            lines.append(f"{r['simulation']:10} {r['age_months']:>4} {r['im_detectors']:>3} {r['training_trials']:>6} {r['child']:9} {r['posture']:>7} "
+                         f"{r['n_infants']:>3} {r['success_rate']:>7.2f}  [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
+        lines.append("simulation 1, posture 4: step in success from one age to the next (95% bootstrap interval over infants)")
+        for r in outcome["steps"]:
+            lines.append(f"  {r['child']:9} {r['from_months']}->{r['to_months']} months: {r['step']:+.2f}  [{r['ci_low']:+.2f}, {r['ci_high']:+.2f}]")
+        return lines
