@@ -531,6 +531,6 @@ def longitudinal_figure(curves: list[dict], cross_sectional: list[dict] | None =
             ax.set_ylim(-0.04, 1.04)
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=7, loc="upper left", frameon=False)
+                ax.legend(fontsize=7, loc="best", frameon=False)
     fig.tight_layout()
     return fig
