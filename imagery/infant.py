@@ -371,6 +371,7 @@ class Infant:
 
         def expect(meta: dict):
             found["infant"] = infant = _from_metadata(path, cls, meta)
+            found["history"] = meta.get("history")
             return {name: (t.dtype, tuple(t.shape)) for name, t in infant._tensors().items()}
 
         tensors, _ = checkpoint.read(path, FORMAT_VERSION, expect)
@@ -378,8 +379,10 @@ class Infant:
         _check_tensors(path, infant, tensors)
         infant.generator.set_state(tensors.pop("generator"))
         infant.brain.load_state_dict(tensors, strict=True)
-        if infant.history is None:  # written before infants recorded it: its one development
-            infant.history = [infant._stage([s.event for s in infant.skills], infant.missing, infant.rollouts)] if infant.developed else []
+        if found["history"] is not None:  # checked last: it must agree with everything else
+            infant.history = _history(path, found["history"], infant)
+        elif infant.developed:  # written before infants recorded it: its one development
+            infant.history = [infant._stage([s.event for s in infant.skills], infant.missing, infant.rollouts)]
         return infant
 
 
@@ -486,6 +489,8 @@ def _history(path, value, infant: Infant) -> list[dict]:
         previous = entry
     if value:
         last = value[-1]
+        if set(last["detectors"]) != set(infant.im_detectors):
+            raise _invalid(path, "history", "ends with other detectors than its IM detectors")
         if last["age_months"] != infant.age_months or last["missing"] != infant.missing:
             raise _invalid(path, "history", f"ends at {last['age_months']} months missing {last['missing']}, the infant is {infant.age_months} months missing {infant.missing}")
         if sorted(e for h in value for e in h["acquired"]) != sorted(s.event for s in infant.skills):
@@ -539,7 +544,6 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
         raise _invalid(path, "developed", f"must be true or false, got {show(meta['developed'])}")
     infant.developed = meta["developed"]
     infant.training = _training(path, meta["training"])
-    infant.history = _history(path, meta["history"], infant) if "history" in meta else None  # None: filled in by load()
     # Fields this loader has no validator of its own for (added by a newer Infant): checked
     # against the type of their initial value, bounded, and copied.  Give a new field that is
     # read back into the model a validator above.
@@ -584,8 +588,6 @@ def _check_tensors(path, infant: Infant, tensors: dict[str, torch.Tensor]) -> No
             raise bad(f"{path}: invalid infant metadata: skills[{i}].event {skill.event} is not among its IM detectors ({', '.join(sorted(on))})")
     if not set(infant.missing) <= on:
         raise bad(f"{path}: invalid infant metadata: missing lists events that are not among its IM detectors")
-    if infant.history and set(infant.history[-1]["detectors"]) != on:
-        raise bad(f"{path}: invalid infant metadata: history ends with other detectors than its IM detectors")
     if sorted(taken.nonzero().flatten().tolist()) != sorted(s.dmp for s in infant.skills):
         raise bad(f"{path}: tensor taken does not mark exactly the DMPs of its skills")
     try:
