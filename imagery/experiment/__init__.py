@@ -1,7 +1,9 @@
 """The two simulations (the main job): populations of infants developed and tested per condition.
 
 One room per concept: :mod:`~imagery.experiment.design` (the config, the infants, their
-conditions), :mod:`~imagery.experiment.runner` (local worker processes or Dask, signals),
+conditions), :mod:`~imagery.experiment.designs` (how infants are followed over the ages:
+the registered :mod:`~imagery.experiment.cross_sectional` design below, and
+:mod:`~imagery.experiment.longitudinal`, one infant through every age), :mod:`~imagery.experiment.runner` (local worker processes or Dask, signals),
 :mod:`~imagery.experiment.storage` (the run folder, ``--resume``'s checks, the CSV files),
 :mod:`~imagery.experiment.statistics` (Wilson and bootstrap intervals); the figure is
 :func:`imagery.pictures.experiment_figure`.  Every public name is importable from here.
