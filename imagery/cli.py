@@ -328,6 +328,8 @@ def _inspect(args) -> int:
     events = list(summary["goals"]["1"])
     _print_map("C2, goals: how well each event is known to be achievable from each posture (target 1 on success; linear, can exceed 1)",
                events, {p: [row[e] for e in events] for p, row in summary["goals"].items()})
+    for h in summary["history"]:
+        print(f"  at {h['age_months']} months ({len(h['detectors'])} detectors, {h['rollouts']} rollouts): acquired {', '.join(h['acquired']) or 'nothing'}")
     for entry in summary["training"]:
         print(f"  trained: {entry['trials']} trials on posture {entry['posture']} as a {entry['child']} child")
     return 0

@@ -15,7 +15,8 @@ skill, the enabled detectors) and ``c1.*`` to ``c4.*`` (the maps C1-C4).  A
 checkpoint is that state_dict plus the generator's state, saved with safetensors
 (no pickle), and JSON metadata: the format version, the whole
 :class:`~imagery.config.InfantConfig`, the seed, the class of each map, the skills
-with their event and competence, and a content hash.  Loading is strict: the
+with their event and competence, its history (the ages it developed at, :meth:`Infant.mature`,
+and what it acquired at each), and a content hash.  Loading is strict: the
 tensors must be exactly the brain's.
 
 A map can be replaced by the user's own module (a C4 subclass, an MLP with the
