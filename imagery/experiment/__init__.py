@@ -1,7 +1,9 @@
 """The two simulations (the main job): populations of infants developed and tested per condition.
 
 One room per concept: :mod:`~imagery.experiment.design` (the config, the infants, their
-conditions), :mod:`~imagery.experiment.runner` (local worker processes or Dask, signals),
+conditions), :mod:`~imagery.experiment.designs` (how infants are followed over the ages:
+the registered :mod:`~imagery.experiment.cross_sectional` design below, and
+:mod:`~imagery.experiment.longitudinal`, one infant through every age), :mod:`~imagery.experiment.runner` (local worker processes or Dask, signals),
 :mod:`~imagery.experiment.storage` (the run folder, ``--resume``'s checks, the CSV files),
 :mod:`~imagery.experiment.lock` (one run at a time in a folder),
 :mod:`~imagery.experiment.statistics` (Wilson and bootstrap intervals); the figure is
@@ -49,13 +51,16 @@ from .design import (
     load_config,
     quick_config,
 )
+from .designs import DESIGNS, Design, design_of, register
 from .lock import LOCK_NAME, FolderInUse, locked
+from .longitudinal import CURVE_COLUMNS, Longitudinal, LongitudinalJob, onset_month, suddenness
 from .runner import SCHEDULER_TIMEOUT, ExperimentInterrupted, connect, run, run_job, worker_context
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS, onset_steps, summarise, wilson
 from .storage import ResumeError, check_output_folder, check_record, finished, identify, prepare, store, write_steps, write_summary
 
 __all__ = [
     "ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config",
+    "Design", "DESIGNS", "design_of", "register", "Longitudinal", "LongitudinalJob", "CURVE_COLUMNS", "onset_month", "suddenness",
     "ExperimentInterrupted", "SCHEDULER_TIMEOUT", "connect", "run", "run_job", "worker_context",
     "LOCK_NAME", "FolderInUse", "locked",
     "SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson",

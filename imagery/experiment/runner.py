@@ -14,14 +14,13 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from .. import limits
-from ..checkpoint import atomic_path
 from ..config import ConfigError
 from ..limits import show
 from ..workers import worker_context
-from .design import ExperimentConfig, Job, conditions, jobs
+from .design import ExperimentConfig, Job, conditions
+from .designs import design_of, dispatch
 from .lock import locked
-from .statistics import onset_steps, summarise
-from .storage import identify, prepare, store, write_steps, write_summary
+from .storage import identify, prepare, store
 
 __all__ = ["ExperimentInterrupted", "SCHEDULER_TIMEOUT", "STOP_GRACE", "connect", "run", "run_job", "worker_context"]
 
@@ -223,7 +222,7 @@ def _local(config, todo, workers, on_done, signals, retries=1):
         futures = {}
         try:
             for job in jobs_:
-                futures[pool.submit(run_job, config, job)] = job
+                futures[pool.submit(dispatch, config, job)] = job
             for future in as_completed(futures):
                 job = futures[future]
                 handled.add(future)
@@ -280,7 +279,7 @@ def _dask(config, todo, client, on_done, signals, retries=1):
     from dask.distributed import as_completed
 
     failed: dict[str, str] = {}
-    futures = {client.submit(run_job, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
+    futures = {client.submit(dispatch, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
     handled = set()
     try:
         for future in as_completed(futures):
@@ -307,7 +306,8 @@ def _dask(config, todo, client, on_done, signals, retries=1):
 
 def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: str | None = None,
         resume: bool = False, progress: bool = True, only: list[str] | None = None) -> dict:
-    """Run (or resume) the experiment into ``out``; returns {"table", "failed", "done", "skipped"}.
+    """Run (or resume) the experiment into ``out``; returns {"table", "failed", "done", "skipped"}
+    and what its design's :meth:`~imagery.experiment.designs.Design.finish` wrote.
 
     ``only``: names of the infants to run (the others are neither run nor required;
     those already finished in ``out`` still count in the summary).  Every check
@@ -316,11 +316,9 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     (:func:`~imagery.experiment.lock.locked`): another run of it, or a ``--resume``
     while this one runs, is refused with :class:`~imagery.experiment.lock.FolderInUse`.
     SIGINT and SIGTERM stop the workers and raise :class:`ExperimentInterrupted` once
-    every finished infant is stored (and, at the end, once the summary is whole).
+    every finished infant is stored (and, at the end, once the design's outputs are whole).
     """
     from tqdm import tqdm
-
-    from ..pictures import experiment_figure
 
     out = Path(out)
     if not isinstance(config, ExperimentConfig):
@@ -330,18 +328,18 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
             limits.check_workers(workers)
         except limits.LimitError as error:
             raise ConfigError(str(error)) from None
-    names = {job.name for job in jobs(config)}
+    design = design_of(config)
+    names = {job.name for job in design.jobs(config)}
     for name in only or ():
         if name not in names:
             raise ConfigError(f"--only {show(name)}: not an infant of this experiment (names look like {min(names)})")
     client = connect(scheduler) if scheduler else None  # reachable, before any output
+    outputs = None
     try:
         with locked(out):
             every, records = prepare(config, out, resume)
             selected = [job for job in every if only is None or job.name in only]
-            # Longest first (simulation 2's infants take part in 24 conditions, older infants
-            # play longer): the workers finish together.
-            todo = sorted((job for job in selected if job.name not in records), key=lambda job: (job.simulation != "planning", -job.age_months))
+            todo = sorted((job for job in selected if job.name not in records), key=design.priority)  # longest first
             skipped = len(records)
             bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
             signals = _Signals()
@@ -362,15 +360,9 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
                             failed = _dask(config, todo, client, on_done, signals)
                         else:
                             failed = _local(config, todo, workers, on_done, signals)
-                        table = None
                         if records:  # else nothing finished: no summary to write, say why instead
                             with signals.deferred():
-                                table = summarise(config, list(records.values()))
-                                write_summary(out, table)
-                                write_steps(out, onset_steps(list(records.values())))
-                                fig = experiment_figure(table)
-                                with atomic_path(out / "figure.png") as tmp:
-                                    fig.savefig(tmp, dpi=120, format="png")
+                                outputs = design.finish(config, out, list(records.values()))
                     except _Stop as stop:
                         raise ExperimentInterrupted(stop.signum, len(records)) from None
             finally:
@@ -378,6 +370,6 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     finally:
         if client is not None:
             client.close()
-    if table is None:
-        return {"table": [], "failed": failed, "done": 0, "skipped": 0}
-    return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}
+    if outputs is None:
+        return {"table": [], "failed": failed, "done": 0, "skipped": 0, "records": []}
+    return {"table": [], **outputs, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}
