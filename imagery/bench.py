@@ -63,6 +63,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .files import atomic_bytes, output_target
+
 __all__ = ["main", "measure", "batch_floor", "stage_a_breakdown"]
 
 
@@ -366,17 +368,15 @@ def rows(report: dict) -> list[tuple[str, str]]:
 
 def main(quick: bool = False, json_path: str | None = None) -> int:
     if json_path is not None:
-        target = Path(json_path)
+        target = output_target(json_path)  # a regular file or nothing yet, before minutes of measuring
         if not (target.parent if str(target.parent) else Path(".")).is_dir():
-            raise ValueError(f"--json {target}: folder {target.parent} does not exist")
+            raise ValueError(f"--json {json_path}: folder {target.parent} does not exist")
     report = measure(quick)
     lines = rows(report)
     width = max(len(k) for k, _ in lines)
     for key, value in lines:
         print(f"{key:<{width}}  {value}")
     if json_path is not None:
-        with tempfile.NamedTemporaryFile("w", dir=Path(json_path).parent or ".", delete=False, suffix=".tmp") as f:
-            json.dump(report, f, indent=2)
-        Path(f.name).replace(json_path)
+        atomic_bytes(json_path, json.dumps(report, indent=2).encode())
         print(f"wrote {json_path}")
     return 0

@@ -9,7 +9,12 @@ safetensors file (a pickle, a truncated file, anything else) is refused before a
 tensor is read.
 
 Writing goes to a temporary file in the target folder, is flushed to disk, then
-renamed over the target: a reader (or a killed run) never sees half a file.
+renamed over the target (:func:`imagery.files.atomic_path`): a reader (or a killed
+run) never sees half a file, a failed write (disk full) leaves nothing behind and
+raises :class:`~imagery.files.WriteFailed`, and only a regular file is ever
+replaced.  Reading opens only a regular file (a FIFO, a device or a folder is
+refused, naming what it is) and reads at most :data:`MAX_FILE_BYTES` of it, all
+through one open file.
 
 The content hash is an integrity check, not authentication: anyone can recompute
 it.  So reading treats every byte as hostile: the header's size, nesting, tensor
@@ -27,23 +32,26 @@ import math
 import os
 import re
 import struct
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable
+from typing import BinaryIO, Callable
 
 import torch
-from safetensors import SafetensorError, safe_open
-from safetensors.torch import save_file
+from safetensors import SafetensorError
+from safetensors.torch import load as from_bytes
+from safetensors.torch import save as to_bytes
 
+from .files import FileRefused, atomic_bytes, atomic_path, open_regular
 from .limits import MAX_HEADER_BYTES, MAX_JSON_DEPTH, show
 
-__all__ = ["CheckpointError", "atomic_path", "write", "read", "read_header", "FORMAT", "MAX_TENSOR_BYTES", "parse_json"]
+__all__ = ["CheckpointError", "atomic_path", "write", "read", "read_header", "FORMAT", "MAX_TENSOR_BYTES", "MAX_FILE_BYTES", "parse_json"]
 
 FORMAT = "imagery-checkpoint"
 #: All tensors of one checkpoint together (an infant's are about 200 kB): a file
 #: declaring more is refused before anything is read.
 MAX_TENSOR_BYTES = 256 << 20
+#: The largest file a checkpoint can be (its length prefix, header and tensors): anything that
+#: reads a checkpoint's bytes reads at most this many.
+MAX_FILE_BYTES = 8 + MAX_HEADER_BYTES + MAX_TENSOR_BYTES
 _MAX_DIMS = 8
 #: safetensors dtype names -> (torch dtype, bytes per element).
 _DTYPES = {
@@ -61,42 +69,6 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable, of the wrong kind or inconsistent; the message names the file."""
 
 
-def probe_writable(folder: str | Path) -> None:
-    """Create and remove a file in ``folder``: raises OSError where it cannot be written
-    (permissions, a read-only mount), before any work that would write there."""
-    fd, probe = tempfile.mkstemp(prefix=".imagery-probe-", dir=folder)
-    os.close(fd)
-    os.unlink(probe)
-
-
-@contextmanager
-def atomic_path(path: str | Path):
-    """A temporary path next to ``path`` to write into; on success it is flushed to
-    disk, given the usual mode (0666 less the umask) and renamed over ``path``
-    (readers never see half a file), on failure removed.
-
-    A symbolic link is followed: its target is replaced and the link kept, as
-    writing through ``open()`` would.
-    """
-    path = Path(path)
-    if path.is_symlink():
-        path = Path(os.path.realpath(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
-    os.close(fd)
-    try:
-        yield tmp
-        mask = os.umask(0)
-        os.umask(mask)
-        # After the writer: mkstemp makes 0600, and some writers (safetensors) replace the file.
-        os.chmod(tmp, 0o666 & ~mask)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _digest(tensors: dict[str, torch.Tensor], metadata: dict) -> str:
     h = hashlib.sha256()
     for name in sorted(tensors):
@@ -108,12 +80,17 @@ def _digest(tensors: dict[str, torch.Tensor], metadata: dict) -> str:
 
 
 def write(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict, version: int) -> Path:
-    """Atomically write ``tensors`` and JSON-able ``metadata`` to ``path``."""
+    """Atomically write ``tensors`` and JSON-able ``metadata`` to ``path``.
+
+    Serialised in memory first, so that a write that fails (disk full, ``ulimit -f``) is a
+    :class:`~imagery.files.WriteFailed` naming ``path`` with nothing left there, and the
+    caller's objects are untouched; a target that is not a regular file is
+    :class:`~imagery.files.FileRefused`.
+    """
     path = Path(path)
     tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     header = {"format": FORMAT, "version": version, "metadata": metadata, "sha256": _digest(tensors, metadata)}
-    with atomic_path(path) as tmp:
-        save_file(tensors, tmp, metadata={"imagery": json.dumps(header, sort_keys=True, allow_nan=False)})
+    atomic_bytes(path, to_bytes(tensors, metadata={"imagery": json.dumps(header, sort_keys=True, allow_nan=False)}))
     return path
 
 
@@ -145,22 +122,36 @@ def parse_json(raw: bytes | str, what: str):
         raise ValueError(f"{what} is not valid JSON ({str(error)[:80]})") from None
 
 
-def _header(path: Path) -> tuple[dict, int]:
-    """The safetensors header, parsed by hand first so that no other kind of file gets further: (header, data bytes)."""
+def _open(path: Path) -> BinaryIO:
+    """``path`` opened, if it is a regular file: a folder, FIFO or device is named as such."""
     try:
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            prefix = f.read(8)
-            if len(prefix) < 8:
-                raise CheckpointError(f"{path}: not a safetensors checkpoint (file too short)")
-            (length,) = struct.unpack("<Q", prefix)
-            if length > size - 8:
-                raise CheckpointError(f"{path}: not a safetensors checkpoint (bad header length; a pickle or truncated file?)")
-            if length > MAX_HEADER_BYTES:
-                raise CheckpointError(f"{path}: header of {length} bytes, at most {MAX_HEADER_BYTES} (imagery.limits.MAX_HEADER_BYTES)")
-            raw = f.read(length)
+        return open_regular(path)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such checkpoint file") from None
+    except FileRefused as error:
+        raise CheckpointError(f"{error}, not a checkpoint") from None
     except OSError as error:
         raise CheckpointError(f"{path}: cannot read checkpoint ({error.strerror or error})") from None
+
+
+def _header(f: BinaryIO, path: Path) -> tuple[dict, int]:
+    """The safetensors header, parsed by hand first so that no other kind of file gets further:
+    (header, data bytes).  ``f`` is left at the start of the tensor data."""
+    try:
+        size = os.fstat(f.fileno()).st_size
+        prefix = f.read(8)
+        if len(prefix) < 8:
+            raise CheckpointError(f"{path}: not a safetensors checkpoint (file too short)")
+        (length,) = struct.unpack("<Q", prefix)
+        if length > size - 8:
+            raise CheckpointError(f"{path}: not a safetensors checkpoint (bad header length; a pickle or truncated file?)")
+        if length > MAX_HEADER_BYTES:
+            raise CheckpointError(f"{path}: header of {length} bytes, at most {MAX_HEADER_BYTES} (imagery.limits.MAX_HEADER_BYTES)")
+        raw = f.read(length)
+    except OSError as error:
+        raise CheckpointError(f"{path}: cannot read checkpoint ({error.strerror or error})") from None
+    if len(raw) < length:
+        raise CheckpointError(f"{path}: not a safetensors checkpoint (truncated while read)")
     try:
         header = parse_json(raw, "its header")
     except UnicodeDecodeError:
@@ -209,14 +200,14 @@ def _specs(path: Path, header: dict, data_bytes: int) -> dict[str, tuple[torch.d
 def read_header(path: str | Path, version: int) -> tuple[dict[str, tuple[torch.dtype, tuple[int, ...]]], dict]:
     """The declared tensors and the metadata of a checkpoint, without reading any tensor:
     ({name: (dtype, shape)}, metadata).  The hash is *not* checked (it needs the tensors): see :func:`read`."""
-    specs, metadata, _ = _read_header(Path(path), version)
+    path = Path(path)
+    with _open(path) as f:
+        specs, metadata, _ = _read_header(f, path, version)
     return {name: spec[:2] for name, spec in specs.items()}, metadata
 
 
-def _read_header(path: Path, version: int):
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    header, data_bytes = _header(path)
+def _read_header(f: BinaryIO, path: Path, version: int):
+    header, data_bytes = _header(f, path)
     specs = _specs(path, header, data_bytes)
     extra = header.get("__metadata__")
     if extra is not None and not (isinstance(extra, dict) and all(isinstance(v, str) for v in extra.values())):
@@ -250,7 +241,21 @@ def read(path: str | Path, version: int, expect: Callable[[dict], Expected] | No
     size is bounded by :data:`MAX_TENSOR_BYTES` and by the file itself).
     """
     path = Path(path)
-    specs, metadata, digest = _read_header(path, version)
+    with _open(path) as f:
+        tensors, metadata, digest = _read_tensors(f, path, version, expect)
+    try:
+        same = digest == _digest(tensors, metadata)
+    except (TypeError, ValueError, RecursionError):
+        same = False
+    if not same:
+        raise CheckpointError(f"{path}: content hash mismatch (the file was modified or damaged)")
+    return tensors, metadata
+
+
+def _read_tensors(f: BinaryIO, path: Path, version: int, expect):
+    """The header validated (and ``expect``'s check passed), then the whole file, from the same
+    open file ``f`` (no second open that a swapped name could redirect): (tensors, metadata, digest)."""
+    specs, metadata, digest = _read_header(f, path, version)
     if expect is not None:
         expected = expect(metadata)
         if set(specs) != set(expected):
@@ -261,15 +266,19 @@ def read(path: str | Path, version: int, expect: Callable[[dict], Expected] | No
             got_dtype, got_shape = specs[name][:2]
             if (got_dtype, got_shape) != (dtype, tuple(shape)):
                 raise CheckpointError(f"{path}: tensor {name} is {_NAMES.get(got_dtype, got_dtype)}{list(got_shape)}, expected {_NAMES.get(dtype, dtype)}{list(shape)}")
+    # The header's length and the tensors it declares (validated, at most MAX_FILE_BYTES in all).
+    size = f.tell() + max((end for *_, end in specs.values()), default=0)
     try:
-        with safe_open(str(path), framework="pt") as f:
-            tensors = {name: f.get_tensor(name) for name in specs}
-    except (SafetensorError, OSError, ValueError, RuntimeError) as error:
+        f.seek(0)
+        data = f.read(size)
+    except OSError as error:
+        raise CheckpointError(f"{path}: cannot read checkpoint ({error.strerror or error})") from None
+    if len(data) != size:
+        raise CheckpointError(f"{path}: the file changed while it was read")
+    try:
+        tensors = from_bytes(data)
+    except (SafetensorError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"{path}: corrupt safetensors file ({str(error)[:120]})") from None
-    try:
-        same = digest == _digest(tensors, metadata)
-    except (TypeError, ValueError, RecursionError):
-        same = False
-    if not same:
-        raise CheckpointError(f"{path}: content hash mismatch (the file was modified or damaged)")
-    return tensors, metadata
+    if set(tensors) != set(specs):
+        raise CheckpointError(f"{path}: the file changed while it was read")
+    return tensors, metadata, digest

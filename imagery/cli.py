@@ -2,10 +2,10 @@
 
     imagery experiment [--quick] [--config FILE.toml] [--infants N] [--workers K]
                        [--scheduler ADDRESS] [--out DIR] [--resume] [--only NAME]
-    imagery infant --age 22 --seed 0 --out infant.safetensors
+    imagery infant --age 22 --seed 0 --out infant.safetensors [--force]
     imagery inspect infant.safetensors [--json]
     imagery sequence infant.safetensors --child planning --posture 4 --trials 6 --tests 10
-                     [--seed N] [--out FILE] [--json]
+                     [--seed N] [--out FILE [--force]] [--json]
     imagery demo --out DIR
     imagery --version
     imagery bench [--quick] [--json FILE]
@@ -16,6 +16,19 @@ probe); a bad one gets a one-line ``imagery: error: ...`` and exit status 2, nev
 a traceback.  ``experiment`` exits 1 when infants failed (the others are kept),
 and 130 / 143 on Ctrl-C / SIGTERM after stopping its workers and keeping what
 finished.
+
+Outputs: an option named ``DIR`` is a folder (created if missing; ``DIR/`` is the
+same folder); an option named ``FILE`` is a file, and ``FILE/`` (a name ending in
+``/``) or an existing folder is refused.  Every output is written atomically and
+only ever replaces a regular file: a device, FIFO, socket (``/dev/null``,
+``/dev/stdout``) or a dangling symbolic link, as such or behind a link, is
+refused.  A checkpoint is never replaced unless ``--force`` asks for it, as an
+experiment's folder is never reused without ``--resume``.  A write that fails
+(disk full) says what it could not write and what was kept, exit status 1:
+``infant`` and ``sequence`` then save the infant to the temporary folder and
+print its path (it exists only in memory and would be lost with this process);
+``experiment`` keeps every infant stored so far and prints the command that
+resumes the run.
 """
 
 from __future__ import annotations
@@ -83,22 +96,28 @@ def _age(text: str) -> int:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
-def _writable_file(path: str, flag: str = "--out") -> Path:
-    """An output file whose folder exists and can be written to: checked before the work, by
-    creating (and removing) a probe file there, which also catches read-only mounts."""
-    target = Path(path)
-    folder = target.parent if str(target.parent) else Path(".")
-    if target.is_dir():
-        raise UsageError(f"{flag} {target}: is a folder, expected a file name")
-    if not folder.is_dir():
-        raise UsageError(f"{flag} {target}: folder {folder} does not exist")
-    from .checkpoint import probe_writable
+def _writable_file(text: str, flag: str = "--out", force: bool | None = None) -> Path:
+    """An output file, checked before the work: a file name (one ending in ``/`` names a folder,
+    refused), whose target after links is a regular file or nothing yet (imagery never replaces
+    a device, FIFO or socket: :func:`imagery.files.output_target`), in a folder that exists and
+    can be written to (a probe file is created and removed there, which also catches read-only
+    mounts).  ``force`` False: an existing file is refused (``--force`` replaces it)."""
+    from .files import FileRefused, output_target, probe_writable
 
+    try:
+        target = output_target(text)
+    except FileRefused as error:
+        raise UsageError(f"{flag} {error}") from None
+    folder = target.parent if str(target.parent) else Path(".")
+    if not folder.is_dir():
+        raise UsageError(f"{flag} {text}: folder {folder} does not exist")
+    if force is False and target.exists():
+        raise UsageError(f"{flag} {text}: exists; add --force to replace it")
     try:
         probe_writable(folder)
     except OSError as error:
-        raise UsageError(f"{flag} {target}: folder {folder} is not writable ({error.strerror or error})") from None
-    return target
+        raise UsageError(f"{flag} {text}: folder {folder} is not writable ({error.strerror or error})") from None
+    return Path(text)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -146,7 +165,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--infants", type=_int(1, limits.MAX_INFANTS), metavar="N", help=f"infants per condition (overrides the config; at most {limits.MAX_INFANTS})")
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores; at most 4 per core, and what memory holds)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port); connected to before any work")
-    p.add_argument("--out", type=_path, default="runs/experiment", metavar="DIR", help="output folder (default: runs/experiment)")
+    p.add_argument("--out", type=_path, default="runs/experiment", metavar="DIR", help="output folder, created if missing (default: runs/experiment)")
     p.add_argument("--resume", action="store_true", help="keep the finished infants in DIR and do the rest")
     p.add_argument("--only", action="append", metavar="NAME", help="run only this infant (e.g. im-14m-000; repeatable): how a failed infant is rerun")
     p.add_argument("--seed", type=_int(0), metavar="N", help="experiment seed, from which every infant's seed derives (overrides the config; default 0)")
@@ -155,7 +174,7 @@ def _parser() -> argparse.ArgumentParser:
     p = command("ablation", "the experiment with each change of the model switched on and off (README table)",
                 "One experiment per row (each ingredient of the model alone, all of them, all but one); writes "
                 "DIR/ablation.md, the table of the README.")
-    p.add_argument("--out", type=_path, default="runs/ablation", metavar="DIR", help="output folder (default: runs/ablation)")
+    p.add_argument("--out", type=_path, default="runs/ablation", metavar="DIR", help="output folder, created if missing (default: runs/ablation)")
     p.add_argument("--infants", type=_int(1), default=12, metavar="N", help="infants per condition (default 12)")
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
     p.add_argument("--resume", action="store_true", help="keep the rows and infants already finished in DIR")
@@ -166,7 +185,8 @@ def _parser() -> argparse.ArgumentParser:
                 "its maps C1-C3 learn; the checkpoint opens with imagery inspect, imagery sequence or Infant.load.")
     p.add_argument("--age", type=_age, required=True, metavar="MONTHS", help="14, 16, 18, 20 or 22 (2..6 IM detectors)")
     p.add_argument("--seed", type=_int(0), required=True, metavar="N", help="the infant's seed (the same seed and age give the same infant)")
-    p.add_argument("--out", type=_path, required=True, metavar="FILE", help="checkpoint to write (.safetensors)")
+    p.add_argument("--out", type=_path, required=True, metavar="FILE", help="checkpoint to write (.safetensors; a file name, not a folder)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists (refused otherwise)")
     p.add_argument("--config", metavar="FILE.toml", help="an experiment config whose [infant] tables to use")
 
     p = command("inspect", "print what an infant learnt",
@@ -185,23 +205,25 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")
     p.add_argument("--tests", type=_int(1, limits.MAX_TESTS), default=10, help=f"test trials (default 10, at most {limits.MAX_TESTS})")
     p.add_argument("--seed", type=_int(0), metavar="N", help="seed of the choices in training and testing (default: the checkpoint's own generator state)")
-    p.add_argument("--out", type=_path, metavar="FILE", help="save the trained infant (.safetensors)")
+    p.add_argument("--out", type=_path, metavar="FILE", help="save the trained infant (.safetensors; a file name, not a folder)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists (refused otherwise)")
     p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
 
     p = command("demo", "roll out movements and write pictures of the body, the camera and the postures",
                 "Writes postures.png, camera.png, skills.png, affordances.png (after a short play session of a "
                 "22-month infant) and rollout.gif, an animation of one of its movements.")
-    p.add_argument("--out", type=_path, default="runs/demo", metavar="DIR", help="output folder (default: runs/demo)")
+    p.add_argument("--out", type=_path, default="runs/demo", metavar="DIR", help="output folder, created if missing (default: runs/demo)")
 
     p = command("bench", "benchmark the rollout and the infant (speed targets)",
                 "Times the rollout, its floor (forward kinematics, physics), the DMP, an infant and the experiment.")
     p.add_argument("--quick", action="store_true", help="fewer repeats (under 5 minutes)")
-    p.add_argument("--json", type=_path, metavar="FILE", help="also write the figures as JSON")
+    p.add_argument("--json", type=_path, metavar="FILE", help="also write the figures as JSON (a file name, not a folder; replaced if it exists)")
     return parser
 
 
 def _experiment(args) -> int:
-    from .experiment import ExperimentInterrupted, load_config, quick_config, run
+    from .experiment import ExperimentInterrupted, load_config, quick_config, run, stored
+    from .files import WriteFailed
 
     if args.quick and args.config:
         raise UsageError("--quick and --config are exclusive")
@@ -234,6 +256,12 @@ def _experiment(args) -> int:
         kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
         print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
         return 128 + stop.signum
+    except WriteFailed as error:  # disk full while storing: what is stored is whole (atomic writes)
+        kept = len(stored(out))
+        print(f"imagery: error: {_cut(str(error), 200)}; the run stopped, {_infants(kept)} finished and kept in "
+              f"{shlex.quote(str(out))} (the ones in progress are redone); free some space and continue with: "
+              f"{shlex.join(again)}", file=sys.stderr)
+        return 1
     if outcome["table"]:
         print(f"wrote {out / 'summary.csv'}, {out / 'steps.csv'}, {out / 'figure.png'}, {out / 'checkpoints'}")
         print(f"{_infants(outcome['done'])} developed and tested in this run, {outcome['skipped']} reused from an earlier run (--resume)")
@@ -282,7 +310,7 @@ def _infant(args) -> int:
     from .config import AGES, InfantConfig
     from .infant import Infant
 
-    out = _writable_file(args.out)
+    out = _writable_file(args.out, force=args.force)
     config = InfantConfig()
     if args.config:
         from .experiment import load_config
@@ -291,9 +319,40 @@ def _infant(args) -> int:
     infant = Infant(args.age, args.seed, config)
     with tqdm(total=AGES[args.age], unit="skill", desc=f"infant {args.age} months, seed {args.seed}") as bar:
         infant.develop(progress=lambda skill: (bar.set_postfix_str(f"{skill.event} {skill.competence:.2f}"), bar.update(1)))
-    infant.save(out)
+    if not _save(infant, out):
+        return 1
     print(f"wrote {out}: {len(infant.skills)} skills ({', '.join(s.event for s in infant.skills) or 'none'}), {infant.rollouts} rollouts")
     return 0
+
+
+def _save(infant, out: Path) -> bool:
+    """Save ``infant`` to ``out``; True if it was.  When the write fails (disk full, ``ulimit -f``)
+    the infant exists only in this process's memory, and would be lost with it: it is saved to
+    the temporary folder instead (often another file system) and the one-line error says where
+    it is and how to put it in place; False."""
+    import tempfile
+
+    from .files import WriteFailed
+
+    try:
+        infant.save(out)
+        return True
+    except WriteFailed as error:
+        failed = error
+    spare = None
+    try:
+        fd, spare = tempfile.mkstemp(prefix=f"imagery-{out.stem}-", suffix=".safetensors")
+        os.close(fd)
+        infant.save(spare)
+    except OSError as error:
+        if spare is not None:
+            Path(spare).unlink(missing_ok=True)
+        print(f"imagery: error: {_cut(str(failed), 200)}, nor in the temporary folder ({error.strerror or error}): the infant "
+              f"is lost; free some space and run this again", file=sys.stderr)
+        return False
+    print(f"imagery: error: {_cut(str(failed), 200)}; the infant was saved to {spare} instead: once there is space, "
+          f"mv {shlex.quote(spare)} {shlex.quote(str(out))}", file=sys.stderr)
+    return False
 
 
 def _inspect(args) -> int:
@@ -352,14 +411,14 @@ def _sequence(args) -> int:
     from . import sequencing
     from .infant import Infant
 
-    out = _writable_file(args.out) if args.out is not None else None
+    out = _writable_file(args.out, force=args.force) if args.out is not None else None
     infant = Infant.load(args.checkpoint)
     if args.seed is not None:
         infant.generator.manual_seed(args.seed)
     training = sequencing.train(infant, args.child, args.posture, args.trials)
     result = sequencing.evaluate(infant, args.child, args.posture, args.tests)
-    if out is not None:
-        infant.save(out)
+    if out is not None and not _save(infant, out):
+        return 1
     if args.json:
         print(json.dumps({"success_rate": result.success_rate, "training": training.to_dict(), "test": result.to_dict()}, indent=2))
     else:

@@ -315,7 +315,12 @@ class Infant:
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write the infant to ``path`` (safetensors, atomically); ValueError for a map class that cannot be saved."""
+        """Write the infant to ``path`` (safetensors, atomically); ValueError for a map class that cannot be saved.
+
+        A write that fails (disk full) raises :class:`~imagery.files.WriteFailed` (an OSError naming
+        ``path``): nothing is left there and this infant is unchanged, so it can be saved elsewhere.
+        A ``path`` that is (or links to) a folder, device, FIFO or socket is
+        :class:`~imagery.files.FileRefused`."""
         return checkpoint.write(path, self._tensors(), self._metadata(), FORMAT_VERSION)
 
     @classmethod

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from matplotlib import rcParams
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -40,6 +41,7 @@ from .body import JOINT_NAMES, RAKE, arm_meshes
 from .config import AGES
 from .events import EVENTS
 from .experiment.design import INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
+from .files import atomic_path, output_target
 from .vision import ARM_LINKS, _TABLE_RGB, _TOY_RGB
 from .world import POSTURES, head_bar, to_table, to_table_frame
 
@@ -74,10 +76,12 @@ def _canvas(figsize) -> Figure:
 
 
 def save(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
-    """Write ``fig`` to ``path`` (format from the suffix), creating the folders; returns the path."""
+    """Write ``fig`` to ``path`` (format from the suffix), creating the folders; returns the path.
+    Atomically, and only over a regular file (:func:`imagery.files.atomic_path`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=path.suffix.lstrip(".") or rcParams["savefig.format"])
     return path
 
 
@@ -390,7 +394,7 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
         return arm_line, handle, bar, disc, label
 
     animation = FuncAnimation(fig, draw, frames=len(q), blit=False)
-    path = Path(path)
+    path = output_target(path)  # Pillow writes in place (its format comes from the name): only over a regular file
     animation.save(str(path), writer=PillowWriter(fps=fps), dpi=dpi)
     return path
 

@@ -50,11 +50,13 @@ from .design import (
 )
 from .runner import SCHEDULER_TIMEOUT, ExperimentInterrupted, connect, run, run_job, worker_context
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS, onset_steps, summarise, wilson
-from .storage import ResumeError, check_output_folder, check_record, finished, identify, prepare, store, write_steps, write_summary
+from .storage import (ResumeError, check_output_folder, check_record, finished, identify, prepare, record_digest, store, stored,
+                      write_steps, write_summary)
 
 __all__ = [
     "ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config",
     "ExperimentInterrupted", "SCHEDULER_TIMEOUT", "connect", "run", "run_job", "worker_context",
     "SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson",
-    "ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "store", "write_steps", "write_summary",
+    "ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "record_digest", "store", "stored",
+    "write_steps", "write_summary",
 ]

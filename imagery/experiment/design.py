@@ -85,14 +85,21 @@ def quick_config(seed: int = 0) -> ExperimentConfig:
 
 
 def load_config(path: str | Path) -> ExperimentConfig:
-    """Read an experiment config from TOML (keys as :class:`ExperimentConfig`; ``[infant.development]`` etc.)."""
+    """Read an experiment config from TOML (keys as :class:`ExperimentConfig`; ``[infant.development]`` etc.).
+
+    Only a regular file of at most :data:`~imagery.limits.MAX_CONFIG_BYTES` is read (a FIFO
+    would block, ``/dev/zero`` fill memory); UTF-8, as TOML requires, with or without the
+    byte-order mark some editors write.
+    """
+    from ..files import FileRefused, read_file
+
     path = Path(path)
     try:
-        if path.stat().st_size > limits.MAX_CONFIG_BYTES:
-            raise ConfigError(f"{path}: {path.stat().st_size} bytes, more than any config (at most {limits.MAX_CONFIG_BYTES})")
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_file(path, limits.MAX_CONFIG_BYTES, "config").decode("utf-8-sig"))
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file") from None
+    except FileRefused as error:
+        raise ConfigError(str(error)) from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{path}: not valid TOML ({error})") from None
     except (OSError, UnicodeDecodeError) as error:

@@ -3,7 +3,8 @@ atomically), the checks that let ``--resume`` keep them, and the CSV files.
 
 A run folder describes itself: ``config.toml`` (with the imagery version that
 wrote it), and in every results file the whole config, the version and the
-SHA-256 of the infant's checkpoint.  ``--resume`` keeps a finished infant only if
+SHA-256 of the infant's checkpoint, and the SHA-256 of the record itself
+(:func:`record_digest`: a hand-edited results file is refused).  ``--resume`` keeps a finished infant only if
 all of it matches this run and its checkpoint is the infant its name says (loaded
 and validated); anything else is refused, naming the file, before anything is
 written.  Infant ``<name>`` is ``checkpoints/<name>.safetensors`` (for example
@@ -20,18 +21,17 @@ import re
 from pathlib import Path
 
 from .. import limits
-from ..checkpoint import atomic_path, probe_writable
+from ..files import FileRefused, atomic_bytes, probe_writable, read_file
 from ..config import AGES, ConfigError, to_dict
 from ..limits import show
 from .design import ExperimentConfig, Job, conditions, dump_toml, jobs, load_config
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS
 
-__all__ = ["ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "store", "write_steps", "write_summary"]
+__all__ = ["ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "record_digest", "store",
+           "stored", "write_steps", "write_summary"]
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename: never half a file."""
-    with atomic_path(path) as tmp:
-        Path(tmp).write_bytes(data)
+#: The key of a results file's content hash (:func:`record_digest`).
+DIGEST_KEY = "record_sha256"
 
 
 def identify(config: ExperimentConfig, record: dict, data: bytes) -> dict:
@@ -43,11 +43,32 @@ def identify(config: ExperimentConfig, record: dict, data: bytes) -> dict:
     return record | {"config": to_dict(config), "imagery_version": __version__, "checkpoint_sha256": hashlib.sha256(data).hexdigest()}
 
 
+def record_digest(record: dict) -> str:
+    """The SHA-256 of a results record as JSON (sorted keys), without its own :data:`DIGEST_KEY`.
+
+    Like a checkpoint's hash, an integrity check, not authentication (anyone can recompute
+    it): it catches a hand-edited or damaged file; :func:`check_record` still validates every
+    field as if hostile.  Computed on the record as read back from JSON (tuples are lists).
+    """
+    plain = json.loads(json.dumps({k: v for k, v in record.items() if k != DIGEST_KEY}, allow_nan=False))
+    return hashlib.sha256(json.dumps(plain, sort_keys=True, allow_nan=False).encode()).hexdigest()
+
+
 def store(out: Path, record: dict, data: bytes) -> None:
-    """Write one finished infant: its checkpoint, then its results (each atomically)."""
+    """Write one finished infant: its checkpoint, then its results with their content hash (each
+    atomically; :class:`~imagery.files.WriteFailed` if the disk is full, nothing half-written)."""
     name = record["job"]
-    _atomic_bytes(out / "checkpoints" / f"{name}.safetensors", data)
-    _atomic_bytes(out / "results" / f"{name}.json", json.dumps(record, sort_keys=True, allow_nan=False).encode())
+    atomic_bytes(out / "checkpoints" / f"{name}.safetensors", data)
+    sealed = record | {DIGEST_KEY: record_digest(record)}
+    atomic_bytes(out / "results" / f"{name}.json", json.dumps(sealed, sort_keys=True, allow_nan=False).encode())
+
+
+def stored(out: Path) -> list[str]:
+    """The infants with a results file in ``out`` (each stored whole: checkpoint first, then results)."""
+    folder = Path(out) / "results"
+    if not folder.is_dir():
+        return []
+    return sorted(p.stem for p in folder.iterdir() if p.suffix == ".json" and not p.name.startswith("."))
 
 
 class ResumeError(ConfigError):
@@ -82,6 +103,15 @@ def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict
 
     if not isinstance(record, dict):
         raise bad(f"not a results record (a JSON {type(record).__name__})")
+    redo = f"delete it to have {job.name} redone"
+    if not isinstance(record.get(DIGEST_KEY), str):
+        raise bad(f"no '{DIGEST_KEY}' content hash (a run from before results carried one?); {redo}")
+    try:
+        intact = record_digest(record) == record[DIGEST_KEY]
+    except (TypeError, ValueError, RecursionError):
+        intact = False
+    if not intact:
+        raise bad(f"content hash mismatch (the file was edited or damaged); {redo}")
     for key in ("job", "simulation", "age_months", "index", "seed", "im_detectors", "skills", "results", "config", "imagery_version", "checkpoint_sha256"):
         if key not in record:
             hint = " (a run from before runs recorded their config and version?)" if key in ("config", "imagery_version", "checkpoint_sha256") else ""
@@ -137,16 +167,13 @@ def _read_record(path: Path):
     from ..checkpoint import parse_json
 
     try:
-        size = path.stat().st_size
-        if size > limits.MAX_RESULTS_BYTES:
-            raise ResumeError(f"--resume: {path}: {size} bytes, more than any results file (at most {limits.MAX_RESULTS_BYTES})")
-        return parse_json(path.read_bytes(), "it")
+        return parse_json(read_file(path, limits.MAX_RESULTS_BYTES, "results file"), "it")
+    except FileRefused as error:
+        raise ResumeError(f"--resume: {error}") from None
     except OSError as error:
         raise ResumeError(f"--resume: {path}: cannot read it ({error.strerror or error})") from None
     except UnicodeDecodeError:
         raise ResumeError(f"--resume: {path}: not a results file (not UTF-8 JSON)") from None
-    except ResumeError:
-        raise
     except ValueError as error:
         raise ResumeError(f"--resume: {path}: {error} (damaged?)") from None
 
@@ -160,7 +187,7 @@ def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
     developed, skills).  Otherwise :class:`ResumeError`: delete the two files to
     have the infant redone.
     """
-    from ..checkpoint import CheckpointError
+    from ..checkpoint import MAX_FILE_BYTES, CheckpointError
     from ..infant import Infant
 
     path = out / "results" / f"{job.name}.json"
@@ -170,7 +197,9 @@ def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
     checkpoint = out / "checkpoints" / f"{job.name}.safetensors"
     redo = f"delete {path} to have {job.name} redone"
     try:
-        data = checkpoint.read_bytes()
+        data = read_file(checkpoint, MAX_FILE_BYTES, "checkpoint")
+    except FileRefused as error:
+        raise ResumeError(f"--resume: {error}; {redo}") from None
     except OSError as error:
         raise ResumeError(f"--resume: {checkpoint}: cannot read the checkpoint of {path.name} ({error.strerror or error}); {redo}") from None
     if hashlib.sha256(data).hexdigest() != record["checkpoint_sha256"]:
@@ -190,7 +219,7 @@ def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> Path:
     writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    _atomic_bytes(path, text.getvalue().encode())
+    atomic_bytes(path, text.getvalue().encode())
     return path
 
 
@@ -267,7 +296,7 @@ def prepare(config: ExperimentConfig, out: Path, resume: bool) -> tuple[list[Job
             folder.mkdir(parents=True, exist_ok=True)
         for stale in _stale_temporaries(out) if resume else ():
             stale.unlink(missing_ok=True)
-        _atomic_bytes(config_path, f"# imagery {__version__}\n{dump_toml(config)}".encode())
+        atomic_bytes(config_path, f"# imagery {__version__}\n{dump_toml(config)}".encode())
     except OSError as error:
         raise ConfigError(f"--out {out}: cannot write there ({error.strerror or error})") from None
     return every, records
