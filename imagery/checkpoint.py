@@ -129,7 +129,7 @@ def _open(path: Path) -> BinaryIO:
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint file") from None
     except FileRefused as error:
-        raise CheckpointError(f"{error}, not a checkpoint") from None
+        raise CheckpointError(str(error)) from None
     except OSError as error:
         raise CheckpointError(f"{path}: cannot read checkpoint ({error.strerror or error})") from None
 
