@@ -87,11 +87,9 @@ def write(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict, ve
     caller's objects are untouched; a target that is not a regular file is
     :class:`~imagery.files.FileRefused`.
     """
-    path = Path(path)
     tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     header = {"format": FORMAT, "version": version, "metadata": metadata, "sha256": _digest(tensors, metadata)}
-    atomic_bytes(path, to_bytes(tensors, metadata={"imagery": json.dumps(header, sort_keys=True, allow_nan=False)}))
-    return path
+    return atomic_bytes(path, to_bytes(tensors, metadata={"imagery": json.dumps(header, sort_keys=True, allow_nan=False)}))
 
 
 _STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')

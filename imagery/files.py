@@ -80,7 +80,7 @@ def output_target(path: str | Path) -> Path:
     linked = os.path.islink(text)
     try:
         info = os.stat(text)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # nothing there yet (or a file in the way: the folder check says so)
         if linked:
             raise FileRefused(path, f"a symbolic link to {os.readlink(text)}, which does not exist") from None
         return Path(text)

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import pickle
+import signal
+import stat
 import struct
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -123,11 +127,11 @@ def test_a_failed_save_leaves_the_old_file_and_no_temporary(saved, tmp_path, mon
     Infant(18, 1).save(target)
     before = target.read_bytes()
 
-    def dies_half_way(tensors, filename, metadata=None):
-        Path(filename).write_bytes(b"half a file")
+    def killed(fd):  # the new file is written in full, not yet renamed
+        assert any(p.name.endswith(".tmp") for p in tmp_path.iterdir())
         raise KeyboardInterrupt  # a killed run
 
-    monkeypatch.setattr(checkpoint, "save_file", dies_half_way)
+    monkeypatch.setattr(os, "fsync", killed)
     with pytest.raises(KeyboardInterrupt):
         Infant.load(saved).save(target)
     assert target.read_bytes() == before
@@ -311,7 +315,7 @@ def never_reads_tensors(monkeypatch) -> None:
     def forbidden(*args, **kwargs):
         raise AssertionError("a tensor was read before the header was validated")
 
-    monkeypatch.setattr(checkpoint, "safe_open", forbidden)
+    monkeypatch.setattr(checkpoint, "from_bytes", forbidden)
 
 
 HOSTILE_METADATA = {
@@ -463,8 +467,6 @@ def test_nan_and_oversized_headers_are_refused(saved, tmp_path):
 
 def test_saving_gives_the_usual_mode_and_follows_a_symlink(tmp_path):
     """Infant.save wrote 0600 (safetensors replaces the temporary) and replaced a symlink by a file."""
-    import os
-
     infant = Infant(14, 9)
     mask = os.umask(0o022)
     try:
@@ -502,3 +504,109 @@ def test_a_metadata_field_without_a_validator_of_its_own_is_checked_by_type(tmp_
         path = checkpoint.write(tmp_path / "bad-notes.safetensors", tensors, meta | {"notes": bad}, FORMAT_VERSION)
         with pytest.raises(CheckpointError, match=words):
             Newer.load(path)
+
+
+# -- only regular files, read with a cap; a save that fails keeps the infant (issue 23) ----------
+
+
+@contextmanager
+def _within(seconds: int):
+    """Fail instead of hanging (a FIFO opened for reading waits for a writer forever)."""
+    def late(signum, frame):
+        raise AssertionError(f"still blocked after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, late)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _specials(folder: Path) -> dict[str, Path]:
+    """A FIFO, links to /dev/null and /dev/zero, a dangling link and a folder, in ``folder``."""
+    os.mkfifo(folder / "fifo")
+    (folder / "null-link").symlink_to("/dev/null")
+    (folder / "zero-link").symlink_to("/dev/zero")
+    (folder / "dangling").symlink_to(folder / "missing")
+    (folder / "adir").mkdir()
+    return {name: folder / name for name in ("fifo", "null-link", "zero-link", "dangling", "adir")}
+
+
+def test_a_checkpoint_that_is_not_a_regular_file_is_named_as_what_it_is(tmp_path):
+    """A folder, FIFO or /dev/zero used to be "no such checkpoint file" (and the FIFO, once past
+    that check, blocked; /dev/zero filled memory)."""
+    paths = _specials(tmp_path)
+    with _within(20):
+        for path, words in ((paths["adir"], "a folder"), (paths["fifo"], "a FIFO"), (Path("/dev/zero"), "a character device"),
+                            (paths["zero-link"], "links to /dev/zero, a character device"),
+                            (paths["dangling"], "a symbolic link to"), (tmp_path / "nope", "no such checkpoint file")):
+            error = refused(path, words)
+            assert "\n" not in str(error)
+            with pytest.raises(CheckpointError, match=words):
+                checkpoint.read_header(path, FORMAT_VERSION)
+
+
+def test_saving_replaces_only_a_regular_file(tmp_path):
+    """The rename used to replace whatever was there: as root, Infant.save("/dev/null") replaced /dev/null."""
+    from imagery.files import FileRefused
+
+    infant = Infant(14, 9)
+    paths = _specials(tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    for path, words in (("/dev/null", "a character device"), (paths["null-link"], "links to /dev/null, a character device"),
+                        (paths["fifo"], "a FIFO"), (paths["dangling"], "which does not exist"), (paths["adir"], "a folder"),
+                        (f"{tmp_path}/new/", "names a folder")):
+        with pytest.raises(FileRefused, match=words) as error:
+            infant.save(path)
+        assert str(path).rstrip("/") in str(error.value)
+    assert os.path.exists("/dev/null") and stat.S_ISCHR(os.stat("/dev/null").st_mode)
+    assert stat.S_ISFIFO(os.stat(paths["fifo"]).st_mode) and paths["null-link"].is_symlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing created, no temporary left
+    assert list(paths["adir"].iterdir()) == []
+
+
+FULL_DISK = """
+import json, os, resource, signal, sys
+import torch
+from imagery.infant import Infant
+from imagery.files import WriteFailed
+source, target, limit = sys.argv[1], sys.argv[2], int(sys.argv[3])
+infant = Infant.load(source)
+state = {k: v.clone() for k, v in infant.brain.state_dict().items()}
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # so that a write past the limit fails with EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+try:
+    infant.save(target)
+    report = {"raised": None}
+except WriteFailed as error:
+    report = {"raised": str(error), "errno": error.errno, "is_oserror": isinstance(error, OSError)}
+report["left"] = sorted(os.listdir(os.path.dirname(target)))
+report["old"] = open(target, "rb").read().decode()
+resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+report["intact"] = all(torch.equal(v, state[k]) for k, v in infant.brain.state_dict().items())
+infant.save(target + ".again")  # the same infant, saved once there is room
+print(json.dumps(report))
+"""
+
+
+def test_a_save_that_fails_keeps_the_infant(saved, tmp_path):
+    """Disk full (here a real file-size limit, ``ulimit -f``) used to be a SafetensorError traceback:
+    now a WriteFailed naming the file, the old file untouched, no temporary, the infant intact."""
+    import errno
+    import subprocess
+    import sys
+
+    target = tmp_path / "out" / "infant.safetensors"
+    target.parent.mkdir()
+    target.write_text("the old file")
+    done = subprocess.run([sys.executable, "-c", FULL_DISK, str(saved), str(target), str(16 << 10)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout.splitlines()[-1])
+    assert report["raised"] and report["is_oserror"] and report["errno"] == errno.EFBIG
+    assert str(target) in report["raised"] and "File too large" in report["raised"] and "nothing was written" in report["raised"]
+    assert report["left"] == ["infant.safetensors"] and report["old"] == "the old file"
+    assert report["intact"]
+    assert_same_infant(Infant.load(str(target) + ".again"), Infant.load(saved))
