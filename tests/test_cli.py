@@ -14,7 +14,9 @@ import os
 import pickle
 import random
 import re
+import shlex
 import shutil
+import stat
 import subprocess
 import sys
 from dataclasses import replace
@@ -24,6 +26,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+import _disks
 import _infants
 import _runs
 from imagery import experiment
@@ -317,6 +320,28 @@ CASES = {
     "demo-out-under-a-file": (["demo", "--out", "{tmp}/afile/demo"], ["afile"], False),
     "demo-out-read-only": (["demo", "--out", "/sys/imagery-demo"], ["/sys/imagery-demo", "cannot write"], False),
     "experiment-out-read-only": (EXP + ["--quick", "--out", "/sys/imagery-run"], ["/sys/imagery-run", "cannot write"], False),
+    # issue 23: outputs replace only regular files (the check is on the link's target); FILE/ is refused;
+    # a checkpoint is not replaced without --force; inputs must be regular files (a FIFO blocked, /dev/zero filled memory)
+    "infant-out-dev-null": (INF + ["--out", "/dev/null"], ["--out /dev/null", "a character device, not a regular file"], False),
+    "infant-out-link-to-dev-null": (INF + ["--out", "{tmp}/null-link"], ["null-link", "links to /dev/null, a character device"], False),
+    "infant-out-fifo": (INF + ["--out", "{tmp}/fifo"], ["fifo", "a FIFO"], False),
+    "infant-out-dangling-link": (INF + ["--out", "{tmp}/dangling"], ["dangling", "which does not exist"], False),
+    "infant-out-trailing-slash": (INF + ["--out", "{tmp}/new/"], ["new/", "names a folder"], False),
+    "infant-out-exists": (INF + ["--out", "{tmp}/good.safetensors"], ["good.safetensors", "exists", "--force"], False),
+    "sequence-out-exists": (["sequence", "{ckpt}", "--child", "reactive", "--posture", "1", "--out", "{ckpt}"], ["good.safetensors", "--force"], False),
+    "sequence-out-dev-null": (["sequence", "{ckpt}", "--child", "reactive", "--posture", "1", "--out", "/dev/null", "--force"], ["/dev/null", "character device"], False),
+    "bench-json-dev-null": (["bench", "--json", "/dev/null"], ["--json /dev/null", "a character device"], False),
+    "bench-json-fifo": (["bench", "--json", "{tmp}/fifo"], ["--json", "a FIFO"], False),
+    "bench-json-trailing-slash": (["bench", "--json", "{tmp}/new/"], ["--json", "names a folder"], False),
+    "config-fifo": (EXP + ["--config", "{tmp}/fifo"], ["fifo", "a FIFO (named pipe), not a regular file"], False),
+    "config-dev-zero": (EXP + ["--config", "/dev/zero"], ["/dev/zero", "a character device"], False),
+    "config-link-to-dev-zero": (EXP + ["--config", "{tmp}/zero-link"], ["zero-link", "links to /dev/zero"], False),
+    "config-folder": (EXP + ["--config", "{tmp}/adir"], ["adir", "a folder"], False),
+    "infant-config-fifo": (INF + ["--out", "{tmp}/i.safetensors", "--config", "{tmp}/fifo"], ["fifo", "a FIFO"], False),
+    "inspect-fifo": (["inspect", "{tmp}/fifo"], ["fifo", "a FIFO"], False),
+    "inspect-dev-zero": (["inspect", "/dev/zero"], ["/dev/zero", "a character device"], False),
+    "inspect-folder-named": (["inspect", "{tmp}/adir"], ["adir", "a folder, not a regular file"], False),
+    "sequence-dangling-link": (["sequence", "{tmp}/dangling", "--child", "reactive", "--posture", "1"], ["dangling", "which does not exist"], False),
 }
 
 
@@ -345,10 +370,19 @@ def bad_files(made, tmp_path_factory):
     return folder
 
 
+def _specials(folder: Path) -> None:
+    """What copytree cannot copy: a FIFO, links to /dev/null and /dev/zero, a dangling link."""
+    os.mkfifo(folder / "fifo")
+    (folder / "null-link").symlink_to("/dev/null")
+    (folder / "zero-link").symlink_to("/dev/zero")
+    (folder / "dangling").symlink_to(folder / "missing")
+
+
 @pytest.fixture
 def bad_case(request, bad_files, tmp_path, monkeypatch):
     """(argv, words) of a case, run in a private copy of the bad inputs (also the cwd)."""
     folder = Path(shutil.copytree(bad_files, tmp_path / "in"))
+    _specials(folder)
     monkeypatch.chdir(folder)
     argv, words, _ = CASES[request.param]
     fill = lambda s: s.replace("{tmp}", str(folder)).replace("{ckpt}", str(folder / "good.safetensors"))
@@ -368,6 +402,8 @@ def test_bad_input_is_refused(bad_case, capsys):
     assert not (folder / "exp").exists() and not (folder / "i.safetensors").exists()
     assert not Path("/proc/nonexistent").exists()
     assert not Path("/sys/imagery-demo").exists() and not Path("/sys/imagery-run").exists()
+    assert stat.S_ISCHR(os.stat("/dev/null").st_mode) and stat.S_ISFIFO(os.stat(folder / "fifo").st_mode)
+    assert (folder / "null-link").is_symlink() and not (folder / "new").exists()
     assert len(err) < 600, "a bad value is echoed in full"
 
 
@@ -558,15 +594,21 @@ def test_resume_refuses_a_checkpoint_of_another_config_with_its_hash_recorded(ex
     path = out / "results" / "im-14m-000.json"
     record = json.loads(path.read_text())
     record["checkpoint_sha256"] = hashlib.sha256(ckpt.read_bytes()).hexdigest()
-    path.write_text(json.dumps(record))
+    path.write_text(json.dumps(_sealed(record)))
     _refused_untouched(out, config, capsys, "im-14m-000.safetensors", "not the developed im-14m-000")
 
 
-def _edit_record(out, name, change):
+def _sealed(record: dict) -> dict:
+    """``record`` with its content hash recomputed: the hash is an integrity check, not authentication,
+    so a hostile editor can do this too, and every field is still validated."""
+    return record | {"record_sha256": experiment.record_digest(record)}
+
+
+def _edit_record(out, name, change, seal=True):
     path = out / "results" / f"{name}.json"
     record = json.loads(path.read_text())
     change(record)
-    path.write_text(json.dumps(record))
+    path.write_text(json.dumps(_sealed(record) if seal else record))
 
 
 RECORD_DAMAGE = {
@@ -645,3 +687,110 @@ def test_results_record_their_config_version_and_checkpoint():
         assert record["imagery_version"] == imagery.__version__
         assert record["checkpoint_sha256"] == hashlib.sha256((reference / "checkpoints" / f"{path.stem}.safetensors").read_bytes()).hexdigest()
     assert (reference / "config.toml").read_text().startswith(f"# imagery {imagery.__version__}\n")
+
+
+# -- outputs and inputs are regular files; results carry a content hash; disk full (issue 23) ------
+
+
+@pytest.fixture(scope="module")
+def cheap_toml(tmp_path_factory) -> Path:
+    """The cheapest real config (_runs.CHEAP): ``imagery infant --age 14 --config`` takes about a second."""
+    path = tmp_path_factory.mktemp("cheap") / "cheap.toml"
+    path.write_text(experiment.dump_toml(_runs.CHEAP))
+    return path
+
+
+def test_infant_replaces_an_existing_checkpoint_only_with_force(cheap_toml, tmp_path, capsys):
+    out = tmp_path / "infant.safetensors"
+    out.write_bytes(b"an earlier infant")
+    argv = ["infant", "--age", "14", "--seed", "0", "--config", cheap_toml, "--out", out]
+    code, _, err = cli(argv, capsys)
+    assert code == 2
+    assert_one_line_error(err, "infant.safetensors", "exists", "--force")
+    assert out.read_bytes() == b"an earlier infant"
+    code, stdout, err = cli(argv + ["--force"], capsys)
+    assert code == 0, err
+    assert f"wrote {out}" in stdout
+    assert Infant.load(out).seed == 0 and [p.name for p in tmp_path.iterdir()] == [out.name]
+
+
+def test_a_folder_option_means_the_same_folder_with_a_trailing_slash(existing, capsys):
+    """``--out DIR/`` is DIR for the folder options (experiment, ablation, demo); a FILE option refuses it."""
+    out, config = existing
+    code, stdout, err = cli(["experiment", "--config", config, "--out", f"{out}/", "--workers", "1", "--no-progress", "--resume"], capsys)
+    assert code == 0, err
+    assert "3 reused from an earlier run" in stdout
+
+
+def test_resume_refuses_a_hand_edited_results_file_in_one_line(existing, capsys):
+    """Successes raised to the number of tests used to be kept (a summary rate went from 0.50 to 0.625)."""
+    out, config = existing
+    path = out / "results" / "im-14m-000.json"
+    original = json.loads(path.read_text())
+    _edit_record(out, "im-14m-000", lambda r: r["results"][0].update(successes=r["results"][0]["tests"]), seal=False)
+    err = _refused_untouched(out, config, capsys, "im-14m-000.json", "content hash mismatch", "delete it to have im-14m-000 redone")
+    _edit_record(out, "im-14m-000", lambda r: r.pop("record_sha256"), seal=False)
+    _refused_untouched(out, config, capsys, "im-14m-000.json", "record_sha256", "redone")
+    path.unlink()  # what the message says: the infant is redone, the same as before
+    code, stdout, err = _resume(out, config, capsys)
+    assert code == 0, err
+    assert "1 infant developed and tested in this run, 2 reused" in stdout
+    assert json.loads(path.read_text()) == original
+
+
+def test_resume_refuses_results_and_checkpoints_that_are_not_regular_files(existing, capsys):
+    """A FIFO blocked resume forever (its st_size is 0); a link to /dev/zero filled memory."""
+    out, config = existing
+    results, ckpt = out / "results" / "im-14m-000.json", out / "checkpoints" / "im-14m-000.safetensors"
+    good = results.read_bytes()
+    results.unlink()
+    os.mkfifo(results)
+    _refused_untouched(out, config, capsys, "im-14m-000.json", "a FIFO (named pipe), not a regular file")
+    results.unlink()
+    results.symlink_to("/dev/zero")
+    _refused_untouched(out, config, capsys, "im-14m-000.json", "links to /dev/zero, a character device")
+    results.unlink()
+    results.write_bytes(good)
+    ckpt.unlink()
+    ckpt.symlink_to("/dev/zero")
+    _refused_untouched(out, config, capsys, "im-14m-000.safetensors", "a character device", "redone")
+
+
+def _without_progress(err: str) -> str:
+    """stderr less the progress bar of ``imagery infant``."""
+    return "\n".join(line for line in err.splitlines() if not line.startswith("infant 14 months"))
+
+
+@_disks.needs_tmpfs
+def test_infant_on_a_full_disk_is_saved_to_the_temporary_folder(cheap_toml, tmp_path):
+    """Disk full while saving used to be a SafetensorError traceback, and the developed infant was
+    lost.  A real full disk: a 64 kB tmpfs (the checkpoint is about 130 kB)."""
+    mount, spare = tmp_path / "disk", tmp_path / "spare"
+    mount.mkdir()
+    spare.mkdir()
+    out = mount / "infant.safetensors"
+    argv = COMMAND + ["infant", "--age", "14", "--seed", "0", "--config", str(cheap_toml), "--out", str(out)]
+    script = f'{shlex.join(argv)}; echo "status $?"; ls -A {shlex.quote(str(mount))}'
+    done = _disks.tiny_disk_shell(str(mount), 64, script, dict(ENV, TMPDIR=str(spare)))
+    assert "Traceback" not in done.stderr
+    assert done.stdout.splitlines()[-1:] == ["status 1"], done  # and ls listed nothing: no temporary left
+    assert_one_line_error(_without_progress(done.stderr), f"cannot write {out}", "No space left on device", "nothing was written there",
+                          "saved to", str(spare), "mv ")
+    kept = [p for p in spare.iterdir()]
+    assert len(kept) == 1 and kept[0].suffix == ".safetensors" and str(kept[0]) in done.stderr
+    got, expected = load_file(kept[0]), load_file(Infant(14, 0, _runs.CHEAP.infant).develop().save(tmp_path / "expected.safetensors"))
+    assert set(got) == set(expected) and all(torch.equal(got[k], expected[k]) for k in expected)
+
+
+def test_infant_that_can_be_saved_nowhere_says_it_is_lost(cheap_toml, tmp_path):
+    """``ulimit -f`` (a real file-size limit, every file of the process): no file, no temporary, one line."""
+    out, spare = tmp_path / "out", tmp_path / "spare"
+    out.mkdir()
+    spare.mkdir()
+    done = subprocess.run(COMMAND + ["infant", "--age", "14", "--seed", "0", "--config", str(cheap_toml), "--out", str(out / "i.safetensors")],
+                          env=dict(ENV, TMPDIR=str(spare)), capture_output=True, text=True, timeout=300,
+                          preexec_fn=_disks.file_size_limit(64 << 10))
+    assert done.returncode == 1, done
+    assert "Traceback" not in done.stderr
+    assert_one_line_error(_without_progress(done.stderr), f"cannot write {out / 'i.safetensors'}", "File too large", "nor in the temporary folder", "lost")
+    assert list(out.iterdir()) == [] and list(spare.iterdir()) == []
