@@ -30,6 +30,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+import _disks
 import _dying
 import _runs
 from _geometry import bar_distance
@@ -424,3 +425,33 @@ def test_sequencing_arguments_are_refused(small_infants):
         sequencing.evaluate(infant, "reactive", 1, 0)
     _refused_fast(lambda: sequencing.evaluate(infant, "reactive", 1, 10**9), ValueError, "<= 1000")
     _refused_fast(lambda: sequencing.train(infant, "reactive", 1, 10**9), ValueError, "<= 1000")
+
+
+# -- disk full during a run (issue 23) ---------------------------------------------------------
+
+
+@_disks.needs_tmpfs
+def test_a_full_disk_stops_the_run_keeping_what_was_stored(tmp_path, capsys):
+    """A real full disk (a 200 kB tmpfs: the config and one infant fit, a second checkpoint of
+    about 130 kB does not): "[Errno 28]" used to be all it said.  Now one line says what could not
+    be written, how many infants were kept and the command that resumes; nothing half-written or
+    temporary is left; and the run, moved to a disk with room, resumes keeping that infant."""
+    mount, moved = tmp_path / "disk", tmp_path / "moved"
+    mount.mkdir()
+    config = tmp_path / "cheap.toml"
+    config.write_text(experiment.dump_toml(_runs.CHEAP))
+    out = mount / "run"
+    argv = [sys.executable, "-m", "imagery.cli", "experiment", "--config", str(config), "--workers", "1", "--no-progress", "--out", str(out)]
+    script = (f'{shlex.join(argv)}; echo "status $?"; cd {shlex.quote(str(out))} && find . -mindepth 1 -name ".*"; '
+              f'cp -a {shlex.quote(str(out))} {shlex.quote(str(moved))}')
+    done = _disks.tiny_disk_shell(str(mount), 200, script, ENV, timeout=TIMEOUT)
+    assert "Traceback" not in done.stderr
+    assert done.stdout.splitlines()[-1:] == ["status 1"], done  # and find listed no temporary
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, done.stderr
+    assert "cannot write" in lines[0] and "No space left on device" in lines[0]
+    assert "1 infant finished and kept" in lines[0] and "--resume" in lines[0] and str(out) in lines[0]
+    assert sorted(p.name for p in (moved / "results").iterdir()) == ["planning-22m-000.json"]  # the first one stored
+    code = main(["experiment", "--config", str(moved / "config.toml"), "--out", str(moved), "--workers", "1", "--no-progress", "--resume"])
+    assert code == 0
+    assert "1 infant developed and tested in this run, 1 reused from an earlier run (--resume)" in capsys.readouterr().out
