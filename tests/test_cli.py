@@ -341,6 +341,8 @@ CASES = {
     "inspect-fifo": (["inspect", "{tmp}/fifo"], ["fifo", "a FIFO"], False),
     "inspect-dev-zero": (["inspect", "/dev/zero"], ["/dev/zero", "a character device"], False),
     "inspect-folder-named": (["inspect", "{tmp}/adir"], ["adir", "a folder, not a regular file"], False),
+    "infant-seed-2**64": (["infant", "--age", "22", "--seed", str(2**64), "--out", "{tmp}/i.safetensors"], ["seed", "2**63 - 1", str(2**64)], False),
+    "experiment-seed-2**64": (EXP + ["--quick", "--seed", str(2**64)], ["experiment.seed", str(2**63 - 1)], False),
     "sequence-dangling-link": (["sequence", "{tmp}/dangling", "--child", "reactive", "--posture", "1"], ["dangling", "which does not exist"], False),
 }
 
@@ -698,6 +700,14 @@ def cheap_toml(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("cheap") / "cheap.toml"
     path.write_text(experiment.dump_toml(_runs.CHEAP))
     return path
+
+
+def test_a_config_with_a_byte_order_mark_is_read(tmp_path):
+    """Some editors start UTF-8 files with a BOM; tomllib refused it as "Invalid statement"."""
+    plain, marked = tmp_path / "plain.toml", tmp_path / "bom.toml"
+    plain.write_text(experiment.dump_toml(_runs.CHEAP))
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    assert experiment.load_config(marked) == experiment.load_config(plain) == _runs.CHEAP
 
 
 def test_infant_replaces_an_existing_checkpoint_only_with_force(cheap_toml, tmp_path, capsys):
