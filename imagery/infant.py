@@ -411,7 +411,12 @@ class Infant:
 
     def save(self, path: str | Path) -> Path:
         """Write the infant to ``path`` (safetensors, atomically); ValueError for a map class that cannot be
-        saved, :class:`NonFiniteError` (nothing written) for a state that :meth:`load` would refuse."""
+        saved, :class:`NonFiniteError` (nothing written) for a state that :meth:`load` would refuse.
+
+        A write that fails (disk full) raises :class:`~imagery.files.WriteFailed` (an OSError naming
+        ``path``): nothing is left there and this infant is unchanged, so it can be saved elsewhere.
+        A ``path`` that is (or links to) a folder, device, FIFO or socket is
+        :class:`~imagery.files.FileRefused`."""
         self.check_state("saving (nothing written)")
         return checkpoint.write(path, self._tensors(), self._metadata(), FORMAT_VERSION)
 
