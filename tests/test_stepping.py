@@ -6,6 +6,7 @@ arguments refused, not read out of bounds."""
 import os
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -113,9 +114,9 @@ def test_the_compiled_physics_equals_the_reference_on_random_play(monkeypatch):
     assert pushed >= 50
 
 
-def _batch(table, q, toy, dt):
-    """The arguments the compiled physics takes for the batch ``q`` (B, T, 7) with the toys at
-    ``toy`` (B, 2), outputs cleared."""
+def _batch(table, q, toy, dt) -> dict:
+    """The keyword arguments the compiled physics takes for the batch ``q`` (B, T, 7) with the
+    toys at ``toy`` (B, 2), outputs cleared (as Table._simulate_compiled passes them)."""
     r = table.rollout(q, dt)
     state = table.rake_state(r.q)
     pose = state.pose.double().numpy().copy()
@@ -124,9 +125,16 @@ def _batch(table, q, toy, dt):
     low = state.head_height.numpy() < table.config.contact_height
     n, steps = pose.shape[:2]
     toy0 = toy.numpy().copy()
-    inputs = [toy0, pose, low, reach, np.cos(pose[..., 2]), np.sin(pose[..., 2])]
-    toy = np.repeat(toy0[:, None], steps, axis=1)
-    return inputs, [toy, np.zeros((n, steps), dtype=bool), np.zeros((n, steps), dtype=np.int64)]
+    unit, by_time = table._substep_bounds(dt)
+    from imagery.body import RAKE
+
+    world = table._world()
+    return world.loop_arguments | dict(
+        half_width=RAKE.head_width / 2, toy_radius=table.config.toy_radius, head_radius=RAKE.head_radius, handle_radius=RAKE.handle_radius,
+        slack=physics._CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt, toy0=toy0, pose=pose, low=low, reach=reach,
+        cos=np.cos(pose[..., 2]), sin=np.sin(pose[..., 2]), toy_out=np.repeat(toy0[:, None], steps, axis=1),
+        contact_out=np.zeros((n, steps), dtype=bool), simulated_out=np.zeros((n, steps), dtype=np.int64),
+    )
 
 
 def test_threads_roll_out_at_once_as_one_thread_alone(exploration):
@@ -172,48 +180,106 @@ def test_the_compiled_physics_starts_and_leaves_the_space_empty(exploration):
 
 @compiled
 def test_bad_arguments_are_refused(exploration):
+    """Every argument is named (a positional call is refused), and a swap of two is caught by
+    the shapes, formats and signs the loop checks: nothing is read out of bounds."""
     pg, q, toy = exploration
     table = Table(pg.arm, pg.table.config)
-    inputs, outputs = _batch(table, q[:12], toy[:12], pg.dmp.dt)
+    good = _batch(table, q[:12], toy[:12], pg.dmp.dt)
     world = table._world()
-    filters = physics._FILTERS[True], physics._FILTERS[False]
-    geometry = (0.1, 0.03, 0.01, 0.008, 1e-4, 0.004)
 
-    def call(inputs=inputs, outputs=outputs, dt=pg.dmp.dt, by_time=1, addresses=world.addresses, forces=world.friction_forces, geometry=geometry):
-        physics._stepping.simulate(addresses, *filters, world.contacts, forces, geometry, dt, by_time, *inputs, *outputs)
+    def call(**changes):
+        arguments = {k: (v.copy() if isinstance(v, np.ndarray) and k.endswith("_out") else v) for k, v in good.items()}
+        physics._stepping.simulate(**(arguments | changes))
+        return arguments
 
-    call()  # well-formed: runs
-    assert bool(outputs[1].any()), "the batch should push the toy"
-    toy0, pose, low, reach, cos, sin = inputs
-    with pytest.raises(ValueError, match="low"):
-        call(inputs=inputs[:2] + [low.astype(np.int64)] + inputs[3:])  # bool expected
+    assert bool(call()["contact_out"].any()), "the batch should push the toy"  # well-formed: runs
+    with pytest.raises(TypeError, match="keyword arguments only"):
+        physics._stepping.simulate(*good.values())
+    with pytest.raises(TypeError, match="'dt'"):  # a misspelt name
+        physics._stepping.simulate(**{k: v for k, v in good.items() if k != "dt"}, time_step=good["dt"])
+    with pytest.raises(TypeError, match="at most 25 keyword arguments"):
+        call(speed=1.0)  # no such argument
+    with pytest.raises(TypeError, match="simulated_out"):
+        physics._stepping.simulate(**{k: v for k, v in good.items() if k != "simulated_out"})
+    # Swapped pairs: the same kind of value in the wrong place.
+    with pytest.raises(ValueError, match="pose"):
+        call(pose=good["toy_out"].copy(), toy_out=good["pose"].copy())
     with pytest.raises(ValueError, match="reach"):
-        call(inputs=inputs[:3] + [reach[:, :-1].copy()] + inputs[4:])  # one step short
+        call(reach=good["simulated_out"].copy(), simulated_out=good["reach"].copy())
+    with pytest.raises(ValueError, match="toy0"):
+        call(toy0=good["pose"], pose=good["toy0"])
+    with pytest.raises(ValueError, match="swapped"):
+        call(collides=good["passes_over"], passes_over=good["collides"])
+    with pytest.raises(TypeError):
+        call(dt=good["by_time"], by_time=good["dt"])  # a float where an int is expected
+    # Other bad values.
+    low = good["low"]
+    with pytest.raises(ValueError, match="low"):
+        call(low=low.astype(np.int64))  # bool expected
+    with pytest.raises(ValueError, match="reach"):
+        call(reach=good["reach"][:, :-1].copy())  # one step short
     with pytest.raises(ValueError, match="toy_out"):
-        call(outputs=[outputs[0].astype(np.float32)] + outputs[1:])
+        call(toy_out=good["toy_out"].astype(np.float32))
     with pytest.raises(ValueError, match="contiguous"):
-        call(inputs=inputs[:1] + [pose[:, ::-1]] + inputs[2:])
+        call(pose=good["pose"][:, ::-1])
     with pytest.raises(ValueError, match="toy0 .B, 2. and pose"):
-        call(inputs=[toy0[:-1]] + inputs[1:])  # a toy fewer than scenes
+        call(toy0=good["toy0"][:-1])  # a toy fewer than scenes
     with pytest.raises(ValueError, match="dt"):
         call(dt=float("nan"))
-    with pytest.raises(ValueError, match="geometry"):
-        call(geometry=geometry[:4] + (float("nan"),))
-    with pytest.raises(ValueError, match="null"):
-        call(addresses=(0,) + world.addresses[1:])
+    with pytest.raises(ValueError, match="slack"):
+        call(slack=float("nan"))
+    with pytest.raises(ValueError, match="toy_moment"):
+        call(toy_moment=-1.0)
+    addresses = good["addresses"]
+    with pytest.raises(ValueError, match="cpSpaceStep is null"):
+        call(addresses=addresses | {"cpSpaceStep": 0})
+    with pytest.raises(ValueError, match="no address for space"):
+        call(addresses={k: v for k, v in addresses.items() if k != "space"} | {"spaces": addresses["space"]})
     with pytest.raises(ValueError, match="addresses"):
-        call(addresses=world.addresses[:-1])
-    with pytest.raises(TypeError):
-        call(forces=(1.0,))
+        call(addresses=tuple(addresses.values()))
+    with pytest.raises(ValueError, match="contacts"):
+        call(contacts=np.zeros(2, dtype=np.int64))
     with pytest.raises(ValueError, match="at least 1"):
         call(by_time=0)
-    with pytest.raises(TypeError):
-        physics._stepping.simulate(world.addresses)
-    read_only = outputs[0].copy()
+    read_only = good["toy_out"].copy()
     read_only.flags.writeable = False
     with pytest.raises(ValueError, match="read-only"):
-        call(outputs=[read_only] + outputs[1:])
+        call(toy_out=read_only)
     assert not any(_in_space(world))  # refused calls touch nothing
+
+
+@compiled
+def test_a_failed_allocation_is_an_exception_not_a_crash(exploration):
+    """A chipmunk allocation that fails (here: made to) raises MemoryError; the space is left
+    empty, what was allocated is freed, and the next call runs as if nothing happened."""
+    import ctypes
+
+    pg, q, toy = exploration
+    table = Table(pg.arm, pg.table.config)
+    good = _batch(table, q[:12], toy[:12], pg.dmp.dt)
+    world = table._world()
+    addresses = good["addresses"]
+    allocate = ctypes.CFUNCTYPE(ctypes.c_void_p)
+    release = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+    real_pivot, real_free = allocate(addresses["cpPivotJointAlloc"]), release(addresses["cpConstraintFree"])
+    allocated, freed = [], []
+
+    def pivot():
+        allocated.append(real_pivot())
+        return allocated[-1]
+
+    def free(joint):
+        freed.append(joint)
+        real_free(joint)
+
+    hooks = [allocate(lambda: None), allocate(pivot), release(free)]  # kept alive while the loop calls them
+    address = [ctypes.cast(h, ctypes.c_void_p).value for h in hooks]
+    for changed in ({"cpPivotJointAlloc": address[0]}, {"cpGearJointAlloc": address[0], "cpPivotJointAlloc": address[1], "cpConstraintFree": address[2]}):
+        with pytest.raises(MemoryError, match="could not allocate"):
+            physics._stepping.simulate(**(good | {"addresses": addresses | changed}))
+        assert not any(_in_space(world))
+    assert len(allocated) == 1 and freed == allocated  # the pivot made before the gear failed is freed
+    assert torch.equal(table.rollout(q[:12], pg.dmp.dt, toy_start=toy[:12]).toy, Table(pg.arm, pg.table.config).rollout(q[:12], pg.dmp.dt, toy_start=toy[:12]).toy)
 
 
 def test_the_compiled_loop_is_used_only_if_it_matches_pymunk(monkeypatch):
@@ -231,10 +297,33 @@ def test_the_compiled_loop_is_used_only_if_it_matches_pymunk(monkeypatch):
         FUNCTIONS, SIGNATURES, OBJECTS, layout = physics._stepping.FUNCTIONS, tuple(signatures), physics._stepping.OBJECTS, physics._stepping.layout
 
     monkeypatch.setattr(physics, "_stepping", Other)
-    assert physics._compiled_loop() is None
-    Other.SIGNATURES = physics._LOOP.SIGNATURES
+    with pytest.warns(RuntimeWarning, match="_stepping was built but is not used: it declares chipmunk unlike"):
+        assert physics._compiled_loop() is None
+    Other.SIGNATURES = physics._stepping.SIGNATURES
     Other.layout = staticmethod(lambda: {"cpVect": 8})
-    assert physics._compiled_loop() is None
+    with pytest.warns(RuntimeWarning, match="reference physics in Python runs instead"):
+        assert physics._compiled_loop() is None
+    monkeypatch.setenv("IMAGERY_PHYSICS", "reference")  # asked for: no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert physics._compiled_loop() is None
     monkeypatch.setenv("IMAGERY_PHYSICS", "compiled")
     with pytest.raises(ValueError, match="declares chipmunk unlike"):
         physics._compiled_loop()
+
+
+def test_a_built_loop_that_does_not_import_is_warned_about(monkeypatch):
+    """Built (for another Python, say) but not importable: a warning, and the reference runs;
+    not built at all (no C compiler at install): no warning."""
+    import importlib.util
+
+    monkeypatch.delenv("IMAGERY_PHYSICS", raising=False)
+    monkeypatch.setattr(physics, "_stepping", None)
+    monkeypatch.setattr(physics, "_IMPORT_ERROR", ImportError("undefined symbol: PyFoo"), raising=False)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: object() if name == "imagery.world._stepping" else None)
+    with pytest.warns(RuntimeWarning, match=r"built but is not used: it does not import \(undefined symbol: PyFoo\)"):
+        assert physics._compiled_loop() is None
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert physics._compiled_loop() is None

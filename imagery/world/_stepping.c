@@ -15,6 +15,10 @@
  *
  * Built with -ffp-contract=off: a fused multiply-add rounds differently from the separate
  * products and sums of Python and numpy.
+ *
+ * Collision callbacks: chipmunk calls pymunk's (cffi's) while this loop runs without the GIL;
+ * cffi takes the GIL for them.  physics._World's callbacks catch what they raise and set
+ * contacts[2]; this loop then stops after that control step, and the rollout raises it.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -25,6 +29,7 @@
 
 typedef struct { double x, y; } cpVect;
 typedef struct { uintptr_t group; unsigned int categories, mask; } cpShapeFilter;
+typedef enum { CP_BODY_TYPE_DYNAMIC, CP_BODY_TYPE_KINEMATIC, CP_BODY_TYPE_STATIC } cpBodyType;
 
 typedef void (*space_step_f)(void *, double);
 typedef void (*set_vect_f)(void *, cpVect);
@@ -36,9 +41,14 @@ typedef void (*set_endpoints_f)(void *, cpVect, cpVect);
 typedef void *(*space_part_f)(void *, void *); /* cpSpaceAdd...: returns the part */
 typedef void (*space_remove_f)(void *, void *);
 typedef void (*set_counter_f)(void *, uintptr_t);
-typedef void *(*pivot_new_f)(void *, void *, cpVect, cpVect);
-typedef void *(*gear_new_f)(void *, void *, double, double);
+typedef void *(*alloc_f)(void);
+typedef void *(*pivot_init_f)(void *, void *, void *, cpVect, cpVect);
+typedef void *(*gear_init_f)(void *, void *, void *, double, double);
 typedef void (*free_f)(void *);
+typedef void *(*body_init_f)(void *, double, double);
+typedef void (*set_type_f)(void *, cpBodyType);
+typedef void *(*get_data_f)(void *);
+typedef void (*set_data_f)(void *, void *);
 
 /* The chipmunk functions and objects of one thread's world (physics._World), in the order
  * of FUNCTIONS and OBJECTS below, which physics._World reads to give their addresses. */
@@ -46,8 +56,9 @@ static const char *FUNCTIONS[] = {
     "cpSpaceStep", "cpBodySetPosition", "cpBodySetAngle", "cpBodySetVelocity", "cpBodySetAngularVelocity",
     "cpBodyGetPosition", "cpBodyGetAngularVelocity", "cpBodyGetVelocity", "cpShapeSetFilter", "cpSegmentShapeSetEndpoints",
     "cpSpaceAddBody", "cpSpaceAddShape", "cpSpaceAddConstraint", "cpSpaceRemoveBody", "cpSpaceRemoveShape",
-    "cpSpaceRemoveConstraint", "cpSpaceSetShapeIDCounter", "cpPivotJointNew2", "cpGearJointNew", "cpConstraintSetMaxBias",
-    "cpConstraintSetMaxForce", "cpConstraintFree",
+    "cpSpaceRemoveConstraint", "cpSpaceSetShapeIDCounter", "cpPivotJointAlloc", "cpPivotJointInit", "cpGearJointAlloc",
+    "cpGearJointInit", "cpConstraintSetMaxBias", "cpConstraintSetMaxForce", "cpConstraintFree", "cpBodyInit", "cpBodySetType",
+    "cpBodyGetUserData", "cpBodySetUserData", "cpSpaceSetCurrentTimeStep",
 };
 /* Their C types as cffi names them: physics._compiled_loop checks them against pymunk's. */
 static const char *SIGNATURES[] = {
@@ -57,10 +68,12 @@ static const char *SIGNATURES[] = {
     "void(*)(struct cpShape *, struct cpVect, struct cpVect)", "struct cpBody *(*)(struct cpSpace *, struct cpBody *)",
     "struct cpShape *(*)(struct cpSpace *, struct cpShape *)", "struct cpConstraint *(*)(struct cpSpace *, struct cpConstraint *)",
     "void(*)(struct cpSpace *, struct cpBody *)", "void(*)(struct cpSpace *, struct cpShape *)",
-    "void(*)(struct cpSpace *, struct cpConstraint *)", "void(*)(struct cpSpace *, uintptr_t)",
-    "struct cpConstraint *(*)(struct cpBody *, struct cpBody *, struct cpVect, struct cpVect)",
-    "struct cpConstraint *(*)(struct cpBody *, struct cpBody *, double, double)", "void(*)(struct cpConstraint *, double)",
-    "void(*)(struct cpConstraint *, double)", "void(*)(struct cpConstraint *)",
+    "void(*)(struct cpSpace *, struct cpConstraint *)", "void(*)(struct cpSpace *, uintptr_t)", "struct cpPivotJoint *(*)()",
+    "struct cpPivotJoint *(*)(struct cpPivotJoint *, struct cpBody *, struct cpBody *, struct cpVect, struct cpVect)",
+    "struct cpGearJoint *(*)()", "struct cpGearJoint *(*)(struct cpGearJoint *, struct cpBody *, struct cpBody *, double, double)",
+    "void(*)(struct cpConstraint *, double)", "void(*)(struct cpConstraint *, double)", "void(*)(struct cpConstraint *)",
+    "struct cpBody *(*)(struct cpBody *, double, double)", "void(*)(struct cpBody *, enum cpBodyType)", "void *(*)(struct cpBody *)",
+    "void(*)(struct cpBody *, void *)", "void(*)(struct cpSpace *, double)",
 };
 static const char *OBJECTS[] = {"space", "table", "toy", "disc", "rake", "head", "handle"};
 #define N_FUNCTIONS ((int)(sizeof(FUNCTIONS) / sizeof(FUNCTIONS[0])))
@@ -81,15 +94,24 @@ typedef struct {
     space_part_f add_body, add_shape, add_constraint;
     space_remove_f remove_body, remove_shape, remove_constraint;
     set_counter_f set_shape_counter;
-    pivot_new_f pivot_new;
-    gear_new_f gear_new;
+    alloc_f pivot_alloc;
+    pivot_init_f pivot_init;
+    alloc_f gear_alloc;
+    gear_init_f gear_init;
     set_double_f set_max_bias, set_max_force;
     free_f free_constraint;
+    body_init_f body_init;
+    set_type_f set_type;
+    get_data_f get_user_data;
+    set_data_f set_user_data;
+    set_double_f set_time_step;
     void *space, *table, *toy, *disc, *rake, *head, *handle;
     cpShapeFilter collides, passes_over;
     double slide_force, spin_force; /* the toy's friction joints' bounded forces */
-    volatile int64_t *contacts;     /* [open rake-toy contacts, a contact began], kept by the callbacks */
-    void *slide, *spin;             /* the current scene's friction joints, made here; NULL: none */
+    double toy_mass, toy_moment;
+    /* [open rake-toy contacts, a contact began, a callback failed], kept by the callbacks */
+    volatile int64_t *contacts;
+    void *slide, *spin; /* the current scene's friction joints, made here; NULL: none */
 } World;
 
 /* Take the current scene out of the space and free its joints: the space is empty. */
@@ -107,13 +129,27 @@ static void clear(World *w) {
     w->slide = w->spin = NULL;
 }
 
-/* physics._World.reset: the space emptied and refilled with the parts at a scene's start
- * (the rake at ``pose``, the toy at (u, v)) and new friction joints, the same calls in
- * the same order. */
-static void reset(World *w, const double *pose, double u, double v) {
+/* A body made new where it is, as cpBodyNew makes one (a kinematic one: as cpBodyNewKinematic),
+ * with pymunk's handle given back. */
+static void renew(const World *w, void *body, double mass, double moment, int kinematic) {
+    void *handle = w->get_user_data(body);
+    if (kinematic) w->set_type(body, CP_BODY_TYPE_DYNAMIC); /* cpBodyInit sets a mass: refused on a kinematic body */
+    w->body_init(body, mass, moment);
+    if (kinematic) w->set_type(body, CP_BODY_TYPE_KINEMATIC);
+    w->set_user_data(body, handle);
+}
+
+/* physics._World.reset: the space emptied and refilled as a new world at a scene's start
+ * (the rake at ``pose``, the toy at (u, v)): the bodies made new and new friction joints,
+ * the same calls in the same order.  0, or -1 where a joint could not be allocated (the
+ * space is then empty and nothing is left allocated). */
+static int reset(World *w, const double *pose, double u, double v) {
     cpVect zero = {0.0, 0.0}, toy = {u, v}, rake = {pose[0], pose[1]};
     clear(w);
     w->set_shape_counter(w->space, 0);
+    w->set_time_step(w->space, 0.0);
+    renew(w, w->toy, w->toy_mass, w->toy_moment, 0);
+    renew(w, w->rake, 0.0, 0.0, 1);
     w->set_position(w->toy, toy);
     w->set_angle(w->toy, 0.0);
     w->set_velocity(w->toy, zero);
@@ -125,8 +161,17 @@ static void reset(World *w, const double *pose, double u, double v) {
     w->set_endpoints(w->handle, zero, zero);
     w->set_filter(w->head, w->collides);
     w->set_filter(w->handle, w->collides);
-    w->slide = w->pivot_new(w->table, w->toy, zero, zero);
-    w->spin = w->gear_new(w->table, w->toy, 0.0, 1.0);
+    /* Allocated here (what cpPivotJointNew2 and cpGearJointNew do) so that a failed allocation
+     * is seen before chipmunk writes into it. */
+    void *slide = w->pivot_alloc();
+    if (slide == NULL) return -1;
+    void *spin = w->gear_alloc();
+    if (spin == NULL) {
+        w->free_constraint(slide); /* calloc'ed: freeing it is all cpConstraintFree does to it */
+        return -1;
+    }
+    w->slide = w->pivot_init(slide, w->table, w->toy, zero, zero);
+    w->spin = w->gear_init(spin, w->table, w->toy, 0.0, 1.0);
     w->set_max_bias(w->slide, 0.0);
     w->set_max_force(w->slide, w->slide_force);
     w->set_max_bias(w->spin, 0.0);
@@ -139,6 +184,7 @@ static void reset(World *w, const double *pose, double u, double v) {
     w->add_shape(w->space, w->head);
     w->add_shape(w->space, w->handle);
     w->contacts[0] = 0;
+    return 0;
 }
 
 /* The rake's and the toy's sizes (m) and the control step (s). */
@@ -275,6 +321,7 @@ static void simulate(const World *w, const Scene *s, const Geometry *g, double u
             int64_t k = substeps_at(s, g, t);
             double h = g->dt / (double)k;
             for (int64_t j = 0; j < k; j++) w->step(w->space, h);
+            if (w->contacts[2]) return; /* a collision callback failed: the rollout raises it */
             t += 1;
             s->contact_out[t] = w->contacts[1] != 0;
             s->simulated_out[t] = k;
@@ -335,50 +382,82 @@ static const Slot SLOTS[] = {
     {"contact_out", 1, '?', 0, 1}, {"simulated_out", 1, 'q', 0, 1},
 };
 #define N_ARRAYS ((int)(sizeof(SLOTS) / sizeof(SLOTS[0])))
-#define N_GEOMETRY 6
+/* The length of the world's contacts array: [open contacts, a contact began, a callback failed]. */
+#define N_CONTACTS 3
 
-PyDoc_STRVAR(simulate_doc,
-             "simulate(addresses, collides, passes_over, contacts, forces, geometry, dt, by_time,\n"
-             "         toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out)\n\n"
-             "The physics of a batch of B scenes of T time points (physics.Table._simulate_reference).\n"
-             "addresses: those of FUNCTIONS in pymunk's cffi layer, then of the world's OBJECTS, whose\n"
-             "space must be empty (physics._World.clear); it is empty again on return.  collides,\n"
-             "passes_over: shape filters as (group, categories, mask); contacts: the world's int64\n"
-             "[open contacts, a contact began]; forces: the toy's friction joints' maximum force and\n"
-             "torque; geometry: (half head width, toy radius, head radius, handle radius, slack, the\n"
-             "most a point of the rake travels in a sub-step) in metres; by_time: the fewest sub-steps\n"
-             "of a control step.  Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T) bool,\n"
-             "reach (B, T), cos and sin (B, T); written: toy_out (B, T, 2) holding the resting toy,\n"
-             "contact_out (B, T) bool and simulated_out (B, T) int64 holding zeros.");
-
-static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
-    PyObject *addresses, *collides, *passes_over, *contacts_obj, *forces, *geometry, *arrays[N_ARRAYS];
-    double dt;
-    const Py_ssize_t n_args = 8 + N_ARRAYS;
-    if (PyTuple_GET_SIZE(args) != n_args) return PyErr_Format(PyExc_TypeError, "simulate takes %zd arguments, got %zd", n_args, PyTuple_GET_SIZE(args));
-    addresses = PyTuple_GET_ITEM(args, 0);
-    collides = PyTuple_GET_ITEM(args, 1);
-    passes_over = PyTuple_GET_ITEM(args, 2);
-    contacts_obj = PyTuple_GET_ITEM(args, 3);
-    forces = PyTuple_GET_ITEM(args, 4);
-    geometry = PyTuple_GET_ITEM(args, 5);
-    dt = PyFloat_AsDouble(PyTuple_GET_ITEM(args, 6));
-    long long by_time = PyLong_AsLongLong(PyTuple_GET_ITEM(args, 7));
-    for (int i = 0; i < N_ARRAYS; i++) arrays[i] = PyTuple_GET_ITEM(args, 8 + i);
-    if (PyErr_Occurred()) return NULL;
-    if (!(isfinite(dt) && dt > 0)) return PyErr_Format(PyExc_ValueError, "dt must be a positive number");
-    if (by_time < 1) return PyErr_Format(PyExc_ValueError, "by_time must be at least 1 sub-step, got %lld", by_time);
-
-    World w;
-    void *slots[N_ADDRESSES];
-    if (!PyTuple_Check(addresses) || PyTuple_GET_SIZE(addresses) != N_ADDRESSES)
-        return PyErr_Format(PyExc_ValueError, "expected a tuple of %d addresses", N_ADDRESSES);
+/* The addresses of FUNCTIONS and OBJECTS, from a dict naming each (nothing else). */
+static int to_addresses(PyObject *addresses, void **slots) {
+    if (!PyDict_Check(addresses) || PyDict_GET_SIZE(addresses) != N_ADDRESSES) {
+        PyErr_Format(PyExc_ValueError, "addresses must be a dict of the %d names in FUNCTIONS and OBJECTS", N_ADDRESSES);
+        return -1;
+    }
     for (int i = 0; i < N_ADDRESSES; i++) {
-        unsigned long long a = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(addresses, i));
-        if (PyErr_Occurred()) return NULL;
-        if (a == 0) return PyErr_Format(PyExc_ValueError, "address %d is null", i);
+        const char *name = i < N_FUNCTIONS ? FUNCTIONS[i] : OBJECTS[i - N_FUNCTIONS];
+        PyObject *value = PyDict_GetItemString(addresses, name); /* borrowed */
+        if (value == NULL) {
+            PyErr_Format(PyExc_ValueError, "addresses: no address for %s", name);
+            return -1;
+        }
+        unsigned long long a = PyLong_AsUnsignedLongLong(value);
+        if (PyErr_Occurred()) return -1;
+        if (a == 0) {
+            PyErr_Format(PyExc_ValueError, "addresses: %s is null", name);
+            return -1;
+        }
         slots[i] = (void *)(uintptr_t)a;
     }
+    return 0;
+}
+
+PyDoc_STRVAR(simulate_doc,
+             "simulate(*, addresses, collides, passes_over, contacts, slide_force, spin_force, toy_mass, toy_moment,\n"
+             "         half_width, toy_radius, head_radius, handle_radius, slack, travel_unit, by_time, dt,\n"
+             "         toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out)\n\n"
+             "The physics of a batch of B scenes of T time points (physics.Table._simulate_reference); keyword\n"
+             "arguments only.  addresses: a dict of the addresses of FUNCTIONS in pymunk's cffi layer and of\n"
+             "the world's OBJECTS, by name; its space must be empty (physics._World.clear) and is empty again\n"
+             "on return.  collides, passes_over: shape filters as (group, categories, mask), the second\n"
+             "with no mask; contacts: the world's int64 [open contacts, a contact began, a callback failed];\n"
+             "slide_force, spin_force: the toy's friction joints' maximum force and torque; toy_mass,\n"
+             "toy_moment: its body's; half_width (of the head bar), toy_radius, head_radius, handle_radius,\n"
+             "slack, travel_unit (the most a point of the rake travels in a sub-step): metres; by_time: the\n"
+             "fewest sub-steps of a control step.  Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T)\n"
+             "bool, reach (B, T), cos and sin (B, T); written: toy_out (B, T, 2) holding the resting toy,\n"
+             "contact_out (B, T) bool and simulated_out (B, T) int64 holding zeros.  A callback that fails\n"
+             "(contacts[2] set) stops the batch after that control step.  MemoryError where chipmunk could\n"
+             "not allocate a scene's joints.");
+
+static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject *kwargs) {
+    static char *keywords[] = {
+        "addresses", "collides", "passes_over", "contacts", "slide_force", "spin_force", "toy_mass", "toy_moment",
+        "half_width", "toy_radius", "head_radius", "handle_radius", "slack", "travel_unit", "by_time", "dt",
+        "toy0", "pose", "low", "reach", "cos", "sin", "toy_out", "contact_out", "simulated_out", NULL,
+    };
+    PyObject *addresses, *collides, *passes_over, *contacts_obj, *arrays[N_ARRAYS];
+    World w;
+    Geometry g;
+    long long by_time;
+    double dt;
+    if (PyTuple_GET_SIZE(args) != 0) return PyErr_Format(PyExc_TypeError, "simulate takes keyword arguments only (got %zd positional)", PyTuple_GET_SIZE(args));
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOddddddddddLdOOOOOOOOO:simulate", keywords, &addresses, &collides, &passes_over,
+                                     &contacts_obj, &w.slide_force, &w.spin_force, &w.toy_mass, &w.toy_moment, &g.half_width,
+                                     &g.toy_radius, &g.head_radius, &g.handle_radius, &g.slack, &g.travel_unit, &by_time, &dt,
+                                     &arrays[0], &arrays[1], &arrays[2], &arrays[3], &arrays[4], &arrays[5], &arrays[6], &arrays[7],
+                                     &arrays[8]))
+        return NULL;
+    if (!(isfinite(dt) && dt > 0)) return PyErr_Format(PyExc_ValueError, "dt must be a positive number");
+    if (by_time < 1) return PyErr_Format(PyExc_ValueError, "by_time must be at least 1 sub-step, got %lld", by_time);
+    const char *positive[] = {"slide_force", "spin_force", "toy_mass", "toy_moment", "half_width", "toy_radius", "head_radius", "handle_radius", "slack", "travel_unit"};
+    const double values[] = {w.slide_force, w.spin_force, w.toy_mass, w.toy_moment, g.half_width, g.toy_radius, g.head_radius, g.handle_radius, g.slack, g.travel_unit};
+    for (int i = 0; i < (int)(sizeof(values) / sizeof(values[0])); i++)
+        if (!(isfinite(values[i]) && values[i] > 0)) return PyErr_Format(PyExc_ValueError, "%s must be a positive number", positive[i]);
+    g.head_touch = g.toy_radius + g.head_radius + g.slack;
+    g.handle_touch = g.toy_radius + g.handle_radius + g.slack;
+    g.by_time = by_time;
+    g.dt = dt;
+
+    void *slots[N_ADDRESSES];
+    if (to_addresses(addresses, slots) < 0) return NULL;
     int i = 0;
     w.step = (space_step_f)slots[i++];
     w.set_position = (set_vect_f)slots[i++];
@@ -397,11 +476,19 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     w.remove_shape = (space_remove_f)slots[i++];
     w.remove_constraint = (space_remove_f)slots[i++];
     w.set_shape_counter = (set_counter_f)slots[i++];
-    w.pivot_new = (pivot_new_f)slots[i++];
-    w.gear_new = (gear_new_f)slots[i++];
+    w.pivot_alloc = (alloc_f)slots[i++];
+    w.pivot_init = (pivot_init_f)slots[i++];
+    w.gear_alloc = (alloc_f)slots[i++];
+    w.gear_init = (gear_init_f)slots[i++];
     w.set_max_bias = (set_double_f)slots[i++];
     w.set_max_force = (set_double_f)slots[i++];
     w.free_constraint = (free_f)slots[i++];
+    w.body_init = (body_init_f)slots[i++];
+    w.set_type = (set_type_f)slots[i++];
+    w.get_user_data = (get_data_f)slots[i++];
+    w.set_user_data = (set_data_f)slots[i++];
+    w.set_time_step = (set_double_f)slots[i++];
+    _Static_assert(N_FUNCTIONS == 29, "a slot per function, in the order of FUNCTIONS");
     w.space = slots[i++];
     w.table = slots[i++];
     w.toy = slots[i++];
@@ -411,37 +498,18 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
     w.handle = slots[i++];
     w.slide = w.spin = NULL;
     if (to_filter(collides, &w.collides) < 0 || to_filter(passes_over, &w.passes_over) < 0) return NULL;
-    if (!PyArg_ParseTuple(forces, "dd", &w.slide_force, &w.spin_force)) return NULL;
-
-    Geometry g;
-    double sizes[N_GEOMETRY];
-    if (!PyTuple_Check(geometry) || PyTuple_GET_SIZE(geometry) != N_GEOMETRY)
-        return PyErr_Format(PyExc_ValueError, "geometry must be a tuple of %d numbers", N_GEOMETRY);
-    for (int i = 0; i < N_GEOMETRY; i++) {
-        sizes[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(geometry, i));
-        if (PyErr_Occurred()) return NULL;
-        if (!(isfinite(sizes[i]) && sizes[i] > 0)) return PyErr_Format(PyExc_ValueError, "geometry[%d] must be a positive number", i);
-    }
-    g.half_width = sizes[0];
-    g.toy_radius = sizes[1];
-    g.head_radius = sizes[2];
-    g.handle_radius = sizes[3];
-    g.slack = sizes[4];
-    g.head_touch = g.toy_radius + g.head_radius + g.slack;
-    g.handle_touch = g.toy_radius + g.handle_radius + g.slack;
-    g.travel_unit = sizes[5];
-    g.by_time = by_time;
-    g.dt = dt;
+    if (w.collides.mask == 0 || w.passes_over.mask != 0)
+        return PyErr_Format(PyExc_ValueError, "collides must have a mask and passes_over none (swapped?)");
 
     Py_buffer views[N_ARRAYS], contacts;
-    int held = 0, have_contacts = 0;
+    int held = 0, have_contacts = 0, failed = 0;
     PyObject *result = NULL;
     /* The batch's shape from pose (B, T, 3) and toy0 (B, 2). */
     Py_ssize_t batch, steps;
     {
         Py_buffer toy0, pose;
         if (PyObject_GetBuffer(arrays[0], &toy0, PyBUF_ND) < 0) return NULL;
-        batch = toy0.ndim == 2 ? toy0.shape[0] : -1;
+        batch = toy0.ndim == 2 && toy0.shape[1] == 2 ? toy0.shape[0] : -1;
         PyBuffer_Release(&toy0);
         if (PyObject_GetBuffer(arrays[1], &pose, PyBUF_ND) < 0) return NULL;
         steps = pose.ndim == 3 && pose.shape[0] == batch && pose.shape[2] == 3 ? pose.shape[1] : -1;
@@ -453,7 +521,7 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
         Py_ssize_t count = a->short_by_one < 0 ? a->per_step * batch : a->per_step * batch * (steps - a->short_by_one);
         if (get(arrays[held], &views[held], count, a->kind, a->writable, a->name) < 0) goto done;
     }
-    if (get(contacts_obj, &contacts, 2, 'q', 1, "contacts") < 0) goto done;
+    if (get(contacts_obj, &contacts, N_CONTACTS, 'q', 1, "contacts") < 0) goto done;
     have_contacts = 1;
     w.contacts = contacts.buf;
     const double *toy0 = views[0].buf;
@@ -461,7 +529,7 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
      * physics._World); pymunk's collision callbacks take the GIL themselves, as they do
      * when its cffi layer calls chipmunk (cffi releases the GIL around a C call). */
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t b = 0; b < batch; b++) {
+    for (Py_ssize_t b = 0; b < batch && !w.contacts[2]; b++) {
         Scene s = {
             .pose = (const double *)views[1].buf + 3 * steps * b,
             .low = (const uint8_t *)views[2].buf + steps * b,
@@ -475,11 +543,18 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args) {
         };
         double u = toy0[2 * b], v = toy0[2 * b + 1];
         if (!touched(&s, &g, u, v)) continue; /* the toy stays where it is: no scene built */
-        reset(&w, s.pose, u, v);
+        if (reset(&w, s.pose, u, v) < 0) {
+            failed = 1;
+            break;
+        }
         simulate(&w, &s, &g, u, v);
     }
     clear(&w);
     Py_END_ALLOW_THREADS
+    if (failed) {
+        PyErr_SetString(PyExc_MemoryError, "chipmunk could not allocate a scene's friction joints");
+        goto done;
+    }
     result = Py_NewRef(Py_None);
 done:
     if (have_contacts) PyBuffer_Release(&contacts);
@@ -489,9 +564,10 @@ done:
 
 /* The sizes and offsets the struct declarations above give: checked against pymunk's cffi. */
 static PyObject *py_layout(PyObject *Py_UNUSED(self), PyObject *Py_UNUSED(unused)) {
-    return Py_BuildValue("{s:n,s:n,s:n,s:n}", "cpVect", (Py_ssize_t)sizeof(cpVect), "cpShapeFilter", (Py_ssize_t)sizeof(cpShapeFilter),
+    return Py_BuildValue("{s:n,s:n,s:n,s:n,s:n,s:i,s:i}", "cpVect", (Py_ssize_t)sizeof(cpVect), "cpShapeFilter", (Py_ssize_t)sizeof(cpShapeFilter),
                          "cpShapeFilter.categories", (Py_ssize_t)offsetof(cpShapeFilter, categories), "cpShapeFilter.mask",
-                         (Py_ssize_t)offsetof(cpShapeFilter, mask));
+                         (Py_ssize_t)offsetof(cpShapeFilter, mask), "cpBodyType", (Py_ssize_t)sizeof(cpBodyType), "CP_BODY_TYPE_DYNAMIC",
+                         (int)CP_BODY_TYPE_DYNAMIC, "CP_BODY_TYPE_KINEMATIC", (int)CP_BODY_TYPE_KINEMATIC);
 }
 
 static PyObject *names(const char **list, Py_ssize_t n) {
@@ -508,8 +584,8 @@ static PyObject *names(const char **list, Py_ssize_t n) {
 }
 
 static PyMethodDef methods[] = {
-    {"simulate", py_simulate, METH_VARARGS, simulate_doc},
-    {"layout", py_layout, METH_NOARGS, "Sizes and offsets of the chipmunk structs as this module declares them."},
+    {"simulate", (PyCFunction)(void (*)(void))py_simulate, METH_VARARGS | METH_KEYWORDS, simulate_doc},
+    {"layout", py_layout, METH_NOARGS, "Sizes and offsets of the chipmunk structs, and the body types, as this module declares them."},
     {NULL, NULL, 0, NULL},
 };
 

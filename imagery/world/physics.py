@@ -1,8 +1,10 @@
 """The table's physics: a planar pymunk scene per sample, the rake driven by forward kinematics.
 
 Physics
-    Each sample of a batch is its own scene, integrated on its own (its outcome
-    does not depend on the rest of the batch, nor on the scenes before it); steps
+    Each sample of a batch is its own scene, integrated on its own, from a state
+    equal to a new world's (its outcome does not depend on the rest of the batch,
+    on the scenes the thread simulated before it, nor on the thread:
+    :meth:`_World.reset`); steps
     in which the rake cannot reach the resting toy change nothing and are not
     simulated, and a scene in which it never touches the toy is not built at all.
     The rake is a kinematic body with two colliding parts: the head bar and
@@ -31,13 +33,23 @@ Compiled
     up each scene and the stepping loop are compiled (``_stepping.c``, built by
     ``pip install`` where there is a C compiler); :meth:`Table._simulate_reference`,
     in numpy and Python, is their specification and runs where they were not built
-    (:data:`COMPILED`).
+    (:data:`COMPILED`).  A loop that was built but cannot be used (it does not import,
+    or declares chipmunk unlike this pymunk) is reported by a :class:`RuntimeWarning`.
+Collision callbacks
+    The rake-toy contacts are counted by two Python callbacks (pymunk's, called by
+    chipmunk during a step; the compiled loop lets go of the GIL and cffi takes it
+    again for them).  cffi would print an exception raised in one and carry on, so
+    they catch it (a KeyboardInterrupt, a signal handler's exception): the scene
+    stops after that control step, and the rollout raises it (:meth:`_World.failed`).
 """
 
 from __future__ import annotations
 
+import functools
+import importlib.util
 import math
 import threading
+import warnings
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -51,8 +63,8 @@ from .frames import RakeState, TableConfig, _part_distances, table_direction, to
 
 try:
     from . import _stepping
-except ImportError:  # installed without a C compiler (see setup.py)
-    _stepping = None
+except ImportError as error:  # installed without a C compiler (see setup.py), or built for another Python
+    _stepping, _IMPORT_ERROR = None, error
 
 __all__ = ["Table", "Rollout", "COMPILED"]
 
@@ -77,21 +89,33 @@ def _compiled_loop():
     if wanted == "reference":
         return None
     if _stepping is None:
-        if wanted == "compiled":
-            raise ValueError(NOT_BUILT)
-        return None
-    ffi, lib = _chipmunk.ffi, _chipmunk.lib
-    expected = {
-        "cpVect": ffi.sizeof("cpVect"),
-        "cpShapeFilter": ffi.sizeof("cpShapeFilter"),
-        "cpShapeFilter.categories": ffi.offsetof("cpShapeFilter", "categories"),
-        "cpShapeFilter.mask": ffi.offsetof("cpShapeFilter", "mask"),
-    }
-    signatures = tuple(ffi.typeof(getattr(lib, name, None) or ffi.NULL).cname for name in _stepping.FUNCTIONS)
-    if _stepping.layout() == expected and signatures == _stepping.SIGNATURES:
-        return _stepping
+        if importlib.util.find_spec(f"{__package__}._stepping") is None:  # not built
+            if wanted == "compiled":
+                raise ValueError(NOT_BUILT)
+            return None
+        problem = f"does not import ({_IMPORT_ERROR})"
+    else:
+        ffi, lib = _chipmunk.ffi, _chipmunk.lib
+        expected = {
+            "cpVect": ffi.sizeof("cpVect"),
+            "cpShapeFilter": ffi.sizeof("cpShapeFilter"),
+            "cpShapeFilter.categories": ffi.offsetof("cpShapeFilter", "categories"),
+            "cpShapeFilter.mask": ffi.offsetof("cpShapeFilter", "mask"),
+            "cpBodyType": ffi.sizeof("cpBodyType"),
+            "CP_BODY_TYPE_DYNAMIC": lib.CP_BODY_TYPE_DYNAMIC,
+            "CP_BODY_TYPE_KINEMATIC": lib.CP_BODY_TYPE_KINEMATIC,
+        }
+        signatures = tuple(ffi.typeof(getattr(lib, name, None) or ffi.NULL).cname for name in _stepping.FUNCTIONS)
+        if _stepping.layout() == expected and signatures == _stepping.SIGNATURES:
+            return _stepping
+        problem = "declares chipmunk unlike this pymunk's cffi layer"
     if wanted == "compiled":
-        raise ValueError("IMAGERY_PHYSICS=compiled, but imagery.world._stepping declares chipmunk unlike this pymunk's cffi layer")
+        raise ValueError(f"IMAGERY_PHYSICS=compiled, but imagery.world._stepping {problem}")
+    warnings.warn(
+        f"imagery.world._stepping was built but is not used: it {problem}; the reference physics in Python runs "
+        "instead (the same results, slower); reinstalling imagery rebuilds it",
+        RuntimeWarning, stacklevel=2,
+    )
     return None
 
 
@@ -197,8 +221,8 @@ class Table:
         return self.config.max_travel_fraction * thinnest, math.ceil(dt / self.config.max_substep - 1e-9)
 
     def _world(self) -> "_World":
-        """This thread's toy and rake, made once and reused by every scene: building them
-        cost more than most scenes' physics."""
+        """This thread's toy and rake, made once and reused by every scene, each of which
+        starts them as new (:meth:`_World.reset`): building them cost more than most scenes' physics."""
         world = getattr(self._local, "world", None)
         if world is None:
             world = self._local.world = _World(self.config)
@@ -207,9 +231,9 @@ class Table:
     def _scene(self, pose0: np.ndarray, toy0: np.ndarray) -> "_World":
         """One scene: the toy held by table friction at ``toy0``, the rake's head bar and handle at ``pose0``.
 
-        The thread's space, emptied and refilled with its parts reset to the scene's start
-        and new friction joints: nothing of an earlier scene (contacts, accumulated
-        impulses, the shapes' numbers) remains (:meth:`_World.reset`).
+        The thread's space, emptied and refilled with its bodies made new, placed at the
+        scene's start, and new friction joints: nothing of an earlier scene remains
+        (:meth:`_World.reset`).
         """
         world = self._world()
         world.reset(pose0, toy0)
@@ -306,11 +330,12 @@ class Table:
         world = self._world()
         world.clear()  # the compiled loop builds its scenes in an empty space, and leaves it empty
         unit, by_time = self._substep_bounds(dt)
-        geometry = (RAKE.head_width / 2, self.config.toy_radius, RAKE.head_radius, RAKE.handle_radius, _CONTACT_SLACK, unit)
         _LOOP.simulate(
-            world.addresses, _FILTERS[True], _FILTERS[False], world.contacts, world.friction_forces,
-            geometry, dt, by_time, toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out,
+            **world.loop_arguments, half_width=RAKE.head_width / 2, toy_radius=self.config.toy_radius, head_radius=RAKE.head_radius,
+            handle_radius=RAKE.handle_radius, slack=_CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt,
+            toy0=toy0, pose=pose, low=low, reach=reach, cos=cos, sin=sin, toy_out=toy_out, contact_out=contact_out, simulated_out=simulated_out,
         )
+        world.raise_failure()
 
     def _simulate_scene(self, world: "_World", scene: "_SceneData", near: np.ndarray, toy0, dt, toy_out, contact_out, simulated_out):
         """One scene in ``world``, stepped only where something can happen (``near`` (T-1,): the steps
@@ -328,7 +353,7 @@ class Table:
         """
         pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
         steps = pose.shape[0]
-        contacts = world.contacts  # [open rake-toy contacts, a contact began]
+        contacts = world.contacts  # [open rake-toy contacts, a contact began, a callback failed]
         # The stepping loop calls chipmunk through pymunk's cffi layer (``pymunk._chipmunk_cffi.lib``,
         # private, pinned by pymunk>=7,<8, tested by tests/test_world.py::test_skipped_steps_and_chipmunk_layer_change_nothing):
         # the same calls pymunk's setters and ``Space.step`` make, without their Python
@@ -392,6 +417,8 @@ class Table:
                 h = dt / k
                 for _ in range(k):
                     step(space_p, h)
+                if contacts[2]:  # a collision callback failed
+                    world.raise_failure()
                 touched.append(bool(contacts[1]))
                 p = toy_position(toy_p)
                 u, v = p.x, p.y
@@ -427,13 +454,31 @@ class _SceneData:
         return _SceneData(*(getattr(self, f.name)[b] for f in fields(self)))
 
 
+def _guarded(callback):
+    """A collision callback of :class:`_World` that keeps what it raises for the rollout to raise
+    (:meth:`_World.failed`): it runs inside chipmunk's step, where cffi would print the exception
+    and go on.  Anything: an asynchronous KeyboardInterrupt or a signal handler's exception can
+    come at any line."""
+
+    @functools.wraps(callback)
+    def guarded(world: "_World", *args) -> None:
+        try:
+            callback(world, *args)
+        except BaseException as error:
+            world.failed(error)
+
+    return guarded
+
+
 class _World:
     """The toy (a disc held by two friction joints) and the rake (a kinematic body with two
     segments: the head bar and the handle's low stretch), and the space their scenes run in."""
 
     def __init__(self, config: TableConfig):
         c = self.config = config
-        self.toy = pymunk.Body(c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
+        #: The toy's mass and moment, which :meth:`reset` gives its body anew.
+        self.toy_inertia = (c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
+        self.toy = pymunk.Body(*self.toy_inertia)
         self.disc = pymunk.Circle(self.toy, c.toy_radius)
         self.disc.friction = c.rake_friction
         self.disc.collision_type = _TOY
@@ -455,9 +500,11 @@ class _World:
         _chipmunk.lib.cpSpaceSetIterations(self.space._space, 20)
         self.space.on_collision(_TOY, _RAKE, begin=self._begin, separate=self._separate)
         self.joints: tuple = ()  # the current scene's friction joints
-        #: [open rake-toy contacts, a contact began]: the callbacks fire only when a contact
-        #: starts or ends; an array, so that the compiled loop reads it too.
-        self.contacts = np.zeros(2, dtype=np.int64)
+        #: [open rake-toy contacts, a contact began, a callback failed]: the callbacks fire
+        #: only when a contact starts or ends; an array, so that the compiled loop reads it too.
+        self.contacts = np.zeros(3, dtype=np.int64)
+        #: The exception a collision callback raised, until the rollout raises it (:meth:`raise_failure`).
+        self.failure: BaseException | None = None
         normal = c.table_friction * c.toy_mass * _GRAVITY
         #: The friction joints' maximum force (sliding) and torque (spinning).
         self.friction_forces = (normal, normal * c.toy_radius)
@@ -467,15 +514,39 @@ class _World:
                 "space": self.space._space, "table": self.table._body, "toy": self.toy._body, "disc": self.disc._shape,
                 "rake": self.rake._body, "head": self.head._shape, "handle": self.handle._shape,
             }
-            parts = [ffi.addressof(lib, f) for f in _LOOP.FUNCTIONS] + [objects[name] for name in _LOOP.OBJECTS]
-            self.addresses = tuple(int(ffi.cast("uintptr_t", x)) for x in parts)
+            parts = {f: ffi.addressof(lib, f) for f in _LOOP.FUNCTIONS} | {name: objects[name] for name in _LOOP.OBJECTS}
+            #: The compiled loop's arguments that describe this world, by name (``_stepping.simulate``).
+            self.loop_arguments = {
+                "addresses": {name: int(ffi.cast("uintptr_t", x)) for name, x in parts.items()},
+                "collides": _FILTERS[True], "passes_over": _FILTERS[False], "contacts": self.contacts,
+                "slide_force": self.friction_forces[0], "spin_force": self.friction_forces[1],
+                "toy_mass": self.toy_inertia[0], "toy_moment": self.toy_inertia[1],
+            }
 
+    @_guarded
     def _begin(self, _arbiter, _space, _data) -> None:
         self.contacts[0] += 1
         self.contacts[1] = 1
 
+    @_guarded
     def _separate(self, _arbiter, _space, _data) -> None:
         self.contacts[0] -= 1
+
+    def failed(self, error: BaseException) -> None:
+        """A collision callback raised ``error``: the scene stops after this control step (both
+        loops read ``contacts[2]``) and the rollout raises the first such error."""
+        if self.failure is None:
+            self.failure = error
+        self.contacts[2] = 1
+
+    def raise_failure(self) -> None:
+        """Raise what a collision callback raised, if one did (the world is then ready for new scenes)."""
+        if not self.contacts[2]:
+            return
+        error, self.failure = self.failure, None
+        self.contacts[2] = 0
+        self.clear()
+        raise error
 
     def clear(self) -> None:
         """The current scene taken out of the space, which is then empty.  Through chipmunk's
@@ -493,16 +564,36 @@ class _World:
         self.joints = ()
 
     def reset(self, pose0: np.ndarray, toy0: np.ndarray) -> None:
-        """The space emptied and refilled with the parts reset to a scene's start and new
-        friction joints: nothing of an earlier scene remains.  Removing the shapes removes
-        their contacts (and accumulated impulses) and the new joints hold none; the shapes
-        are numbered from 0 again, as in a new space (chipmunk files shapes in hash sets by
-        number: renumbered, every scene files them alike).  A new space per scene gives the
-        same outcomes bit for bit (tests/test_world.py) and cost more than most scenes' physics."""
+        """The space emptied and refilled as a new world at a scene's start: nothing of an
+        earlier scene remains, so a scene's outcome does not depend on what the thread
+        simulated before (tests/test_stepping.py checks it against new worlds).
+
+        - The bodies are made new where they are, by ``cpBodyInit``, which is what
+          ``cpBodyNew`` (so ``pymunk.Body``) does to new memory; then typed and given back
+          pymunk's handle, as pymunk does.  Setting their positions and velocities is not
+          enough: chipmunk keeps a body's bias velocities (the push out of an overlap,
+          used at the next step) and idle time, and these made 40 in 110 pairs of scenes
+          differ by up to 0.6 um, 54 of 152 in another count by 0.93 mm.
+        - Removing the shapes removes their contacts (and accumulated impulses); their own
+          state (bounding box, transformed ends) is recomputed as they are added, the
+          handle's ends and the filters are set, and the joints are new.  The shapes are
+          numbered from 0 again, as in a new space (chipmunk files shapes in hash sets by
+          number), and the space forgets the last time step (which scales the impulses it
+          carries over, all new ones here).
+        A new space per scene cost more than most scenes' physics."""
         cp, space = _chipmunk.lib, self.space._space
         self.clear()
         cp.cpSpaceSetShapeIDCounter(space, 0)
+        cp.cpSpaceSetCurrentTimeStep(space, 0.0)
         toy, rake = self.toy._body, self.rake._body
+        handle = cp.cpBodyGetUserData(toy)
+        cp.cpBodyInit(toy, *self.toy_inertia)
+        cp.cpBodySetUserData(toy, handle)
+        handle = cp.cpBodyGetUserData(rake)
+        cp.cpBodySetType(rake, cp.CP_BODY_TYPE_DYNAMIC)  # cpBodyInit sets a mass: chipmunk refuses that on a kinematic body
+        cp.cpBodyInit(rake, 0.0, 0.0)  # as cpBodyNewKinematic does
+        cp.cpBodySetType(rake, cp.CP_BODY_TYPE_KINEMATIC)
+        cp.cpBodySetUserData(rake, handle)
         cp.cpBodySetPosition(toy, tuple(toy0.tolist()))
         cp.cpBodySetAngle(toy, 0.0)
         cp.cpBodySetVelocity(toy, (0.0, 0.0))
