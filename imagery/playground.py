@@ -156,7 +156,8 @@ class Playground:
         and ``seen_after``, each movement remembered once made.
 
         Exact: the physics and the camera are deterministic and a sample's outcome does
-        not depend on the rest of its batch (tests/test_playground.py), so a movement
+        not depend on the rest of its batch (tests/test_playground.py) nor on what the
+        thread simulated before (tests/test_stepping.py), so a movement
         already made from the same state (the same bits) is not simulated again, and
         those that are new are performed as one batch.  Stage B repeats a few movements
         from a few states hundreds of times.  Keeps :data:`END_STATES_KEPT` end states.

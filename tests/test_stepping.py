@@ -153,6 +153,108 @@ def test_threads_roll_out_at_once_as_one_thread_alone(exploration):
         assert torch.equal(r.toy, expected.toy) and torch.equal(r.contact, expected.contact), k
 
 
+@pytest.fixture(params=["compiled", "reference"])
+def backend(request, monkeypatch):
+    """Each test run on both physics: the compiled loop (where built) and the reference."""
+    if request.param == "compiled" and not physics.COMPILED:
+        pytest.skip("the compiled physics was not built or IMAGERY_PHYSICS=reference")
+    if request.param == "reference":
+        monkeypatch.setattr(physics, "_LOOP", None)
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def play():
+    """30 movements of random play (as in the random-play test above), the toy anywhere within
+    2 cm of its start: 14 touch the toy, some still push it as they end."""
+    from imagery.development import smart_moves
+    from imagery.motor import sample
+    from imagery.playground import N_BASIS, N_JOINTS, shared_playground
+
+    pg = shared_playground()
+    generator = torch.Generator().manual_seed(5)
+    covariance = torch.cat([torch.full((N_JOINTS,), 0.3**2), torch.full((N_JOINTS * N_BASIS,), 120.0**2)])
+    theta = torch.cat([sample(mean, covariance, 10, generator) for mean in smart_moves(pg.dmp, 3, 0.5, 1.0, generator)])
+    q = pg.trajectories(theta, pg.posture(torch.randint(1, 5, (len(theta),), generator=generator)))
+    toy = torch.tensor(pg.table.config.toy_start, dtype=torch.float64) + 0.04 * (torch.rand(len(theta), 2, generator=generator, dtype=torch.float64) - 0.5)
+    return pg, q, toy
+
+
+def _same_outcome(r, b: int, alone, what: str) -> None:
+    """Row ``b`` of rollout ``r`` is bit for bit the one-movement rollout ``alone``."""
+    for name in ("toy", "contact", "substeps"):
+        assert torch.equal(getattr(r, name)[b], getattr(alone, name)[0]), f"{what}: {name}"
+
+
+def test_a_movement_does_not_depend_on_what_was_simulated_before(play, backend):
+    """Against each movement rolled out alone in a new table (a new world): the same bits after
+    another movement (in one batch, and one rollout after another in the same thread's world),
+    in any order within a batch, and with a batch split over several threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pg, q, toy = play
+    dt, n = pg.dmp.dt, len(q)
+
+    def fresh(rows):
+        return Table(pg.arm, pg.table.config).rollout(q[rows], dt, toy_start=toy[rows])
+
+    alone = [fresh([j]) for j in range(n)]
+    pushing = [j for j in range(n) if bool(alone[j].touched.any())]
+    assert len(pushing) >= 12 and sum(float(alone[j].displacement.norm()) > 1e-3 for j in pushing) >= 8, "the movements should push the toy"
+    rng = np.random.default_rng(0)
+    # After every movement that touches the toy, three others (a movement that ends pushing the
+    # toy is what left state behind: 23 of the 182 pairs of these came out differently).
+    pairs = [(i, j) for i in pushing for j in rng.choice([j for j in pushing if j != i], 3, replace=False)]
+    for i, j in pairs:  # j after i, in one batch
+        _same_outcome(fresh([i, j]), 1, alone[j], f"{j} after {i}")
+    table = Table(pg.arm, pg.table.config)
+    for k, j in enumerate(rng.choice(pushing, 30)):  # one rollout after another, in one world
+        _same_outcome(table.rollout(q[[j]], dt, toy_start=toy[[j]]), 0, alone[j], f"rollout {k}, movement {j}")
+    for _ in range(2):  # any order
+        order = rng.permutation(n)
+        r = fresh(order)
+        for b, j in enumerate(order):
+            _same_outcome(r, b, alone[j], f"movement {j} at {b}")
+    shared = Table(pg.arm, pg.table.config)  # one table, a world per thread
+    parts = np.array_split(rng.permutation(n), 4)
+    with ThreadPoolExecutor(4) as pool:
+        outcomes = list(pool.map(lambda rows: shared.rollout(q[rows], dt, toy_start=toy[rows]), parts))
+    for rows, r in zip(parts, outcomes):
+        for b, j in enumerate(rows):
+            _same_outcome(r, b, alone[j], f"movement {j} in a thread")
+
+
+def test_an_exception_in_a_collision_callback_is_raised_by_the_rollout(play, backend, monkeypatch, capfd):
+    """The contacts are counted by Python callbacks inside chipmunk's step (which the compiled
+    loop runs without the GIL; cffi takes it for them).  cffi would print what one raises and
+    go on; instead the scene stops and the rollout raises it (a KeyboardInterrupt here, as Ctrl+C
+    or a signal handler would raise it there), on both physics.  The table then rolls out as new."""
+    pg, q, toy = play
+    interrupt = KeyboardInterrupt("while the rake pushed the toy")
+    count = physics._World._begin.__wrapped__
+    failures = []
+
+    def failing_once(world, *args):
+        count(world, *args)
+        if not failures:
+            failures.append(interrupt)
+            raise interrupt
+
+    monkeypatch.setattr(physics._World, "_begin", physics._guarded(failing_once))
+    table = Table(pg.arm, pg.table.config)
+    with pytest.raises(KeyboardInterrupt) as raised:
+        table.rollout(q, pg.dmp.dt, toy_start=toy)
+    assert raised.value is interrupt and failures == [interrupt]
+    assert "cffi callback" not in capfd.readouterr().err  # not printed and passed over
+    world = table._world()
+    assert not any(_in_space(world)) and world.failure is None and not world.contacts[2]
+    again = table.rollout(q, pg.dmp.dt, toy_start=toy)  # the same world, its callback now plain
+    expected = Table(pg.arm, pg.table.config).rollout(q, pg.dmp.dt, toy_start=toy)
+    assert bool(expected.touched.any())
+    for name in ("toy", "contact", "substeps"):
+        assert torch.equal(getattr(again, name), getattr(expected, name)), name
+
+
 def _in_space(world) -> list[bool]:
     """Whether each of the world's parts is in its space, as chipmunk sees it."""
     import pymunk._chipmunk_cffi as chipmunk
