@@ -63,6 +63,8 @@ from .frames import RakeState, TableConfig, _part_distances, table_direction, to
 
 try:
     from . import _stepping
+
+    _IMPORT_ERROR = None
 except ImportError as error:  # installed without a C compiler (see setup.py), or built for another Python
     _stepping, _IMPORT_ERROR = None, error
 
@@ -349,7 +351,8 @@ class Table:
         step that can.  (The near steps before the first contact are simulated too:
         chipmunk pairs the shapes as their bounding boxes meet, and the order of the
         pairs, so of simultaneous contacts, depends on when that was.)  Every scene
-        is integrated on its own, so a sample's outcome does not depend on its batch.
+        is integrated on its own, from a new world's state (:meth:`_World.reset`), so a
+        sample's outcome does not depend on its batch, nor on what the thread simulated before.
         """
         pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
         steps = pose.shape[0]
@@ -571,9 +574,10 @@ class _World:
         - The bodies are made new where they are, by ``cpBodyInit``, which is what
           ``cpBodyNew`` (so ``pymunk.Body``) does to new memory; then typed and given back
           pymunk's handle, as pymunk does.  Setting their positions and velocities is not
-          enough: chipmunk keeps a body's bias velocities (the push out of an overlap,
-          used at the next step) and idle time, and these made 40 in 110 pairs of scenes
-          differ by up to 0.6 um, 54 of 152 in another count by 0.93 mm.
+          enough: chipmunk keeps a body's bias velocities (its push out of an overlap,
+          applied at the next step), which made a scene that followed one ending in
+          contact come out otherwise (23 of 182 pairs of random play; 54 of 152 pairs,
+          by up to 0.93 mm, in issue 23).
         - Removing the shapes removes their contacts (and accumulated impulses); their own
           state (bounding box, transformed ends) is recomputed as they are added, the
           handle's ends and the filters are set, and the joints are new.  The shapes are
