@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar
 
-__all__ = ["Design", "DESIGNS", "register", "design_of", "dispatch", "write_figure"]
+__all__ = ["Design", "DESIGNS", "register", "design_of", "write_figure"]
 
 
 class Design:
@@ -62,11 +62,6 @@ def register(cls: type[Design]) -> type[Design]:
 def design_of(config) -> Design:
     """The design an experiment config names."""
     return DESIGNS[config.design]
-
-
-def dispatch(config, job) -> tuple[dict, bytes]:
-    """What a worker runs: ``job`` by its config's design."""
-    return design_of(config).run_job(config, job)
 
 
 def write_figure(path: Path, fig) -> Path:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import signal
-import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -17,56 +16,23 @@ from .. import limits
 from ..config import ConfigError
 from ..limits import show
 from ..workers import worker_context
-from .design import ExperimentConfig, Job, conditions
-from .designs import design_of, dispatch
+from .design import ExperimentConfig, Job
+from .designs import design_of
 from .lock import locked
 from .storage import identify, prepare, store
 
 __all__ = ["ExperimentInterrupted", "SCHEDULER_TIMEOUT", "STOP_GRACE", "connect", "run", "run_job", "worker_context"]
 
 def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
-    """Develop and test one infant: (its results, its checkpoint's bytes).  Runs in a worker.
+    """What a worker runs: ``job`` by its config's design (:meth:`~imagery.experiment.designs.Design.run_job`),
+    returning (its record, its checkpoint's bytes).
 
     The worker touches no shared files: the caller writes what it returns, so a
     Dask worker needs no access to the output folder and a killed worker leaves
-    nothing half-written.
+    nothing half-written.  The pools look this name up when they submit, so a test
+    may replace it (``tests/_faulty.py``).
     """
-    import torch
-
-    from .. import sequencing
-    from ..abilities import abilities
-    from ..infant import Infant
-
-    torch.set_num_threads(1)  # small tensors: one thread per worker process is fastest
-    infant = Infant(job.age_months, job.seed, config.infant).develop()
-    can = abilities(infant)
-    with tempfile.TemporaryDirectory(prefix="imagery-") as scratch:
-        checkpoint = infant.save(Path(scratch) / f"{job.name}.safetensors")
-        results = []
-        for trials, child, posture in conditions(config, job):
-            if not infant.skills:  # play found no event: nothing to do but fail every test
-                results.append({
-                    "training_trials": trials, "child": child, "posture": posture, "successes": 0, "tests": config.tests,
-                    "paths": dict.fromkeys(sequencing.PATHS, 0),
-                })
-                continue
-            subject = infant.copy()  # every condition starts from the developed infant
-            sequencing.train(subject, child, posture, trials)
-            outcome = sequencing.evaluate(subject, child, posture, config.tests)
-            results.append({
-                "training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials,
-                "paths": outcome.paths(),
-            })
-        data = checkpoint.read_bytes()
-    record = {
-        "job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed,
-        "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "results": results,
-        "abilities": {
-            "has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"],
-            "posture4": can["posture4"], "discarded": len(infant.discarded),
-        },
-    }
-    return record, data
+    return design_of(config).run_job(config, job)
 
 
 class ExperimentInterrupted(Exception):
@@ -222,7 +188,7 @@ def _local(config, todo, workers, on_done, signals, retries=1):
         futures = {}
         try:
             for job in jobs_:
-                futures[pool.submit(dispatch, config, job)] = job
+                futures[pool.submit(run_job, config, job)] = job
             for future in as_completed(futures):
                 job = futures[future]
                 handled.add(future)
@@ -279,7 +245,7 @@ def _dask(config, todo, client, on_done, signals, retries=1):
     from dask.distributed import as_completed
 
     failed: dict[str, str] = {}
-    futures = {client.submit(dispatch, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
+    futures = {client.submit(run_job, config, job, key=f"imagery-{job.name}-{job.seed}", retries=retries, pure=False): job for job in todo}
     handled = set()
     try:
         for future in as_completed(futures):
