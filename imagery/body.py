@@ -34,8 +34,11 @@ The chest frame of this model: ``x`` points to the robot's left, ``y`` up,
 
 from __future__ import annotations
 
+import importlib
 import logging
+import sys
 import threading
+import types
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -318,6 +321,46 @@ class FoldedChain:
         return tuple(b[:size] for b in kept[key])
 
 
+
+class _Deferred(types.ModuleType):
+    """A module imported when one of its attributes is first read (``matplotlib.pyplot``
+    as pytorch_kinematics' IK module holds it: it plots only when asked to)."""
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):  # the import system's probes (__path__, ...): not a package
+            raise AttributeError(name)
+        if self.__name__ == "matplotlib" and name in ("pyplot", "cm"):
+            return _Deferred(f"matplotlib.{name}")
+        return getattr(importlib.import_module(self.__name__), name)
+
+
+_KINEMATICS_LOCK = threading.Lock()
+
+
+def _kinematics() -> types.ModuleType:
+    """The ``pytorch_kinematics`` package, imported without ``matplotlib.pyplot``.
+
+    Its ``__init__`` imports its IK module, which imports ``matplotlib.pyplot`` for a
+    debug plot: about 1.3 s (more on a busy machine) of a first infant's start-up,
+    for nothing this model draws.  While the package is first imported,
+    ``matplotlib`` (or, if already imported, ``matplotlib.pyplot``) is a
+    :class:`_Deferred` stand-in in ``sys.modules``, removed afterwards: the IK
+    module keeps the stand-in, which imports the real module if it ever plots, and
+    everyone else imports matplotlib as usual.
+    """
+    with _KINEMATICS_LOCK:
+        if "pytorch_kinematics" in sys.modules:
+            return sys.modules["pytorch_kinematics"]
+        name = next((n for n in ("matplotlib", "matplotlib.pyplot") if n not in sys.modules), None)
+        stand_in = _Deferred(name) if name is not None else None
+        if stand_in is not None:
+            sys.modules[name] = stand_in
+        try:
+            return importlib.import_module("pytorch_kinematics")
+        finally:
+            if stand_in is not None and sys.modules.get(name) is stand_in:
+                del sys.modules[name]
+
 class Arm:
     """The iCub right arm with the rake: joint names, limits and batched forward kinematics.
 
@@ -345,8 +388,7 @@ class Arm:
         self._chains: dict[tuple[str, torch.dtype, torch.device], object] = {}
 
     def _serial_chain(self, link: str):
-        import pytorch_kinematics as pk
-
+        pk = _kinematics()
         logging.getLogger("pytorch_kinematics").setLevel(logging.ERROR)
         return pk.build_serial_chain_from_urdf(self._urdf, end_link_name=link, root_link_name=ROOT_LINK)
 

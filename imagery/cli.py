@@ -189,8 +189,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
 
     p = command("demo", "roll out movements and write pictures of the body, the camera and the postures",
-                "Writes postures.png, camera.png, skills.png, affordances.png (after a short play session of a "
-                "22-month infant) and rollout.gif, an animation of one of its movements.")
+                "Writes postures.png, camera.png, and, of the shipped 22-month infant, skills.png, affordances.png "
+                "and rollout.gif, an animation of its pull from posture 1.")
     p.add_argument("--out", type=_path, default="runs/demo", metavar="DIR", help="output folder (default: runs/demo)")
 
     p = command("bench", "benchmark the rollout and the infant (speed targets)",
@@ -374,7 +374,7 @@ def _demo(args) -> int:
     from .experiment import check_output_folder
 
     check_output_folder(Path(args.out), "--out")  # before rendering anything
-    for path in demo(Path(args.out)):
+    for path in demo(Path(args.out)).paths:
         print(f"wrote {path}")
     return 0
 

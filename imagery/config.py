@@ -22,6 +22,7 @@ from .brain import DeltaRuleConfig, QConfig, SOMConfig
 from .development import DevelopmentConfig
 from .events import EventConfig
 from .limits import MAX_SHOWN, ConfigError, show
+from .playground import DEFAULT_SKILL_GOALS, SKILL_GOALS
 from .sequencing import SequencingConfig
 from .vision import CameraConfig
 from .world import TableConfig
@@ -53,7 +54,7 @@ class InfantConfig:
     #: (an absolute goal is already reached), and with the handle colliding, the solid
     #: table and the extra DMPs the two readings gave hooks in 0 and 1 of 4 22-month
     #: infants (seeds 0-3), too few to prefer the seed's; the ablation compares them.
-    skill_goals: str = "offset"
+    skill_goals: str = DEFAULT_SKILL_GOALS
     table: TableConfig = field(default_factory=TableConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     events: EventConfig = field(default_factory=EventConfig)
@@ -67,8 +68,8 @@ class InfantConfig:
     def __post_init__(self):
         if self.detectors not in DETECTOR_CHOICES:
             raise ConfigError(f"detectors must be one of {', '.join(DETECTOR_CHOICES)}, got {self.detectors!r}")
-        if self.skill_goals not in ("absolute", "offset"):
-            raise ConfigError(f"skill_goals must be 'absolute' or 'offset', got {self.skill_goals!r}")
+        if self.skill_goals not in SKILL_GOALS:
+            raise ConfigError(f"skill_goals must be one of {', '.join(SKILL_GOALS)}, got {self.skill_goals!r}")
 
 
 def to_dict(config) -> dict:

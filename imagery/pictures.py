@@ -26,6 +26,7 @@ alone is drawn.
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,7 @@ import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle
+from matplotlib.patches import Circle, Rectangle
 
 from . import tasks
 from .body import JOINT_NAMES, RAKE, arm_meshes
@@ -50,7 +51,10 @@ __all__ = [
     "skills_figure",
     "affordance_figure",
     "rollout_animation",
+    "animate",
     "experiment_figure",
+    "experiment_caption",
+    "infant_title",
     "save",
 ]
 
@@ -83,6 +87,26 @@ def save(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
 
 def _numpy(x) -> np.ndarray:
     return x.detach().cpu().double().numpy() if isinstance(x, torch.Tensor) else np.asarray(x, dtype=np.float64)
+
+
+def infant_title(infant) -> str:
+    """What a picture of ``infant`` shows, for its title: age, seed, and every option of its
+    config that differs from the default (dotted names), so that a variant is never
+    mistaken for the default infant; "not developed" before stage A."""
+    from .config import InfantConfig, to_dict
+
+    def flat(data: dict, prefix: str = "") -> dict:
+        out = {}
+        for key, value in data.items():
+            out.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+        return out
+
+    ours, default = flat(to_dict(infant.config)), flat(to_dict(InfantConfig()))
+    changed = [f"{name}={ours[name]}" for name in ours if ours[name] != default.get(name)]
+    title = f"{infant.age_months}-month infant (seed {infant.seed})"
+    if not infant.developed:
+        title += ", not developed"
+    return title + (f", config: {', '.join(changed)}" if changed else ", default config")
 
 
 def _scenes(q, toy) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,14 +151,18 @@ def _disc(centre, radius, h=0.0, n=40) -> np.ndarray:
     return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), np.full(n, h)], -1)
 
 
-def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float = 32.0, azim: float = -128.0) -> Figure:
+def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float = 32.0, azim: float = -128.0,
+               top_view: bool = False) -> Figure:
     """The arm holding the rake over the table, one 3D panel per configuration.
 
     ``q`` (7,) or (K, 7) joint configurations, ``toy`` (2,) or (K, 2) toy
     positions.  Each panel shows, in table coordinates: the skeleton of the link
     origins (grey), the iCub meshes when ``meshes`` and they are available, RGB
     axes of the hand frame, the green rake (handle and head bar), the table patch
-    the camera sees, the red toy and the dashed reach zone.
+    the camera sees, the red toy and the dashed reach zone.  With ``top_view``, a
+    second row shows each scene from above (the table as the camera frames it,
+    ``u`` up the page): where the rake's head lies against the toy, which the 3D
+    view's perspective hides.
     """
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
@@ -150,9 +178,10 @@ def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float
     u0, u1, v0, v1 = camera.view
     lim_u, lim_v, lim_h = (min(u0, -0.1), u1), (v0, max(v1, 0.12)), (0.0, 0.36)
     k = q.shape[0]
-    fig = _canvas((5.2 * k, 5.0))
+    rows = 2 if top_view else 1
+    fig = _canvas((5.2 * k, 5.0 + 4.6 * (rows - 1)))
     for i in range(k):
-        ax = fig.add_subplot(1, k, i + 1, projection="3d")
+        ax = fig.add_subplot(rows, k, i + 1, projection="3d")
         ax.computed_zorder = False
         # Table: the patch of table the camera sees.
         corners = np.array([[u0, v0, 0], [u1, v0, 0], [u1, v1, 0], [u0, v1, 0]])
@@ -200,8 +229,33 @@ def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float
         ax.set_title(titles[i], fontsize=10)
         if i == 0:
             ax.legend(loc="upper left", fontsize=7, frameon=False)
-    fig.subplots_adjust(left=0.0, right=1.0, wspace=0.12, bottom=0.02, top=0.95)
+        if top_view:
+            _top_panel(fig.add_subplot(rows, k, k + i + 1), playground, {n: f[i] for n, f in frames.items()}, links, t,
+                       f"{titles[i]}\nfrom above", legend=(i == 0))
+    fig.subplots_adjust(left=0.0 if not top_view else 0.04, right=1.0, wspace=0.12 if not top_view else 0.25,
+                        hspace=0.12, bottom=0.02 if not top_view else 0.05, top=0.95)
     return fig
+
+
+def _top_panel(ax, playground, frames: dict, links, toy: np.ndarray, title: str, legend: bool) -> None:
+    """One scene seen from above, in table coordinates (``frames``: each link's (4, 4) pose there):
+    the arm's link origins, the rake's handle and head bar, the toy and the reach zone."""
+    table, view = playground.table.config, playground.camera.config.view
+    u0, u1, v0, v1 = view
+    ax.add_patch(Rectangle((v0, u0), v1 - v0, u1 - u0, fc=(*_TABLE_RGB, 0.35), ec=(*_TABLE_RGB, 0.9), zorder=0, label="table the camera sees"))
+    ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1, label="reach zone"))
+    ax.add_patch(Circle(toy[::-1], table.toy_radius, fc=_TOY_RGB, ec="darkred", zorder=4, gid="top:toy", label="toy"))
+    origins = np.stack([frames[n][:3, 3] for n in links])
+    ax.plot(origins[:, 1], origins[:, 0], "-o", color=_SKELETON, lw=3, ms=4, zorder=2, gid="top:arm", label="arm (link origins)")
+    head, grip = frames["rake_head"], frames["rake_handle"][:3, 3]
+    across = head[:3, 2] * RAKE.head_width / 2
+    ends = np.stack([head[:3, 3] - across, head[:3, 3] + across])
+    ax.plot([grip[1], head[1, 3]], [grip[0], head[0, 3]], color=_RAKE_RGB, lw=2, zorder=3, label="rake")
+    ax.plot(ends[:, 1], ends[:, 0], color=_RAKE_RGB, lw=5, solid_capstyle="butt", zorder=3, gid="top:rake-head")
+    _table_axes(ax, (min(u0, -0.1), u1, v0, max(v1, 0.12)))  # the shoulder too, as in the 3D view
+    ax.set_title(title, fontsize=10)
+    if legend:
+        ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
 
 
 # -- 2. what the camera sees ------------------------------------------------------------------
@@ -337,8 +391,8 @@ def skills_figure(infant) -> Figure:
         Line2D([], [], color="0.35", ls="--", label="reach zone"),
     ]
     fig.legend(handles=legend, loc="lower center", ncol=len(legend), fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
-    fig.suptitle(f"Skills of the {infant.age_months}-month infant (seed {infant.seed}): one row per skill, "
-                 "its rake-head path from each posture", fontsize=11)
+    fig.suptitle(textwrap.fill(f"Skills of the {infant_title(infant)}: one row per skill, its rake-head path from each posture", 110),
+                 fontsize=11)
     fig.subplots_adjust(left=0.12, right=0.99, bottom=0.9 / (1.0 + 2.3 * rows), top=1 - 0.95 / (1.0 + 2.3 * rows))
     return fig
 
@@ -354,12 +408,18 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
     :meth:`~imagery.playground.Playground.perform` (which runs the physics); every
     ``every``-th control step is a frame (matplotlib's PillowWriter).
     """
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    with torch.no_grad():
+        outcome = playground.perform(theta.reshape(1, -1), start.reshape(1, -1))
+    return animate(playground, outcome, path, title, every, fps, dpi)
 
+
+def animate(playground, outcome, path: str | Path, title: str = "", every: int = 5, fps: int = 20, dpi: int = 70) -> Path:
+    """Write a GIF of the first movement of ``outcome`` (what ``playground.perform`` returned),
+    as :func:`rollout_animation` draws it: what is animated is exactly that rollout."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
 
     table, view = playground.table.config, playground.camera.config.view
     with torch.no_grad():
-        outcome = playground.perform(theta.reshape(1, -1), start.reshape(1, -1))
         q = outcome.rollout.q[0, ::every].float()
         frames = playground.arm.frames(q, ARM_LINKS + ("rake_head",))
     joints = torch.stack([to_table(frames[link][:, :3, 3], table)[:, :2] for link in ARM_LINKS], 1).numpy()
@@ -374,7 +434,7 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
     handle = ax.plot([], [], color=_RAKE_RGB, lw=2)[0]
     bar = ax.plot([], [], color=_RAKE_RGB, lw=5, solid_capstyle="butt")[0]
     disc = ax.add_patch(Circle(toy[0][::-1], table.toy_radius, fc=_TOY_RGB, ec="0.2", zorder=5))
-    retrieved = bool(tasks.retrieved(outcome.toy_end, playground.table.config)[0])
+    retrieved = bool(tasks.retrieved(outcome.toy_end[:1], playground.table.config)[0])
     label = ax.text(0.02, 0.02, "", transform=ax.transAxes, fontsize=8)
     ax.set_title(title or f"a rollout, {len(q)} frames", fontsize=9)
     fig.tight_layout()
@@ -434,24 +494,28 @@ def affordance_figure(infant) -> Figure:
              "YlGnBu", "HIP activation (1 = known reachable)")
     left.set_xlabel("PMC neuron (DMP: its skill's event)", fontsize=8)
     right.set_xlabel("HIP neuron (event)", fontsize=8)
-    fig.suptitle(f"{infant.age_months}-month infant (seed {infant.seed}): activations on the four postures' views", fontsize=11, y=1.02)
+    fig.suptitle(textwrap.fill(f"{infant_title(infant)}: activations on the four postures' views", 140), fontsize=11, y=1.02)
     return fig
 
 
 # -- 5. the experiment -----------------------------------------------------------------------------
 
-def experiment_figure(table: list[dict]) -> Figure:
+def experiment_figure(table: list[dict], tests: int | None = None) -> Figure:
     """The experiment (:func:`imagery.experiment.run`'s ``figure.png``): success against age, one panel per simulation (rows) and posture (columns), with error bars.
 
+    ``table``: the rows of ``summary.csv`` (:func:`imagery.experiment.summarise`);
+    ``tests``: test trials per infant and condition, said in the caption when given.
     Each panel has the reactive and the planning child, each point its condition's
-    success rate with its 95% Wilson interval as an error bar (the two children side by
-    side, a little apart), and what infants do (Rat-Fischer et al. 2012) written in.
+    success rate with its 95% Wilson interval over the pooled test trials as an error
+    bar (the two children side by side, a little apart).  What infants do
+    (Rat-Fischer et al. 2012, as the thesis reports it) is written in, not plotted:
+    their success rates per age are not available here, and the caption says so.
     """
-    fig = _canvas((10, 7))
+    fig = _canvas((10, 7.6))
     axes = fig.subplots(2, 2, sharey=True, squeeze=False)
     rows = {"im": "Simulation 1: IM maturation\n(IM detectors grow with age)", "planning": "Simulation 2: planning maturation\n(training trials grow with age)"}
     columns = {1: "posture 1: tool behind toy", 4: "posture 4: tool far from toy"}
-    infants = {1: "infants: succeed from 14 months", 4: "infants: first spontaneous\nsuccesses at 18 months"}
+    infants = {1: "infants (not plotted): succeed from 14 months", 4: "infants (not plotted): first spontaneous\nsuccesses at 18 months"}
     styles = {"reactive": ("tab:blue", "o", -0.15), "planning": ("tab:orange", "s", 0.15)}
     for i, simulation in enumerate(SIMULATIONS):
         for j, posture in enumerate((1, 4)):
@@ -477,7 +541,23 @@ def experiment_figure(table: list[dict]) -> Figure:
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
     handles, labels = next((ax.get_legend_handles_labels() for row in axes for ax in row if ax.get_legend_handles_labels()[0]), ([], []))
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.tight_layout(rect=(0, 0.13, 1, 1))
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9, frameon=False)
+        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9, frameon=False, bbox_to_anchor=(0.5, 0.085))
+    fig.text(0.5, 0.005, experiment_caption(table, tests), ha="center", va="bottom", fontsize=8, color="0.2", wrap=True)
     return fig
+
+
+def experiment_caption(table: list[dict], tests: int | None = None) -> str:
+    """What each point of :func:`experiment_figure` is: n (infants per condition, tests per
+    infant), what the intervals are, and that the infants' own rates are not shown."""
+    sizes = sorted({int(r["n_infants"]) for r in table})
+    n = "no infants" if not sizes else f"n = {sizes[0]}" if len(sizes) == 1 else f"n = {sizes[0]}-{sizes[-1]}"
+    per = f" x {tests} test trials each" if tests is not None else ""
+    return textwrap.fill(
+        f"Each point: one condition's success rate, {n} simulated infants per condition{per}, trials pooled; "
+        "bars: 95% Wilson interval over those pooled trials (it understates the spread between infants; "
+        "steps.csv has bootstrap intervals over infants). Infants' success rates (Rat-Fischer et al. 2012) "
+        "are not shown: their published figures are not available here; the grey text is what the thesis reports of them.",
+        150,
+    )

@@ -7,9 +7,12 @@ weights (28).  The goal is read one of two ways (:data:`SKILL_GOALS`):
     the joint angles the movement ends at, from whatever posture it starts: a
     skill is a place to go, so a pull ends near the body from anywhere, and an
     interaction that ends behind the toy does so from posture 4 as well.
-``"offset"`` (an earlier reading, kept for the ablation)
+``"offset"`` (the infants' reading, :data:`DEFAULT_SKILL_GOALS`)
     an offset from the start configuration ``y0``: the goal is ``y0 + offset``
     and the skill has the same joint-space shape from every posture.
+
+A playground reads goals as the infants do unless told otherwise, so a skill taken
+from an infant does here what it does in ``infant.playground``.
 
 :meth:`Playground.perform` executes a batch of skills from a batch of start
 states (arm configuration and toy position) in one rollout and returns what
@@ -36,9 +39,12 @@ from .threads import one_thread
 from .vision import Camera, CameraConfig
 from .world import POSTURES, Rollout, Table, TableConfig
 
-__all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "shared_playground"]
+__all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "DEFAULT_SKILL_GOALS", "shared_playground"]
 
 SKILL_GOALS = ("absolute", "offset")
+#: How an infant reads its skills' goals unless configured otherwise (:attr:`imagery.config.InfantConfig.skill_goals`,
+#: whose docstring says why), and so how a playground reads them by default.
+DEFAULT_SKILL_GOALS = "offset"
 
 N_JOINTS, N_BASIS = len(JOINT_NAMES), 4
 #: A trajectory asking for more than this beyond a joint limit (rad) is rejected.
@@ -78,7 +84,7 @@ class Playground:
         camera: CameraConfig = CameraConfig(),
         dmp: DMP | None = None,
         arm: Arm | None = None,
-        goals: str = "absolute",
+        goals: str = DEFAULT_SKILL_GOALS,
     ):
         if goals not in SKILL_GOALS:
             raise ValueError(f"goals must be one of {', '.join(SKILL_GOALS)}, got {goals!r}")
@@ -188,6 +194,6 @@ def _row_bytes(t: torch.Tensor) -> list[bytes]:
 
 
 @lru_cache(maxsize=4)
-def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig(), goals: str = "absolute") -> Playground:
+def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig(), goals: str = DEFAULT_SKILL_GOALS) -> Playground:
     """One playground per configuration and process: building the arm and the posture views costs ~1 s."""
     return Playground(table, camera, goals=goals)

@@ -27,7 +27,7 @@ which is not differentiable. A loss that should respect the table can penalise
 >>> import torch
 >>> from imagery.rollout import rake_path
 >>> from imagery.playground import shared_playground
->>> pg = shared_playground(goals="offset")
+>>> pg = shared_playground()  # goals read as the infants read them
 >>> theta = torch.zeros(1, 35, requires_grad=True)
 >>> path = rake_path(theta, pg.posture(4)[None], pg)
 >>> path.pose[:, -1, :2].sum().backward()   # theta.grad is now (1, 35)
@@ -65,11 +65,11 @@ def rake_path(theta: torch.Tensor, start: torch.Tensor, playground: Playground |
     ``theta`` is a skill's parameters as the infant holds them (7 goals, then 4
     shape weights per joint; the goals read as ``playground.goals`` says, offsets
     from ``start`` for the default infant). ``playground`` defaults to the default
-    infant's (:func:`~imagery.playground.shared_playground` with ``goals="offset"``).
+    infant's (:func:`~imagery.playground.shared_playground`).
     A single skill (35,) and posture (7,) broadcast against each other. float32 or
     float64; the result has ``theta``'s dtype and keeps its autograd graph.
     """
-    pg = playground if playground is not None else shared_playground(goals="offset")
+    pg = playground if playground is not None else shared_playground()
     if not isinstance(theta, torch.Tensor) or not isinstance(start, torch.Tensor):
         raise TypeError("theta and start must be torch tensors")
     if theta.shape[-1:] != (N_PARAMS,) or theta.ndim > 2:

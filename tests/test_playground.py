@@ -83,6 +83,19 @@ def test_trajectories_are_clamped_to_the_joint_limits(skills):
     assert torch.isclose(outcome.q_end[0], upper, atol=1e-5).any() and torch.isclose(outcome.q_end[2], lower, atol=1e-5).any()
 
 
+def test_a_playground_reads_goals_as_the_infants_do():
+    """One default for the goal reading: a skill taken from a default infant does in a
+    default playground what it does in the infant's own (the demo's pull once failed
+    because the two defaults differed)."""
+    from imagery.config import InfantConfig
+    from imagery.playground import Playground
+
+    infant = Infant(22, 0)
+    assert Playground().goals == shared_playground().goals == InfantConfig().skill_goals == infant.playground.goals
+    theta, start = infant.theta[:2], infant.playground.posture(torch.tensor([1, 4]))
+    assert torch.equal(shared_playground().perform(theta, start).toy_end, infant.playground.perform(theta, start).toy_end)
+    other = Infant(22, 0, InfantConfig(skill_goals="absolute" if InfantConfig().skill_goals == "offset" else "offset"))
+    assert other.playground.goals != shared_playground().goals
 
 
 # -- tasks: what is rewarded, defined once ---------------------------------------------------

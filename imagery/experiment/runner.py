@@ -361,7 +361,7 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     table = summarise(config, list(records.values()))
     write_summary(out, table)
     write_steps(out, onset_steps(list(records.values())))
-    fig = experiment_figure(table)
+    fig = experiment_figure(table, tests=config.tests)
     with atomic_path(out / "figure.png") as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     return {"table": table, "failed": failed, "done": len(records) - skipped, "skipped": skipped, "records": list(records.values())}
