@@ -257,3 +257,23 @@ def test_bad_input_is_refused_by_every_path(arm, fk):
         run([0.0] * 7)
     with pytest.raises(ValueError, match="no_such_link"):
         arm.reference_chain("no_such_link")
+
+
+def test_a_first_infant_does_not_import_matplotlib():
+    """pytorch_kinematics' package imports matplotlib.pyplot (for an IK debug plot): a first
+    infant does not pay for it, and matplotlib still imports as usual afterwards."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, imagery\n"
+        "from imagery.infant import Infant\n"
+        "Infant(22, 0)\n"
+        "assert 'pytorch_kinematics' in sys.modules\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))\n"
+        "import matplotlib.pyplot as plt, pytorch_kinematics as pk\n"
+        "print(type(plt).__name__, pk.ik.plt.subplots is plt.subplots)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == ["[]", "module True"]
