@@ -128,9 +128,25 @@ def test_seen_retrieval_reads_the_toy_off_the_situation(playground):
     assert tasks.seen_retrieved(torch.zeros_like(views), playground.camera, table).tolist() == [False] * 4
 
 
-def test_a_sample_does_the_same_in_any_batch(playground):
+#: Both goal readings. Under the infants' ("offset"), whose samples touch the toy more, a
+#: sample's outcome currently depends on the scenes simulated before it in the same
+#: thread (the physics world is reused per thread, imagery/world/physics.py): these
+#: tests fail there, and say so when fixed.
+READINGS = [
+    pytest.param("absolute"),
+    pytest.param("offset", marks=pytest.mark.xfail(strict=True, reason="the reused physics world carries state from one scene to the next")),
+]
+
+
+@pytest.fixture(params=READINGS)
+def each_reading(request):
+    return shared_playground(goals=request.param)
+
+
+def test_a_sample_does_the_same_in_any_batch(each_reading):
     """What lets stage B remember end states: a sample's outcome, bit for bit, alone or in
     any batch (the DMP, forward kinematics, physics and camera are per sample)."""
+    playground = each_reading
     infant = Infant(22, 3)
     generator = torch.Generator().manual_seed(1)
     theta = infant.theta[torch.randint(10, (12,), generator=generator)]
@@ -145,9 +161,10 @@ def test_a_sample_does_the_same_in_any_batch(playground):
             assert torch.equal(getattr(together, name)[b], getattr(alone, name)[0]), (b, name)
 
 
-def test_end_states_are_performs_remembered(playground, monkeypatch):
+def test_end_states_are_performs_remembered(each_reading, monkeypatch):
     import imagery.playground as module
 
+    playground = each_reading
     infant = Infant(22, 4)
     theta = infant.theta[torch.tensor([0, 1, 0, 2, 1])]
     start = playground.posture(torch.tensor([1, 4, 1, 2, 4]))
