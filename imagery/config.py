@@ -22,6 +22,7 @@ from .brain import DeltaRuleConfig, QConfig, SOMConfig
 from .development import DevelopmentConfig
 from .events import EventConfig
 from .limits import MAX_SHOWN, MAX_TD_STEP, ConfigError, show
+from .playground import DEFAULT_SKILL_GOALS, SKILL_GOALS
 from .sequencing import SequencingConfig
 from .vision import CameraConfig
 from .world import TableConfig
@@ -65,7 +66,7 @@ class InfantConfig:
     #: (an absolute goal is already reached), and with the handle colliding, the solid
     #: table and the extra DMPs the two readings gave hooks in 0 and 1 of 4 22-month
     #: infants (seeds 0-3), too few to prefer the seed's; the ablation compares them.
-    skill_goals: str = "offset"
+    skill_goals: str = DEFAULT_SKILL_GOALS
     table: TableConfig = field(default_factory=TableConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     events: EventConfig = field(default_factory=EventConfig)
@@ -81,8 +82,8 @@ class InfantConfig:
             raise ConfigError(f"detectors must be one of {', '.join(DETECTOR_CHOICES)}, got {self.detectors!r}")
         if self.detector_order not in DETECTOR_ORDERS:
             raise ConfigError(f"detector_order must be one of {', '.join(DETECTOR_ORDERS)}, got {self.detector_order!r}")
-        if self.skill_goals not in ("absolute", "offset"):
-            raise ConfigError(f"skill_goals must be 'absolute' or 'offset', got {self.skill_goals!r}")
+        if self.skill_goals not in SKILL_GOALS:
+            raise ConfigError(f"skill_goals must be one of {', '.join(SKILL_GOALS)}, got {self.skill_goals!r}")
         gain = self.q.lr * self.camera.pc_norm**2  # the share of the TD error one update closes
         if not gain < MAX_TD_STEP:
             raise ConfigError(

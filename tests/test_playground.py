@@ -83,6 +83,19 @@ def test_trajectories_are_clamped_to_the_joint_limits(skills):
     assert torch.isclose(outcome.q_end[0], upper, atol=1e-5).any() and torch.isclose(outcome.q_end[2], lower, atol=1e-5).any()
 
 
+def test_a_playground_reads_goals_as_the_infants_do():
+    """One default for the goal reading: a skill taken from a default infant does in a
+    default playground what it does in the infant's own (the demo's pull once failed
+    because the two defaults differed)."""
+    from imagery.config import InfantConfig
+    from imagery.playground import Playground
+
+    infant = Infant(22, 0)
+    assert Playground().goals == shared_playground().goals == InfantConfig().skill_goals == infant.playground.goals
+    theta, start = infant.theta[:2], infant.playground.posture(torch.tensor([1, 4]))
+    assert torch.equal(shared_playground().perform(theta, start).toy_end, infant.playground.perform(theta, start).toy_end)
+    other = Infant(22, 0, InfantConfig(skill_goals="absolute" if InfantConfig().skill_goals == "offset" else "offset"))
+    assert other.playground.goals != shared_playground().goals
 
 
 # -- tasks: what is rewarded, defined once ---------------------------------------------------
@@ -115,9 +128,21 @@ def test_seen_retrieval_reads_the_toy_off_the_situation(playground):
     assert tasks.seen_retrieved(torch.zeros_like(views), playground.camera, table).tolist() == [False] * 4
 
 
-def test_a_sample_does_the_same_in_any_batch(playground):
+#: Both goal readings. The infants' ("offset") touches the toy more often: it is where a
+#: physics world that carried state from one scene to the next showed it (each scene now
+#: starts as a new world, imagery/world/physics.py).
+READINGS = ["absolute", "offset"]
+
+
+@pytest.fixture(params=READINGS)
+def each_reading(request):
+    return shared_playground(goals=request.param)
+
+
+def test_a_sample_does_the_same_in_any_batch(each_reading):
     """What lets stage B remember end states: a sample's outcome, bit for bit, alone or in
     any batch (the DMP, forward kinematics, physics and camera are per sample)."""
+    playground = each_reading
     infant = Infant(22, 3)
     generator = torch.Generator().manual_seed(1)
     theta = infant.theta[torch.randint(10, (12,), generator=generator)]
@@ -132,9 +157,10 @@ def test_a_sample_does_the_same_in_any_batch(playground):
             assert torch.equal(getattr(together, name)[b], getattr(alone, name)[0]), (b, name)
 
 
-def test_end_states_are_performs_remembered(playground, monkeypatch):
+def test_end_states_are_performs_remembered(each_reading, monkeypatch):
     import imagery.playground as module
 
+    playground = each_reading
     infant = Infant(22, 4)
     theta = infant.theta[torch.tensor([0, 1, 0, 2, 1])]
     start = playground.posture(torch.tensor([1, 4, 1, 2, 4]))

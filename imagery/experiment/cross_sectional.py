@@ -77,7 +77,7 @@ class CrossSectional(Design):
 
         table = summarise(config, records)
         steps = onset_steps(records)
-        wrote = [write_summary(out, table), write_steps(out, steps), write_figure(out / "figure.png", experiment_figure(table))]
+        wrote = [write_summary(out, table), write_steps(out, steps), write_figure(out / "figure.png", experiment_figure(table, tests=config.tests))]
         return {"table": table, "steps": steps, "wrote": wrote}
 
     def describe(self, outcome):
