@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from .events import EVENTS, NO_EVENT, detect
+from .events import EVENTS, NO_EVENT, PULL, detect
 from .playground import N_JOINTS
 from .tasks import retrieved
 from .world import POSTURES
@@ -34,7 +34,7 @@ def _perform(infant, dmps: list[int], q: torch.Tensor, toy: torch.Tensor):
 
 
 def _pulls(infant) -> list[int]:
-    return [s.dmp for s in infant.skills if s.event == "pull"]
+    return [s.dmp for s in infant.skills if s.event == PULL]
 
 
 def skill_outcomes(infant) -> list[dict]:

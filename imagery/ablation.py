@@ -20,6 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .config import InfantConfig, from_dict, to_dict
+from .sequencing import CHILDREN, TEST_POSTURES
 
 __all__ = ["INGREDIENTS", "ALTERNATIVES", "variants", "ablation_config", "run", "table"]
 
@@ -122,7 +123,7 @@ def table(out: str | Path) -> str:
     """The ablation as a Markdown table, from the summaries under ``out``."""
     out = Path(out)
     head = ["row"]
-    for posture in (1, 4):
+    for posture in TEST_POSTURES:
         head += [f"sim 1 P{posture} {age}m r/p" for age in AGES]
         head += [f"sim 2 P{posture} {t} trials r/p" for t in LEVELS]
     head += [f"hook share {age}m" for age in AGES] + ["one-move P4 share (all infants)"]
@@ -133,11 +134,11 @@ def table(out: str | Path) -> str:
             continue
         rows = list(csv.DictReader(path.open()))
         cells = [name]
-        for posture in (1, 4):
+        for posture in TEST_POSTURES:
             for age in AGES:
-                cells.append("/".join(_rate(rows, simulation="im", age_months=age, child=c, posture=posture) for c in ("reactive", "planning")))
+                cells.append("/".join(_rate(rows, simulation="im", age_months=age, child=c, posture=posture) for c in CHILDREN))
             for t in LEVELS:
-                cells.append("/".join(_rate(rows, simulation="planning", training_trials=t, child=c, posture=posture) for c in ("reactive", "planning")))
+                cells.append("/".join(_rate(rows, simulation="planning", training_trials=t, child=c, posture=posture) for c in CHILDREN))
         records = [json.loads(f.read_text()) for f in sorted((out / _folder(name) / "results").glob("*.json"))]
         for age in AGES:
             group = [r for r in records if r["simulation"] == "im" and r["age_months"] == age]

@@ -87,13 +87,14 @@ def _pibb_batch():
     from .development import smart_moves
     from .motor import sample
     from .playground import N_BASIS, N_JOINTS, shared_playground
+    from .world import POSTURES
 
     pg = shared_playground()
     generator = torch.Generator().manual_seed(0)
     mean = smart_moves(pg.dmp, 1, 0.4, 1.0, generator)[0]
     covariance = torch.cat([torch.full((N_JOINTS,), 0.25**2), torch.full((N_JOINTS * N_BASIS,), 80.0**2)])
     samples = sample(mean, covariance, 40, generator)
-    starts = pg.posture(torch.arange(1, 5).repeat_interleave(10))
+    starts = pg.posture(torch.tensor(sorted(POSTURES)).repeat_interleave(10))
     return pg, samples, starts
 
 

@@ -128,15 +128,18 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"imagery: error: {message} (see: {self.prog} --help)\n")
 
 
-class _Children:
-    """The children's names (``--child`` choices), read from :mod:`imagery.sequencing` only when
-    argparse needs them: importing it imports torch, and ``imagery --help`` answers without."""
+class _Choices:
+    """The choices of an option (the children's names, the test postures), read from
+    :mod:`imagery.sequencing`, where they are defined, only when argparse needs them: importing it
+    imports torch, and ``imagery --help`` answers without (give the option a metavar)."""
 
-    @staticmethod
-    def _names() -> tuple[str, ...]:
-        from .sequencing import CHILDREN
+    def __init__(self, name: str):
+        self.name = name
 
-        return CHILDREN
+    def _names(self) -> tuple:
+        from . import sequencing
+
+        return getattr(sequencing, self.name)
 
     def __contains__(self, name) -> bool:
         return name in self._names()
@@ -203,9 +206,9 @@ def _parser() -> argparse.ArgumentParser:
                 "Trains the infant's C4 (Q-learning) for --trials trials, then tests it for --tests trials of 5 "
                 "attempts each. The checkpoint is not changed; --out saves the trained infant.")
     p.add_argument("checkpoint", help="an infant's checkpoint (.safetensors)")
-    p.add_argument("--child", choices=_Children(), metavar="CHILD", required=True,
+    p.add_argument("--child", choices=_Choices("CHILDREN"), metavar="CHILD", required=True,
                    help="reactive: acts on its choice; planning: imagines outcomes with C3 before acting")
-    p.add_argument("--posture", type=int, choices=(1, 4), required=True, help="1 tool behind toy, 4 tool far from toy")
+    p.add_argument("--posture", type=int, choices=_Choices("TEST_POSTURES"), metavar="POSTURE", required=True, help="1 tool behind toy, 4 tool far from toy")
     p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")
     p.add_argument("--tests", type=_int(1, limits.MAX_TESTS), default=10, help=f"test trials (default 10, at most {limits.MAX_TESTS})")
     p.add_argument("--seed", type=_int(0), metavar="N", help="seed of the choices in training and testing (default: the checkpoint's own generator state)")

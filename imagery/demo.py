@@ -16,6 +16,7 @@ from pathlib import Path
 
 from . import pictures
 from .config import DevelopmentConfig, InfantConfig
+from .events import PULL
 from .infant import Infant
 from .playground import shared_playground
 
@@ -38,7 +39,7 @@ def demo(out: Path, seed: int = 0) -> list[Path]:
     written.append(pictures.save(pictures.skills_figure(infant), out / "skills.png"))
     written.append(pictures.save(pictures.affordance_figure(infant), out / "affordances.png"))
     if infant.skills:
-        skill = next((s for s in infant.skills if s.event == "pull"), infant.skills[0])
+        skill = next((s for s in infant.skills if s.event == PULL), infant.skills[0])
         title = f"{infant.age_months}-month infant: DMP {skill.dmp} ({skill.event}) from posture 1"
         written.append(pictures.rollout_animation(pg, infant.theta[skill.dmp], pg.posture(1), out / "rollout.gif", title))
     return written

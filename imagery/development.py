@@ -31,7 +31,7 @@ from typing import Callable
 
 import torch
 
-from .events import EVENTS, EventConfig, detect
+from .events import EVENTS, PULL, EventConfig, detect
 from .limits import ConfigError, check_floats, check_positive
 from .motor import PIBB, PIBBConfig, fit_dmp, pack_parameters
 from .playground import N_JOINTS, N_PARAMS, Playground
@@ -41,6 +41,8 @@ from .world import POSTURES
 __all__ = ["DevelopmentConfig", "DevelopmentReport", "Development", "Skill", "develop", "smart_moves"]
 
 N_POSTURES = len(POSTURES)
+#: The postures' numbers (1..4, :data:`~imagery.world.POSTURES`), in the order of a table's columns.
+POSTURE_NUMBERS = tuple(sorted(POSTURES))
 
 
 @dataclass(frozen=True)
@@ -204,7 +206,7 @@ class Development:
         return outcome
 
     def per_posture(self, n: int) -> torch.Tensor:
-        return torch.arange(1, N_POSTURES + 1).repeat_interleave(n)
+        return torch.tensor(POSTURE_NUMBERS).repeat_interleave(n)
 
     def novel(self, wanted: torch.Tensor, enabled: torch.Tensor) -> torch.Tensor:
         """(6, 4) bool: which event, seen from which posture, is worth learning now.
@@ -219,10 +221,10 @@ class Development:
         table = wanted[:, None].expand(-1, N_POSTURES).clone()
         if c.extra_dmps:
             with torch.no_grad():
-                unknown = (self.goals(self.playground.posture_view(torch.arange(1, N_POSTURES + 1))) < c.hip_threshold).T
+                unknown = (self.goals(self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))) < c.hip_threshold).T
             again = enabled & ~wanted
             if c.guard_extra_dmps:
-                again[EVENTS.index("pull")] = False
+                again[EVENTS.index(PULL)] = False
             table |= again[:, None] & unknown
         return table
 
@@ -250,7 +252,7 @@ class Development:
         success = task.achieved(outcome.rollout)
         within = retrieved(outcome.toy_end, self.playground.table.config)
         by_posture, retrieving = (
-            tuple(round(float(x[postures == p].float().mean()), 4) for p in range(1, N_POSTURES + 1)) for x in (success, within)
+            tuple(round(float(x[postures == p].float().mean()), 4) for p in POSTURE_NUMBERS) for x in (success, within)
         )
         return Competence(postures, success, outcome, by_posture, retrieving)
 
@@ -258,7 +260,7 @@ class Development:
         """C2 and C3 learn from a competence test of DMP ``dmp``: C2 the goal on each success, C3 the outcomes."""
         c = self.config
         view = self.playground.posture_view
-        for p in range(1, N_POSTURES + 1):
+        for p in POSTURE_NUMBERS:
             hits = test.success & (test.postures == p)
             learnt = hits if c.c3_learns == "successes" else test.postures == p
             before = view(p)
@@ -297,7 +299,7 @@ class Development:
         # the per-epoch signals come from noisy exploratory samples, posture after
         # posture on strongly correlated inputs, and left skills mis-ranked.
         for _ in range(c.c1_repeats):
-            for p in range(1, N_POSTURES + 1):
+            for p in POSTURE_NUMBERS:
                 self.affordance.learn(self.playground.posture_view(p), dmp, test.by_posture[p - 1])
         return mean, test, epoch
 
@@ -339,7 +341,7 @@ class Development:
             parameters, event, posture = found
             # A new event is learnt from every posture (the seed); an acquired one again
             # only from the postures its skill does not reach.
-            where = tuple(p for p in range(1, N_POSTURES + 1) if bool(novel[event, p - 1]))
+            where = tuple(p for p in POSTURE_NUMBERS if bool(novel[event, p - 1]))
             if discovered is not None:
                 discovered(current, event, parameters)
             start = self.rollouts

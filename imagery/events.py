@@ -31,9 +31,12 @@ import torch
 
 from .limits import check_floats
 
-__all__ = ["EVENTS", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index"]
+__all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index"]
 
-EVENTS = ("pull", "towards-left", "away-left", "push", "away-right", "towards-right")
+#: The event that brings the toy towards the body: the one that retrieves it, the one that
+#: develops first (``InfantConfig.detectors = "pull-first"``), the second step of "hook then pull".
+PULL = "pull"
+EVENTS = (PULL, "towards-left", "away-left", "push", "away-right", "towards-right")
 #: Centre of each event's sector, radians counter-clockwise from "away" (+u).
 SECTOR_CENTRES = tuple(math.radians(d) for d in (180.0, 120.0, 60.0, 0.0, -60.0, -120.0))
 NO_EVENT = -1

@@ -53,7 +53,7 @@ from . import checkpoint, limits, provenance
 from .brain import AffordanceMap, GoalMap, ImagerySOM, QMap
 from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
 from .development import DevelopmentReport, Skill, develop, smart_moves
-from .events import EVENTS
+from .events import EVENTS, PULL
 from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
 from .playground import shared_playground
 from .sequencing import TrialResult
@@ -210,8 +210,10 @@ class Infant:
         self.playground = shared_playground(config.table, config.camera, config.skill_goals)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
-        if config.detectors == "pull-first":  # pull (event 0), then the interaction detectors
-            order = [0] + (1 + torch.randperm(len(EVENTS) - 1, generator=self.generator)).tolist()
+        if config.detectors == "pull-first":  # pull, then the interaction detectors
+            pull = EVENTS.index(PULL)
+            others = [i for i in range(len(EVENTS)) if i != pull]
+            order = [pull] + [others[i] for i in torch.randperm(len(others), generator=self.generator).tolist()]
         else:
             order = torch.randperm(len(EVENTS), generator=self.generator).tolist()
         #: The order in which its detectors mature (event indices): an age has the first
@@ -372,8 +374,8 @@ class Infant:
             "discarded_skills": list(self.discarded),
             "training": list(self.training),
             "history": [dict(h) for h in self.history],
-            "affordance": {str(p + 1): [round(float(a), 4) for a in affordance[p]] for p in range(4)},
-            "goals": {str(p + 1): {EVENTS[g]: round(float(goals[p, g]), 4) for g in range(len(EVENTS))} for p in range(4)},
+            "affordance": {str(p): [round(float(a), 4) for a in affordance[i]] for i, p in enumerate(sorted(POSTURES))},
+            "goals": {str(p): dict(zip(EVENTS, (round(float(g), 4) for g in goals[i]))) for i, p in enumerate(sorted(POSTURES))},
         }
 
     def copy(self) -> "Infant":

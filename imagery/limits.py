@@ -171,10 +171,12 @@ def check_infant(config, where: str = "infant") -> None:
         raise LimitError(f"{p}imagery: rows x cols = {som.rows * som.cols} units, at most {MAX_SOM_UNITS} (imagery.limits.MAX_SOM_UNITS)")
     check_count(f"{p}sequencing.attempts", seq.attempts, MAX_ATTEMPTS, 1)
     check_count(f"{p}sequencing.planning_depth", seq.planning_depth, MAX_PLANNING_DEPTH, 1)
-    postures = 4  # PI^BB samples and competence rollouts are drawn for each of the 4 postures at once
+    from .world.postures import POSTURES  # read when checked: this module imports nothing of the model
+
+    postures = len(POSTURES)  # PI^BB samples and competence rollouts are drawn for each posture at once
     for name, samples in (("development.exploration_batch", dev.exploration_batch),
-                          ("development.pibb.n_samples x 4 postures", postures * dev.pibb.n_samples),
-                          ("development.competence_rollouts x 4 postures", postures * dev.competence_rollouts)):
+                          (f"development.pibb.n_samples x {postures} postures", postures * dev.pibb.n_samples),
+                          (f"development.competence_rollouts x {postures} postures", postures * dev.competence_rollouts)):
         check_batch(p + name, samples, cam.resolution)
 
 

@@ -41,6 +41,7 @@ from .body import JOINT_NAMES, RAKE, arm_meshes
 from .config import AGES
 from .events import EVENTS
 from .experiment.design import CHILDREN, INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
+from .sequencing import TEST_POSTURES
 from .files import atomic_path, output_target
 from .vision import ARM_LINKS, _TABLE_RGB, _TOY_RGB
 from .world import POSTURES, head_bar, to_table, to_table_frame
@@ -457,9 +458,9 @@ def experiment_figure(table: list[dict]) -> Figure:
     rows = {"im": "Simulation 1: IM maturation\n(IM detectors grow with age)", "planning": "Simulation 2: planning maturation\n(training trials grow with age)"}
     columns = {1: "posture 1: tool behind toy", 4: "posture 4: tool far from toy"}
     infants = {1: "infants: succeed from 14 months", 4: "infants: first spontaneous\nsuccesses at 18 months"}
-    styles = {"reactive": ("tab:blue", "o", -0.15), "planning": ("tab:orange", "s", 0.15)}
+    styles = dict(zip(CHILDREN, (("tab:blue", "o", -0.15), ("tab:orange", "s", 0.15))))
     for i, simulation in enumerate(SIMULATIONS):
-        for j, posture in enumerate((1, 4)):
+        for j, posture in enumerate(TEST_POSTURES):
             ax = axes[i][j]
             for child, (colour, marker, shift) in styles.items():
                 chosen = [r for r in table if r["simulation"] == simulation and r["child"] == child and r["posture"] == posture]

@@ -44,6 +44,7 @@ import torch
 
 from . import limits
 from .brain import ForwardModel, softmax_probabilities
+from .events import PULL
 from .limits import NonFiniteError, check_floats, check_positive, show
 from .tasks import retrieved, seen_retrieved
 
@@ -135,7 +136,7 @@ class TrialResult:
             events = [a.event for a in attempts]
             if len(events) == 1:
                 counts["one move"] += 1
-            elif len(events) == 2 and events[0] != "pull" and events[1] == "pull":
+            elif len(events) == 2 and events[0] != PULL and events[1] == PULL:
                 counts["hook then pull"] += 1
             else:
                 counts["other sequence"] += 1

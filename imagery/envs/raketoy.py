@@ -17,8 +17,8 @@ Action
 Reward
     1 when the toy is retrieved (the physics: the toy within the infant's reach,
     :meth:`~imagery.playground.Playground.retrieved`), which ends the episode
-    (``terminated``); 0 otherwise. After :data:`ATTEMPTS_PER_EPISODE` attempts the episode is
-    ``truncated``.
+    (``terminated``); 0 otherwise. After :attr:`RakeToyEnv.attempts` attempts (the infant's
+    ``sequencing.attempts``; :data:`ATTEMPTS_PER_EPISODE` without an infant) the episode is ``truncated``.
 Seeding
     ``reset(seed=...)`` seeds ``np_random``, which draws the start posture when
     ``posture`` is None (1 or 4, equally likely); the physics is deterministic and
@@ -38,13 +38,15 @@ from gymnasium import spaces
 from .. import tasks
 from ..limits import show
 from ..playground import N_PARAMS, shared_playground
-from ..sequencing import TEST_POSTURES
+from ..sequencing import TEST_POSTURES, SequencingConfig
 
 __all__ = ["RakeToyEnv", "infant_policy", "ACTIONS", "ATTEMPTS_PER_EPISODE", "GOAL_RANGE", "WEIGHT_RANGE"]
 
 ACTIONS = ("skills", "dmp")
-#: Attempts per episode, as a trial of stage B (SequencingConfig.attempts).
-ATTEMPTS_PER_EPISODE = 5
+#: Attempts per episode, as a trial of stage B: the default
+#: :attr:`~imagery.sequencing.SequencingConfig.attempts` (an infant's environment, ``actions="skills"``,
+#: takes its own config's).
+ATTEMPTS_PER_EPISODE = SequencingConfig().attempts
 #: A Box action of 1 is a goal offset of this many radians...
 GOAL_RANGE = 1.0
 #: ... and a shape weight of this much (PI^BB explores weights with std 80).
@@ -63,7 +65,7 @@ def _posture(where: str, posture, allow_none: bool):
 
 
 class RakeToyEnv(gym.Env):
-    """Pull the toy within reach with the rake, in at most 5 movements (module docstring)."""
+    """Pull the toy within reach with the rake, in at most :attr:`attempts` movements (module docstring)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
@@ -76,6 +78,8 @@ class RakeToyEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.actions, self.posture, self.render_mode = actions, posture, render_mode
         self.infant = None
+        #: Movements per episode before it is truncated.
+        self.attempts = ATTEMPTS_PER_EPISODE
         if actions == "skills":
             from .. import shipped
             from ..infant import Infant
@@ -84,6 +88,7 @@ class RakeToyEnv(gym.Env):
             if not self.infant.skills:
                 raise ValueError(f"{checkpoint}: this infant has no skills (develop it first)")
             self.playground = self.infant.playground
+            self.attempts = self.infant.config.sequencing.attempts
             self.action_space = spaces.Discrete(len(self.infant.skills))
         else:
             if checkpoint is not None:
@@ -145,7 +150,7 @@ class RakeToyEnv(gym.Env):
         self._q, self._toy, self._seen = outcome.q_end, outcome.toy_end, outcome.seen_after
         self._attempt += 1
         retrieved = bool(tasks.retrieved(self._toy, self.playground.table.config)[0])
-        truncated = not retrieved and self._attempt >= ATTEMPTS_PER_EPISODE
+        truncated = not retrieved and self._attempt >= self.attempts
         info = self._info() | info | {"retrieved": retrieved, "rejected": bool(outcome.rejected[0])}
         self._ended = retrieved or truncated
         return self._observation(), 1.0 if retrieved else 0.0, retrieved, truncated, info
