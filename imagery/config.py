@@ -13,16 +13,15 @@ fields by their dotted name, so a misspelt option is an error, never silently ig
 from __future__ import annotations
 
 import dataclasses
-import math
-import types
-import typing
 from dataclasses import dataclass, field
 
 from .brain import DeltaRuleConfig, QConfig, SOMConfig
 from .development import DevelopmentConfig
 from .events import EventConfig
-from .limits import MAX_SHOWN, MAX_TD_STEP, ConfigError, show
+from .limits import MAX_TD_STEP, ConfigError
+from .playground import SKILL_GOALS
 from .sequencing import SequencingConfig
+from .validate import choice, from_dict
 from .vision import CameraConfig
 from .world import TableConfig
 
@@ -35,9 +34,7 @@ DETECTOR_ORDERS = ("drawn", "fixed")
 
 def check_age(age_months) -> int:
     """An age of :data:`AGES` (an int, not a bool or a float), or ValueError."""
-    if isinstance(age_months, bool) or not isinstance(age_months, int) or age_months not in AGES:
-        raise ValueError(f"age must be one of {', '.join(map(str, AGES))} months, got {age_months!r}")
-    return age_months
+    return choice(age_months, tuple(AGES), "age", unit=" months")
 
 
 @dataclass(frozen=True)
@@ -77,12 +74,9 @@ class InfantConfig:
     q: QConfig = field(default_factory=QConfig)
 
     def __post_init__(self):
-        if self.detectors not in DETECTOR_CHOICES:
-            raise ConfigError(f"detectors must be one of {', '.join(DETECTOR_CHOICES)}, got {self.detectors!r}")
-        if self.detector_order not in DETECTOR_ORDERS:
-            raise ConfigError(f"detector_order must be one of {', '.join(DETECTOR_ORDERS)}, got {self.detector_order!r}")
-        if self.skill_goals not in ("absolute", "offset"):
-            raise ConfigError(f"skill_goals must be 'absolute' or 'offset', got {self.skill_goals!r}")
+        choice(self.detectors, DETECTOR_CHOICES, "detectors", ConfigError)
+        choice(self.detector_order, DETECTOR_ORDERS, "detector_order", ConfigError)
+        choice(self.skill_goals, SKILL_GOALS, "skill_goals", ConfigError)
         gain = self.q.lr * self.camera.pc_norm**2  # the share of the TD error one update closes
         if not gain < MAX_TD_STEP:
             raise ConfigError(
@@ -100,76 +94,3 @@ def to_dict(config) -> dict:
         return value
 
     return plain(config)
-
-
-def _convert(tp, value, where: str):
-    origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where} must be a table of options, got {show(value)}")
-        return from_dict(tp, value, where)
-    if origin in (typing.Union, types.UnionType):
-        errors = []
-        for option in typing.get_args(tp):
-            if option is type(None):
-                if value is None:
-                    return None
-                continue
-            try:
-                return _convert(option, value, where)
-            except ConfigError as error:
-                errors.append(str(error))
-        raise ConfigError(errors[0] if errors else f"{where}: bad value {show(value)}")
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where} must be a list, got {show(value)}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{where} must have {len(args)} items, got {len(value)}")
-        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {show(value)}")
-        try:
-            value = float(value)
-        except OverflowError:  # an integer beyond float range
-            raise ConfigError(f"{where} must be a finite number, got {show(value)}") from None
-        if not math.isfinite(value):  # no option of the model means anything at NaN or infinity
-            raise ConfigError(f"{where} must be a finite number, got {show(value)}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {show(value)}")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {show(value)}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {show(value)}")
-        return value
-    return value
-
-
-def from_dict(cls, data: dict, where: str = ""):
-    """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`."""
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    prefix = f"{where}." if where else ""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where or cls.__name__} must be a table of options, got {show(data)}")
-    unknown = sorted(set(data) - names, key=str)
-    if unknown:
-        name = str(unknown[0])
-        name = name if len(name) <= MAX_SHOWN else name[: MAX_SHOWN - 3] + "..."  # never echo a huge key in full
-        raise ConfigError(f"unknown option {prefix}{name} (valid: {', '.join(sorted(names))})")
-    values = {name: _convert(hints[name], value, prefix + name) for name, value in data.items()}
-    try:
-        return cls(**values)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError, ArithmeticError) as error:
-        raise ConfigError(f"{where or cls.__name__}: {error}") from None

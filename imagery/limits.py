@@ -20,6 +20,8 @@ import typing
 from dataclasses import dataclass
 from functools import lru_cache
 
+from .validate import MAX_SHOWN, ConfigError, integer, number, show
+
 __all__ = [
     "MAX_INFANTS", "MAX_TESTS", "MAX_TRIALS", "MAX_EPOCHS", "MAX_EXPLORATION_BATCHES", "MAX_BATCH",
     "MAX_BATCH_BYTES", "MAX_REPEATS", "MAX_ATTEMPTS", "MAX_PLANNING_DEPTH", "MAX_RESOLUTION", "MAX_GRID",
@@ -29,10 +31,6 @@ __all__ = [
     "ConfigError", "check_positive", "Range", "FLOAT_RANGES", "check_floats", "MAX_TD_STEP", "MAX_ABS_VALUE", "MAX_JOINT_STD",
     "NonFiniteError", "check_values",
 ]
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or invalid; the message names the field."""
 
 
 def check_positive(owner: str, name: str, value, integer: bool = False, allow_zero: bool = False) -> None:
@@ -104,27 +102,13 @@ MAX_CONFIG_BYTES = 1 << 20
 #: Nesting of any JSON we read (ours is at most 5 deep): refused before Python's
 #: recursion limit is anywhere near.
 MAX_JSON_DEPTH = 32
-#: Longest excerpt of a bad value echoed in an error message.
-MAX_SHOWN = 80
-
-
 class LimitError(ValueError):
     """A size is past its documented maximum (the message names the field and the bound)."""
 
 
-def show(value) -> str:
-    """``repr(value)``, cut to :data:`MAX_SHOWN` characters (a 10 MB bad key is not echoed in full)."""
-    text = repr(value)
-    return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
-
-
 def check_count(where: str, value, maximum: int, minimum: int = 0) -> int:
     """An integer in [minimum, maximum] (bools are not integers here)."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise LimitError(f"{where} must be an integer, got {show(value)}")
-    if not minimum <= value <= maximum:
-        raise LimitError(f"{where} must be in [{minimum}, {maximum}] (imagery.limits), got {show(value)}")
-    return value
+    return integer(value, where, minimum, maximum, LimitError, " (imagery.limits)")
 
 
 def batch_bytes(samples: int, resolution: int) -> int:
@@ -340,9 +324,8 @@ def check_floats(config) -> None:
         items = enumerate(value) if isinstance(value, tuple) else [(None, value)]
         for i, x in items:
             where = f"{owner}.{name}" + ("" if i is None else f"[{i}]")
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise LimitError(f"{where} must be a number, got {show(x)}")
-            if not (math.isfinite(x) and x in ranges[name]):
+            number(x, where, error=LimitError)
+            if x not in ranges[name]:
                 raise LimitError(f"{where} must be in {ranges[name]} (imagery.limits.FLOAT_RANGES), got {show(x)}")
 
 
@@ -383,8 +366,7 @@ def max_workers() -> int:
 
 def check_workers(workers, where: str = "--workers") -> int:
     bound = max_workers()
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise LimitError(f"{where} must be an integer >= 1, got {show(workers)}")
+    integer(workers, where, 1, error=LimitError)
     if workers > bound:
         raise LimitError(
             f"{where} {workers}: at most {bound} on this machine ({os.cpu_count() or 1} cores x 4, "

@@ -1,0 +1,162 @@
+"""One validation for every value that comes from outside: a config file, a checkpoint's metadata,
+a results file, an argument of the API.
+
+A value is checked once, where it enters, and refused in one line that names the field
+(``where``, a dotted name such as ``skills[0].epochs``).  The checks of one value
+(:func:`integer`, :func:`number`, :func:`boolean`, :func:`choice`, :func:`events_list`)
+raise ``error`` (ValueError unless the caller names its own: :class:`ConfigError`,
+:class:`~imagery.limits.LimitError`, ...).  :func:`from_dict` checks a JSON object against a
+dataclass: exactly its fields, each by its annotated type, then the dataclass's own
+``__post_init__``; configs (:mod:`imagery.config`), a checkpoint's skills, training and
+history entries (:mod:`imagery.infant`) are read through it.
+
+A bool is never an integer or a number here (``True == 1`` in Python, not in a file), and no
+number is NaN or infinite.  This module imports nothing of the model, so every room may use it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+
+__all__ = ["ConfigError", "MAX_SHOWN", "show", "integer", "number", "boolean", "choice", "events_list", "from_dict"]
+
+#: Longest excerpt of a bad value echoed in an error message.
+MAX_SHOWN = 80
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or invalid; the message names the field."""
+
+
+def show(value) -> str:
+    """``repr(value)``, cut to :data:`MAX_SHOWN` characters (a 10 MB bad key is not echoed in full)."""
+    text = repr(value)
+    return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
+
+
+def _bounds(low, high, note: str) -> str:
+    if low is not None and high is not None:
+        return f" >= {low} and <= {high}{note}"
+    if low is not None:
+        return f" >= {low}{note}"
+    return f" <= {high}{note}" if high is not None else ""
+
+
+def integer(value, where: str, low: int | None = None, high: int | None = None, error: type[Exception] = ValueError,
+            note: str = "") -> int:
+    """``value`` if it is an int (not a bool) within [``low``, ``high``] (either end may be None);
+    ``note`` says where a bound comes from (`` (imagery.limits)``)."""
+    if isinstance(value, bool) or not isinstance(value, int) or (low is not None and value < low) or (high is not None and value > high):
+        raise error(f"{where} must be an integer{_bounds(low, high, note)}, got {show(value)}")
+    return value
+
+
+def number(value, where: str, low: float | None = None, high: float | None = None, error: type[Exception] = ValueError,
+           note: str = "") -> float:
+    """``value`` as a float if it is a finite int or float (not a bool) within [``low``, ``high``]."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float))
+    try:
+        ok = ok and math.isfinite(value)
+    except OverflowError:  # an integer beyond float range
+        ok = False
+    if not ok or (low is not None and value < low) or (high is not None and value > high):
+        raise error(f"{where} must be a finite number{_bounds(low, high, note)}, got {show(value)}")
+    return float(value)
+
+
+def boolean(value, where: str, error: type[Exception] = ValueError) -> bool:
+    """``value`` if it is true or false (not 0 or 1, not "yes")."""
+    if not isinstance(value, bool):
+        raise error(f"{where} must be true or false, got {show(value)}")
+    return value
+
+
+def choice(value, choices, where: str, error: type[Exception] = ValueError, unit: str = ""):
+    """``value`` if it is one of ``choices`` and of its type (``True`` is not the choice 1, nor 4.0 the choice 4)."""
+    if not any(type(value) is type(c) and value == c for c in choices):
+        raise error(f"{where} must be one of {', '.join(map(str, choices))}{unit}, got {show(value)}")
+    return value
+
+
+def events_list(value, where: str, error: type[Exception] = ValueError) -> list[str]:
+    """A list of distinct event names (:data:`imagery.events.EVENTS`), as a new list."""
+    from .events import EVENTS  # events imports the limits, which import this module
+
+    if not isinstance(value, list) or len(value) > len(EVENTS):
+        raise error(f"{where} must be a list of events, got {show(value)}")
+    for i, event in enumerate(value):
+        if not isinstance(event, str) or event not in EVENTS:
+            raise error(f"{where}[{i}] must be one of {', '.join(EVENTS)}, got {show(event)}")
+    if len(set(value)) != len(value):
+        raise error(f"{where} lists an event twice: {show(value)}")
+    return list(value)
+
+
+def _convert(tp, value, where: str):
+    """``value`` read as type ``tp`` (a dataclass, a union, a tuple, float, int, bool or str)."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} must be a table of options, got {show(value)}")
+        return from_dict(tp, value, where)
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for option in typing.get_args(tp):
+            if option is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _convert(option, value, where)
+            except ConfigError as error:
+                errors.append(str(error))
+        raise ConfigError(errors[0] if errors else f"{where}: bad value {show(value)}")
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list, got {show(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where} must have {len(args)} items, got {len(value)}")
+        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if tp is float:  # no option of the model means anything at NaN or infinity
+        return number(value, where, error=ConfigError)
+    if tp is int:
+        return integer(value, where, error=ConfigError)
+    if tp is bool:
+        return boolean(value, where, error=ConfigError)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {show(value)}")
+        return value
+    return value
+
+
+def from_dict(cls, data: dict, where: str = "", complete: bool = False):
+    """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`
+    naming the dotted field.  A config may leave fields out (their defaults); a record (``complete``:
+    a checkpoint's entry, written whole) must hold every field."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    prefix = f"{where}." if where else ""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or cls.__name__} must be a table of options, got {show(data)}")
+    unknown = sorted(set(data) - names, key=str)
+    if unknown:
+        name = str(unknown[0])
+        name = name if len(name) <= MAX_SHOWN else name[: MAX_SHOWN - 3] + "..."  # never echo a huge key in full
+        raise ConfigError(f"unknown option {prefix}{name} (valid: {', '.join(sorted(names))})")
+    missing = sorted(names - set(data)) if complete else []
+    if missing:
+        raise ConfigError(f"{where or cls.__name__} lacks {', '.join(missing)}")
+    values = {name: _convert(hints[name], value, prefix + name) for name, value in data.items()}
+    try:
+        return cls(**values)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError, ArithmeticError) as error:
+        raise ConfigError(f"{where or cls.__name__}: {error}") from None
