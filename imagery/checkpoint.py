@@ -42,6 +42,7 @@ from safetensors.torch import save as to_bytes
 
 from .files import FileRefused, atomic_bytes, atomic_path, open_regular
 from .limits import MAX_HEADER_BYTES, MAX_JSON_DEPTH, show
+from .validate import is_integer, same
 
 __all__ = ["CheckpointError", "atomic_path", "write", "read", "read_header", "FORMAT", "MAX_TENSOR_BYTES", "MAX_FILE_BYTES", "parse_json"]
 
@@ -173,7 +174,7 @@ def _specs(path: Path, header: dict, data_bytes: int) -> dict[str, tuple[torch.d
         dtype, shape, offsets = entry["dtype"], entry["shape"], entry["data_offsets"]
         if not isinstance(dtype, str) or dtype not in _DTYPES:
             raise CheckpointError(f"{where}: unknown dtype {show(dtype)}")
-        ints = lambda xs: isinstance(xs, list) and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in xs)
+        ints = lambda xs: isinstance(xs, list) and all(is_integer(x, 0) for x in xs)
         if not ints(shape) or len(shape) > _MAX_DIMS:
             raise CheckpointError(f"{where}: bad shape {show(shape)}")
         if not ints(offsets) or len(offsets) != 2 or not offsets[0] <= offsets[1] <= data_bytes:
@@ -219,7 +220,7 @@ def _read_header(f: BinaryIO, path: Path, version: int):
         raise CheckpointError(f"{path}: {error}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an imagery checkpoint (format {show(meta.get('format')) if isinstance(meta, dict) else None})")
-    if meta.get("version") != version or isinstance(meta.get("version"), bool):
+    if not same(meta.get("version"), version):
         raise CheckpointError(f"{path}: checkpoint format version {show(meta.get('version'))}, this imagery reads version {version}")
     metadata = meta.get("metadata")
     if not isinstance(metadata, dict):

@@ -113,7 +113,7 @@ class Skill:
     #: Rollouts spent on it: exploration until found, learning, competence.
     rollouts: int
     #: Success rate from each of the postures 1..4 in the last competence test.
-    by_posture: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    by_posture: tuple[float, ...] = (0.0,) * N_POSTURES
     #: The posture its event was discovered from, and the postures PI^BB sampled
     #: (all four for a new event; for an extra DMP, those its earlier skill missed).
     found_at: int = 0

@@ -42,8 +42,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -55,11 +55,12 @@ from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_di
 from .development import DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS, PULL
 from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
+from .validate import boolean, choice, events_list, integer, number
 from .playground import shared_playground
 from .sequencing import TrialResult
 from .world import POSTURES
 
-__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map"]
+__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map", "Training", "Stage"]
 
 N_DMPS = 10
 #: 3: the metadata records each map's class (``maps``), so that a user's own map loads
@@ -82,9 +83,56 @@ MAPS = {
 
 
 def check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _MAX_SEED:
-        raise ValueError(f"seed must be an integer in [0, 2**63 - 1], got {show(seed)}")
-    return seed
+    """A seed of torch's generator: an integer in [0, 2**63 - 1]."""
+    return integer(seed, "seed", 0, _MAX_SEED, note=" (2**63 - 1)")
+
+
+@dataclass(frozen=True)
+class Training:
+    """One stage B training call, as :attr:`Infant.training` records it."""
+
+    #: The child's name (:attr:`~imagery.sequencing.Child.name`): a custom child (a Child subclass,
+    #: docs/extending.md) records its own, so any identifier.
+    child: str
+    posture: int
+    trials: int
+
+    def __post_init__(self):
+        from .sequencing import CHILDREN, TEST_POSTURES
+
+        if not self.child.isidentifier():
+            raise ValueError(f"child must be a child's name (an identifier such as {' or '.join(CHILDREN)}), got {show(self.child)}")
+        choice(self.posture, TEST_POSTURES, "posture")
+        integer(self.trials, "trials", 0, limits.MAX_TRIALS, note=" (imagery.limits)")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """Stage A at one age, as :attr:`Infant.history` records it: the age, its detectors, the events it
+    acquired a skill for (an extra DMP may acquire one twice), those it missed, the rollouts it played."""
+
+    age_months: int
+    detectors: tuple[str, ...]
+    acquired: tuple[str, ...]
+    missing: tuple[str, ...]
+    rollouts: int
+
+    def __post_init__(self):
+        choice(self.age_months, tuple(AGES), "age_months")
+        detectors = events_list(list(self.detectors), "detectors")
+        if len(detectors) != AGES[self.age_months]:
+            raise ValueError(f"detectors must be {AGES[self.age_months]} at {self.age_months} months, got {show(detectors)}")
+        if len(self.acquired) > N_DMPS or not set(self.acquired) <= set(detectors):
+            raise ValueError(f"acquired must list at most {N_DMPS} events among its detectors, got {show(list(self.acquired))}")
+        if not set(events_list(list(self.missing), "missing")) <= set(detectors):
+            raise ValueError("missing lists events that are not among its detectors")
+        integer(self.rollouts, "rollouts", 0, MAX_COUNT)
+
+    def to_dict(self) -> dict:
+        return {f.name: list(v) if isinstance(v, tuple) else v for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
 
 
 def check_config(config) -> InfantConfig:
@@ -354,8 +402,7 @@ class Infant:
 
     def _stage(self, acquired: list[str], missing: list[str], rollouts: int) -> dict:
         """The history entry of a stage A at this age."""
-        return {"age_months": self.age_months, "detectors": self.im_detectors, "acquired": list(acquired),
-                "missing": list(missing), "rollouts": rollouts}
+        return Stage(self.age_months, tuple(self.im_detectors), tuple(acquired), tuple(missing), rollouts).to_dict()
 
     def summary(self) -> dict:
         """What it learnt, as JSON-able data (``imagery inspect --json``)."""
@@ -457,64 +504,48 @@ def _invalid(path, field: str, why: str) -> checkpoint.CheckpointError:
     return checkpoint.CheckpointError(f"{path}: invalid infant metadata: {field} {why}")
 
 
-def _count(path, field: str, value, maximum: int = MAX_COUNT) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= maximum:
-        raise _invalid(path, field, f"must be an integer in [0, {maximum}], got {show(value)}")
-    return value
+def _refusal(path):
+    """What the shared checks (:mod:`imagery.validate`) raise for a checkpoint: its one-line message, after the file's."""
+    return lambda message: checkpoint.CheckpointError(f"{path}: invalid infant metadata: {message}")
 
 
-def _events(path, field: str, value) -> list[str]:
-    if not isinstance(value, list) or len(value) > len(EVENTS):
-        raise _invalid(path, field, f"must be a list of events, got {show(value)}")
-    for i, event in enumerate(value):
-        if not isinstance(event, str) or event not in EVENTS:
-            raise _invalid(path, f"{field}[{i}]", f"must be one of {', '.join(EVENTS)}, got {show(event)}")
-    if len(set(value)) != len(value):
-        raise _invalid(path, field, f"lists an event twice: {show(value)}")
-    return list(value)
+def _record(path, cls, data, where: str):
+    """A record of the metadata by its dataclass (:func:`imagery.validate.from_dict`: every field, typed, then checked)."""
+    try:
+        return from_dict(cls, data, where, complete=True)
+    except ConfigError as error:
+        raise _refusal(path)(str(error)) from None
 
 
 def _skill(path, where: str, data, config: InfantConfig) -> Skill:
     """One skill, by the types of :class:`~imagery.development.Skill`'s fields, then their ranges."""
-    if not isinstance(data, dict):
-        raise _invalid(path, where, f"must be an object, got {show(data)}")
-    try:
-        skill = from_dict(Skill, data, where)  # unknown, missing or mistyped fields, by name
-    except ConfigError as error:
-        raise checkpoint.CheckpointError(f"{path}: invalid infant metadata: {error}") from None
-    for f in dataclasses.fields(skill):
-        value = getattr(skill, f.name)
-        for x in value if isinstance(value, tuple) else (value,):
-            if isinstance(x, int) and not isinstance(x, bool) and not 0 <= x <= MAX_COUNT:
-                raise _invalid(path, f"{where}.{f.name}", f"must be in [0, {MAX_COUNT}], got {show(value)}")
-            if isinstance(x, float) and not (math.isfinite(x) and (f.name not in _RATES or 0.0 <= x <= 1.0)):
-                raise _invalid(path, f"{where}.{f.name}", f"must be {'a rate in [0, 1]' if f.name in _RATES else 'finite'}, got {show(value)}")
-    if skill.dmp >= N_DMPS:
-        raise _invalid(path, f"{where}.dmp", f"must be in [0, {N_DMPS - 1}], got {skill.dmp}")
-    if skill.event not in EVENTS:
-        raise _invalid(path, f"{where}.event", f"must be one of {', '.join(EVENTS)}, got {show(skill.event)}")
+    skill = _record(path, Skill, data, where)
+    bad = _refusal(path)
+    for name in ("epochs", "rollouts", "found_at"):
+        integer(getattr(skill, name), f"{where}.{name}", 0, MAX_COUNT, bad)
+    integer(skill.dmp, f"{where}.dmp", 0, N_DMPS - 1, bad)
+    choice(skill.event, EVENTS, f"{where}.event", bad)
+    number(skill.competence, f"{where}.competence", 0.0, 1.0, bad, " (a rate)")
+    if len(skill.by_posture) != len(POSTURES):
+        raise bad(f"{where}.by_posture must have {len(POSTURES)} rates, one per posture, got {show(list(skill.by_posture))}")
+    for i, rate in enumerate(skill.by_posture):
+        number(rate, f"{where}.by_posture[{i}]", 0.0, 1.0, bad, " (a rate)")
+    for i, posture in enumerate(skill.learnt_at):
+        choice(posture, tuple(sorted(POSTURES)), f"{where}.learnt_at[{i}]", bad)
     if skill.epochs > config.development.epochs:
         raise _invalid(path, f"{where}.epochs", f"is {skill.epochs}, more than development.epochs ({config.development.epochs})")
     return skill
 
 
-def _training(path, value) -> list[dict]:
-    from .sequencing import CHILDREN, TEST_POSTURES
+def _entries(path, field: str, value, most: int) -> list:
+    if not isinstance(value, list) or len(value) > most:
+        raise _invalid(path, field, f"must be a list of at most {most} entries, got {show(value)}")
+    return value
 
-    if not isinstance(value, list) or len(value) > MAX_TRAINING_ENTRIES:
-        raise _invalid(path, "training", f"must be a list of at most {MAX_TRAINING_ENTRIES} entries, got {show(value)}")
-    for i, entry in enumerate(value):
-        where = f"training[{i}]"
-        if not isinstance(entry, dict) or set(entry) != {"child", "posture", "trials"}:
-            raise _invalid(path, where, f"must be an object with child, posture and trials, got {show(entry)}")
-        # A custom child (a Child subclass, README "Extending") records its own name: any identifier.
-        if not isinstance(entry["child"], str) or not entry["child"].isidentifier():
-            raise _invalid(path, f"{where}.child", f"must be a child's name (an identifier such as {' or '.join(CHILDREN)}), got {show(entry['child'])}")
-        posture = entry["posture"]
-        if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
-            raise _invalid(path, f"{where}.posture", f"must be one of {', '.join(map(str, TEST_POSTURES))}, got {show(posture)}")
-        _count(path, f"{where}.trials", entry["trials"], limits.MAX_TRIALS)
-    return [dict(entry) for entry in value]
+
+def _training(path, value) -> list[dict]:
+    return [_record(path, Training, entry, f"training[{i}]").to_dict()
+            for i, entry in enumerate(_entries(path, "training", value, MAX_TRAINING_ENTRIES))]
 
 
 def _machine(path, value) -> dict[str, str]:
@@ -543,40 +574,27 @@ def _maps(path, value) -> dict[str, type]:
 
 
 def _history(path, value, infant: Infant) -> list[dict]:
-    """Its stage A age by age: ages rising, each with its age's number of detectors (each age's
-    among the next one's), what it acquired adding up to its skills, and its rollouts to its own."""
+    """Its stage A age by age (each entry a :class:`Stage`): ages rising, each age's detectors among
+    the next one's, what it acquired adding up to its skills, and its rollouts to its own."""
     if not isinstance(value, list) or len(value) > len(AGES) or bool(value) != infant.developed:
         raise _invalid(path, "history", f"must list one entry per age it developed at (at most {len(AGES)}; none before it develops), got {show(value)}")
-    keys = set(infant._stage([], [], 0))
-    previous: dict = {"age_months": 0, "detectors": []}
-    for i, entry in enumerate(value):
-        where = f"history[{i}]"
-        if not isinstance(entry, dict) or set(entry) != keys:
-            raise _invalid(path, where, f"must be an object with {', '.join(sorted(keys))}, got {show(entry)}")
-        age = entry["age_months"]
-        if isinstance(age, bool) or not isinstance(age, int) or age not in AGES or age <= previous["age_months"]:
-            raise _invalid(path, f"{where}.age_months", f"must be an age of {', '.join(map(str, AGES))} after the one before, got {show(age)}")
-        detectors = _events(path, f"{where}.detectors", entry["detectors"])
-        if len(detectors) != AGES[age] or not set(previous["detectors"]) <= set(detectors):
-            raise _invalid(path, f"{where}.detectors", f"must be {AGES[age]} detectors, the earlier age's among them, got {show(detectors)}")
-        acquired = entry["acquired"]
-        if not isinstance(acquired, list) or len(acquired) > N_DMPS or not all(isinstance(e, str) and e in detectors for e in acquired):
-            raise _invalid(path, f"{where}.acquired", f"must list at most {N_DMPS} events among its detectors, got {show(acquired)}")
-        if not set(_events(path, f"{where}.missing", entry["missing"])) <= set(detectors):
-            raise _invalid(path, f"{where}.missing", "lists events that are not among its detectors")
-        _count(path, f"{where}.rollouts", entry["rollouts"])
-        previous = entry
-    if value:
-        last = value[-1]
-        if set(last["detectors"]) != set(infant.im_detectors):
+    stages = [_record(path, Stage, entry, f"history[{i}]") for i, entry in enumerate(value)]
+    for i, (before, stage) in enumerate(zip(stages, stages[1:]), 1):
+        if stage.age_months <= before.age_months:
+            raise _invalid(path, f"history[{i}].age_months", f"must be an age after the one before ({before.age_months}), got {stage.age_months}")
+        if not set(before.detectors) <= set(stage.detectors):
+            raise _invalid(path, f"history[{i}].detectors", f"must hold the earlier age's, got {show(list(stage.detectors))}")
+    if stages:
+        last = stages[-1]
+        if set(last.detectors) != set(infant.im_detectors):
             raise _invalid(path, "history", "ends with other detectors than its IM detectors")
-        if last["age_months"] != infant.age_months or last["missing"] != infant.missing:
-            raise _invalid(path, "history", f"ends at {last['age_months']} months missing {last['missing']}, the infant is {infant.age_months} months missing {infant.missing}")
-        if sorted(e for h in value for e in h["acquired"]) != sorted(s.event for s in infant.skills):
+        if last.age_months != infant.age_months or list(last.missing) != infant.missing:
+            raise _invalid(path, "history", f"ends at {last.age_months} months missing {list(last.missing)}, the infant is {infant.age_months} months missing {infant.missing}")
+        if sorted(e for h in stages for e in h.acquired) != sorted(s.event for s in infant.skills):
             raise _invalid(path, "history", "acquired other skills than the infant has")
-        if sum(h["rollouts"] for h in value) != infant.rollouts:
+        if sum(h.rollouts for h in stages) != infant.rollouts:
             raise _invalid(path, "history", f"spent other rollouts than the infant played ({infant.rollouts})")
-    return [dict(entry) for entry in value]
+    return [stage.to_dict() for stage in stages]
 
 
 _VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training", "history", "machine"}
@@ -589,8 +607,8 @@ def _plain(path, field: str, value, initial):
     kind = type(initial)
     if type(value) is not kind:
         raise _invalid(path, field, f"must be a {kind.__name__}, got {show(value)}")
-    if isinstance(value, int) and not isinstance(value, bool) and not 0 <= value <= MAX_COUNT:
-        raise _invalid(path, field, f"must be in [0, {MAX_COUNT}], got {show(value)}")
+    if type(value) is int:
+        integer(value, field, 0, MAX_COUNT, _refusal(path))
     if isinstance(value, (list, dict)) and len(value) > MAX_TRAINING_ENTRIES:
         raise _invalid(path, field, f"holds more than {MAX_TRAINING_ENTRIES} entries")
     return json.loads(json.dumps(value))  # a copy; the parser already refused NaN and deep nesting
@@ -613,15 +631,12 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
     if not expected - _OPTIONAL <= set(meta) <= expected:
         missing, extra = sorted(expected - set(meta)), sorted(map(show, set(meta) - expected))[:3]
         raise _invalid(path, "fields", f"differ from an infant's (missing {missing}, unknown {extra})")
-    if not isinstance(meta["skills"], list) or len(meta["skills"]) > N_DMPS:
-        raise _invalid(path, "skills", f"must be a list of at most {N_DMPS} skills, got {show(meta['skills'])}")
-    infant.skills = [_skill(path, f"skills[{i}]", s, config) for i, s in enumerate(meta["skills"])]
-    infant.missing = _events(path, "missing", meta["missing"])
-    infant.rollouts = _count(path, "rollouts", meta["rollouts"])
-    infant.rejected = _count(path, "rejected", meta["rejected"], infant.rollouts)
-    if not isinstance(meta["developed"], bool):
-        raise _invalid(path, "developed", f"must be true or false, got {show(meta['developed'])}")
-    infant.developed = meta["developed"]
+    bad = _refusal(path)
+    infant.skills = [_skill(path, f"skills[{i}]", s, config) for i, s in enumerate(_entries(path, "skills", meta["skills"], N_DMPS))]
+    infant.missing = events_list(meta["missing"], "missing", bad)
+    infant.rollouts = integer(meta["rollouts"], "rollouts", 0, MAX_COUNT, bad)
+    infant.rejected = integer(meta["rejected"], "rejected", 0, infant.rollouts, bad, " (its rollouts)")
+    infant.developed = boolean(meta["developed"], "developed", bad)
     infant.training = _training(path, meta["training"])
     infant.machine = _machine(path, meta["machine"]) if "machine" in meta else None  # written before files recorded it
     # Fields this loader has no validator of its own for (added by a newer Infant): checked

@@ -47,6 +47,7 @@ from .brain import ForwardModel, softmax_probabilities
 from .events import PULL
 from .limits import NonFiniteError, check_floats, check_positive, show
 from .tasks import retrieved, seen_retrieved
+from .validate import choice, integer
 
 __all__ = [
     "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
@@ -309,12 +310,10 @@ def _child(infant, child) -> Child:
 
 def _check(infant, child, posture: int, n: int, what: str) -> Child:
     strategy = _child(infant, child)
-    if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
-        raise ValueError(f"posture must be 1 (tool behind toy) or 4 (tool far from toy), got {show(posture)}")
+    choice(posture, TEST_POSTURES, "posture", unit=" (1 tool behind toy, 4 tool far from toy)")
     # Evaluation trials run as one batch (memory), training trials one after the other (time): both bounded.
     low, high = (1, limits.MAX_TESTS) if what == "tests" else (0, limits.MAX_TRIALS)
-    if isinstance(n, bool) or not isinstance(n, int) or not low <= n <= high:
-        raise ValueError(f"{what} must be an integer >= {low} and <= {high} (imagery.limits), got {show(n)}")
+    integer(n, what, low, high, note=" (imagery.limits)")
     if what == "tests":
         limits.check_batch(what, n, infant.config.camera.resolution)
     if not infant.skills:

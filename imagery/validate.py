@@ -4,8 +4,9 @@ a results file, an argument of the API.
 A value is checked once, where it enters, and refused in one line that names the field
 (``where``, a dotted name such as ``skills[0].epochs``).  The checks of one value
 (:func:`integer`, :func:`number`, :func:`boolean`, :func:`choice`, :func:`events_list`)
-raise ``error`` (ValueError unless the caller names its own: :class:`ConfigError`,
-:class:`~imagery.limits.LimitError`, ...).  :func:`from_dict` checks a JSON object against a
+raise ``error(message)`` (ValueError unless the caller names its own: :class:`ConfigError`,
+:class:`~imagery.limits.LimitError`, a function that prefixes the file, ...); :func:`is_integer` and
+:func:`same` are the predicates they are made of.  :func:`from_dict` checks a JSON object against a
 dataclass: exactly its fields, each by its annotated type, then the dataclass's own
 ``__post_init__``; configs (:mod:`imagery.config`), a checkpoint's skills, training and
 history entries (:mod:`imagery.infant`) are read through it.
@@ -20,8 +21,10 @@ import dataclasses
 import math
 import types
 import typing
+from typing import Callable
 
-__all__ = ["ConfigError", "MAX_SHOWN", "show", "integer", "number", "boolean", "choice", "events_list", "from_dict"]
+__all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "same", "integer", "number", "boolean", "choice", "events_list",
+           "from_dict"]
 
 #: Longest excerpt of a bad value echoed in an error message.
 MAX_SHOWN = 80
@@ -45,16 +48,35 @@ def _bounds(low, high, note: str) -> str:
     return f" <= {high}{note}" if high is not None else ""
 
 
-def integer(value, where: str, low: int | None = None, high: int | None = None, error: type[Exception] = ValueError,
+#: What the checks raise: an exception class, or a function of the message that makes one.
+Error = Callable[[str], Exception]
+
+
+def is_integer(value, low: int | None = None, high: int | None = None) -> bool:
+    """Whether ``value`` is an int (not a bool) within [``low``, ``high``] (either end may be None)."""
+    return (not isinstance(value, bool) and isinstance(value, int)
+            and (low is None or value >= low) and (high is None or value <= high))
+
+
+def same(value, expected) -> bool:
+    """``value == expected`` with the same types throughout (``True`` is not 1, nor 4.0 the integer 4),
+    item by item in a tuple or list."""
+    if isinstance(expected, (tuple, list)):
+        return (type(value) is type(expected) and len(value) == len(expected)
+                and all(same(a, b) for a, b in zip(value, expected)))
+    return type(value) is type(expected) and value == expected
+
+
+def integer(value, where: str, low: int | None = None, high: int | None = None, error: Error = ValueError,
             note: str = "") -> int:
     """``value`` if it is an int (not a bool) within [``low``, ``high``] (either end may be None);
     ``note`` says where a bound comes from (`` (imagery.limits)``)."""
-    if isinstance(value, bool) or not isinstance(value, int) or (low is not None and value < low) or (high is not None and value > high):
+    if not is_integer(value, low, high):
         raise error(f"{where} must be an integer{_bounds(low, high, note)}, got {show(value)}")
     return value
 
 
-def number(value, where: str, low: float | None = None, high: float | None = None, error: type[Exception] = ValueError,
+def number(value, where: str, low: float | None = None, high: float | None = None, error: Error = ValueError,
            note: str = "") -> float:
     """``value`` as a float if it is a finite int or float (not a bool) within [``low``, ``high``]."""
     ok = not isinstance(value, bool) and isinstance(value, (int, float))
@@ -67,21 +89,21 @@ def number(value, where: str, low: float | None = None, high: float | None = Non
     return float(value)
 
 
-def boolean(value, where: str, error: type[Exception] = ValueError) -> bool:
+def boolean(value, where: str, error: Error = ValueError) -> bool:
     """``value`` if it is true or false (not 0 or 1, not "yes")."""
     if not isinstance(value, bool):
         raise error(f"{where} must be true or false, got {show(value)}")
     return value
 
 
-def choice(value, choices, where: str, error: type[Exception] = ValueError, unit: str = ""):
+def choice(value, choices, where: str, error: Error = ValueError, unit: str = ""):
     """``value`` if it is one of ``choices`` and of its type (``True`` is not the choice 1, nor 4.0 the choice 4)."""
-    if not any(type(value) is type(c) and value == c for c in choices):
+    if not any(same(value, c) for c in choices):
         raise error(f"{where} must be one of {', '.join(map(str, choices))}{unit}, got {show(value)}")
     return value
 
 
-def events_list(value, where: str, error: type[Exception] = ValueError) -> list[str]:
+def events_list(value, where: str, error: Error = ValueError) -> list[str]:
     """A list of distinct event names (:data:`imagery.events.EVENTS`), as a new list."""
     from .events import EVENTS  # events imports the limits, which import this module
 
@@ -159,4 +181,7 @@ def from_dict(cls, data: dict, where: str = "", complete: bool = False):
     except ConfigError:
         raise
     except (TypeError, ValueError, ArithmeticError) as error:
-        raise ConfigError(f"{where or cls.__name__}: {error}") from None
+        text = str(error)
+        if text.split(" ", 1)[0] in names:  # the class's own check, naming its field
+            raise ConfigError(f"{prefix}{text}" if prefix else f"{cls.__name__}.{text}") from None
+        raise ConfigError(f"{where or cls.__name__}: {text}") from None

@@ -619,7 +619,7 @@ def test_sequencing_arguments_are_refused(small_infants):
 
     infant = small_infants[0]
     for posture in (1.0, True, "1"):
-        with pytest.raises(ValueError, match="posture must be 1"):
+        with pytest.raises(ValueError, match="posture must be one of 1, 4"):
             sequencing.evaluate(infant, "reactive", posture, 1)
     with pytest.raises(ValueError, match="tests must be an integer >= 1"):
         sequencing.evaluate(infant, "reactive", 1, 0)

@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from imagery.limits import check_floats
+from imagery.validate import integer
 
 # Inputs with a smaller norm are treated as "nothing seen": zero output, no update.
 _MIN_NORM = 1e-12
@@ -136,8 +137,7 @@ class DeltaRuleMap(nn.Module):
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
         Returns the error ``target - y`` of the last step, before its update, shape () or (B,).
         """
-        if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-            raise ValueError(f"repeats must be >= 1, got {repeats}")
+        integer(repeats, "repeats", 1)
         x_hat, units, targets = self._prepared(x, unit, target)
         rows = self.weight[int(units)] if units.dim() == 0 else None  # one row: a view to work on in place
         for _ in range(repeats):

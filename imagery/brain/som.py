@@ -55,6 +55,7 @@ from torch import nn
 
 from imagery.brain.hebbian import N_AFFORDANCES
 from imagery.limits import check_floats
+from imagery.validate import integer
 
 # A situation with a smaller norm is "nothing seen": its cue has a zero situation part.
 _MIN_NORM = 1e-12
@@ -220,7 +221,7 @@ class ImagerySOM(nn.Module):
         Named ``learn``, not ``train``, so that ``nn.Module.train``/``eval`` keep working.
         Returns the BMU(s), shape () or (B,).
         """
-        _check_repeats(repeats)
+        integer(repeats, "repeats", 1)
         after = self._situation(after, "after")
         cue = self.cue(before, action)
         if cue.dim() > 2 or after.shape[:-1] != cue.shape[:-1]:
@@ -246,7 +247,7 @@ class ImagerySOM(nn.Module):
         Equal to ``repeats`` rounds of :meth:`learn` (``repeats=1``) over ``afters``, in closed
         form (see :meth:`_present`). Returns the winner, shape ().
         """
-        _check_repeats(repeats)
+        integer(repeats, "repeats", 1)
         afters = self._situation(afters, "afters")
         cue = self.cue(before, action)
         if cue.dim() != 1 or afters.dim() != 2 or len(afters) < 1:
@@ -284,7 +285,3 @@ class ImagerySOM(nn.Module):
         self.steps += repeats * k
         return winner
 
-
-def _check_repeats(repeats) -> None:
-    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-        raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")

@@ -20,6 +20,7 @@ else:  # the same parser, before it joined the standard library
 from .. import limits, sequencing
 from ..config import AGES, ConfigError, InfantConfig, from_dict, to_dict
 from ..limits import show
+from ..validate import integer
 
 __all__ = ["ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config"]
 
@@ -51,14 +52,10 @@ class ExperimentConfig:
     design: str = "cross-sectional"
 
     def __post_init__(self):
-        for name in ("seed", "im_training_trials", "tests"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ConfigError(f"experiment.{name} must be an integer >= 0, got {show(value)}")
-        if isinstance(self.infants, bool) or not isinstance(self.infants, int) or self.infants < 1:
-            raise ConfigError(f"experiment.infants must be an integer >= 1, got {show(self.infants)}")
-        if self.tests < 1:
-            raise ConfigError("experiment.tests must be >= 1")
+        for name in ("seed", "im_training_trials"):
+            integer(getattr(self, name), f"experiment.{name}", 0, error=ConfigError)
+        for name in ("infants", "tests"):
+            integer(getattr(self, name), f"experiment.{name}", 1, error=ConfigError)
         for name in ("ages", "training_levels"):  # lists from Python callers (TOML gives tuples)
             if isinstance(getattr(self, name), list):
                 object.__setattr__(self, name, tuple(getattr(self, name)))

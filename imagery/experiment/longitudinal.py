@@ -39,6 +39,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..validate import is_integer, same
 from .design import CHILDREN, POSTURES, SIMULATIONS, TRIALS_AGE, Job, infant_seed
 from .designs import Design, register, write_figure
 from .statistics import bootstrap_mean, wilson
@@ -269,13 +270,13 @@ class Longitudinal(Design):
         seen = set()
         for i, x in enumerate(results):
             keys = ("age_months", "training_trials", "child", "posture", "successes", "tests")
-            if not isinstance(x, dict) or any(k not in x for k in keys) or any(isinstance(x[k], bool) for k in keys):
+            if not isinstance(x, dict) or any(k not in x for k in keys):
                 raise bad(f"results[{i}] must be an object with {', '.join(keys)}")
             condition = (x["age_months"], x["training_trials"], x["child"], x["posture"])
-            if condition not in wanted or condition in seen:
+            if not any(same(condition, w) for w in wanted) or condition in seen:
                 raise bad(f"results[{i}] is {condition!r}, not one of this infant's (or twice)")
             seen.add(condition)
-            if x["tests"] != config.tests or not isinstance(x["successes"], int) or not 0 <= x["successes"] <= config.tests:
+            if not same(x["tests"], config.tests) or not is_integer(x["successes"], 0, config.tests):
                 raise bad(f"results[{i}]: successes {x['successes']!r} of tests {x['tests']!r}; this run tests {config.tests} times")
         able = record.get("abilities")
         if not isinstance(able, list) or [a.get("age_months") if isinstance(a, dict) else None for a in able] != [a for a, _ in ages] \

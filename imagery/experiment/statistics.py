@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from ..config import AGES
 from ..events import EVENTS
+from ..validate import integer
 from .design import CHILDREN, SIMULATIONS, TRIALS_AGE, ExperimentConfig
 
 __all__ = ["SUMMARY_COLUMNS", "STEP_COLUMNS", "bootstrap_mean", "onset_steps", "summarise", "wilson"]
@@ -21,8 +22,8 @@ def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, flo
 
     No trials (``n == 0``) give the whole range (0, 1), which scipy refuses.
     """
-    if isinstance(successes, bool) or isinstance(n, bool) or not 0 <= successes <= n:
-        raise ValueError(f"wilson: need 0 <= successes <= n, got {successes} of {n}")
+    integer(n, "wilson: n", 0)
+    integer(successes, "wilson: successes", 0, n)
     if n == 0:
         return 0.0, 1.0
     from scipy.stats import binomtest

@@ -24,6 +24,7 @@ from .. import limits
 from ..files import FileRefused, atomic_bytes, probe_writable, read_file
 from ..config import AGES, ConfigError, to_dict
 from ..limits import show
+from ..validate import integer, is_integer, same
 from .design import ExperimentConfig, Job, conditions, dump_toml, load_config
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS
 
@@ -90,10 +91,6 @@ def _first_difference(theirs, ours, where: str = ""):
     return where or "config", theirs, ours
 
 
-def _integer(value, low: int, high: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
-
-
 def _bad(path: Path):
     return lambda why: ResumeError(f"--resume: {path}: {why}")
 
@@ -129,9 +126,9 @@ def check_header(path: Path, record, config: ExperimentConfig, job: Job) -> dict
         raise bad(f"produced by another configuration ({field} = {show(theirs)} there, {show(ours)} here); resume with the same options, or use another --out")
     identity = {"job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed}
     for key, value in identity.items():
-        if record[key] != value or isinstance(record[key], bool):
+        if not same(record[key], value):
             raise bad(f"{key} is {show(record[key])}, but this file is for {job.name} ({key} {value!r})")
-    if record["im_detectors"] != AGES[job.age_months] or isinstance(record["im_detectors"], bool):
+    if not same(record["im_detectors"], AGES[job.age_months]):
         raise bad(f"im_detectors is {show(record['im_detectors'])}, a {job.age_months}-month infant has {AGES[job.age_months]}")
     skills = record["skills"]
     if not isinstance(skills, list) or len(skills) > N_DMPS or not all(isinstance(e, str) and e in EVENTS for e in skills):
@@ -160,16 +157,15 @@ def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict
             if key not in result:
                 raise bad(f"{where} has no '{key}' field")
         condition = (result["training_trials"], result["child"], result["posture"])
-        if condition not in wanted or any(isinstance(x, bool) for x in condition) or condition in seen:
+        if not any(same(condition, w) for w in wanted) or condition in seen:
             raise bad(f"{where} is condition {show(condition)}, not one of this infant's (or twice)")
         seen.add(condition)
-        if result["tests"] != config.tests or isinstance(result["tests"], bool):
+        if not same(result["tests"], config.tests):
             raise bad(f"{where}.tests is {show(result['tests'])}, this run tests {config.tests} times")
-        if not _integer(result["successes"], 0, config.tests):
-            raise bad(f"{where}.successes must be an integer in [0, tests = {config.tests}], got {show(result['successes'])}")
+        integer(result["successes"], f"{where}.successes", 0, config.tests, bad, f" (tests = {config.tests})")
         # summarise counts successes by path and infants by ability: both are required.
         paths = result.get("paths")
-        if not (isinstance(paths, dict) and all(isinstance(k, str) and _integer(v, 0, config.tests) for k, v in paths.items())
+        if not (isinstance(paths, dict) and all(isinstance(k, str) and is_integer(v, 0, config.tests) for k, v in paths.items())
                 and sum(paths.values()) <= result["successes"]):
             raise bad(f"{where}.paths must count at most its {result['successes']} successes by path, got {show(paths)}")
     abilities = record.get("abilities")

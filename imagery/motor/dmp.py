@@ -35,23 +35,14 @@ import torch
 from torch import Tensor
 
 from ..limits import MAX_DMP_BASIS, MAX_DMP_JOINTS, MAX_DMP_STEPS
+from ..validate import integer, number
 
 # Phase value reached at the end of the movement when alpha_x is left to its default.
 FINAL_PHASE = 0.01
 
 
-def _check_positive_int(name: str, value: object, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-
-
 def _check_positive_float(name: str, value: object) -> None:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value <= 0
-    ):
+    if number(value, name) <= 0:
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
 
 
@@ -177,8 +168,8 @@ class DMP:
     alpha_x: float | None = None
 
     def __post_init__(self) -> None:
-        _check_positive_int("n_joints", self.n_joints, 1)
-        _check_positive_int("n_basis", self.n_basis, 2)
+        integer(self.n_joints, "n_joints", 1)
+        integer(self.n_basis, "n_basis", 2)
         _check_positive_float("duration", self.duration)
         _check_positive_float("dt", self.dt)
         _check_positive_float("alpha_y", self.alpha_y)

@@ -18,13 +18,13 @@ Parameters are flat vectors (..., D); the functional core is the free functions 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from imagery.limits import check_floats
+from imagery.validate import integer, number
 
 
 @dataclass(frozen=True)
@@ -49,18 +49,12 @@ class PIBBConfig:
     min_std: float = 0.0
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_samples, bool) or not isinstance(self.n_samples, int) or self.n_samples < 1:
-            raise ValueError(f"n_samples must be an int >= 1, got {self.n_samples!r}")
+        integer(self.n_samples, "n_samples", 1)
         check_floats(self)
         if not self.min_std <= self.initial_std:
             raise ValueError(
                 f"min_std must be in [0, initial_std = {self.initial_std}], got {self.min_std}"
             )
-
-
-def _check_real(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
 
 
 def _check_finite(name: str, value: Tensor) -> None:
@@ -87,8 +81,7 @@ def sample(mean: Tensor, cov: Tensor, n: int, generator: torch.Generator) -> Ten
     if mean.dim() != 1:
         raise ValueError(f"mean must have shape (D,), got {tuple(mean.shape)}")
     _check_covariance(cov, mean.shape[0])
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n must be an int >= 1, got {n!r}")
+    integer(n, "n", 1)
     z = torch.randn(n, mean.shape[0], generator=generator, dtype=mean.dtype, device=mean.device)
     if cov.dim() == 1:
         return mean + z * cov.sqrt()
@@ -106,7 +99,7 @@ def weights_from_costs(costs: Tensor, eliteness: float) -> Tensor:
     if not isinstance(costs, Tensor) or not costs.is_floating_point() or costs.dim() < 1:
         raise ValueError("costs must be a floating-point torch.Tensor of shape (..., K)")
     _check_finite("costs", costs)
-    _check_real("eliteness", eliteness)
+    number(eliteness, "eliteness")
     if eliteness < 0:
         raise ValueError(f"eliteness must be >= 0, got {eliteness}")
     low = costs.min(dim=-1, keepdim=True).values
