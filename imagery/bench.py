@@ -242,7 +242,7 @@ def _stage_b(infant) -> float:
 
     with tempfile.TemporaryDirectory(prefix="imagery-bench-") as scratch:
         checkpoint = infant.save(Path(scratch) / "infant.safetensors")
-        infant.playground._end_states.clear()  # an infant's first conditions: no movement made yet
+        infant.playground.forget_end_states()  # an infant's first conditions: no movement made yet
         start = time.perf_counter()
         for child in sequencing.CHILDREN:
             for posture in (1, 4):

@@ -43,7 +43,7 @@ from .events import EVENTS
 from .experiment.design import CHILDREN, INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
 from .sequencing import TEST_POSTURES
 from .files import atomic_path, output_target
-from .vision import ARM_LINKS, _TABLE_RGB, _TOY_RGB
+from .vision import ARM_LINKS, TABLE_RGB, TOY_RGB
 from .world import POSTURES, head_bar, to_table, to_table_frame
 
 __all__ = [
@@ -162,14 +162,14 @@ def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float
         ax.computed_zorder = False
         # Table: the patch of table the camera sees.
         corners = np.array([[u0, v0, 0], [u1, v0, 0], [u1, v1, 0], [u0, v1, 0]])
-        ax.add_collection3d(Poly3DCollection([corners], facecolor=(*_TABLE_RGB, 0.35), edgecolor=(*_TABLE_RGB, 0.9), zorder=0))
+        ax.add_collection3d(Poly3DCollection([corners], facecolor=(*TABLE_RGB, 0.35), edgecolor=(*TABLE_RGB, 0.9), zorder=0))
         ring = _disc(table.reach_centre, table.reach_radius, n=120)
         inside = (ring[:, 0] >= lim_u[0]) & (ring[:, 0] <= lim_u[1]) & (ring[:, 1] >= lim_v[0]) & (ring[:, 1] <= lim_v[1])
         ring[~inside] = np.nan
         ax.plot(*np.vstack([ring, ring[:1]]).T, ls="--", color="0.3", lw=1, zorder=1, label="reach zone")
         t = _numpy(toy[i])
-        ax.add_collection3d(Poly3DCollection([_disc(t, table.toy_radius, 0.002)], facecolor=_TOY_RGB, edgecolor="darkred", zorder=2))
-        ax.scatter([t[0]], [t[1]], [0.004], color=_TOY_RGB, s=25, depthshade=False, zorder=2, label="toy")
+        ax.add_collection3d(Poly3DCollection([_disc(t, table.toy_radius, 0.002)], facecolor=TOY_RGB, edgecolor="darkred", zorder=2))
+        ax.scatter([t[0]], [t[1]], [0.004], color=TOY_RGB, s=25, depthshade=False, zorder=2, label="toy")
         # Meshes, one collection so that all triangles are depth-sorted together.
         if mesh_parts:
             tris, colours = [], []
@@ -316,7 +316,7 @@ def skills_figure(infant) -> Figure:
             ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1))
             bar = head_bar(pose0[p])
             ax.plot(bar[:, 1], bar[:, 0], color=_RAKE_RGB, lw=4, alpha=0.6, solid_capstyle="butt", gid="rake-start")
-            ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=_TOY_RGB, lw=1.5, zorder=4))
+            ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=TOY_RGB, lw=1.5, zorder=4))
             _table_axes(ax, view, xlabel=(r == rows - 1), ylabel=(p == 0))
             if not n:
                 ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nno skills yet", fontsize=8)
@@ -327,8 +327,8 @@ def skills_figure(infant) -> Figure:
             ax.plot(path[-1, 1], path[-1, 0], marker="s", color=colours[r], ms=4, ls="none", zorder=3)
             end = toy_paths[r, p, -1]
             if np.linalg.norm(end - toy0) > 1e-4:
-                ax.plot(toy_paths[r, p, :, 1], toy_paths[r, p, :, 0], color=_TOY_RGB, lw=0.8, ls=":", zorder=4)
-            ax.add_patch(Circle(end[::-1], table.toy_radius, fc=_TOY_RGB, ec="0.2", lw=1, alpha=0.75, zorder=5))
+                ax.plot(toy_paths[r, p, :, 1], toy_paths[r, p, :, 0], color=TOY_RGB, lw=0.8, ls=":", zorder=4)
+            ax.add_patch(Circle(end[::-1], table.toy_radius, fc=TOY_RGB, ec="0.2", lw=1, alpha=0.75, zorder=5))
             verdict = "retrieved" if bool(retrieved[r, p]) else "not retrieved"
             ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\n{verdict}", fontsize=8, color="black" if verdict == "retrieved" else "0.4")
             if p == 0:
@@ -338,8 +338,8 @@ def skills_figure(infant) -> Figure:
         Line2D([], [], color="0.3", marker="o", ls="none", label="head path start"),
         Line2D([], [], color="0.3", marker="s", ls="none", ms=4, label="head path end"),
         Line2D([], [], color=_RAKE_RGB, lw=4, alpha=0.6, label="rake head at posture"),
-        Line2D([], [], marker="o", ls="none", mfc="none", mec=_TOY_RGB, ms=9, label="toy start"),
-        Line2D([], [], marker="o", ls="none", mfc=_TOY_RGB, mec="0.3", ms=9, label="toy end"),
+        Line2D([], [], marker="o", ls="none", mfc="none", mec=TOY_RGB, ms=9, label="toy start"),
+        Line2D([], [], marker="o", ls="none", mfc=TOY_RGB, mec="0.3", ms=9, label="toy end"),
         Line2D([], [], color="0.35", ls="--", label="reach zone"),
     ]
     fig.legend(handles=legend, loc="lower center", ncol=len(legend), fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
@@ -379,7 +379,7 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
     arm_line = ax.plot([], [], "-o", color="0.45", lw=3, ms=4)[0]
     handle = ax.plot([], [], color=_RAKE_RGB, lw=2)[0]
     bar = ax.plot([], [], color=_RAKE_RGB, lw=5, solid_capstyle="butt")[0]
-    disc = ax.add_patch(Circle(toy[0][::-1], table.toy_radius, fc=_TOY_RGB, ec="0.2", zorder=5))
+    disc = ax.add_patch(Circle(toy[0][::-1], table.toy_radius, fc=TOY_RGB, ec="0.2", zorder=5))
     retrieved = bool(tasks.retrieved(outcome.toy_end, playground.table.config)[0])
     label = ax.text(0.02, 0.02, "", transform=ax.transAxes, fontsize=8)
     ax.set_title(title or f"a rollout, {len(q)} frames", fontsize=9)

@@ -206,6 +206,12 @@ class Playground:
         q_end, toy_end, seen = (torch.stack(parts) for parts in zip(*known))
         return q_end, toy_end, seen
 
+    def forget_end_states(self) -> None:
+        """Forget the movements :meth:`end_states` remembers: the next ones are performed afresh
+        (what an infant's first conditions cost, :mod:`imagery.bench`)."""
+        with self._end_states_lock:
+            self._end_states.clear()
+
 
 def _row_bytes(t: torch.Tensor) -> list[bytes]:
     """Each row of ``t`` (B, ...) as its dtype's name and its bytes: what makes two inputs the same."""

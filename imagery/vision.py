@@ -41,15 +41,18 @@ import torch.nn.functional as F
 from .body import RAKE, Arm
 from .limits import MAX_GRID, MAX_RESOLUTION, check_floats, show
 from .threads import one_thread
+from .validate import integer
 from .world import TableConfig, to_table
 
-__all__ = ["CameraConfig", "Camera", "ARM_LINKS"]
+__all__ = ["CameraConfig", "Camera", "ARM_LINKS", "TABLE_RGB", "TOY_RGB"]
 
 #: Arm links drawn from above (joint origins joined by grey capsules).
 ARM_LINKS = ("r_shoulder_1", "r_upper_arm", "r_elbow_1", "r_forearm", "r_wrist_1", "r_hand")
-_TABLE_RGB = (0.80, 0.68, 0.50)
+#: The colours the camera renders (RGB in [0, 1]), which the pictures draw with too: the table's
+#: (red beats green by 0.12, inside CameraConfig.colour_margin's range) and the toy's (red).
+TABLE_RGB = (0.80, 0.68, 0.50)
 _ARM_RGB = (0.72, 0.72, 0.76)
-_TOY_RGB = (0.86, 0.10, 0.12)
+TOY_RGB = (0.86, 0.10, 0.12)
 
 
 @dataclass(frozen=True)
@@ -75,9 +78,7 @@ class CameraConfig:
             raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max) with max > min, got {self.view}")
         # Sizes first (before the modulo below): an image is resolution**2 pixels per sample.
         for name, low, high in (("resolution", 8, MAX_RESOLUTION), ("grid", 1, MAX_GRID)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-                raise ValueError(f"CameraConfig.{name} must be an integer in [{low}, {high}] (imagery.limits), got {show(value)}")
+            integer(getattr(self, name), f"CameraConfig.{name}", low, high, note=" (imagery.limits)")
         if self.resolution % self.grid:
             raise ValueError(f"CameraConfig.resolution ({self.resolution}) must be >= 8 and a multiple of grid ({self.grid})")
 
@@ -150,7 +151,7 @@ class Camera:
         toy = toy.reshape(-1, 2).float()
         u, v = self.pixels[:, 0, 0], self.pixels[0, :, 1]
         n, res = q.shape[0], self.config.resolution
-        image = torch.tensor(_TABLE_RGB)[None, :, None, None].expand(n, 3, res, res).clone()
+        image = torch.tensor(TABLE_RGB)[None, :, None, None].expand(n, 3, res, res).clone()
 
         def paint(capsules, rgb) -> None:
             """Paint the union (the most covering) of ``capsules`` [(coverage, rows, cols)]."""
@@ -181,7 +182,7 @@ class Camera:
         paint([
             _capsule_coverage(u, v, joints[:, k], joints[:, k + 1], self.config.arm_radius, self.pixel) for k in range(len(ARM_LINKS) - 1)
         ], _ARM_RGB)
-        paint([_capsule_coverage(u, v, toy, toy, self.table.toy_radius, self.pixel)], _TOY_RGB)
+        paint([_capsule_coverage(u, v, toy, toy, self.table.toy_radius, self.pixel)], TOY_RGB)
         return image
 
     def colour_masks(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -6,7 +6,7 @@ import torch
 
 from imagery.body import RAKE
 from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake
-from imagery.world.frames import _part_distances
+from imagery.world.frames import part_distances
 
 from _geometry import bar_distance
 
@@ -76,7 +76,7 @@ def test_posture_puts_head_on_its_target_on_the_table(arm, table, k):
     assert float(state.lowest) > 0.0
     c = table.config
     clear = c.toy_radius + min(RAKE.head_radius, RAKE.handle_radius)
-    bar, handle = _part_distances(pose.numpy(), state.handle_reach.numpy(), TOY.numpy())
+    bar, handle = part_distances(pose.numpy(), state.handle_reach.numpy(), TOY.numpy())
     assert float(bar) > clear and float(handle) > clear
     # The head bar lies roughly across the forward direction (handle pointing forward).
     assert abs(float(pose[2])) < 0.5

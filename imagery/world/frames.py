@@ -21,7 +21,7 @@ import torch
 from ..body import RAKE
 from ..limits import check_floats, show
 
-__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar"]
+__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "part_distances"]
 
 @dataclass(frozen=True)
 class TableConfig:
@@ -118,7 +118,7 @@ class RakeState:
         )
 
 
-def _part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray, cos_sin: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+def part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray, cos_sin: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Distances (...,) from ``point`` (..., 2) to the head bar's and to the low handle's centre lines
     (``cos_sin``: the cosine and sine of the pose's angle, where already known)."""
     half = RAKE.head_width / 2

@@ -47,7 +47,7 @@ import torch
 
 from ..body import RAKE, Arm
 from ..environment import NOT_BUILT, physics_choice
-from .frames import RakeState, TableConfig, _part_distances, table_direction, to_table
+from .frames import RakeState, TableConfig, part_distances, table_direction, to_table
 
 try:
     from . import _stepping
@@ -557,7 +557,7 @@ def _touches(start, end, low, reach, substeps, point, toy_radius: float) -> np.n
     fraction = (np.arange(len(row)) - first[row]) / substeps[row]  # 0, 1/k, ..., 1
     a = start[row]
     poses = a + (end[row] - a) * fraction[:, None]
-    bar, stick = _part_distances(poses, reach[row], point[row])
+    bar, stick = part_distances(poses, reach[row], point[row])
     hit = (bar < toy_radius + RAKE.head_radius + _CONTACT_SLACK) & low[row]
     hit |= (stick < toy_radius + RAKE.handle_radius + _CONTACT_SLACK) & (reach[row] > 0)
     return np.logical_or.reduceat(hit, first)
@@ -565,7 +565,7 @@ def _touches(start, end, low, reach, substeps, point, toy_radius: float) -> np.n
 
 def _near_steps(pose, low, reach, point, bar_margin, handle_margin, cos_sin=None) -> np.ndarray:
     """Whether a colliding part of the rake at ``pose`` (..., 3) is within its margin of ``point``."""
-    bar, stick = _part_distances(pose, reach, point, cos_sin)
+    bar, stick = part_distances(pose, reach, point, cos_sin)
     return ((bar < bar_margin) & low) | ((stick < handle_margin) & (reach > 0))
 
 
