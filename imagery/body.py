@@ -66,7 +66,12 @@ URDF_PATH = Path(__file__).resolve().parent / "urdf" / "icub_right_arm_rake.urdf
 
 @dataclass(frozen=True)
 class RakeGeometry:
-    """The rake held in the right hand (metres)."""
+    """The rake held in the right hand (metres).
+
+    A constant of the body, like the arm's URDF, not an option of a config: :data:`RAKE` is
+    its one definition, which the URDF's rake links, the table's physics, the camera and the
+    pictures all read, and which a checkpoint does not record (an infant of another rake
+    would need another body, not another config)."""
 
     handle_length: float = 0.28
     handle_radius: float = 0.008

@@ -55,9 +55,9 @@ from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_di
 from .development import DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS, PULL
 from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
-from .validate import boolean, choice, events_list, integer, number
 from .playground import shared_playground
 from .sequencing import TrialResult
+from .validate import boolean, choice, events_list, integer, number
 from .world import POSTURES
 
 __all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map", "Training", "Stage"]

@@ -14,13 +14,12 @@ Nothing here imports the model: the checks read a config's fields by name.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import typing
 from dataclasses import dataclass
 from functools import lru_cache
 
-from .validate import MAX_SHOWN, ConfigError, integer, number, show
+from .validate import ConfigError, integer, is_integer, is_number, number, show
 
 __all__ = [
     "MAX_INFANTS", "MAX_TESTS", "MAX_TRIALS", "MAX_EPOCHS", "MAX_EXPLORATION_BATCHES", "MAX_BATCH",
@@ -35,8 +34,7 @@ __all__ = [
 
 def check_positive(owner: str, name: str, value, integer: bool = False, allow_zero: bool = False) -> None:
     """``owner.name`` is a finite number (an integer if ``integer``) > 0, or >= 0 with ``allow_zero``."""
-    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+    if not (is_integer(value, 0) if integer else is_number(value, 0)) or (value == 0 and not allow_zero):
         kind = "an integer" if integer else "a number"
         bound = ">= 0" if allow_zero else "> 0"
         raise ConfigError(f"{owner}.{name} must be {kind} {bound}, got {show(value)}")
@@ -155,7 +153,8 @@ def check_infant(config, where: str = "infant") -> None:
         raise LimitError(f"{p}imagery: rows x cols = {som.rows * som.cols} units, at most {MAX_SOM_UNITS} (imagery.limits.MAX_SOM_UNITS)")
     check_count(f"{p}sequencing.attempts", seq.attempts, MAX_ATTEMPTS, 1)
     check_count(f"{p}sequencing.planning_depth", seq.planning_depth, MAX_PLANNING_DEPTH, 1)
-    from .world.postures import POSTURES  # read when checked: this module imports nothing of the model
+    # Read when checked: this module imports nothing of the model.
+    from .world.postures import POSTURES
 
     postures = len(POSTURES)  # PI^BB samples and competence rollouts are drawn for each posture at once
     for name, samples in (("development.exploration_batch", dev.exploration_batch),

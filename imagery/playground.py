@@ -41,6 +41,10 @@ __all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "shared_playgroun
 
 SKILL_GOALS = ("absolute", "offset")
 
+#: The movement's make, a constant of the body like :data:`~imagery.body.RAKE`, not a config
+#: option (a checkpoint's DMP parameters mean nothing with another): 7 joints of 4 basis
+#: functions each, timed as :class:`~imagery.motor.DMP`'s defaults (2 s at 0.01 s steps).
+#: Everything else reads the timing from ``Playground.dmp`` (``dt``, ``n_steps``).
 N_JOINTS, N_BASIS = len(JOINT_NAMES), 4
 #: A trajectory asking for more than this beyond a joint limit (rad) is rejected.
 _MAX_BEYOND_LIMITS = math.pi

@@ -6,7 +6,7 @@ A value is checked once, where it enters, and refused in one line that names the
 (:func:`integer`, :func:`number`, :func:`boolean`, :func:`choice`, :func:`events_list`)
 raise ``error(message)`` (ValueError unless the caller names its own: :class:`ConfigError`,
 :class:`~imagery.limits.LimitError`, a function that prefixes the file, ...); :func:`is_integer` and
-:func:`same` are the predicates they are made of.  :func:`from_dict` checks a JSON object against a
+:func:`is_number` and :func:`same` are the predicates they are made of.  :func:`from_dict` checks a JSON object against a
 dataclass: exactly its fields, each by its annotated type, then the dataclass's own
 ``__post_init__``; configs (:mod:`imagery.config`), a checkpoint's skills, training and
 history entries (:mod:`imagery.infant`) are read through it.
@@ -23,7 +23,7 @@ import types
 import typing
 from typing import Callable
 
-__all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "same", "integer", "number", "boolean", "choice", "events_list",
+__all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "is_number", "same", "integer", "number", "boolean", "choice", "events_list",
            "from_dict"]
 
 #: Longest excerpt of a bad value echoed in an error message.
@@ -76,15 +76,21 @@ def integer(value, where: str, low: int | None = None, high: int | None = None, 
     return value
 
 
+def is_number(value, low: float | None = None, high: float | None = None) -> bool:
+    """Whether ``value`` is a finite int or float (not a bool) within [``low``, ``high``]."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an integer beyond float range
+        return False
+    return finite and (low is None or value >= low) and (high is None or value <= high)
+
+
 def number(value, where: str, low: float | None = None, high: float | None = None, error: Error = ValueError,
            note: str = "") -> float:
     """``value`` as a float if it is a finite int or float (not a bool) within [``low``, ``high``]."""
-    ok = not isinstance(value, bool) and isinstance(value, (int, float))
-    try:
-        ok = ok and math.isfinite(value)
-    except OverflowError:  # an integer beyond float range
-        ok = False
-    if not ok or (low is not None and value < low) or (high is not None and value > high):
+    if not is_number(value, low, high):
         raise error(f"{where} must be a finite number{_bounds(low, high, note)}, got {show(value)}")
     return float(value)
 
