@@ -350,6 +350,12 @@ HOSTILE_METADATA = {
     "unknown-field": (lambda m: {"extra": 1}, "unknown"),
     "seed-negative": (lambda m: {"seed": -1}, "seed"),
     "age-a-float": (lambda m: {"age_months": 22.0}, "age"),
+    # history entries and skills are read by their dataclasses (imagery.validate.from_dict)
+    "history-bool-rollouts": (lambda m: {"history": [m["history"][0] | {"rollouts": True}]}, "history[0].rollouts"),
+    "history-unknown-field": (lambda m: {"history": [m["history"][0] | {"notes": 1}]}, "history[0].notes"),
+    "history-missing-field": (lambda m: {"history": [{k: v for k, v in m["history"][0].items() if k != "missing"}]}, "history[0] lacks missing"),
+    "history-detectors-twice": (lambda m: {"history": [m["history"][0] | {"detectors": ["pull"] * len(m["history"][0]["detectors"])}]}, "history[0].detectors lists an event twice"),
+    "learnt-at-no-posture": (lambda m: _skill0(m, learnt_at=[9]), "skills[0].learnt_at[0]"),
     # a 22-month infant's six detectors, claimed by a 14-month one
     "six-detectors-at-14-months": (lambda m: {"age_months": 14}, "6 IM detectors"),
 }

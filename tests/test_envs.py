@@ -128,3 +128,19 @@ def test_step_after_the_episode_ended_raises(skills_env):
         box.step(still)
     box.reset(seed=1)
     box.step(still)  # a new episode steps again
+
+
+def test_an_infants_episode_has_as_many_attempts_as_its_stage_b_trials(tmp_path):
+    """An episode is a trial of stage B: an infant whose config gives a trial 2 attempts is truncated after 2."""
+    from dataclasses import replace
+
+    from imagery import shipped
+    from imagery.infant import Infant
+
+    infant = Infant.load(shipped.path(22))
+    infant.config = replace(infant.config, sequencing=replace(infant.config.sequencing, attempts=2))
+    env = RakeToyEnv(checkpoint=infant.save(tmp_path / "two-attempts.safetensors"))
+    assert env.attempts == 2 and RakeToyEnv(actions="dmp").attempts == ATTEMPTS_PER_EPISODE == 5
+    for seed in range(3):
+        _, steps, terminated, _ = episode(env, lambda _: seed % env.action_space.n, seed)
+        assert steps <= 2 and (terminated or steps == 2)
