@@ -123,8 +123,6 @@ class Stage:
     def __post_init__(self):
         choice(self.age_months, tuple(AGES), "age_months")
         detectors = events_list(list(self.detectors), "detectors")
-        if len(detectors) != AGES[self.age_months]:
-            raise ValueError(f"detectors must be {AGES[self.age_months]} at {self.age_months} months, got {show(detectors)}")
         if len(self.acquired) > N_DMPS or not set(self.acquired) <= set(detectors):
             raise ValueError(f"acquired must list at most {N_DMPS} events among its detectors, got {show(list(self.acquired))}")
         if not set(events_list(list(self.missing), "missing")) <= set(detectors):
@@ -579,11 +577,12 @@ def _history(path, value, infant: Infant) -> list[dict]:
     if not isinstance(value, list) or len(value) > len(AGES) or bool(value) != infant.developed:
         raise _invalid(path, "history", f"must list one entry per age it developed at (at most {len(AGES)}; none before it develops), got {show(value)}")
     stages = [_record(path, Stage, entry, f"history[{i}]") for i, entry in enumerate(value)]
-    for i, (before, stage) in enumerate(zip(stages, stages[1:]), 1):
-        if stage.age_months <= before.age_months:
+    for i, stage in enumerate(stages):
+        before = stages[i - 1] if i else Stage(min(AGES), (), (), (), 0)
+        if i and stage.age_months <= before.age_months:
             raise _invalid(path, f"history[{i}].age_months", f"must be an age after the one before ({before.age_months}), got {stage.age_months}")
-        if not set(before.detectors) <= set(stage.detectors):
-            raise _invalid(path, f"history[{i}].detectors", f"must hold the earlier age's, got {show(list(stage.detectors))}")
+        if len(stage.detectors) != AGES[stage.age_months] or not set(before.detectors) <= set(stage.detectors):
+            raise _invalid(path, f"history[{i}].detectors", f"must be {AGES[stage.age_months]} detectors, the earlier age's among them, got {show(list(stage.detectors))}")
     if stages:
         last = stages[-1]
         if set(last.detectors) != set(infant.im_detectors):
