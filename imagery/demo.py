@@ -32,6 +32,7 @@ import torch
 
 from . import pictures
 from .development import Skill
+from .events import PULL
 from .infant import Infant
 from .playground import Outcome
 
@@ -71,7 +72,7 @@ def demo(out: str | Path, infant: Infant | None = None) -> Demo:
     ]
     if not infant.skills:
         return Demo(paths, infant)
-    skill = next((s for s in infant.skills if s.event == "pull"), infant.skills[0])
+    skill = next((s for s in infant.skills if s.event == PULL), infant.skills[0])
     with torch.no_grad():
         outcome = pg.perform(infant.theta[skill.dmp][None], pg.posture(ANIMATED_POSTURE)[None])
     title = (f"{pictures.infant_title(infant)}:\nDMP {skill.dmp} ({skill.event}) from posture {ANIMATED_POSTURE}, "

@@ -14,11 +14,12 @@ Nothing here imports the model: the checks read a config's fields by name.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import typing
 from dataclasses import dataclass
 from functools import lru_cache
+
+from .validate import ConfigError, integer, is_integer, is_number, number, show
 
 __all__ = [
     "MAX_INFANTS", "MAX_TESTS", "MAX_TRIALS", "MAX_EPOCHS", "MAX_EXPLORATION_BATCHES", "MAX_BATCH",
@@ -31,14 +32,9 @@ __all__ = [
 ]
 
 
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or invalid; the message names the field."""
-
-
 def check_positive(owner: str, name: str, value, integer: bool = False, allow_zero: bool = False) -> None:
     """``owner.name`` is a finite number (an integer if ``integer``) > 0, or >= 0 with ``allow_zero``."""
-    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+    if not (is_integer(value, 0) if integer else is_number(value, 0)) or (value == 0 and not allow_zero):
         kind = "an integer" if integer else "a number"
         bound = ">= 0" if allow_zero else "> 0"
         raise ConfigError(f"{owner}.{name} must be {kind} {bound}, got {show(value)}")
@@ -104,27 +100,13 @@ MAX_CONFIG_BYTES = 1 << 20
 #: Nesting of any JSON we read (ours is at most 5 deep): refused before Python's
 #: recursion limit is anywhere near.
 MAX_JSON_DEPTH = 32
-#: Longest excerpt of a bad value echoed in an error message.
-MAX_SHOWN = 80
-
-
 class LimitError(ValueError):
     """A size is past its documented maximum (the message names the field and the bound)."""
 
 
-def show(value) -> str:
-    """``repr(value)``, cut to :data:`MAX_SHOWN` characters (a 10 MB bad key is not echoed in full)."""
-    text = repr(value)
-    return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
-
-
 def check_count(where: str, value, maximum: int, minimum: int = 0) -> int:
     """An integer in [minimum, maximum] (bools are not integers here)."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise LimitError(f"{where} must be an integer, got {show(value)}")
-    if not minimum <= value <= maximum:
-        raise LimitError(f"{where} must be in [{minimum}, {maximum}] (imagery.limits), got {show(value)}")
-    return value
+    return integer(value, where, minimum, maximum, LimitError, " (imagery.limits)")
 
 
 def batch_bytes(samples: int, resolution: int) -> int:
@@ -171,10 +153,13 @@ def check_infant(config, where: str = "infant") -> None:
         raise LimitError(f"{p}imagery: rows x cols = {som.rows * som.cols} units, at most {MAX_SOM_UNITS} (imagery.limits.MAX_SOM_UNITS)")
     check_count(f"{p}sequencing.attempts", seq.attempts, MAX_ATTEMPTS, 1)
     check_count(f"{p}sequencing.planning_depth", seq.planning_depth, MAX_PLANNING_DEPTH, 1)
-    postures = 4  # PI^BB samples and competence rollouts are drawn for each of the 4 postures at once
+    # Read when checked: this module imports nothing of the model.
+    from .world.postures import POSTURES
+
+    postures = len(POSTURES)  # PI^BB samples and competence rollouts are drawn for each posture at once
     for name, samples in (("development.exploration_batch", dev.exploration_batch),
-                          ("development.pibb.n_samples x 4 postures", postures * dev.pibb.n_samples),
-                          ("development.competence_rollouts x 4 postures", postures * dev.competence_rollouts)):
+                          (f"development.pibb.n_samples x {postures} postures", postures * dev.pibb.n_samples),
+                          (f"development.competence_rollouts x {postures} postures", postures * dev.competence_rollouts)):
         check_batch(p + name, samples, cam.resolution)
 
 
@@ -338,9 +323,8 @@ def check_floats(config) -> None:
         items = enumerate(value) if isinstance(value, tuple) else [(None, value)]
         for i, x in items:
             where = f"{owner}.{name}" + ("" if i is None else f"[{i}]")
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise LimitError(f"{where} must be a number, got {show(x)}")
-            if not (math.isfinite(x) and x in ranges[name]):
+            number(x, where, error=LimitError)
+            if x not in ranges[name]:
                 raise LimitError(f"{where} must be in {ranges[name]} (imagery.limits.FLOAT_RANGES), got {show(x)}")
 
 
@@ -381,8 +365,7 @@ def max_workers() -> int:
 
 def check_workers(workers, where: str = "--workers") -> int:
     bound = max_workers()
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise LimitError(f"{where} must be an integer >= 1, got {show(workers)}")
+    integer(workers, where, 1, error=LimitError)
     if workers > bound:
         raise LimitError(
             f"{where} {workers}: at most {bound} on this machine ({os.cpu_count() or 1} cores x 4, "

@@ -47,6 +47,10 @@ SKILL_GOALS = ("absolute", "offset")
 #: whose docstring says why), and so how a playground reads them by default.
 DEFAULT_SKILL_GOALS = "offset"
 
+#: The movement's make, a constant of the body like :data:`~imagery.body.RAKE`, not a config
+#: option (a checkpoint's DMP parameters mean nothing with another): 7 joints of 4 basis
+#: functions each, timed as :class:`~imagery.motor.DMP`'s defaults (2 s at 0.01 s steps).
+#: Everything else reads the timing from ``Playground.dmp`` (``dt``, ``n_steps``).
 N_JOINTS, N_BASIS = len(JOINT_NAMES), 4
 #: A trajectory asking for more than this beyond a joint limit (rad) is rejected.
 _MAX_BEYOND_LIMITS = math.pi
@@ -212,6 +216,12 @@ class Playground:
                     self._end_states.popitem(last=False)
         q_end, toy_end, seen = (torch.stack(parts) for parts in zip(*known))
         return q_end, toy_end, seen
+
+    def forget_end_states(self) -> None:
+        """Forget the movements :meth:`end_states` remembers: the next ones are performed afresh
+        (what an infant's first conditions cost, :mod:`imagery.bench`)."""
+        with self._end_states_lock:
+            self._end_states.clear()
 
 
 def _row_bytes(t: torch.Tensor) -> list[bytes]:

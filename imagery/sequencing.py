@@ -44,8 +44,10 @@ import torch
 
 from . import limits
 from .brain import ForwardModel, softmax_probabilities
+from .events import PULL
 from .limits import NonFiniteError, check_floats, check_positive, show
 from .tasks import retrieved, seen_retrieved
+from .validate import choice, integer
 
 __all__ = [
     "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
@@ -135,7 +137,7 @@ class TrialResult:
             events = [a.event for a in attempts]
             if len(events) == 1:
                 counts["one move"] += 1
-            elif len(events) == 2 and events[0] != "pull" and events[1] == "pull":
+            elif len(events) == 2 and events[0] != PULL and events[1] == PULL:
                 counts["hook then pull"] += 1
             else:
                 counts["other sequence"] += 1
@@ -308,12 +310,10 @@ def _child(infant, child) -> Child:
 
 def _check(infant, child, posture: int, n: int, what: str) -> Child:
     strategy = _child(infant, child)
-    if isinstance(posture, bool) or not isinstance(posture, int) or posture not in TEST_POSTURES:
-        raise ValueError(f"posture must be 1 (tool behind toy) or 4 (tool far from toy), got {show(posture)}")
+    choice(posture, TEST_POSTURES, "posture", unit=" (1 tool behind toy, 4 tool far from toy)")
     # Evaluation trials run as one batch (memory), training trials one after the other (time): both bounded.
     low, high = (1, limits.MAX_TESTS) if what == "tests" else (0, limits.MAX_TRIALS)
-    if isinstance(n, bool) or not isinstance(n, int) or not low <= n <= high:
-        raise ValueError(f"{what} must be an integer >= {low} and <= {high} (imagery.limits), got {show(n)}")
+    integer(n, what, low, high, note=" (imagery.limits)")
     if what == "tests":
         limits.check_batch(what, n, infant.config.camera.resolution)
     if not infant.skills:

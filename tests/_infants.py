@@ -65,6 +65,15 @@ def fresh() -> Infant:
     return Infant.load(reference().path)
 
 
+def keep_skills(infant: Infant, skills: list) -> Infant:
+    """``infant`` as if stage A had given it just ``skills``: the other DMPs free again, its
+    history saying it acquired these (so that it saves and loads)."""
+    infant.skills = list(skills)
+    infant.taken.copy_(infant.skill_dmps)
+    infant.history[-1] = infant.history[-1] | {"acquired": [s.event for s in infant.skills]}
+    return infant
+
+
 def with_constructed_hook():
     """The seed-0 infant reduced to its pull plus an interaction skill: a plain reach, built by
     inverse kinematics, from posture 4 to the rake-head position of posture 1 (behind the toy).
@@ -84,8 +93,7 @@ def with_constructed_hook():
     infant.theta[dmp] = 0.0
     infant.theta[dmp, :7] = (behind - q4).float()
     infant.taken[dmp] = True
-    infant.skills = [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))]
-    infant.taken.copy_(infant.skill_dmps)  # the other DMPs are free again
+    keep_skills(infant, [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))])
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
     return infant, dmp

@@ -358,14 +358,14 @@ def test_zero_tests_are_refused(child):
     [
         ("smart", 1, 2, "child must be one of"),
         ("Reactive", 1, 2, "child must be one of"),
-        ("reactive", 2, 2, "posture must be 1"),
-        ("planning", 3, 2, "posture must be 1"),
-        ("reactive", "1", 2, "posture must be 1"),
+        ("reactive", 2, 2, "posture must be one of 1, 4"),
+        ("planning", 3, 2, "posture must be one of 1, 4"),
+        ("reactive", "1", 2, "posture must be one of 1, 4"),
         ("reactive", 1, -1, "must be an integer >= "),
         ("reactive", 1, 2.0, "must be an integer >= "),
         ("planning", 4, True, "must be an integer >= "),
-        ("reactive", 1.0, 2, "posture must be 1"),
-        ("reactive", True, 2, "posture must be 1"),
+        ("reactive", 1.0, 2, "posture must be one of 1, 4"),
+        ("reactive", True, 2, "posture must be one of 1, 4"),
         ("planning", 4, 10**9, r"must be an integer >= \d+ and <= 1000"),
     ],
 )
@@ -433,8 +433,7 @@ def test_the_planning_child_sees_the_sequence_in_mind_without_training(tmp_path)
             if a.attempt == 1:
                 assert a.dmp == dmp and any(e["dmp"] == dmp and e["via"] == infant.skill("pull").dmp for e in a.imagined)
     only_pull = _infants.fresh()
-    only_pull.skills = [only_pull.skill("pull")]
-    only_pull.taken.copy_(only_pull.skill_dmps)
+    _infants.keep_skills(only_pull, [only_pull.skill("pull")])
     for child in CHILDREN:
         for trials in (0, 10):
             assert run(Infant.load(only_pull.save(tmp_path / f"only-pull-{child}-{trials}.safetensors")), child, 4, trials, 10).successes == 0
