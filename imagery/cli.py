@@ -3,9 +3,9 @@
     imagery experiment [--quick] [--config FILE.toml] [--design NAME] [--infants N] [--workers K]
                        [--scheduler ADDRESS] [--out DIR] [--resume] [--only NAME]
     imagery infant --age 22 --seed 0 --out infant.safetensors [--force]
-    imagery inspect infant.safetensors [--json]
+    imagery inspect infant.safetensors [--json] [--import MODULE]
     imagery sequence infant.safetensors --child planning --posture 4 --trials 6 --tests 10
-                     [--seed N] [--out FILE [--force]] [--json]
+                     [--seed N] [--out FILE [--force]] [--json] [--import MODULE]
     imagery demo --out DIR
     imagery --version
     imagery bench [--quick] [--json FILE]
@@ -13,7 +13,10 @@
 Every option is checked before any work starts (sizes against
 :mod:`imagery.limits`, ``--scheduler`` by connecting, output paths by writing a
 probe); a bad one gets a one-line ``imagery: error: ...`` and exit status 2, never
-a traceback.  ``experiment`` exits 1 when infants failed (the others are kept);
+a traceback.  ``--import MODULE`` (repeatable) imports a module of one's own before an
+infant is loaded, so that a checkpoint holding a map of its (``imagery.infant.register_map``)
+opens: by name, as ``import MODULE`` would, the current folder first on the path; a module
+that fails to import is one line, exit status 2.  ``experiment`` exits 1 when infants failed (the others are kept);
 ``experiment`` and ``ablation`` exit 130 / 143 on Ctrl-C / SIGTERM after stopping
 their workers and keeping what finished, and refuse (status 2) a folder that
 another run is using.
@@ -145,6 +148,30 @@ class _Children:
         return iter(self._names())
 
 
+def _module(text: str) -> str:
+    """An ``--import`` option: a dotted module name (a path or a relative name is refused)."""
+    if not all(part.isidentifier() for part in text.split(".")):
+        raise argparse.ArgumentTypeError(f"expected a module name such as mymaps or mypackage.maps, got {_cut(repr(text), 60)}")
+    return text
+
+
+def _import_modules(names: list[str]) -> None:
+    """Import the ``--import`` modules, the current folder first on the path while they are imported
+    (as ``python -c "import MODULE"`` would); any failure is a :class:`UsageError` naming the module."""
+    import importlib
+
+    folder = os.getcwd()
+    sys.path.insert(0, folder)
+    try:
+        for name in names:
+            try:
+                importlib.import_module(name)
+            except Exception as error:  # whatever the module raises while it runs: one line
+                raise UsageError(f"--import {name}: {type(error).__name__}: {error}") from None
+    finally:
+        sys.path.remove(folder)
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -155,6 +182,12 @@ def _parser() -> argparse.ArgumentParser:
 
     def command(name: str, summary: str, description: str) -> argparse.ArgumentParser:
         return sub.add_parser(name, help=summary, description=f"{summary[0].upper()}{summary[1:]}. {description}")
+
+    def imports(p: argparse.ArgumentParser) -> None:
+        """``--import``, on the commands that load an infant."""
+        p.add_argument("--import", dest="imports", action="append", default=[], type=_module, metavar="MODULE",
+                       help="import this module first (repeatable), e.g. the one defining the infant's own maps "
+                            "(imagery.infant.register_map); found as import would, the current folder first")
 
     p = command("experiment", "run simulations 1 and 2 at population scale (the main job)",
                 "Simulation 1 develops infants of 14-22 months (2-6 IM detectors) and trains each for 10 trials; "
@@ -198,6 +231,7 @@ def _parser() -> argparse.ArgumentParser:
                 "each posture, its C1 (affordance) and C2 (goal) maps and the training it had.")
     p.add_argument("checkpoint", help="an infant's checkpoint (.safetensors)")
     p.add_argument("--json", action="store_true", help="print a JSON object")
+    imports(p)
 
     p = command("sequence", "train and test an infant on a tool-use situation (stage B)",
                 "Trains the infant's C4 (Q-learning) for --trials trials, then tests it for --tests trials of 5 "
@@ -212,6 +246,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=_path, metavar="FILE", help="save the trained infant (.safetensors; a file name, not a folder)")
     p.add_argument("--force", action="store_true", help="replace --out if it exists (refused otherwise)")
     p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
+    imports(p)
 
     p = command("demo", "roll out movements and write pictures of the body, the camera and the postures",
                 "Writes postures.png, camera.png, skills.png, affordances.png (after a short play session of a "
@@ -368,6 +403,7 @@ def _inspect(args) -> int:
     from .infant import Infant
     from .world import POSTURES
 
+    _import_modules(args.imports)
     infant = Infant.load(args.checkpoint)
     summary = infant.summary() | {"abilities": abilities(infant)}
     if args.json:
@@ -422,6 +458,7 @@ def _sequence(args) -> int:
     from .infant import Infant
 
     out = _writable_file(args.out, force=args.force) if args.out is not None else None
+    _import_modules(args.imports)
     infant = Infant.load(args.checkpoint)
     if args.seed is not None:
         infant.generator.manual_seed(args.seed)

@@ -21,12 +21,16 @@ tensors must be exactly the brain's.
 
 A map can be replaced by the user's own module (a C4 subclass, an MLP with the
 same methods): ``Infant(22, 0, maps={"c4": MyQ})``.  It is built like the map it
-replaces (``cls(n_pc, n_out, config)``, C3 also with the generator), saved under
-its import path, and loaded back as that class.  Loading never imports anything:
-the class must be an ``nn.Module`` subclass in a module already imported, and a map
-of its role: the map it replaces or a subclass of it, or a class registered for the
-role (:func:`register_map`, e.g. an MLP with C4's methods).  Any other class a file
-names is refused before its ``__init__`` runs; saving refuses what loading would.
+replaces (``cls(n_pc, n_out, config)``, C3 also with the generator) and must have
+its role's methods (the protocols of :mod:`imagery.brain.protocols`, checked when it
+is built); it is saved under its import path, and loaded back as that class.
+Loading never imports anything: the class must be an ``nn.Module`` subclass in a
+module already imported (``imagery inspect --import MODULE``), and a map of its role:
+the map it replaces or a subclass of it, or a class registered for the role
+(:func:`register_map`, e.g. an MLP with C4's methods).  Any other class a file names
+is refused before its ``__init__`` runs; saving refuses what loading would, and a
+class that another process could not find again by name (defined in ``__main__`` or
+a notebook, or inside a function).
 
 An infant whose state becomes non-finite (or beyond :data:`MAX_ABS_VALUE`) has failed:
 :meth:`Infant.develop`, stage B training and :meth:`Infant.save` raise
@@ -50,7 +54,7 @@ import torch
 from torch import nn
 
 from . import checkpoint, limits, provenance
-from .brain import AffordanceMap, GoalMap, ImagerySOM, QMap
+from .brain import AffordanceMap, AffordanceModel, GoalMap, GoalModel, ImageryModel, ImagerySOM, QMap, QModel
 from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
 from .development import DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS
@@ -72,12 +76,13 @@ MAX_COUNT = 2**53
 #: Stage B calls one infant may record (``training``).
 MAX_TRAINING_ENTRIES = 10_000
 _RATES = ("competence", "by_posture")  # Skill fields that are success rates, in [0, 1]
-#: The maps of the brain, by their state_dict name: (docs/model.md's role, default class).
+#: The maps of the brain, by their state_dict name: (docs/model.md's role, default class,
+#: the protocol a map of one's own follows).
 MAPS = {
-    "c1": ("affordance", AffordanceMap),
-    "c2": ("goals", GoalMap),
-    "c3": ("imagery", ImagerySOM),
-    "c4": ("q", QMap),
+    "c1": ("affordance", AffordanceMap, AffordanceModel),
+    "c2": ("goals", GoalMap, GoalModel),
+    "c3": ("imagery", ImagerySOM, ImageryModel),
+    "c4": ("q", QMap, QModel),
 }
 
 
@@ -138,8 +143,17 @@ def _why_not(role: str, cls: type) -> str:
 def class_path(cls: type, role: str) -> str:
     """``module:qualname`` of map ``role``'s class, or ValueError where loading could not find or accept it again."""
     path = f"{cls.__module__}:{cls.__qualname__}"
-    if "<locals>" in cls.__qualname__ or resolve_class(path) is not cls:
-        raise ValueError(f"{cls.__module__}.{cls.__qualname__} cannot be saved: a map's class must be defined at the top level of a module, so that loading can find it by name")
+    if cls.__module__ == "__main__":
+        where = "is defined in __main__ (a script or a notebook), which loading in another process cannot import"
+    elif "<locals>" in cls.__qualname__:
+        where = "is defined inside a function"
+    elif resolve_class(path) is not cls:
+        where = f"is not what {path} names (a module not imported by that name, or a class redefined since)"
+    else:
+        where = None
+    if where is not None:
+        raise ValueError(f"{role} cannot be saved: its class {cls.__qualname__} {where}; a map's class must be defined at the top "
+                         f"level of an importable module (a .py file on the Python path), imported before saving and loading")
     if not may_be(role, cls):
         raise ValueError(f"{role} cannot be saved, loading would refuse its class: {_why_not(role, cls)}")
     return path
@@ -162,7 +176,19 @@ def _map_classes(maps) -> dict[str, type]:
     for name, cls in maps.items():
         if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
             raise TypeError(f"maps[{name!r}] must be an nn.Module subclass, got {show(cls)}")
-    return {name: maps.get(name, default) for name, (_, default) in MAPS.items()}
+    return {name: maps.get(name, default) for name, (_, default, _) in MAPS.items()}
+
+
+def _built(name: str, module: nn.Module) -> nn.Module:
+    """Map ``name`` as built, refused (TypeError) if it lacks a method of its role's protocol
+    (``nn.Module``'s own ``forward``, which only raises, does not count)."""
+    protocol = MAPS[name][2]
+    missing = [m for m in dir(protocol) if not m.startswith("_") and not callable(getattr(module, m, None))]
+    if "forward" in dir(protocol) and type(module).forward is nn.Module.forward:
+        missing.append("forward")
+    if missing:
+        raise TypeError(f"maps[{name!r}]: {type(module).__qualname__} lacks {', '.join(missing)} of imagery.brain.{protocol.__name__}")
+    return module
 
 
 class Brain(nn.Module):
@@ -228,10 +254,10 @@ class Infant:
         theta = smart_moves(self.playground.dmp, N_DMPS, dev.smart_move_std, dev.smart_move_bend, self.generator, home)
         self.brain = Brain(
             theta, enabled,
-            classes["c1"](n_pc, N_DMPS, config.affordance),
-            classes["c2"](n_pc, len(EVENTS), config.goals),
-            classes["c3"](n_pc, N_DMPS, config.imagery, self.generator),
-            classes["c4"](n_pc, N_DMPS, config.q),
+            _built("c1", classes["c1"](n_pc, N_DMPS, config.affordance)),
+            _built("c2", classes["c2"](n_pc, len(EVENTS), config.goals)),
+            _built("c3", classes["c3"](n_pc, N_DMPS, config.imagery, self.generator)),
+            _built("c4", classes["c4"](n_pc, N_DMPS, config.q)),
         )
         self.skills: list[Skill] = []
         self.missing: list[str] = []
@@ -532,7 +558,7 @@ def _maps(path, value) -> dict[str, type]:
     for name in MAPS:
         where = value[name]
         if not isinstance(where, str) or len(where) > 300 or resolve_class(where) is None:
-            raise _invalid(path, f"maps.{name}", f"must name an nn.Module subclass of an imported module (import it before loading), got {show(where)}")
+            raise _invalid(path, f"maps.{name}", f"must name an nn.Module subclass of an imported module (import it before loading; imagery inspect and sequence: --import MODULE), got {show(where)}")
         cls = resolve_class(where)
         if not may_be(name, cls):
             raise _invalid(path, f"maps.{name}", f"names a class that is not a map: {_why_not(name, cls)}")

@@ -803,3 +803,85 @@ def test_infant_that_can_be_saved_nowhere_says_it_is_lost(cheap_toml, tmp_path):
     assert "Traceback" not in done.stderr
     assert_one_line_error(_without_progress(done.stderr), f"cannot write {out / 'i.safetensors'}", "File too large", "nor in the temporary folder", "lost")
     assert list(out.iterdir()) == [] and list(spare.iterdir()) == []
+
+
+# -- --import: an infant with a map of one's own -------------------------------------------------
+
+OWN_MAPS = '''\
+"""A user's module: a C4 of one's own, registered for its role."""
+from imagery.brain import QMap
+from imagery.infant import register_map
+
+
+@register_map("c4")
+class TwiceQ(QMap):
+    def forward(self, x):
+        return 2 * super().forward(x)
+'''
+
+
+@pytest.fixture(scope="module")
+def own(tmp_path_factory):
+    """(folder holding the module ownmaps.py, the checkpoint of a small developed infant whose C4 is ownmaps.TwiceQ)."""
+    import importlib
+
+    from conftest import SMALL
+
+    folder = tmp_path_factory.mktemp("own-maps")
+    (folder / "ownmaps.py").write_text(OWN_MAPS)
+    sys.path.insert(0, str(folder))
+    try:
+        ownmaps = importlib.import_module("ownmaps")
+    finally:
+        sys.path.remove(str(folder))
+    infant = Infant(22, 5, SMALL, maps={"c4": ownmaps.TwiceQ}).develop()
+    return folder, infant.save(folder / "own.safetensors")
+
+
+def _with_path(*folders) -> dict[str, str]:
+    """ENV with ``folders`` first on PYTHONPATH (the tests' own PYTHONPATH, the worktree, kept after them)."""
+    return dict(ENV, PYTHONPATH=os.pathsep.join([*map(str, folders), *filter(None, [ENV.get("PYTHONPATH")])]))
+
+
+def test_import_opens_an_infant_with_a_map_of_ones_own(own, tmp_path):
+    folder, path = own
+    run = lambda argv, env, cwd=tmp_path: subprocess.run(COMMAND + [str(a) for a in argv], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)  # noqa: E731
+    refused = run(["inspect", path], _with_path(folder))  # its module not imported: the file names a class loading cannot find
+    assert refused.returncode == 2
+    assert_one_line_error(refused.stderr, "maps.c4 must name an nn.Module subclass of an imported module", "--import MODULE", "ownmaps:TwiceQ")
+
+    shown = run(["inspect", path, "--json", "--import", "ownmaps"], _with_path(folder))  # found on PYTHONPATH
+    assert shown.returncode == 0, shown.stderr
+    assert [s["event"] for s in json.loads(shown.stdout)["skills"]] == [s.event for s in Infant.load(path).skills]
+    here = run(["inspect", path, "--import", "ownmaps"], ENV, cwd=folder)  # found in the current folder
+    assert here.returncode == 0, here.stderr
+    assert "22-month infant, seed 5" in here.stdout
+
+    out = tmp_path / "trained.safetensors"
+    trained = run(["sequence", path, "--import", "ownmaps", "--child", "reactive", "--posture", "4", "--trials", "2", "--tests", "2", "--out", out], _with_path(folder))
+    assert trained.returncode == 0, trained.stderr
+    infant = Infant.load(out)  # ownmaps is imported in this process (the fixture)
+    assert type(infant.q).__qualname__ == "TwiceQ" and type(infant.q).__module__ == "ownmaps"
+    assert infant.training == [{"child": "reactive", "posture": 4, "trials": 2}]
+
+
+@pytest.mark.parametrize("module, words", [
+    ("imagery_no_such_module", ["--import imagery_no_such_module: ModuleNotFoundError: No module named 'imagery_no_such_module'"]),
+    ("brokenmaps", ["--import brokenmaps: RuntimeError: this module fails while it is imported"]),
+    ("badsyntax", ["--import badsyntax: SyntaxError"]),
+    ("../ownmaps.py", ["argument --import: expected a module name such as mymaps"]),
+    ("", ["argument --import: expected a module name"]),
+])
+@pytest.mark.parametrize("command", ["inspect", "sequence"])
+def test_a_module_that_cannot_be_imported_is_one_line(own, tmp_path, monkeypatch, capsys, command, module, words):
+    folder, path = own
+    (tmp_path / "brokenmaps.py").write_text('raise RuntimeError("this module fails while it is imported\\nsecond line")\n')
+    (tmp_path / "badsyntax.py").write_text("class (:\n")
+    monkeypatch.chdir(tmp_path)
+    extra = ["--child", "reactive", "--posture", "4", "--out", tmp_path / "out.safetensors"] if command == "sequence" else []
+    path_before = list(sys.path)
+    code, out, err = cli([command, path, "--import", module, *extra], capsys)
+    assert code == 2 and out == ""
+    assert_one_line_error(err, *words)
+    assert sys.path == path_before  # the current folder was on the path only while importing
+    assert not (tmp_path / "out.safetensors").exists()

@@ -2,7 +2,8 @@
 
 Every ```python block of README.md and docs/*.md runs: each file's blocks in order,
 in one namespace, in a fresh working directory (so that a block that writes a file
-writes it there).  Every ```toml block is an experiment config that loads.  Every
+writes it there).  A block whose first line is ``# file: NAME.py`` is a module of the
+reader's own: it is written there as that file, importable by the blocks after it.  Every ```toml block is an experiment config that loads.  Every
 link to a file of the repository leads to one, the API reference covers every
 public module, and the README's test command is the one CI runs.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import pkgutil
 import re
+import sys
 import textwrap
 from pathlib import Path
 
@@ -26,6 +28,8 @@ PAGES = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
 FENCE = re.compile(r"^(?P<indent>[ ]*)```(?P<lang>[\w{}-]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ ]*$", re.M | re.S)
 # A Markdown link or image to something that is not a URL or an anchor.
 LINK = re.compile(r"!?\[[^\]]*\]\((?P<target>[^)#\s]+)(?:#[^)]*)?\)")
+# The first line of a block that is a module file.
+MODULE_FILE = re.compile(r"# file: (?P<name>\w+)\.py\n")
 
 
 def blocks(page: Path, lang: str) -> list[str]:
@@ -39,14 +43,23 @@ def _name(page: Path) -> str:
 @pytest.mark.parametrize("page", [p for p in PAGES if blocks(p, "python")], ids=_name)
 def test_python_blocks_run(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
     backend = matplotlib.get_backend()
     matplotlib.use("Agg")  # pictures are drawn, not shown
     namespace: dict = {"__name__": "__docs__"}
+    modules = []
     try:
         for index, code in enumerate(blocks(page, "python"), 1):
-            exec(compile(code, f"{_name(page)}, python block {index}", "exec"), namespace)
+            module = MODULE_FILE.match(code)
+            if module:
+                (tmp_path / f"{module['name']}.py").write_text(code)
+                modules.append(module["name"])
+            else:
+                exec(compile(code, f"{_name(page)}, python block {index}", "exec"), namespace)
     finally:
         matplotlib.use(backend)
+        for name in modules:
+            sys.modules.pop(name, None)
 
 
 def test_the_pages_with_code_are_found():

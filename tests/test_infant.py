@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import subprocess
 import sys
 
 import pytest
@@ -144,6 +146,9 @@ class UnregisteredQ(nn.Module):
     def forward(self, x):
         return x @ self.weight.T
 
+    def learn(self, x_prev, action, reward, x_next, terminal, mask=None):
+        return torch.zeros(())
+
 
 #: Classes whose __init__ ran (a hostile checkpoint must never get that far).
 BUILT: list[str] = []
@@ -174,14 +179,48 @@ def test_a_map_of_ones_own_loads_back_as_its_class(cls, tmp_path):
         assert torch.equal(loaded.q(x), infant.q(x))
 
 
-def test_a_map_that_cannot_be_found_again_is_refused_at_save(tmp_path):
+HOW_TO_FIX = "a map's class must be defined at the top level of an importable module (a .py file on the Python path)"
+
+
+def test_a_map_that_cannot_be_found_again_is_refused_at_save(tmp_path, monkeypatch):
     class Local(QMap):
         pass
 
     infant = Infant(14, 0, maps={"c4": Local})
-    with pytest.raises(ValueError, match="cannot be saved: a map's class must be defined at the top level"):
+    with pytest.raises(ValueError, match=r"^c4 cannot be saved: its class test_a_map_.*<locals>.Local is defined inside a function; ") as error:
         infant.save(tmp_path / "local.safetensors")
-    assert not (tmp_path / "local.safetensors").exists()
+    assert HOW_TO_FIX in str(error.value) and "\n" not in str(error.value)
+    # Found by its name, but the name now means another class (redefined, reloaded).
+    infant = Infant(14, 0, maps={"c4": DoubledQ})
+    monkeypatch.setattr(sys.modules[__name__], "DoubledQ", type("DoubledQ", (QMap,), {"__module__": __name__}))
+    with pytest.raises(ValueError, match=rf"^c4 cannot be saved: its class DoubledQ is not what {__name__}:DoubledQ names .*{re.escape(HOW_TO_FIX)}"):
+        infant.save(tmp_path / "renamed.safetensors")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_map_defined_in_main_is_refused_at_save(tmp_path):
+    """A script's (or a notebook's) own class: found again by name in that process only, so the
+    file would open nowhere else.  Refused in one line saying how to fix it; nothing written."""
+    script = tmp_path / "script.py"
+    script.write_text(
+        "import sys\n"
+        "from imagery.brain import QMap\n"
+        "from imagery.infant import Infant, register_map\n"
+        "@register_map('c4')\n"
+        "class ScriptQ(QMap):\n"
+        "    pass\n"
+        "try:\n"
+        "    Infant(14, 0, maps={'c4': ScriptQ}).save(sys.argv[1])\n"
+        "except ValueError as error:\n"
+        "    print(error)\n"
+    )
+    out = tmp_path / "main.safetensors"
+    done = subprocess.run([sys.executable, str(script), str(out)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == [
+        "c4 cannot be saved: its class ScriptQ is defined in __main__ (a script or a notebook), which loading in another "
+        f"process cannot import; {HOW_TO_FIX}, imported before saving and loading"]
+    assert not out.exists()
 
 
 def test_a_checkpoint_naming_a_module_not_imported_is_refused(tmp_path):
