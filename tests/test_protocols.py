@@ -38,7 +38,7 @@ def _accepts(protocol: type, cls: type, name: str) -> None:
         assert g.kind in (g.POSITIONAL_OR_KEYWORD, g.POSITIONAL_ONLY) or g.kind == w.kind, (cls, name, g)
         if w.default is not w.empty:
             assert g.default is not g.empty, (cls, name, g)
-    assert all(g.default is not g.empty for g in got[len(wanted):]), (cls, name, got)
+    assert all(g.default is not g.empty or g.kind in (g.VAR_POSITIONAL, g.VAR_KEYWORD) for g in got[len(wanted):]), (cls, name, got)
 
 
 @pytest.mark.parametrize("role, cls, protocol", SHIPPED, ids=[r for r, _, _ in SHIPPED])

@@ -13,16 +13,17 @@ of output neurons and ``config`` the role's options from the infant's
   the planning child imagines with it.
 - ``c4``, :class:`QModel`: ``cls(n_pc, 10, config.q)``; stage B teaches and reads it.
 
-The protocols are :func:`~typing.runtime_checkable`: the infant refuses, when it is built,
-a map that lacks one of its role's methods.  They check the methods' presence, not their
-signatures; a type checker (mypy) checks those.  Shapes: ``x`` is (n_pc,) or (B, n_pc), a
-``unit``/``action`` an int or (B,) indices.  Maps learn by local rules, not backprop: ``learn``
-runs under ``torch.no_grad()`` in the shipped maps.
+Each protocol is a :class:`MapModule` (``state_dict``, ``load_state_dict``, from ``nn.Module``:
+what the checkpoint keeps of the map).  The protocols are :func:`~typing.runtime_checkable`:
+the infant refuses, when it is built, a map that lacks one of its role's methods.  They check
+the methods' presence, not their signatures; a type checker (mypy) checks those.  Shapes: ``x``
+is (n_pc,) or (B, n_pc), a ``unit``/``action`` an int or (B,) indices.  Maps learn by local
+rules, not backprop: ``learn`` runs under ``torch.no_grad()`` in the shipped maps.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Mapping, Protocol, runtime_checkable
 
 import torch
 
@@ -31,11 +32,23 @@ from imagery.brain.hebbian import DeltaRuleConfig
 from imagery.brain.qlearning import QConfig
 from imagery.brain.som import SOMConfig
 
-__all__ = ["AffordanceModel", "GoalModel", "ImageryModel", "QModel"]
+__all__ = ["MapModule", "AffordanceModel", "GoalModel", "ImageryModel", "QModel"]
 
 
 @runtime_checkable
-class AffordanceModel(Protocol):
+class MapModule(Protocol):
+    """What every map has from ``nn.Module``: its learnt state, saved and loaded with the infant
+    (the tensors of ``state_dict`` are the checkpoint's ``c1.*`` to ``c4.*``)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """Its learnt state by name (buffers and parameters)."""
+
+    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True) -> Any:
+        """Take back a ``state_dict``."""
+
+
+@runtime_checkable
+class AffordanceModel(MapModule, Protocol):
     """C1, PC -> PMC: activation k is the expected success of DMP k from the situation seen
     (shipped: :class:`~imagery.brain.hebbian.AffordanceMap`)."""
 
@@ -54,7 +67,7 @@ class AffordanceModel(Protocol):
 
 
 @runtime_checkable
-class GoalModel(Protocol):
+class GoalModel(MapModule, Protocol):
     """C2, PC -> HIP: activation g says event g is known to be achievable from the situation seen;
     stage A stops learning an event known from everywhere (shipped: :class:`~imagery.brain.hebbian.GoalMap`)."""
 
@@ -73,7 +86,7 @@ class GoalModel(Protocol):
 
 
 @runtime_checkable
-class ImageryModel(ForwardModel, Protocol):
+class ImageryModel(ForwardModel, MapModule, Protocol):
     """C3, the forward model of mental imagery: (situation before, action) -> situation after
     (shipped: :class:`~imagery.brain.som.ImagerySOM`).  It is a :class:`ForwardModel`
     (``imagine``, ``match_distance``) with ``recall`` and the rule stage A teaches it by.
@@ -96,7 +109,7 @@ class ImageryModel(ForwardModel, Protocol):
 
 
 @runtime_checkable
-class QModel(Protocol):
+class QModel(MapModule, Protocol):
     """C4, PC -> PMC Q-values, learnt in stage B (shipped: :class:`~imagery.brain.qlearning.QMap`)."""
 
     def __init__(self, n_pc: int, n_out: int, config: QConfig) -> None:
