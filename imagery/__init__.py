@@ -30,8 +30,8 @@ _EXPORTS = {
 #: imported when first used like the names above.
 MODULES = (
     "abilities", "ablation", "bench", "body", "brain", "checkpoint", "config", "demo", "development",
-    "environment", "envs", "events", "experiment", "infant", "limits", "motor", "pictures", "playground",
-    "provenance", "rollout", "sequencing", "shipped", "tasks", "threads", "vision", "workers", "world",
+    "environment", "envs", "events", "experiment", "files", "infant", "limits", "motor", "pictures", "playground",
+    "provenance", "rollout", "sequencing", "shipped", "tasks", "threads", "validate", "vision", "workers", "world",
 )
 
 __all__ = list(_EXPORTS)
