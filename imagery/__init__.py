@@ -10,6 +10,7 @@ table's physics) is :func:`rake_path`; the Gymnasium task is :mod:`imagery.envs`
 """
 
 import importlib
+from typing import Any
 
 __version__ = "0.2.0"
 
@@ -37,7 +38,7 @@ MODULES = (
 __all__ = list(_EXPORTS)
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name in _EXPORTS:
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
     elif name in MODULES:

@@ -17,6 +17,8 @@ no motor noise: the physics is deterministic, so this is what the skill *does*).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from .events import EVENTS, NO_EVENT, PULL, detect
@@ -24,20 +26,24 @@ from .playground import N_JOINTS
 from .tasks import retrieved
 from .world import POSTURES
 
+if TYPE_CHECKING:
+    from .infant import Infant
+    from .playground import Outcome
+
 __all__ = ["skill_outcomes", "posture4_solutions", "abilities", "TOOL_FAR"]
 
 TOOL_FAR = 4
 
 
-def _perform(infant, dmps: list[int], q: torch.Tensor, toy: torch.Tensor):
+def _perform(infant: Infant, dmps: list[int], q: torch.Tensor, toy: torch.Tensor) -> Outcome:
     return infant.playground.perform(infant.theta[torch.tensor(dmps, dtype=torch.long)], q, toy)
 
 
-def _pulls(infant) -> list[int]:
+def _pulls(infant: Infant) -> list[int]:
     return [s.dmp for s in infant.skills if s.event == PULL]
 
 
-def skill_outcomes(infant) -> list[dict]:
+def skill_outcomes(infant: Infant) -> list[dict]:
     """One entry per skill: for each posture 1..4, {event, toy, retrieved, then_pull_retrieves}.
 
     ``then_pull_retrieves`` is None when the infant has no pull skill; otherwise
@@ -76,7 +82,7 @@ def skill_outcomes(infant) -> list[dict]:
     return out
 
 
-def posture4_solutions(infant) -> dict:
+def posture4_solutions(infant: Infant) -> dict:
     """Solutions of situation 4 by the infant's skills: {"one_move": [dmp], "two_moves": [[a, b]]}.
 
     A two-move solution is a skill ``a`` that does not retrieve the toy alone from
@@ -97,7 +103,7 @@ def posture4_solutions(infant) -> dict:
     return {"one_move": [a for i, a in enumerate(dmps) if bool(alone[i])], "two_moves": pairs}
 
 
-def abilities(infant) -> dict:
+def abilities(infant: Infant) -> dict:
     """What the infant can do (JSON-able): its skills' outcomes, the solutions of situation 4, and
 
     ``has_hook``: some skill leaves the toy, from posture 4, where one of its pull

@@ -18,9 +18,13 @@ import csv
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .config import InfantConfig, from_dict, to_dict
 from .sequencing import CHILDREN, TEST_POSTURES
+
+if TYPE_CHECKING:
+    from .experiment import ExperimentConfig
 
 __all__ = ["INGREDIENTS", "ALTERNATIVES", "variants", "ablation_config", "run", "table"]
 
@@ -68,7 +72,7 @@ def variants() -> dict[str, tuple[str, dict]]:
     return rows
 
 
-def ablation_config(override: dict, infants: int = 12, seed: int = 0):
+def ablation_config(override: dict, infants: int = 12, seed: int = 0) -> ExperimentConfig:
     """The experiment of one row: both simulations at the ablation's ages and levels."""
     from .experiment import ExperimentConfig
 
@@ -114,7 +118,7 @@ def _folder(name: str) -> str:
     return name.replace("+", "-with-")
 
 
-def _rate(rows, **key) -> str:
+def _rate(rows: list[dict], **key: object) -> str:
     row = next((r for r in rows if all(str(r[k]) == str(v) for k, v in key.items())), None)
     return "" if row is None else f"{float(row['success_rate']):.2f}"
 

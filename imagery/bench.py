@@ -59,16 +59,22 @@ import time
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 import torch
 
 from .files import atomic_bytes, output_target
 
+if TYPE_CHECKING:
+    from .infant import Infant
+    from .playground import Playground
+    from .world import Table
+
 __all__ = ["main", "measure", "batch_floor", "stage_a_breakdown"]
 
 
-def _timed(fn, repeats: int) -> dict:
+def _timed(fn: Callable[[], object], repeats: int) -> dict:
     fn()  # warm up: chains, caches, allocators
     times = []
     for _ in range(repeats):
@@ -82,7 +88,7 @@ def _spread(values: list[float], unit: str) -> dict:
     return {f"median_{unit}": statistics.median(values), f"min_{unit}": min(values), f"max_{unit}": max(values), "repeats": len(values)}
 
 
-def _pibb_batch():
+def _pibb_batch() -> tuple[Playground, torch.Tensor, torch.Tensor]:
     """One stage-A learning batch: 10 samples x 4 postures around a smart move."""
     from .development import smart_moves
     from .motor import sample
@@ -98,7 +104,7 @@ def _pibb_batch():
     return pg, samples, starts
 
 
-def _step_cost(table, contact: bool, steps: int = 20000) -> float:
+def _step_cost(table: Table, contact: bool, steps: int = 20000) -> float:
     """Seconds of one chipmunk step (``cpSpaceStep`` through pymunk's cffi layer) on a scene of
     the table: the rake's head bar pushing the toy, or moving beside it."""
     import pymunk._chipmunk_cffi as chipmunk
@@ -150,7 +156,7 @@ def batch_floor(repeats: int = 5) -> dict:
 
 
 @contextmanager
-def _stopwatches(totals: dict[str, float]):
+def _stopwatches(totals: dict[str, float]) -> Iterator[dict[str, float]]:
     """Time every call of the model's components into ``totals`` (seconds by component)."""
     from .brain.hebbian import DeltaRuleMap
     from .brain.som import ImagerySOM
@@ -165,13 +171,13 @@ def _stopwatches(totals: dict[str, float]):
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
         (DeltaRuleMap, "learn", "C1, C2"), (ImagerySOM, "learn", "C3"), (ImagerySOM, "learn_outcomes", "C3"),
     ]
-    inside = set()
+    inside: set[str] = set()
     saved = []
     for owner, name, component in targets:
         function = getattr(owner, name)
         saved.append((owner, name, function))
 
-        def timed(*args, _function=function, _component=component, **kwargs):
+        def timed(*args: Any, _function: Callable = function, _component: str = component, **kwargs: Any) -> Any:
             if _component in inside:  # a timed method called from another of its component counts once
                 return _function(*args, **kwargs)
             inside.add(_component)
@@ -214,7 +220,7 @@ def _dmp_comparison(repeats: int) -> dict:
     goal = torch.randn(40, dmp.n_joints, generator=generator) * 0.3
     weights = torch.randn(40, dmp.n_joints, dmp.n_basis, generator=generator) * 50
     ours = _timed(lambda: dmp.rollout(y0, goal, weights), repeats)
-    result = {"imagery_dmp": ours, "movement_primitives": None, "dmp_speedup_vs_movement_primitives": None}
+    result: dict[str, Any] = {"imagery_dmp": ours, "movement_primitives": None, "dmp_speedup_vs_movement_primitives": None}
     try:
         from movement_primitives.dmp import DMP as PeerDMP
     except ImportError:
@@ -223,7 +229,7 @@ def _dmp_comparison(repeats: int) -> dict:
     peer = PeerDMP(n_dims=dmp.n_joints, execution_time=dmp.duration, dt=dmp.dt, n_weights_per_dim=dmp.n_basis)
     g, w = goal.double().numpy(), weights.double().numpy()
 
-    def theirs():
+    def theirs() -> None:
         for k in range(40):
             peer.configure(start_y=np.zeros(7), goal_y=g[k])
             peer.set_weights(w[k].reshape(-1))
@@ -235,7 +241,7 @@ def _dmp_comparison(repeats: int) -> dict:
     return result
 
 
-def _stage_b(infant) -> float:
+def _stage_b(infant: Infant) -> float:
     """Seconds of simulation 1's conditions for ``infant``: both children, postures 1 and 4."""
     from . import sequencing
     from .infant import Infant
@@ -296,7 +302,7 @@ def _worker_starts() -> tuple[float, float]:
     return times[0], min(times[1:])
 
 
-def measure(quick: bool = False, progress=print) -> dict:
+def measure(quick: bool = False, progress: Callable[[str], object] = print) -> dict:
     """Run every benchmark; returns the JSON-able figures."""
     from .infant import Infant
     from .threads import one_thread

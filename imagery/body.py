@@ -42,6 +42,7 @@ import types
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 from xml.dom import minidom
 
 import numpy as np
@@ -86,7 +87,7 @@ class RakeGeometry:
 RAKE = RakeGeometry()
 
 
-def _official_urdf():
+def _official_urdf() -> Any:
     import icub_models
     import yourdfpy
 
@@ -99,7 +100,7 @@ def _official_urdf():
     )
 
 
-def _chain(robot, root: str, tip: str):
+def _chain(robot: Any, root: str, tip: str) -> tuple[list, list]:
     """Links and joints on the path root -> tip of a yourdfpy robot."""
     by_child = {j.child: j for j in robot.joints}
     joints = []
@@ -126,7 +127,7 @@ def compose_urdf() -> str:
     links, joints = _chain(official, ROOT_LINK, HAND_LINK)
     green = Material(name="rake_green", color=Color(rgba=np.array(RAKE.colour)))
 
-    def pose(rotation: np.ndarray, xyz) -> np.ndarray:
+    def pose(rotation: np.ndarray, xyz: Any) -> np.ndarray:
         transform = np.eye(4)
         transform[:3, :3] = rotation
         transform[:3, 3] = xyz
@@ -178,7 +179,7 @@ def write_urdf(path: Path = URDF_PATH) -> Path:
     return path
 
 
-def _matrix(transform) -> torch.Tensor:
+def _matrix(transform: Any) -> torch.Tensor:
     """A pytorch-kinematics offset (a ``Transform3d`` or ``None`` for none) as a float64 4x4 matrix."""
     if transform is None:
         return torch.eye(4, dtype=torch.float64)
@@ -238,7 +239,7 @@ class FoldedChain:
     products rounding differently from these folded constants rounded once.
     """
 
-    def __init__(self, chain) -> None:
+    def __init__(self, chain: Any) -> None:
         eye = torch.eye(4, dtype=torch.float64)
         #: For each frame of the chain, how many joints lie above it (its own included).
         self.joints_above: dict[str, int] = {}
@@ -331,7 +332,7 @@ class _Deferred(types.ModuleType):
     """A module imported when one of its attributes is first read (``matplotlib.pyplot``
     as pytorch_kinematics' IK module holds it: it plots only when asked to)."""
 
-    def __getattr__(self, name: str):
+    def __getattr__(self, name: str) -> Any:
         if name.startswith("__"):  # the import system's probes (__path__, ...): not a package
             raise AttributeError(name)
         if self.__name__ == "matplotlib" and name in ("pyplot", "cm"):
@@ -359,12 +360,12 @@ def _kinematics() -> types.ModuleType:
         name = next((n for n in ("matplotlib", "matplotlib.pyplot") if n not in sys.modules), None)
         stand_in = _Deferred(name) if name is not None else None
         if stand_in is not None:
-            sys.modules[name] = stand_in
+            sys.modules[name] = stand_in  # type: ignore[index]  # name is set whenever stand_in is
         try:
             return importlib.import_module("pytorch_kinematics")
         finally:
-            if stand_in is not None and sys.modules.get(name) is stand_in:
-                del sys.modules[name]
+            if stand_in is not None and sys.modules.get(name) is stand_in:  # type: ignore[arg-type]  # as above
+                del sys.modules[name]  # type: ignore[arg-type]  # as above
 
 class Arm:
     """The iCub right arm with the rake: joint names, limits and batched forward kinematics.
@@ -392,7 +393,7 @@ class Arm:
         self._folded = FoldedChain(chain)
         self._chains: dict[tuple[str, torch.dtype, torch.device], object] = {}
 
-    def _serial_chain(self, link: str):
+    def _serial_chain(self, link: str) -> Any:
         pk = _kinematics()
         logging.getLogger("pytorch_kinematics").setLevel(logging.ERROR)
         return pk.build_serial_chain_from_urdf(self._urdf, end_link_name=link, root_link_name=ROOT_LINK)
@@ -436,7 +437,7 @@ class Arm:
             self._check_link(link)
         return self._folded.poses(q, links)
 
-    def reference_chain(self, link: str = HAND_LINK, dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu"):
+    def reference_chain(self, link: str = HAND_LINK, dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu") -> Any:
         """The pytorch-kinematics ``SerialChain`` chest -> ``link`` (built once per dtype and device).
 
         For what :class:`FoldedChain` does not do: Jacobians (``jacobian``), the
@@ -539,7 +540,7 @@ def _link_meshes(urdf_path: str, cell: float) -> tuple:
             path = _resolve(mesh.filename)
             if path is None:
                 raise FileNotFoundError(mesh.filename)
-            loaded = trimesh.load(str(path), force="mesh")
+            loaded: Any = trimesh.load(str(path), force="mesh")  # a Trimesh
             scale = np.ones(3) if mesh.scale is None else np.broadcast_to(np.asarray(mesh.scale, dtype=float), (3,))
             vertices = np.asarray(loaded.vertices, dtype=np.float64) * scale
             origin = np.eye(4) if visual.origin is None else np.asarray(visual.origin, dtype=np.float64)
@@ -552,7 +553,7 @@ def _link_meshes(urdf_path: str, cell: float) -> tuple:
     return tuple(out)
 
 
-def arm_meshes(arm: Arm, cell: float = MESH_CELL):
+def arm_meshes(arm: Arm, cell: float = MESH_CELL) -> tuple | None:
     """The arm's decimated visual meshes ((link, triangles (F, 3, 3) in the link frame, rgb), ...), or None if unavailable."""
     try:
         return _link_meshes(str(arm.urdf_path), cell)

@@ -33,7 +33,7 @@ import os
 import re
 import struct
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import Any, BinaryIO, Callable, NoReturn
 
 import torch
 from safetensors import SafetensorError
@@ -97,11 +97,11 @@ _STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')
 _BRACKETS = re.compile(r"[\[\]{}]")
 
 
-def _no_constant(name: str):
+def _no_constant(name: str) -> NoReturn:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
-def parse_json(raw: bytes | str, what: str):
+def parse_json(raw: bytes | str, what: str) -> Any:
     """Parse JSON that may be hostile: no NaN or Infinity, nesting at most :data:`MAX_JSON_DEPTH`.
 
     Raises ValueError with a short reason (the caller names the file).
@@ -205,7 +205,7 @@ def read_header(path: str | Path, version: int) -> tuple[dict[str, tuple[torch.d
     return {name: spec[:2] for name, spec in specs.items()}, metadata
 
 
-def _read_header(f: BinaryIO, path: Path, version: int):
+def _read_header(f: BinaryIO, path: Path, version: int) -> tuple[dict[str, tuple[torch.dtype, tuple[int, ...], int, int]], dict, str]:
     header, data_bytes = _header(f, path)
     specs = _specs(path, header, data_bytes)
     extra = header.get("__metadata__")
@@ -251,7 +251,7 @@ def read(path: str | Path, version: int, expect: Callable[[dict], Expected] | No
     return tensors, metadata
 
 
-def _read_tensors(f: BinaryIO, path: Path, version: int, expect):
+def _read_tensors(f: BinaryIO, path: Path, version: int, expect: Callable[[dict], Expected] | None) -> tuple[dict[str, torch.Tensor], dict, str]:
     """The header validated (and ``expect``'s check passed), then the whole file, from the same
     open file ``f`` (no second open that a swapped name could redirect): (tensors, metadata, digest)."""
     specs, metadata, digest = _read_header(f, path, version)

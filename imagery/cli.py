@@ -45,8 +45,13 @@ import signal
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Iterator, NoReturn
 
 from . import limits
+
+if TYPE_CHECKING:
+    from .experiment import ExperimentInterrupted
+    from .infant import Infant
 
 __all__ = ["main"]
 
@@ -59,7 +64,7 @@ class UsageError(Exception):
 _MAX_MESSAGE = 400
 
 
-def _int(minimum: int, maximum: int | None = None):
+def _int(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
             value = int(text) if len(text) <= 30 else None
@@ -91,7 +96,7 @@ def _age(text: str) -> int:
     from .config import check_age
 
     try:
-        value = int(text)
+        value: object = int(text)
     except ValueError:
         value = text  # not a number: check_age refuses it, naming it
     try:
@@ -127,7 +132,7 @@ def _writable_file(text: str, flag: str = "--out", force: bool | None = None) ->
 class _Parser(argparse.ArgumentParser):
     """argparse, but a mistake is one line (``imagery: error: ...``), exit status 2."""
 
-    def error(self, message: str):
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"imagery: error: {message} (see: {self.prog} --help)\n")
 
 
@@ -144,10 +149,10 @@ class _Choices:
 
         return getattr(sequencing, self.name)
 
-    def __contains__(self, name) -> bool:
+    def __contains__(self, name: object) -> bool:
         return name in self._names()
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[str]:
         return iter(self._names())
 
 
@@ -263,7 +268,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _experiment(args) -> int:
+def _experiment(args: argparse.Namespace) -> int:
     from .experiment import ExperimentInterrupted, load_config, quick_config, run, stored
     from .files import WriteFailed
 
@@ -321,7 +326,7 @@ def _experiment(args) -> int:
     return 0
 
 
-def _stopped(stop, out: Path, again: list[str]) -> int:
+def _stopped(stop: ExperimentInterrupted, out: Path, again: list[str]) -> int:
     """A run stopped by SIGINT / SIGTERM: one line (what was kept, the command that continues), 130 / 143."""
     name = signal.Signals(stop.signum).name
     kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
@@ -329,7 +334,7 @@ def _stopped(stop, out: Path, again: list[str]) -> int:
     return 128 + stop.signum
 
 
-def _ablation(args) -> int:
+def _ablation(args: argparse.Namespace) -> int:
     from . import ablation
     from .experiment import ExperimentInterrupted
 
@@ -350,7 +355,7 @@ def _infants(n: int) -> str:
     return f"{n} infant{'s' if n != 1 else ''}"
 
 
-def _infant(args) -> int:
+def _infant(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from .config import AGES, InfantConfig
@@ -371,7 +376,7 @@ def _infant(args) -> int:
     return 0
 
 
-def _save(infant, out: Path) -> bool:
+def _save(infant: Infant, out: Path) -> bool:
     """Save ``infant`` to ``out``; True if it was.  When the write fails (disk full, ``ulimit -f``)
     the infant exists only in this process's memory, and would be lost with it: it is saved to
     the temporary folder instead (often another file system) and the one-line error says where
@@ -401,7 +406,7 @@ def _save(infant, out: Path) -> bool:
     return False
 
 
-def _inspect(args) -> int:
+def _inspect(args: argparse.Namespace) -> int:
     from .abilities import abilities
     from .infant import Infant
     from .world import POSTURES
@@ -456,7 +461,7 @@ def _print_map(title: str, columns: list[str], rows: dict[str, list[float]]) -> 
         print(f"    {posture:>7} " + " ".join(f"{v:>{width}.2f}" for v in values))
 
 
-def _sequence(args) -> int:
+def _sequence(args: argparse.Namespace) -> int:
     from . import sequencing
     from .infant import Infant
 
@@ -478,7 +483,7 @@ def _sequence(args) -> int:
     return 0
 
 
-def _demo(args) -> int:
+def _demo(args: argparse.Namespace) -> int:
     from .demo import demo
     from .experiment import check_output_folder
 
@@ -488,7 +493,7 @@ def _demo(args) -> int:
     return 0
 
 
-def _bench(args) -> int:
+def _bench(args: argparse.Namespace) -> int:
     from .bench import main as bench
 
     if args.json is not None:

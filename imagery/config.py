@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 from .brain import DeltaRuleConfig, QConfig, SOMConfig
 from .development import DevelopmentConfig
@@ -32,7 +33,7 @@ DETECTOR_CHOICES = ("pull-first", "random")
 DETECTOR_ORDERS = ("drawn", "fixed")
 
 
-def check_age(age_months) -> int:
+def check_age(age_months: object) -> int:
     """An age of :data:`AGES` (an int, not a bool or a float), or ValueError."""
     return choice(age_months, tuple(AGES), "age", unit=" months")
 
@@ -73,7 +74,7 @@ class InfantConfig:
     imagery: SOMConfig = field(default_factory=SOMConfig)
     q: QConfig = field(default_factory=QConfig)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         choice(self.detectors, DETECTOR_CHOICES, "detectors", ConfigError)
         choice(self.detector_order, DETECTOR_ORDERS, "detector_order", ConfigError)
         choice(self.skill_goals, SKILL_GOALS, "skill_goals", ConfigError)
@@ -84,9 +85,9 @@ class InfantConfig:
                 f"diverges beyond it; at camera.pc_norm = {self.camera.pc_norm:.6g}, q.lr < {MAX_TD_STEP / self.camera.pc_norm**2:.3g})")
 
 
-def to_dict(config) -> dict:
+def to_dict(config: object) -> dict:
     """A dataclass config as plain nested dicts and lists (JSON / TOML ready)."""
-    def plain(value):
+    def plain(value: Any) -> Any:
         if dataclasses.is_dataclass(value):
             return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
         if isinstance(value, tuple):

@@ -81,7 +81,7 @@ def demo(out: str | Path, infant: Infant | None = None) -> Demo:
     return Demo(paths, infant, skill, outcome)
 
 
-def _number(text: str):
+def _number(text: str) -> int | float | str:
     for kind in (int, float):
         try:
             return kind(text)

@@ -31,10 +31,11 @@ from typing import Callable
 
 import torch
 
+from .brain import AffordanceModel, GoalModel, ImageryModel
 from .events import EVENTS, PULL, EventConfig, detect
 from .limits import ConfigError, check_floats, check_positive
-from .motor import PIBB, PIBBConfig, fit_dmp, pack_parameters
-from .playground import N_JOINTS, N_PARAMS, Playground
+from .motor import DMP, PIBB, PIBBConfig, fit_dmp, pack_parameters
+from .playground import N_JOINTS, N_PARAMS, Outcome, Playground
 from .tasks import EventTask, retrieved
 from .world import POSTURES
 
@@ -92,7 +93,7 @@ class DevelopmentConfig:
     #: "successes" (the seed's pseudocode, the earlier reading).
     c3_learns: str = "all"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
             check_positive("development", name, getattr(self, name), integer=True)
         check_floats(self)
@@ -123,7 +124,7 @@ class Skill:
         return dataclasses.asdict(self) | {"by_posture": list(self.by_posture), "learnt_at": list(self.learnt_at)}
 
 
-def smart_moves(dmp, n: int, std: float, bend: float, generator: torch.Generator, home: torch.Tensor | None = None) -> torch.Tensor:
+def smart_moves(dmp: DMP, n: int, std: float, bend: float, generator: torch.Generator, home: torch.Tensor | None = None) -> torch.Tensor:
     """Initial skill parameters (n, N_PARAMS): the DMP imitating random minimum-jerk reaches.
 
     Each demonstration moves every joint by a random offset (std ``std`` rad) along a
@@ -167,7 +168,7 @@ class Competence:
 
     postures: torch.Tensor  # (40,) the posture of each rollout, 1..4
     success: torch.Tensor  # (40,) bool: the skill's event happened
-    outcome: object  # the :class:`~imagery.playground.Outcome` of the rollouts
+    outcome: Outcome  # the rollouts'
     #: Success rate, and rate of rollouts that leave the toy within reach, from each posture 1..4.
     by_posture: tuple[float, ...]
     retrieving: tuple[float, ...]
@@ -185,7 +186,7 @@ class Development:
     """
 
     def __init__(self, playground: Playground, config: DevelopmentConfig, events: EventConfig, generator: torch.Generator,
-                 affordance, goals, imagery):
+                 affordance: AffordanceModel, goals: GoalModel, imagery: ImageryModel) -> None:
         self.playground = playground
         self.config = config
         self.events = events
@@ -199,7 +200,7 @@ class Development:
             [torch.full((N_JOINTS,), config.goal_std**2), torch.full((N_PARAMS - N_JOINTS,), config.weight_std**2)]
         )
 
-    def perform(self, theta, postures):
+    def perform(self, theta: torch.Tensor, postures: torch.Tensor) -> Outcome:
         self.rollouts += theta.shape[0]
         outcome = self.playground.perform(theta, self.playground.posture(postures))
         self.rejected += int(outcome.rejected.sum())
@@ -303,8 +304,8 @@ class Development:
                 self.affordance.learn(self.playground.posture_view(p), dmp, test.by_posture[p - 1])
         return mean, test, epoch
 
-    def run(self, theta: torch.Tensor, enabled: torch.Tensor, progress: Callable[[Skill], None] | None = None,
-            discovered: Callable[[int, int, torch.Tensor], None] | None = None,
+    def run(self, theta: torch.Tensor, enabled: torch.Tensor, progress: Callable[[Skill], object] | None = None,
+            discovered: Callable[[int, int, torch.Tensor], object] | None = None,
             before: DevelopmentReport | None = None) -> DevelopmentReport:
         """Play from DMP parameters ``theta`` (n_dmps, N_PARAMS) with the IM detectors ``enabled`` (6,).
 
@@ -370,7 +371,8 @@ class Development:
 
 
 def develop(playground: Playground, config: DevelopmentConfig, events: EventConfig, generator: torch.Generator,
-            affordance, goals, imagery, theta: torch.Tensor, enabled: torch.Tensor, progress=None, discovered=None,
+            affordance: AffordanceModel, goals: GoalModel, imagery: ImageryModel, theta: torch.Tensor, enabled: torch.Tensor,
+            progress: Callable[[Skill], object] | None = None, discovered: Callable[[int, int, torch.Tensor], object] | None = None,
             before: DevelopmentReport | None = None) -> DevelopmentReport:
     """Stage A from DMP parameters ``theta`` with the detectors ``enabled``: see :meth:`Development.run`."""
     return Development(playground, config, events, generator, affordance, goals, imagery).run(theta, enabled, progress, discovered, before)

@@ -26,10 +26,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
 from .limits import check_floats
+
+if TYPE_CHECKING:
+    from .world import Rollout
 
 __all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index"]
 
@@ -47,7 +51,7 @@ class EventConfig:
     #: Smallest displacement of the toy (metres) that counts as an event.
     min_displacement: float = 0.05
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_floats(self)
 
 
@@ -71,6 +75,6 @@ def classify(displacement: torch.Tensor, touched: torch.Tensor, config: EventCon
     return torch.where(moved & touched, sector, torch.full_like(sector, NO_EVENT))
 
 
-def detect(rollout, config: EventConfig = EventConfig()) -> torch.Tensor:
+def detect(rollout: Rollout, config: EventConfig = EventConfig()) -> torch.Tensor:
     """Event index of each sample of a :class:`~imagery.world.Rollout` (B,), -1 where none."""
     return classify(rollout.displacement, rollout.touched, config)

@@ -23,7 +23,7 @@ import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Iterator
 
 __all__ = ["FileRefused", "WriteFailed", "atomic_bytes", "atomic_path", "kind", "open_regular", "output_target", "probe_writable", "read_file"]
 
@@ -100,7 +100,7 @@ def probe_writable(folder: str | Path) -> None:
 
 
 @contextmanager
-def atomic_path(path: str | Path):
+def atomic_path(path: str | Path) -> Iterator[str]:
     """A temporary path next to ``path`` to write into; on success it is flushed to disk, given
     the usual mode (0666 less the umask) and renamed over ``path`` (readers never see half a
     file); on any failure it is removed and the old ``path`` is untouched, and an OSError of the

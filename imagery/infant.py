@@ -49,6 +49,7 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Generic, Mapping, TypeVar, overload
 
 import torch
 from torch import nn
@@ -63,6 +64,9 @@ from .playground import shared_playground
 from .sequencing import TrialResult
 from .validate import boolean, choice, events_list, integer, number
 from .world import POSTURES
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map", "Training", "Stage"]
 
@@ -87,7 +91,7 @@ MAPS = {
 }
 
 
-def check_seed(seed) -> int:
+def check_seed(seed: object) -> int:
     """A seed of torch's generator: an integer in [0, 2**63 - 1]."""
     return integer(seed, "seed", 0, _MAX_SEED, note=" (2**63 - 1)")
 
@@ -102,7 +106,7 @@ class Training:
     posture: int
     trials: int
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         from .sequencing import CHILDREN, TEST_POSTURES
 
         if not self.child.isidentifier():
@@ -125,7 +129,7 @@ class Stage:
     missing: tuple[str, ...]
     rollouts: int
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         choice(self.age_months, tuple(AGES), "age_months")
         detectors = events_list(list(self.detectors), "detectors")
         if len(self.acquired) > N_DMPS or not set(self.acquired) <= set(detectors):
@@ -138,7 +142,7 @@ class Stage:
         return {f.name: list(v) if isinstance(v, tuple) else v for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
 
 
-def check_config(config) -> InfantConfig:
+def check_config(config: object) -> InfantConfig:
     """An :class:`~imagery.config.InfantConfig` within the documented sizes (:mod:`imagery.limits`)."""
     if not isinstance(config, InfantConfig):
         raise TypeError(f"config must be an imagery.config.InfantConfig, got {type(config).__name__} {show(config)}")
@@ -149,12 +153,19 @@ def check_config(config) -> InfantConfig:
     return config
 
 
+M = TypeVar("M")
+C = TypeVar("C", bound=type)
+R = TypeVar("R", bound="DataclassInstance")  # a record of the metadata (:func:`_record`)
+#: ``progress(skill)`` and ``discovered(dmp, event, parameters)`` of :meth:`Infant.develop`.
+Progress = Callable[[Skill], object]
+Discovered = Callable[[int, int, torch.Tensor], object]
+
 #: Classes :func:`register_map` declared as maps, by role: a checkpoint may name them
 #: although they are not subclasses of the role's own map.
 _REGISTERED: dict[str, set[type]] = {name: set() for name in MAPS}
 
 
-def register_map(role: str):
+def register_map(role: str) -> Callable[[C], C]:
     """Declare a class of one's own (not a subclass of the role's map, e.g. an MLP with C4's
     methods) as a map for ``role`` ("c1" to "c4"), so that a checkpoint naming it may load::
 
@@ -167,7 +178,7 @@ def register_map(role: str):
     if role not in MAPS:
         raise ValueError(f"register_map: role must be one of {', '.join(MAPS)}, got {show(role)}")
 
-    def register(cls: type) -> type:
+    def register(cls: C) -> C:
         if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
             raise TypeError(f"register_map({role!r}): a map must be an nn.Module subclass, got {show(cls)}")
         _REGISTERED[role].add(cls)
@@ -214,7 +225,7 @@ def resolve_class(path: str) -> type | None:
     return found if isinstance(found, type) and issubclass(found, nn.Module) else None
 
 
-def _map_classes(maps) -> dict[str, type]:
+def _map_classes(maps: Mapping[str, type] | None) -> dict[str, type]:
     maps = {} if maps is None else dict(maps)
     unknown = sorted(map(str, set(maps) - set(MAPS)))
     if unknown:
@@ -245,7 +256,7 @@ class Brain(nn.Module):
     taken: torch.Tensor
     enabled: torch.Tensor
 
-    def __init__(self, theta: torch.Tensor, enabled: torch.Tensor, c1: nn.Module, c2: nn.Module, c3: nn.Module, c4: nn.Module):
+    def __init__(self, theta: torch.Tensor, enabled: torch.Tensor, c1: nn.Module, c2: nn.Module, c3: nn.Module, c4: nn.Module) -> None:
         super().__init__()
         self.register_buffer("theta", theta)
         self.register_buffer("taken", torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device))
@@ -257,23 +268,27 @@ class Brain(nn.Module):
         return {name: class_path(type(getattr(self, name)), name) for name in MAPS}
 
 
-class _Map:
+class _Map(Generic[M]):
     """An infant's map by its docs/model.md role (``infant.imagery`` is ``infant.brain.c3``); assigning replaces it."""
 
-    def __init__(self, name: str, doc: str):
+    def __init__(self, name: str, doc: str) -> None:
         self.name, self.__doc__ = name, doc
 
-    def __get__(self, infant, owner=None):
+    @overload
+    def __get__(self, infant: None, owner: type | None = None) -> _Map[M]: ...
+    @overload
+    def __get__(self, infant: Infant, owner: type | None = None) -> M: ...
+    def __get__(self, infant: Infant | None, owner: type | None = None) -> _Map[M] | M:
         return self if infant is None else getattr(infant.brain, self.name)
 
-    def __set__(self, infant, module: nn.Module):
+    def __set__(self, infant: Infant, module: M) -> None:
         setattr(infant.brain, self.name, module)
 
 
 class Infant:
     """A simulated infant (docs/model.md): detectors, DMPs, C1 (affordance), C2 (goals), C3 (imagery), C4 (Q)."""
 
-    def __init__(self, age_months: int, seed: int, config: InfantConfig = InfantConfig(), maps: dict[str, type] | None = None):
+    def __init__(self, age_months: int, seed: int, config: InfantConfig = InfantConfig(), maps: dict[str, type] | None = None) -> None:
         self.age_months = check_age(age_months)
         check_config(config)  # before anything is allocated from it
         self.seed = check_seed(seed)
@@ -329,12 +344,12 @@ class Infant:
     theta = property(lambda self: self.brain.theta, doc="(10, N_PARAMS) the DMPs' parameters (M1).")
     taken = property(lambda self: self.brain.taken, doc="(10,) bool: DMPs that carry a skill.")
     enabled = property(lambda self: self.brain.enabled, doc="(6,) bool: the enabled IM detectors.")
-    affordance = _Map("c1", "C1, PC -> PMC (affordance).")
-    goals = _Map("c2", "C2, PC -> HIP (distal goals).")
-    imagery = _Map("c3", "C3, the forward model of mental imagery.")
-    q = _Map("c4", "C4, PC -> PMC Q-values.")
+    affordance: _Map[AffordanceModel] = _Map("c1", "C1, PC -> PMC (affordance).")
+    goals: _Map[GoalModel] = _Map("c2", "C2, PC -> HIP (distal goals).")
+    imagery: _Map[ImageryModel] = _Map("c3", "C3, the forward model of mental imagery.")
+    q: _Map[QModel] = _Map("c4", "C4, PC -> PMC Q-values.")
 
-    def to(self, device) -> "Infant":
+    def to(self, device: str | torch.device) -> "Infant":
         """Move the brain to ``device`` (the playground's physics and camera stay on the CPU)."""
         self.brain.to(device)
         return self
@@ -361,7 +376,7 @@ class Infant:
         return f"Infant(age_months={self.age_months}, seed={self.seed}, detectors={self.im_detectors}, skills=[{skills}])"
 
     # -- what it does ----------------------------------------------------------------
-    def develop(self, progress=None, discovered=None) -> "Infant":
+    def develop(self, progress: Progress | None = None, discovered: Discovered | None = None) -> "Infant":
         """Stage A: play until every enabled event has a skill (or exploration gives up).
 
         ``progress(skill)`` is called as each skill is acquired; ``discovered(dmp, event,
@@ -382,7 +397,7 @@ class Infant:
         named = {f"{k} ({k[:2].upper()}, {MAPS[k[:2]][0]})" if k[:2] in MAPS else k: t for k, t in tensors.items()}
         check_values(named, f"{self.age_months}-month infant, seed {self.seed}, failed in {stage}: ")
 
-    def mature(self, age_months: int, progress=None, discovered=None) -> "Infant":
+    def mature(self, age_months: int, progress: Progress | None = None, discovered: Discovered | None = None) -> "Infant":
         """Grow to an older age: enable its detectors (the next ones of :attr:`detector_order`)
         and play again, with ``progress`` and ``discovered`` as in :meth:`develop`.
 
@@ -507,7 +522,7 @@ class Infant:
         """
         found: dict = {}
 
-        def expect(meta: dict):
+        def expect(meta: dict) -> checkpoint.Expected:
             found["infant"] = infant = _from_metadata(path, cls, meta)
             found["history"] = meta.get("history")
             return {name: (t.dtype, tuple(t.shape)) for name, t in infant._tensors().items()}
@@ -524,16 +539,16 @@ class Infant:
         return infant
 
 
-def _invalid(path, field: str, why: str) -> checkpoint.CheckpointError:
+def _invalid(path: str | Path, field: str, why: str) -> checkpoint.CheckpointError:
     return checkpoint.CheckpointError(f"{path}: invalid infant metadata: {field} {why}")
 
 
-def _refusal(path):
+def _refusal(path: str | Path) -> Callable[[str], checkpoint.CheckpointError]:
     """What the shared checks (:mod:`imagery.validate`) raise for a checkpoint: its one-line message, after the file's."""
     return lambda message: checkpoint.CheckpointError(f"{path}: invalid infant metadata: {message}")
 
 
-def _record(path, cls, data, where: str):
+def _record(path: str | Path, cls: type[R], data: object, where: str) -> R:
     """A record of the metadata by its dataclass (:func:`imagery.validate.from_dict`: every field, typed, then checked)."""
     try:
         return from_dict(cls, data, where, complete=True)
@@ -541,7 +556,7 @@ def _record(path, cls, data, where: str):
         raise _refusal(path)(str(error)) from None
 
 
-def _skill(path, where: str, data, config: InfantConfig) -> Skill:
+def _skill(path: str | Path, where: str, data: object, config: InfantConfig) -> Skill:
     """One skill, by the types of :class:`~imagery.development.Skill`'s fields, then their ranges."""
     skill = _record(path, Skill, data, where)
     bad = _refusal(path)
@@ -561,18 +576,18 @@ def _skill(path, where: str, data, config: InfantConfig) -> Skill:
     return skill
 
 
-def _entries(path, field: str, value, most: int) -> list:
+def _entries(path: str | Path, field: str, value: object, most: int) -> list:
     if not isinstance(value, list) or len(value) > most:
         raise _invalid(path, field, f"must be a list of at most {most} entries, got {show(value)}")
     return value
 
 
-def _training(path, value) -> list[dict]:
+def _training(path: str | Path, value: object) -> list[dict]:
     return [_record(path, Training, entry, f"training[{i}]").to_dict()
             for i, entry in enumerate(_entries(path, "training", value, MAX_TRAINING_ENTRIES))]
 
 
-def _machine(path, value) -> dict[str, str]:
+def _machine(path: str | Path, value: object) -> dict[str, str]:
     """The build and CPU that wrote the file (:func:`imagery.provenance.machine`): short strings by name."""
     if not (isinstance(value, dict) and len(value) <= 32
             and all(isinstance(k, str) and isinstance(v, str) and len(k) <= 40 and len(v) <= 200 for k, v in value.items())):
@@ -580,7 +595,7 @@ def _machine(path, value) -> dict[str, str]:
     return dict(value)
 
 
-def _maps(path, value) -> dict[str, type]:
+def _maps(path: str | Path, value: object) -> dict[str, type]:
     """The map classes a checkpoint names: each an ``nn.Module`` subclass of an already imported module,
     and a map of its role (:func:`may_be`), checked before any of them is built."""
     if not isinstance(value, dict) or set(value) != set(MAPS):
@@ -591,13 +606,14 @@ def _maps(path, value) -> dict[str, type]:
         if not isinstance(where, str) or len(where) > 300 or resolve_class(where) is None:
             raise _invalid(path, f"maps.{name}", f"must name an nn.Module subclass of an imported module (import it before loading; imagery inspect and sequence: --import MODULE), got {show(where)}")
         cls = resolve_class(where)
+        assert cls is not None  # resolved just above
         if not may_be(name, cls):
             raise _invalid(path, f"maps.{name}", f"names a class that is not a map: {_why_not(name, cls)}")
         classes[name] = cls
     return classes
 
 
-def _history(path, value, infant: Infant) -> list[dict]:
+def _history(path: str | Path, value: object, infant: Infant) -> list[dict]:
     """Its stage A age by age (each entry a :class:`Stage`): ages rising, each age's detectors among
     the next one's, what it acquired adding up to its skills, and its rollouts to its own."""
     if not isinstance(value, list) or len(value) > len(AGES) or bool(value) != infant.developed:
@@ -627,7 +643,7 @@ _VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "roll
 _OPTIONAL = {"history", "machine"}
 
 
-def _plain(path, field: str, value, initial):
+def _plain(path: str | Path, field: str, value: object, initial: object) -> Any:
     """A metadata value with no validator of its own: the type of ``initial``, plain JSON, bounded."""
     kind = type(initial)
     if type(value) is not kind:
@@ -639,7 +655,7 @@ def _plain(path, field: str, value, initial):
     return json.loads(json.dumps(value))  # a copy; the parser already refused NaN and deep nesting
 
 
-def _from_metadata(path, cls, meta: dict) -> "Infant":
+def _from_metadata(path: str | Path, cls: type[Infant], meta: dict) -> "Infant":
     """An infant (its initial tensors) from validated checkpoint metadata; nothing read from its tensors yet."""
     for key in ("config", "age_months", "seed"):
         if key not in meta:
@@ -686,7 +702,7 @@ def _from_metadata(path, cls, meta: dict) -> "Infant":
     return infant
 
 
-def _check_tensors(path, infant: Infant, tensors: dict[str, torch.Tensor]) -> None:
+def _check_tensors(path: str | Path, infant: Infant, tensors: dict[str, torch.Tensor]) -> None:
     """The values of the tensors (their names, dtypes and shapes were checked before they were read)."""
     bad = checkpoint.CheckpointError
     try:

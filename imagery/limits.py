@@ -18,6 +18,7 @@ import os
 import typing
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 from .validate import ConfigError, integer, is_integer, is_number, number, show
 
@@ -32,7 +33,7 @@ __all__ = [
 ]
 
 
-def check_positive(owner: str, name: str, value, integer: bool = False, allow_zero: bool = False) -> None:
+def check_positive(owner: str, name: str, value: Any, integer: bool = False, allow_zero: bool = False) -> None:
     """``owner.name`` is a finite number (an integer if ``integer``) > 0, or >= 0 with ``allow_zero``."""
     if not (is_integer(value, 0) if integer else is_number(value, 0)) or (value == 0 and not allow_zero):
         kind = "an integer" if integer else "a number"
@@ -104,7 +105,7 @@ class LimitError(ValueError):
     """A size is past its documented maximum (the message names the field and the bound)."""
 
 
-def check_count(where: str, value, maximum: int, minimum: int = 0) -> int:
+def check_count(where: str, value: object, maximum: int, minimum: int = 0) -> int:
     """An integer in [minimum, maximum] (bools are not integers here)."""
     return integer(value, where, minimum, maximum, LimitError, " (imagery.limits)")
 
@@ -130,7 +131,7 @@ def check_batch(where: str, samples: int, resolution: int) -> None:
             f"in one batch, at most {MAX_BATCH_BYTES / 2**30:.1f} GB (imagery.limits.MAX_BATCH_BYTES)")
 
 
-def check_infant(config, where: str = "infant") -> None:
+def check_infant(config: Any, where: str = "infant") -> None:
     """The sizes of an :class:`~imagery.config.InfantConfig`, before anything is allocated from them.
 
     Raises :class:`LimitError` (a ValueError) naming the dotted field.  Fields this
@@ -299,7 +300,7 @@ FLOAT_RANGES: dict[str, dict[str, Range]] = {
 
 
 @lru_cache(maxsize=None)
-def _float_fields(cls) -> tuple[str, ...]:
+def _float_fields(cls: type) -> tuple[str, ...]:
     """Fields of dataclass ``cls`` typed float, or a tuple of floats."""
     hints = typing.get_type_hints(cls)
     names = []
@@ -311,12 +312,12 @@ def _float_fields(cls) -> tuple[str, ...]:
     return tuple(names)
 
 
-def check_floats(config) -> None:
+def check_floats(config: Any) -> None:
     """Every float option of dataclass ``config`` is a finite number within its :data:`FLOAT_RANGES`
     entry; :class:`LimitError` names the class, the field, the range and the value."""
     owner = type(config).__name__
     ranges = FLOAT_RANGES.get(owner, {})
-    for name in _float_fields(type(config)):
+    for name in _float_fields(type(config)):  # type: ignore[arg-type]  # a class is hashable
         if name not in ranges:
             raise TypeError(f"{owner}.{name} is a float option without a range: give it one in imagery.limits.FLOAT_RANGES")
         value = getattr(config, name)
@@ -363,9 +364,9 @@ def max_workers() -> int:
     return bound
 
 
-def check_workers(workers, where: str = "--workers") -> int:
+def check_workers(workers: object, where: str = "--workers") -> int:
     bound = max_workers()
-    integer(workers, where, 1, error=LimitError)
+    workers = integer(workers, where, 1, error=LimitError)
     if workers > bound:
         raise LimitError(
             f"{where} {workers}: at most {bound} on this machine ({os.cpu_count() or 1} cores x 4, "

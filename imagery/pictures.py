@@ -28,10 +28,13 @@ from __future__ import annotations
 
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING, Iterable, Sequence, Union
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from matplotlib import rcParams
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -46,6 +49,13 @@ from .sequencing import TEST_POSTURES
 from .files import atomic_path, output_target
 from .vision import ARM_LINKS, TABLE_RGB, TOY_RGB
 from .world import POSTURES, head_bar, to_table, to_table_frame
+
+if TYPE_CHECKING:
+    from .infant import Infant
+    from .playground import Outcome, Playground
+
+#: What the figures take as an array: a tensor, or anything numpy takes.
+Array = Union[torch.Tensor, npt.ArrayLike]
 
 __all__ = [
     "POSTURE_NAMES",
@@ -75,7 +85,7 @@ _RAKE_RGB = RAKE.colour[:3]
 _LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])
 
 
-def _canvas(figsize) -> Figure:
+def _canvas(figsize: tuple[float, float]) -> Figure:
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
     return fig
@@ -91,18 +101,18 @@ def save(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
     return path
 
 
-def _numpy(x) -> np.ndarray:
+def _numpy(x: Array) -> np.ndarray:
     return x.detach().cpu().double().numpy() if isinstance(x, torch.Tensor) else np.asarray(x, dtype=np.float64)
 
 
-def infant_title(infant) -> str:
+def infant_title(infant: Infant) -> str:
     """What a picture of ``infant`` shows, for its title: age, seed, and every option of its
     config that differs from the default (dotted names), so that a variant is never
     mistaken for the default infant; "not developed" before stage A."""
     from .config import InfantConfig, to_dict
 
     def flat(data: dict, prefix: str = "") -> dict:
-        out = {}
+        out: dict = {}
         for key, value in data.items():
             out.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
         return out
@@ -115,7 +125,7 @@ def infant_title(infant) -> str:
     return title + (f", config: {', '.join(changed)}" if changed else ", default config")
 
 
-def _scenes(q, toy) -> tuple[torch.Tensor, torch.Tensor]:
+def _scenes(q: Array, toy: Array) -> tuple[torch.Tensor, torch.Tensor]:
     """Joint configurations (K, 7) float32 and toy positions (K, 2); a single toy is shared."""
     q = torch.as_tensor(q, dtype=torch.float32)
     q = q.reshape(1, -1) if q.ndim == 1 else q
@@ -128,7 +138,7 @@ def _scenes(q, toy) -> tuple[torch.Tensor, torch.Tensor]:
     return q, toy.expand(q.shape[0], 2)
 
 
-def _titles(titles, playground, q: torch.Tensor) -> list[str]:
+def _titles(titles: Iterable[str] | None, playground: Playground, q: torch.Tensor) -> list[str]:
     k = q.shape[0]
     if titles is not None:
         titles = list(titles)
@@ -143,7 +153,7 @@ def _titles(titles, playground, q: torch.Tensor) -> list[str]:
     return [t if t is not None else f"scene {i + 1}" for i, t in enumerate(out)]
 
 
-def _shade(triangles: np.ndarray, rgb) -> np.ndarray:
+def _shade(triangles: np.ndarray, rgb: Array) -> np.ndarray:
     normal = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
     normal /= np.linalg.norm(normal, axis=1, keepdims=True).clip(1e-12)
     light = 0.35 + 0.65 * np.abs(normal @ _LIGHT)
@@ -152,12 +162,12 @@ def _shade(triangles: np.ndarray, rgb) -> np.ndarray:
 
 # -- 1. the arm in 3D -------------------------------------------------------------------------
 
-def _disc(centre, radius, h=0.0, n=40) -> np.ndarray:
+def _disc(centre: Sequence[float] | np.ndarray, radius: float, h: float = 0.0, n: int = 40) -> np.ndarray:
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
     return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), np.full(n, h)], -1)
 
 
-def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float = 32.0, azim: float = -128.0,
+def arm_figure(playground: Playground, q: Array, toy: Array, titles: Iterable[str] | None = None, meshes: bool = True, elev: float = 32.0, azim: float = -128.0,
                top_view: bool = False) -> Figure:
     """The arm holding the rake over the table, one 3D panel per configuration.
 
@@ -243,14 +253,14 @@ def arm_figure(playground, q, toy, titles=None, meshes: bool = True, elev: float
     return fig
 
 
-def _top_panel(ax, playground, frames: dict, links, toy: np.ndarray, title: str, legend: bool) -> None:
+def _top_panel(ax: Axes, playground: Playground, frames: dict, links: Sequence[str], toy: np.ndarray, title: str, legend: bool) -> None:
     """One scene seen from above, in table coordinates (``frames``: each link's (4, 4) pose there):
     the arm's link origins, the rake's handle and head bar, the toy and the reach zone."""
     table, view = playground.table.config, playground.camera.config.view
     u0, u1, v0, v1 = view
     ax.add_patch(Rectangle((v0, u0), v1 - v0, u1 - u0, fc=(*TABLE_RGB, 0.35), ec=(*TABLE_RGB, 0.9), zorder=0, label="table the camera sees"))
     ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1, label="reach zone"))
-    ax.add_patch(Circle(toy[::-1], table.toy_radius, fc=TOY_RGB, ec="darkred", zorder=4, gid="top:toy", label="toy"))
+    ax.add_patch(Circle(toy[::-1], table.toy_radius, fc=TOY_RGB, ec="darkred", zorder=4, gid="top:toy", label="toy"))  # type: ignore[arg-type]  # a (2,) array
     origins = np.stack([frames[n][:3, 3] for n in links])
     ax.plot(origins[:, 1], origins[:, 0], "-o", color=_SKELETON, lw=3, ms=4, zorder=2, gid="top:arm", label="arm (link origins)")
     head, grip = frames["rake_head"], frames["rake_handle"][:3, 3]
@@ -266,7 +276,7 @@ def _top_panel(ax, playground, frames: dict, links, toy: np.ndarray, title: str,
 
 # -- 2. what the camera sees ------------------------------------------------------------------
 
-def _table_axes(ax, view, xlabel=True, ylabel=True) -> None:
+def _table_axes(ax: Axes, view: tuple[float, float, float, float], xlabel: bool = True, ylabel: bool = True) -> None:
     u0, u1, v0, v1 = view
     ax.set_xlim(v1, v0)
     ax.set_ylim(u0, u1)
@@ -278,7 +288,7 @@ def _table_axes(ax, view, xlabel=True, ylabel=True) -> None:
     ax.tick_params(labelsize=7)
 
 
-def camera_figure(playground, q, toy, titles=None) -> Figure:
+def camera_figure(playground: Playground, q: Array, toy: Array, titles: Iterable[str] | None = None) -> Figure:
     """Per scene (a row): the rendered camera image, the red and green colour masks, and
     the PC vector as two heatmaps (red half: toy, green half: rake), with the toy
     located from the PC (:meth:`Camera.locate_toy`) marked with a cross.
@@ -314,7 +324,7 @@ def camera_figure(playground, q, toy, titles=None) -> Figure:
             ax = axes[2 + j]
             shown = ax.imshow(cells[half], extent=extent, origin="upper", interpolation="nearest", cmap=cmap, vmin=0)
             ax.set_title(f"PC {name}\n{g}x{g} cells", fontsize=9)
-            fig.colorbar(shown, cax=ax.inset_axes([1.04, 0.0, 0.05, 1.0])).ax.tick_params(labelsize=7)
+            fig.colorbar(shown, cax=ax.inset_axes([1.04, 0.0, 0.05, 1.0])).ax.tick_params(labelsize=7)  # type: ignore[arg-type]
         for j, ax in enumerate(axes):
             _table_axes(ax, view, xlabel=(i == k - 1), ylabel=(j == 0))
             if j != 1:
@@ -331,13 +341,13 @@ def camera_figure(playground, q, toy, titles=None) -> Figure:
 def _skill_colours(n: int) -> list:
     from matplotlib import colormaps
 
-    palette = colormaps["tab10"].colors
+    palette = colormaps["tab10"].colors  # type: ignore[attr-defined]  # a ListedColormap
     # Skip tab10's green and red: those are the rake's and the toy's colours.
     palette = [c for j, c in enumerate(palette) if j not in (2, 3)]
     return [palette[j % len(palette)] for j in range(n)]
 
 
-def skills_figure(infant) -> Figure:
+def skills_figure(infant: Infant) -> Figure:
     """One panel per skill (rows) and posture (columns): the skill performed from the
     posture (all skills x postures in one batched rollout): the rake head's path (start
     marked o, end s), the toy's start (hollow red circle), path (dotted) and end (filled
@@ -370,7 +380,7 @@ def skills_figure(infant) -> Figure:
             ax.add_patch(Circle(table.reach_centre[::-1], table.reach_radius, fill=False, ls="--", color="0.35", lw=1))
             bar = head_bar(pose0[p])
             ax.plot(bar[:, 1], bar[:, 0], color=_RAKE_RGB, lw=4, alpha=0.6, solid_capstyle="butt", gid="rake-start")
-            ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=TOY_RGB, lw=1.5, zorder=4))
+            ax.add_patch(Circle(toy0[::-1], table.toy_radius, fill=False, ec=TOY_RGB, lw=1.5, zorder=4))  # type: ignore[arg-type]
             _table_axes(ax, view, xlabel=(r == rows - 1), ylabel=(p == 0))
             if not n:
                 ax.set_title(f"{p + 1}: {POSTURE_NAMES[p + 1]}\nno skills yet", fontsize=8)
@@ -405,7 +415,7 @@ def skills_figure(infant) -> Figure:
 
 # -- 3b. a rollout, moving ------------------------------------------------------------------------
 
-def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path: str | Path, title: str = "",
+def rollout_animation(playground: Playground, theta: torch.Tensor, start: torch.Tensor, path: str | Path, title: str = "",
                       every: int = 5, fps: int = 20, dpi: int = 70) -> Path:
     """Write a GIF of one movement seen from above: the arm (its joints projected on the
     table), the green rake (handle and head bar), the red toy, the reach zone.
@@ -419,7 +429,7 @@ def rollout_animation(playground, theta: torch.Tensor, start: torch.Tensor, path
     return animate(playground, outcome, path, title, every, fps, dpi)
 
 
-def animate(playground, outcome, path: str | Path, title: str = "", every: int = 5, fps: int = 20, dpi: int = 70) -> Path:
+def animate(playground: Playground, outcome: Outcome, path: str | Path, title: str = "", every: int = 5, fps: int = 20, dpi: int = 70) -> Path:
     """Write a GIF of the first movement of ``outcome`` (what ``playground.perform`` returned),
     as :func:`rollout_animation` draws it: what is animated is exactly that rollout."""
     from matplotlib.animation import FuncAnimation, PillowWriter
@@ -445,12 +455,12 @@ def animate(playground, outcome, path: str | Path, title: str = "", every: int =
     ax.set_title(title or f"a rollout, {len(q)} frames", fontsize=9)
     fig.tight_layout()
 
-    def draw(k: int):
+    def draw(k: int) -> tuple:
         arm_line.set_data(joints[k, :, 1], joints[k, :, 0])
         ends = head_bar(pose[k])
         bar.set_data(ends[:, 1], ends[:, 0])
         handle.set_data([hand[k, 1], pose[k, 1]], [hand[k, 0], pose[k, 0]])
-        disc.center = (toy[k, 1], toy[k, 0])
+        disc.center = (toy[k, 1], toy[k, 0])  # type: ignore[attr-defined]  # a Circle
         end = len(q) - 1
         label.set_text(f"t = {k * every * playground.dmp.dt:.2f} s" + (("  toy retrieved" if retrieved else "  toy not retrieved") if k == end else ""))
         return arm_line, handle, bar, disc, label
@@ -463,11 +473,11 @@ def animate(playground, outcome, path: str | Path, title: str = "", every: int =
 
 # -- 4. the maps ----------------------------------------------------------------------------------
 
-def _heatmap(fig, ax, data: np.ndarray, xlabels, ylabels, title: str, cmap: str, unit: str) -> None:
+def _heatmap(fig: Figure, ax: Axes, data: np.ndarray, xlabels: Sequence[str], ylabels: Sequence[str], title: str, cmap: str, unit: str) -> None:
     vmax = max(1.0, float(np.nanmax(data))) if data.size else 1.0
     shown = ax.imshow(data, cmap=cmap, vmin=min(0.0, float(np.nanmin(data))), vmax=vmax, aspect="auto")
     for (r, c), value in np.ndenumerate(data):
-        colour = "white" if (value - shown.norm.vmin) / (vmax - shown.norm.vmin + 1e-12) > 0.55 else "black"
+        colour = "white" if (value - shown.norm.vmin) / (vmax - shown.norm.vmin + 1e-12) > 0.55 else "black"  # type: ignore[operator]
         ax.text(c, r, f"{value:.2f}", ha="center", va="center", fontsize=8, color=colour)
     ax.set_xticks(range(data.shape[1]), xlabels, fontsize=8, rotation=45, ha="right", rotation_mode="anchor")
     ax.set_yticks(range(data.shape[0]), ylabels, fontsize=8)
@@ -477,7 +487,7 @@ def _heatmap(fig, ax, data: np.ndarray, xlabels, ylabels, title: str, cmap: str,
     bar.set_label(unit, fontsize=7)
 
 
-def affordance_figure(infant) -> Figure:
+def affordance_figure(infant: Infant) -> Figure:
     """C1 (affordance, PC -> PMC) for postures x 10 DMPs, and C2 (goals, PC -> HIP) for
     postures x 6 events, on each posture's view with the toy at its start."""
     playground = infant.playground

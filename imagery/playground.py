@@ -60,7 +60,7 @@ N_PARAMS = N_JOINTS * (1 + N_BASIS)
 END_STATES_KEPT = 4096
 
 
-def check_tensor(where: str, name: str, value, width: int, batch: int | None = None, single: bool = False) -> torch.Tensor:
+def check_tensor(where: str, name: str, value: object, width: int, batch: int | None = None, single: bool = False) -> torch.Tensor:
     """``value`` unchanged if it is a real float32 or float64 tensor of shape (B, ``width``) (also
     (``width``,) with ``single``), with B = ``batch`` if given, holding no NaN or infinity; otherwise a
     one-line TypeError (not a tensor) or ValueError naming ``where`` and ``name``.  A complex tensor is

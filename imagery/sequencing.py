@@ -38,7 +38,7 @@ Evaluation
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import ClassVar
+from typing import TYPE_CHECKING, Callable, ClassVar
 
 import torch
 
@@ -48,6 +48,10 @@ from .events import PULL
 from .limits import NonFiniteError, check_floats, check_positive, show
 from .tasks import retrieved, seen_retrieved
 from .validate import choice, integer
+
+if TYPE_CHECKING:
+    from .infant import Infant
+    from .playground import Playground
 
 __all__ = [
     "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
@@ -77,7 +81,7 @@ class SequencingConfig:
     #: situation.  Chosen by measurement (docs/choices.md, "Measurements behind the defaults").
     familiarity: float = 0.3
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("attempts", "planning_candidates", "planning_depth"):
             check_positive("sequencing", name, getattr(self, name), integer=True)
         check_floats(self)
@@ -165,7 +169,7 @@ class Step:
 class _Scene:
     """The physical state of a batch of trials: arm configurations and toy positions."""
 
-    def __init__(self, playground, posture: int, n: int):
+    def __init__(self, playground: Playground, posture: int, n: int) -> None:
         self.playground = playground
         self.q = playground.posture(posture).expand(n, playground.postures.shape[1]).clone()
         self.toy = playground.toy_start.expand(n, 2).clone()
@@ -187,7 +191,7 @@ class Child:
     #: How the child is recorded in an infant's training history and in results.
     name: ClassVar[str] = "child"
 
-    def __init__(self, infant):
+    def __init__(self, infant: Infant) -> None:
         self.infant = infant
         self.config: SequencingConfig = infant.config.sequencing
         self.playground = infant.playground
@@ -213,7 +217,7 @@ class Child:
     def choose(self, x: torch.Tensor) -> torch.Tensor:
         return torch.multinomial(self.probabilities(x), 1, generator=self.generator).flatten()
 
-    def act(self, x: torch.Tensor, action: torch.Tensor, scene: _Scene, live: torch.Tensor, thoughts=None) -> Step:
+    def act(self, x: torch.Tensor, action: torch.Tensor, scene: _Scene, live: torch.Tensor, thoughts: list[list[dict]] | None = None) -> Step:
         """Perform ``action`` for real in the live trials of ``scene``."""
         after, got = scene.perform(self.infant.theta[action], live)
         return Step(action, after, got, thoughts if thoughts is not None else [[] for _ in range(len(action))])
@@ -238,7 +242,7 @@ class PlanningChild(Child):
 
     name = "planning"
 
-    def __init__(self, infant, forward_model: ForwardModel | None = None):
+    def __init__(self, infant: Infant, forward_model: ForwardModel | None = None) -> None:
         super().__init__(infant)
         self.forward_model = infant.imagery if forward_model is None else forward_model
 
@@ -298,7 +302,7 @@ STRATEGIES: dict[str, type[Child]] = {"reactive": ReactiveChild, "planning": Pla
 CHILDREN = tuple(STRATEGIES)
 
 
-def _child(infant, child) -> Child:
+def _child(infant: Infant, child: str | Child | type[Child]) -> Child:
     if isinstance(child, Child):
         return child
     if isinstance(child, type) and issubclass(child, Child):
@@ -308,7 +312,7 @@ def _child(infant, child) -> Child:
     return STRATEGIES[child](infant)
 
 
-def _check(infant, child, posture: int, n: int, what: str) -> Child:
+def _check(infant: Infant, child: str | Child | type[Child], posture: int, n: int, what: str) -> Child:
     strategy = _child(infant, child)
     choice(posture, TEST_POSTURES, "posture", unit=" (1 tool behind toy, 4 tool far from toy)")
     # Evaluation trials run as one batch (memory), training trials one after the other (time): both bounded.
@@ -321,12 +325,13 @@ def _check(infant, child, posture: int, n: int, what: str) -> Child:
     return strategy
 
 
-def _learn_c4(child: Child, x0, action, reward, x1, last: bool) -> None:
+def _learn_c4(child: Child, x0: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, x1: torch.Tensor, last: bool) -> None:
     """Training: C4 learns by Q-learning; the trial ends with a reward or with its last attempt (no future after either)."""
     child.infant.q.learn(x0, action, reward, x1, (reward > 0) | last, mask=child.mask)
 
 
-def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step, learn=None) -> TrialResult:
+def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step: Callable[[torch.Tensor, _Scene, torch.Tensor], Step],
+            learn: Callable[[Child, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool], None] | None = None) -> TrialResult:
     """``trials`` trials, ``batch`` at a time: each attempt is ``step(x0, scene, live)``
     (:meth:`Child.practise` or :meth:`Child.attempt`), then ``learn`` if given."""
     pg, c = child.playground, child.config
@@ -363,7 +368,7 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
     return TrialResult(mode, child.name, posture, trials, successes, records)
 
 
-def train(infant, child, posture: int, trials: int) -> TrialResult:
+def train(infant: Infant, child: str | Child | type[Child], posture: int, trials: int) -> TrialResult:
     """Train ``infant``'s C4 for ``trials`` trials on ``posture`` as ``child`` (a name of
     :data:`CHILDREN` or a :class:`Child`), one after the other; the infant records the
     training (:meth:`~imagery.infant.Infant.apply`)."""
@@ -374,7 +379,7 @@ def train(infant, child, posture: int, trials: int) -> TrialResult:
     return result
 
 
-def evaluate(infant, child, posture: int, tests: int) -> TrialResult:
+def evaluate(infant: Infant, child: str | Child | type[Child], posture: int, tests: int) -> TrialResult:
     """Evaluate ``infant`` on ``tests`` trials of ``posture`` as ``child``, as one batch; every
     attempt is real and nothing is learnt."""
     strategy = _check(infant, child, posture, tests, "tests")

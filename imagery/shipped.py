@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Callable, Iterable
 
 import torch
 
@@ -46,7 +47,7 @@ _PACKAGE = Path(__file__).resolve().parent
 FOLDER = _PACKAGE / "checkpoints" if (_PACKAGE / "checkpoints").is_dir() else _PACKAGE.parent / "checkpoints"
 
 
-def _age(age) -> int:
+def _age(age: object) -> int:
     return check_age(age)
 
 
@@ -55,7 +56,8 @@ def path(age: int, folder: str | Path | None = None) -> Path:
     return (FOLDER if folder is None else Path(folder)) / f"infant-{_age(age)}m.safetensors"
 
 
-def regenerate(folder: str | Path = FOLDER, seed: int = SEED, ages=tuple(AGES), progress=None) -> list[Path]:
+def regenerate(folder: str | Path = FOLDER, seed: int = SEED, ages: Iterable[int] = tuple(AGES),
+               progress: Callable[[int, Path], object] | None = None) -> list[Path]:
     """Develop one infant per age (default config, ``seed``) and save it in ``folder``; returns the paths.
 
     ``progress(age, path)`` is called after each infant is saved.  Each file is
@@ -95,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     folder = Path(argv[0]) if argv else FOLDER
     start = time.perf_counter()
 
-    def report(age, written):
+    def report(age: int, written: Path) -> None:
         print(f"{written}  ({time.perf_counter() - start:.1f} s)", flush=True)
 
     regenerate(folder, progress=report)

@@ -23,11 +23,15 @@ here: the playground and the stages need not know.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
 from .events import EventConfig, detect
 from .world import Rollout, TableConfig
+
+if TYPE_CHECKING:
+    from .vision import Camera
 
 __all__ = ["EventTask", "retrieved", "seen_retrieved"]
 
@@ -54,7 +58,7 @@ def retrieved(toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
     return (toy - centre).norm(dim=-1) < table.reach_radius
 
 
-def seen_retrieved(x: torch.Tensor, camera, table: TableConfig) -> torch.Tensor:
+def seen_retrieved(x: torch.Tensor, camera: Camera, table: TableConfig) -> torch.Tensor:
     """(B,) bool: the toy looks within reach in situations ``x`` (B, n_pc), seen or imagined;
     False where no toy is seen (``camera`` is the :class:`~imagery.vision.Camera` that made them)."""
     toy = camera.locate_toy(x)

@@ -17,19 +17,21 @@ from __future__ import annotations
 
 import functools
 import threading
+from typing import Any, Callable, TypeVar, cast
 
 import torch
 
 __all__ = ["one_thread"]
 
 _depth = threading.local()
+F = TypeVar("F", bound=Callable[..., Any])
 
 
-def one_thread(function):
+def one_thread(function: F) -> F:
     """Decorator: run ``function`` with one torch intra-op thread, then restore the caller's."""
 
     @functools.wraps(function)
-    def wrapper(*args, **kwargs):
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
         if getattr(_depth, "inside", False):
             return function(*args, **kwargs)
         previous = torch.get_num_threads()
@@ -41,4 +43,4 @@ def one_thread(function):
             torch.set_num_threads(previous)
             _depth.inside = False
 
-    return wrapper
+    return cast(F, wrapper)

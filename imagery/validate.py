@@ -21,10 +21,16 @@ import dataclasses
 import math
 import types
 import typing
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable, Collection, TypeGuard, TypeVar
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "is_number", "same", "integer", "number", "boolean", "choice", "events_list",
            "from_dict"]
+
+T = TypeVar("T", bound="DataclassInstance")
+V = TypeVar("V")
 
 #: Longest excerpt of a bad value echoed in an error message.
 MAX_SHOWN = 80
@@ -34,13 +40,13 @@ class ConfigError(ValueError):
     """A configuration value is missing, unknown or invalid; the message names the field."""
 
 
-def show(value) -> str:
+def show(value: object) -> str:
     """``repr(value)``, cut to :data:`MAX_SHOWN` characters (a 10 MB bad key is not echoed in full)."""
     text = repr(value)
     return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
 
 
-def _bounds(low, high, note: str) -> str:
+def _bounds(low: float | None, high: float | None, note: str) -> str:
     if low is not None and high is not None:
         return f" >= {low} and <= {high}{note}"
     if low is not None:
@@ -52,13 +58,13 @@ def _bounds(low, high, note: str) -> str:
 Error = Callable[[str], Exception]
 
 
-def is_integer(value, low: int | None = None, high: int | None = None) -> bool:
+def is_integer(value: object, low: int | None = None, high: int | None = None) -> TypeGuard[int]:
     """Whether ``value`` is an int (not a bool) within [``low``, ``high``] (either end may be None)."""
     return (not isinstance(value, bool) and isinstance(value, int)
             and (low is None or value >= low) and (high is None or value <= high))
 
 
-def same(value, expected) -> bool:
+def same(value: Any, expected: Any) -> bool:
     """``value == expected`` with the same types throughout (``True`` is not 1, nor 4.0 the integer 4),
     item by item in a tuple or list."""
     if isinstance(expected, (tuple, list)):
@@ -67,7 +73,7 @@ def same(value, expected) -> bool:
     return type(value) is type(expected) and value == expected
 
 
-def integer(value, where: str, low: int | None = None, high: int | None = None, error: Error = ValueError,
+def integer(value: object, where: str, low: int | None = None, high: int | None = None, error: Error = ValueError,
             note: str = "") -> int:
     """``value`` if it is an int (not a bool) within [``low``, ``high``] (either end may be None);
     ``note`` says where a bound comes from (`` (imagery.limits)``)."""
@@ -76,7 +82,7 @@ def integer(value, where: str, low: int | None = None, high: int | None = None, 
     return value
 
 
-def is_number(value, low: float | None = None, high: float | None = None) -> bool:
+def is_number(value: object, low: float | None = None, high: float | None = None) -> TypeGuard[int | float]:
     """Whether ``value`` is a finite int or float (not a bool) within [``low``, ``high``]."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return False
@@ -87,7 +93,7 @@ def is_number(value, low: float | None = None, high: float | None = None) -> boo
     return finite and (low is None or value >= low) and (high is None or value <= high)
 
 
-def number(value, where: str, low: float | None = None, high: float | None = None, error: Error = ValueError,
+def number(value: object, where: str, low: float | None = None, high: float | None = None, error: Error = ValueError,
            note: str = "") -> float:
     """``value`` as a float if it is a finite int or float (not a bool) within [``low``, ``high``]."""
     if not is_number(value, low, high):
@@ -95,21 +101,21 @@ def number(value, where: str, low: float | None = None, high: float | None = Non
     return float(value)
 
 
-def boolean(value, where: str, error: Error = ValueError) -> bool:
+def boolean(value: object, where: str, error: Error = ValueError) -> bool:
     """``value`` if it is true or false (not 0 or 1, not "yes")."""
     if not isinstance(value, bool):
         raise error(f"{where} must be true or false, got {show(value)}")
     return value
 
 
-def choice(value, choices, where: str, error: Error = ValueError, unit: str = ""):
+def choice(value: object, choices: Collection[V], where: str, error: Error = ValueError, unit: str = "") -> V:
     """``value`` if it is one of ``choices`` and of its type (``True`` is not the choice 1, nor 4.0 the choice 4)."""
     if not any(same(value, c) for c in choices):
         raise error(f"{where} must be one of {', '.join(map(str, choices))}{unit}, got {show(value)}")
-    return value
+    return typing.cast(V, value)  # one of the choices, of its type
 
 
-def events_list(value, where: str, error: Error = ValueError) -> list[str]:
+def events_list(value: object, where: str, error: Error = ValueError) -> list[str]:
     """A list of distinct event names (:data:`imagery.events.EVENTS`), as a new list."""
     from .events import EVENTS  # events imports the limits, which import this module
 
@@ -123,13 +129,13 @@ def events_list(value, where: str, error: Error = ValueError) -> list[str]:
     return list(value)
 
 
-def _convert(tp, value, where: str):
+def _convert(tp: Any, value: Any, where: str) -> Any:
     """``value`` read as type ``tp`` (a dataclass, a union, a tuple, float, int, bool or str)."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{where} must be a table of options, got {show(value)}")
-        return from_dict(tp, value, where)
+        return from_dict(tp, value, where)  # type: ignore[arg-type]  # a field's type: a class
     if origin in (typing.Union, types.UnionType):
         errors = []
         for option in typing.get_args(tp):
@@ -164,7 +170,7 @@ def _convert(tp, value, where: str):
     return value
 
 
-def from_dict(cls, data: dict, where: str = "", complete: bool = False):
+def from_dict(cls: type[T], data: object, where: str = "", complete: bool = False) -> T:
     """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`
     naming the dotted field.  A config may leave fields out (their defaults); a record (``complete``:
     a checkpoint's entry, written whole) must hold every field."""

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -69,7 +70,7 @@ class CameraConfig:
     colour_margin: float = 0.3
     arm_radius: float = 0.025
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not isinstance(self.view, tuple) or len(self.view) != 4:
             raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max), got {show(self.view)}")
         check_floats(self)
@@ -87,7 +88,7 @@ class CameraConfig:
         return 2 * self.grid * self.grid
 
 
-def _capsule_coverage(u: torch.Tensor, v: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: float, pixel: float):
+def _capsule_coverage(u: torch.Tensor, v: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: float, pixel: float) -> tuple[torch.Tensor, slice, slice]:
     """Fraction of each pixel covered by the capsule a-b, where it can be non-zero.
 
     ``u`` (H,) and ``v`` (W,) are the pixel centres' table coordinates by row and by
@@ -110,7 +111,7 @@ def _capsule_coverage(u: torch.Tensor, v: torch.Tensor, a: torch.Tensor, b: torc
     return (0.5 + (radius - distance) / pixel).clamp(0, 1), rows, cols
 
 
-def _span(centres: torch.Tensor, extent, margin: float, pixel: float) -> slice:
+def _span(centres: torch.Tensor, extent: Any, margin: float, pixel: float) -> slice:
     """The slice of ``centres`` (evenly spaced by ``pixel``, decreasing) within ``margin``
     of [low, high] (``extent``), one pixel more on each side."""
     low, high = float(extent.min), float(extent.max)
@@ -153,7 +154,7 @@ class Camera:
         n, res = q.shape[0], self.config.resolution
         image = torch.tensor(TABLE_RGB)[None, :, None, None].expand(n, 3, res, res).clone()
 
-        def paint(capsules, rgb) -> None:
+        def paint(capsules: list[tuple[torch.Tensor, slice, slice]], rgb: Any) -> None:
             """Paint the union (the most covering) of ``capsules`` [(coverage, rows, cols)]."""
             rows = slice(min(c[1].start for c in capsules), max(c[1].stop for c in capsules))
             cols = slice(min(c[2].start for c in capsules), max(c[2].stop for c in capsules))

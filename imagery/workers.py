@@ -9,6 +9,7 @@ server (Windows), they are spawned.
 from __future__ import annotations
 
 import multiprocessing
+from multiprocessing.context import BaseContext
 
 __all__ = ["worker_context", "start_server"]
 
@@ -16,7 +17,7 @@ __all__ = ["worker_context", "start_server"]
 PRELOAD = ("torch", "pytorch_kinematics", "imagery.infant", "imagery.sequencing", "imagery.abilities")
 
 
-def worker_context():
+def worker_context() -> BaseContext:
     """The multiprocessing context local workers start from."""
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")

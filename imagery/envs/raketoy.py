@@ -29,6 +29,7 @@ Seeding
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
 
 import gymnasium as gym
 import numpy as np
@@ -39,6 +40,9 @@ from .. import tasks
 from ..limits import show
 from ..playground import N_PARAMS, shared_playground
 from ..sequencing import TEST_POSTURES, SequencingConfig
+
+if TYPE_CHECKING:
+    from ..infant import Infant
 
 __all__ = ["RakeToyEnv", "infant_policy", "ACTIONS", "ATTEMPTS_PER_EPISODE", "GOAL_RANGE", "WEIGHT_RANGE"]
 
@@ -53,7 +57,7 @@ GOAL_RANGE = 1.0
 WEIGHT_RANGE = 200.0
 
 
-def _posture(where: str, posture, allow_none: bool):
+def _posture(where: str, posture: object, allow_none: bool) -> int | None:
     """A test posture as a Python int (1 or 4; None where allowed): a bool or a float is not a posture,
     however it compares (``True == 1``, ``4.0 == 4``)."""
     if posture is None and allow_none:
@@ -70,14 +74,14 @@ class RakeToyEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(self, actions: str = "skills", checkpoint: str | Path | None = None, posture: int | None = None,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None) -> None:
         if actions not in ACTIONS:
             raise ValueError(f"actions must be one of {', '.join(ACTIONS)}, got {actions!r}")
         posture = _posture("posture", posture, allow_none=True)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.actions, self.posture, self.render_mode = actions, posture, render_mode
-        self.infant = None
+        self.infant: Infant | None = None
         #: Movements per episode before it is truncated.
         self.attempts = ATTEMPTS_PER_EPISODE
         if actions == "skills":
@@ -98,9 +102,11 @@ class RakeToyEnv(gym.Env):
         if self.playground.goals != "offset":
             raise ValueError("RakeToyEnv reads goals as offsets (InfantConfig.skill_goals = 'offset')")
         pc_norm = self.playground.camera.config.pc_norm
-        self.observation_space = spaces.Box(0.0, float(pc_norm), (self.playground.n_pc,), np.float32)
+        self.observation_space: spaces.Box = spaces.Box(0.0, float(pc_norm), (self.playground.n_pc,), np.float32)
         self._scale = torch.cat([torch.full((7,), GOAL_RANGE), torch.full((N_PARAMS - 7,), WEIGHT_RANGE)])
-        self._q = self._toy = self._seen = None
+        self._q: Any = None  # the arm, the toy and what is seen (tensors), from reset() on
+        self._toy: Any = None
+        self._seen: Any = None
         self._attempt = 0
         self._ended = False  # terminated or truncated: step() needs a reset() first
 
@@ -111,7 +117,7 @@ class RakeToyEnv(gym.Env):
     def _info(self) -> dict:
         return {"attempt": self._attempt, "posture": self._start, "toy": self._toy[0].tolist()}
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if options is not None and "posture" in options:
             posture = _posture("options['posture']", options["posture"], allow_none=True)
@@ -128,8 +134,9 @@ class RakeToyEnv(gym.Env):
         self._ended = False
         return self._observation(), self._info()
 
-    def _theta(self, action) -> tuple[torch.Tensor, dict]:
+    def _theta(self, action: Any) -> tuple[torch.Tensor, dict]:
         if self.actions == "skills":
+            assert self.infant is not None and isinstance(self.action_space, spaces.Discrete)  # actions="skills" loaded one
             if not self.action_space.contains(action):
                 raise ValueError(f"action must be an int in [0, {self.action_space.n}), got {action!r}")
             skill = self.infant.skills[int(action)]
@@ -139,7 +146,7 @@ class RakeToyEnv(gym.Env):
             raise ValueError(f"action must be {N_PARAMS} finite numbers, got shape {a.shape}")
         return (torch.from_numpy(np.clip(a, -1.0, 1.0)) * self._scale)[None], {}
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._q is None:
             raise RuntimeError("call reset() before step()")
         if self._ended:
@@ -155,7 +162,7 @@ class RakeToyEnv(gym.Env):
         self._ended = retrieved or truncated
         return self._observation(), 1.0 if retrieved else 0.0, retrieved, truncated, info
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         """``render_mode="rgb_array"``: the camera's image (H, W, 3) uint8 of the table now."""
         if self.render_mode != "rgb_array" or self._q is None:
             return None
@@ -163,7 +170,7 @@ class RakeToyEnv(gym.Env):
         return (image.permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).numpy()
 
 
-def infant_policy(infant, generator: np.random.Generator):
+def infant_policy(infant: Infant, generator: np.random.Generator) -> Callable[[object], int]:
     """The reactive child's choice of a developed ``infant`` as a policy for ``RakeToy-v0``.
 
     Returns ``policy(observation) -> action``: a softmax over the infant's PMC
@@ -176,7 +183,7 @@ def infant_policy(infant, generator: np.random.Generator):
     child = ReactiveChild(infant)
     index = {skill.dmp: i for i, skill in enumerate(infant.skills)}
 
-    def policy(observation) -> int:
+    def policy(observation: object) -> int:
         x = torch.as_tensor(np.asarray(observation), dtype=torch.float32)[None]
         p = child.probabilities(x)[0].double().numpy()
         dmp = int(generator.choice(len(p), p=p / p.sum()))

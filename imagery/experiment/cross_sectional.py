@@ -7,7 +7,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from .design import conditions, jobs
+from .design import ExperimentConfig, Job, conditions, jobs
 from .designs import Design, register, write_figure
 from .statistics import onset_steps, summarise
 
@@ -20,10 +20,10 @@ class CrossSectional(Design):
 
     name = "cross-sectional"
 
-    def jobs(self, config):
+    def jobs(self, config: ExperimentConfig) -> list[Job]:
         return jobs(config)
 
-    def run_job(self, config, job):
+    def run_job(self, config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
         """Develop one infant, then train and test a copy of it per condition."""
         import torch
 
@@ -62,16 +62,16 @@ class CrossSectional(Design):
         }
         return record, data
 
-    def check_results(self, path, record, config, job):
+    def check_results(self, path: Path, record: dict, config: ExperimentConfig, job: Job) -> dict:
         from .storage import check_record
 
         return check_record(path, record, config, job)
 
-    def priority(self, job):
+    def priority(self, job: Job) -> tuple:
         # Simulation 2's infants take part in 24 conditions, older infants play longer.
         return (job.simulation != "planning", -job.age_months)
 
-    def finish(self, config, out, records):
+    def finish(self, config: ExperimentConfig, out: Path, records: list[dict]) -> dict:
         from ..pictures import experiment_figure
         from .storage import write_steps, write_summary
 
@@ -80,7 +80,7 @@ class CrossSectional(Design):
         wrote = [write_summary(out, table), write_steps(out, steps), write_figure(out / "figure.png", experiment_figure(table, tests=config.tests))]
         return {"table": table, "steps": steps, "wrote": wrote}
 
-    def describe(self, outcome):
+    def describe(self, outcome: dict) -> list[str]:
         lines = ["success: share of the test trials that retrieved the toy, pooled over the n infants x their tests; "
                  "95% CI: Wilson interval over those trials",
                  f"{'simulation':10} {'age':>4} {'IMs':>3} {'trials':>6} {'child':9} {'posture':>7} {'n':>3} {'success':>7}  95% CI"]

@@ -51,7 +51,7 @@ class ExperimentConfig:
     #: "cross-sectional", a fresh infant per age, or "longitudinal", one infant through them.
     design: str = "cross-sectional"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("seed", "im_training_trials"):
             integer(getattr(self, name), f"experiment.{name}", 0, error=ConfigError)
         for name in ("infants", "tests"):
@@ -116,7 +116,7 @@ def load_config(path: str | Path) -> ExperimentConfig:
         raise ConfigError(f"{path}: {error}") from None
 
 
-def dump_toml(config) -> str:
+def dump_toml(config: object) -> str:
     """A config as TOML text (tables for nested dataclasses), written by tomli-w."""
     import tomli_w
 

@@ -11,7 +11,12 @@ interface only, so a new design (a learning-progress hypothesis, say) is one sub
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from .design import ExperimentConfig, Job
 
 __all__ = ["Design", "DESIGNS", "register", "design_of", "write_figure"]
 
@@ -22,19 +27,19 @@ class Design:
     #: Its name in ``ExperimentConfig.design`` (TOML ``design = "..."``, ``--design``).
     name: ClassVar[str] = ""
 
-    def jobs(self, config) -> list:
+    def jobs(self, config: ExperimentConfig) -> list[Job]:
         """Every job (:class:`~imagery.experiment.Job`) of the experiment, in a fixed order."""
         raise NotImplementedError
 
-    def run_job(self, config, job) -> tuple[dict, bytes]:
+    def run_job(self, config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
         """Run one job in a worker: (its results record, its checkpoint's bytes); touches no shared file."""
         raise NotImplementedError
 
-    def check_results(self, path: Path, record, config, job) -> dict:
+    def check_results(self, path: Path, record: dict, config: ExperimentConfig, job: Job) -> dict:
         """``--resume``: a finished job's record, validated as if hostile (:class:`~imagery.experiment.ResumeError`)."""
         raise NotImplementedError
 
-    def finish(self, config, out: Path, records: list[dict]) -> dict:
+    def finish(self, config: ExperimentConfig, out: Path, records: list[dict]) -> dict:
         """Write the tables and the figure from every finished record; returns at least ``wrote`` (the paths)."""
         raise NotImplementedError
 
@@ -42,7 +47,7 @@ class Design:
         """The lines ``imagery experiment`` prints about a finished run (``outcome``: :func:`~imagery.experiment.run`'s)."""
         return []
 
-    def priority(self, job) -> tuple:
+    def priority(self, job: Job) -> tuple:
         """Sort key of the jobs to run, longest first (the workers then finish together)."""
         return ()
 
@@ -59,12 +64,12 @@ def register(cls: type[Design]) -> type[Design]:
     return cls
 
 
-def design_of(config) -> Design:
+def design_of(config: ExperimentConfig) -> Design:
     """The design an experiment config names."""
     return DESIGNS[config.design]
 
 
-def write_figure(path: Path, fig) -> Path:
+def write_figure(path: Path, fig: Figure) -> Path:
     """Save a figure as PNG, atomically."""
     from ..checkpoint import atomic_path
 

@@ -14,6 +14,7 @@ import errno
 import os
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 from ..config import ConfigError
 from .storage import check_output_folder
@@ -34,7 +35,7 @@ except ImportError:  # Windows
     import msvcrt
 
     def _try_lock(fd: int) -> None:
-        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)  # type: ignore[attr-defined]  # Windows only
 else:
 
     def _try_lock(fd: int) -> None:
@@ -78,7 +79,7 @@ def _holder(fd: int) -> str:
 
 
 @contextmanager
-def locked(out: Path, flag: str = "--out"):
+def locked(out: Path, flag: str = "--out") -> Iterator[None]:
     """Hold ``out``'s lock while the block runs; ``out`` is created for it if need be (and removed
     again, with any folder above it this made, if the block leaves it empty).  Raises
     :class:`FolderInUse` in one line if another run holds it."""

@@ -38,11 +38,15 @@ import statistics as stats
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..validate import is_integer, same
-from .design import CHILDREN, POSTURES, SIMULATIONS, TRIALS_AGE, Job, infant_seed
+from .design import CHILDREN, POSTURES, SIMULATIONS, TRIALS_AGE, ExperimentConfig, Job, infant_seed
 from .designs import Design, register, write_figure
 from .statistics import bootstrap_mean, wilson
+
+if TYPE_CHECKING:
+    from ..infant import Infant
 
 __all__ = [
     "Longitudinal", "LongitudinalJob", "CURVE_COLUMNS", "INFANT_COLUMNS", "SUDDENNESS_COLUMNS", "MEAN_COLUMNS",
@@ -72,7 +76,7 @@ class LongitudinalJob(Job):
         return f"{self.simulation}-{self.first_months}to{self.last_months}m-{self.index:03d}"
 
 
-def _ages(config, hypothesis: str) -> list[tuple[int, int]]:
+def _ages(config: ExperimentConfig, hypothesis: str) -> list[tuple[int, int]]:
     """(age in months, training trials that age adds to a condition) of a hypothesis, in age order."""
     if hypothesis == "im":
         return [(age, config.im_training_trials) for age in sorted(config.ages)]
@@ -80,7 +84,7 @@ def _ages(config, hypothesis: str) -> list[tuple[int, int]]:
     return [(TRIALS_AGE[t], t - previous) for previous, t in zip([0] + levels, levels)]
 
 
-def _trained(config, hypothesis: str, step: int, trials: int) -> int:
+def _trained(config: ExperimentConfig, hypothesis: str, step: int, trials: int) -> int:
     """A condition's training trials in all at the ``step``-th age."""
     if hypothesis == "planning" or config.infant.keep_practice:
         return sum(t for _, t in _ages(config, hypothesis)[: step + 1])
@@ -184,8 +188,8 @@ class Longitudinal(Design):
 
     name = "longitudinal"
 
-    def jobs(self, config):
-        out = []
+    def jobs(self, config: ExperimentConfig) -> list[Job]:
+        out: list[Job] = []
         for hypothesis in SIMULATIONS:
             ages = _ages(config, hypothesis)
             own = max(config.ages) if hypothesis == "im" else 22  # the infant's age at the end (its detectors)
@@ -194,10 +198,10 @@ class Longitudinal(Design):
                     for i in range(config.infants)]
         return out
 
-    def priority(self, job):
+    def priority(self, job: Job) -> tuple:
         return (job.simulation != "im",)  # stage A at every age: the longer ones
 
-    def run_job(self, config, job):
+    def run_job(self, config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
         import torch
 
         from .. import sequencing
@@ -238,7 +242,7 @@ class Longitudinal(Design):
         return record, data
 
     @staticmethod
-    def _practising(infant, previous, hypothesis: str):
+    def _practising(infant: Infant, previous: Infant | None, hypothesis: str) -> Infant:
         """The infant a condition trains at this age: ``previous`` (its practice so far) goes on
         where nothing else changed (planning maturation); otherwise the infant of this age,
         with ``previous``'s C4 and training record where practice is kept."""
@@ -250,13 +254,13 @@ class Longitudinal(Design):
             subject.training = [dict(t) for t in previous.training]
         return subject
 
-    def check_results(self, path, record, config, job):
+    def check_results(self, path: Path, record: dict, config: ExperimentConfig, job: Job) -> dict:
         from ..events import EVENTS
         from .storage import ResumeError, check_header
 
         record = check_header(path, record, config, job)
 
-        def bad(why: str):
+        def bad(why: str) -> ResumeError:
             return ResumeError(f"--resume: {path}: {why}")
 
         ages = _ages(config, job.simulation)
@@ -284,7 +288,7 @@ class Longitudinal(Design):
             raise bad("abilities must give, for each age, its skills and whether it has a hook")
         return record
 
-    def finish(self, config, out, records):
+    def finish(self, config: ExperimentConfig, out: Path, records: list[dict]) -> dict:
         from ..pictures import longitudinal_figure
         from .storage import write_csv
 
@@ -301,8 +305,8 @@ class Longitudinal(Design):
         ]
         return {"table": table, "curves": rows, "infants": infants, "means": population, "wrote": wrote}
 
-    def describe(self, outcome):
-        def number(x, form):
+    def describe(self, outcome: dict) -> list[str]:
+        def number(x: float | None, form: str) -> str:
             return "-" if x is None else format(x, form)
 
         lines = [f"posture {ONSET_POSTURE}, per infant: onset = first age with success >= {ONSET_RATE}; suddenness = largest step "

@@ -11,6 +11,8 @@ import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 from .. import limits
 from ..config import ConfigError
@@ -20,6 +22,13 @@ from .design import ExperimentConfig, Job
 from .designs import design_of
 from .lock import locked
 from .storage import identify, prepare, store
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing.connection import Connection
+
+#: Stores one finished infant: (its results record, its checkpoint's bytes).
+OnDone = Callable[[dict, bytes], None]
 
 __all__ = ["ExperimentInterrupted", "SCHEDULER_TIMEOUT", "STOP_GRACE", "connect", "run", "run_job", "worker_context"]
 
@@ -68,19 +77,19 @@ class _Stop(BaseException):
 class _Signals:
     """SIGINT and SIGTERM stop the run; while finished work is being written they wait until it is whole."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.deferring = 0
         self.pending: int | None = None
-        self.previous = {}
+        self.previous: dict[int, Any] = {}
 
-    def handle(self, signum, frame):
+    def handle(self, signum: int, frame: FrameType | None) -> None:
         if self.deferring:
             self.pending = self.pending or signum
             return
         raise _Stop(signum)
 
     @contextmanager
-    def installed(self):
+    def installed(self) -> Iterator[_Signals]:
         if threading.current_thread() is not threading.main_thread():
             yield self  # signals can only be handled in the main thread: leave them alone
             return
@@ -93,7 +102,7 @@ class _Signals:
                 signal.signal(signum, handler)
 
     @contextmanager
-    def deferred(self):
+    def deferred(self) -> Iterator[None]:
         """Signals that arrive inside are raised on the way out, once the block is done."""
         self.deferring += 1
         try:
@@ -105,7 +114,7 @@ class _Signals:
                 raise _Stop(signum)
 
 
-def _worker_init(environment: dict[str, str], run_alive) -> None:
+def _worker_init(environment: dict[str, str], run_alive: Connection) -> None:
     """Worker initializer.  The run's environment, as a spawned worker would have it (a fork
     server keeps the one it started with).  Ctrl-C reaches the whole process group: the parent
     handles it (it stops the workers); a worker that took it would report it as the result of
@@ -120,7 +129,7 @@ def _worker_init(environment: dict[str, str], run_alive) -> None:
     os.environ.update(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    def watch():
+    def watch() -> None:
         try:
             run_alive.recv_bytes()  # nothing is ever sent: this returns at the run's death
         except (EOFError, OSError):
@@ -130,7 +139,7 @@ def _worker_init(environment: dict[str, str], run_alive) -> None:
     threading.Thread(target=watch, daemon=True, name="imagery-exit-with-run").start()
 
 
-def _stop_workers(pool) -> None:
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
     """Stop a ProcessPoolExecutor's workers now (SIGTERM, then SIGKILL after :data:`STOP_GRACE`)."""
     processes = list((getattr(pool, "_processes", None) or {}).values())  # CPython's pool keeps them there
     for process in processes:
@@ -156,7 +165,7 @@ def _reason(error: BaseException) -> str:
     return f"{type(error).__name__}: {text}"
 
 
-def _store_or_fail(on_done, result, job, failed: dict) -> None:
+def _store_or_fail(on_done: OnDone, result: tuple[dict, bytes], job: Job, failed: dict) -> None:
     """Store a finished infant; results that cannot be stored (not JSON-able, NaN) fail that infant
     alone.  A disk that cannot be written to (OSError) stops the run."""
     try:
@@ -165,7 +174,7 @@ def _store_or_fail(on_done, result, job, failed: dict) -> None:
         failed[job.name] = f"its results cannot be stored ({_reason(error)})"
 
 
-def _local(config, todo, workers, on_done, signals, retries=1):
+def _local(config: ExperimentConfig, todo: list[Job], workers: int, on_done: OnDone, signals: _Signals, retries: int = 1) -> dict[str, str]:
     """Run jobs on local worker processes; a failing infant or a dying worker costs only that infant.
 
     A job that raises is recorded in ``failed`` and the others go on.  A dead worker
@@ -181,8 +190,8 @@ def _local(config, todo, workers, on_done, signals, retries=1):
     failed: dict[str, str] = {}
     run_alive, alive = context.Pipe(duplex=False)  # see _worker_init; closed when the workers are done
 
-    def pool_run(jobs_, size):
-        broken = []
+    def pool_run(jobs_: list[Job], size: int) -> list[Job]:
+        broken: list[Job] = []
         handled = set()
         pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init, initargs=(dict(os.environ), run_alive))
         futures = {}
@@ -229,7 +238,7 @@ def _local(config, todo, workers, on_done, signals, retries=1):
     return failed
 
 
-def connect(scheduler: str):
+def connect(scheduler: str) -> Any:
     """A Dask client for ``scheduler``, or :class:`ConfigError` within :data:`SCHEDULER_TIMEOUT` seconds."""
     try:
         from dask.distributed import Client
@@ -241,7 +250,7 @@ def connect(scheduler: str):
         raise ConfigError(f"--scheduler {show(scheduler)}: cannot connect ({_reason(error)[:200]})") from None
 
 
-def _dask(config, todo, client, on_done, signals, retries=1):
+def _dask(config: ExperimentConfig, todo: list[Job], client: Any, on_done: OnDone, signals: _Signals, retries: int = 1) -> dict[str, str]:
     from dask.distributed import as_completed
 
     failed: dict[str, str] = {}
@@ -310,7 +319,7 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
             bar = tqdm(total=len(selected), initial=len(selected) - len(todo), unit="infant", desc="infants", disable=not progress, dynamic_ncols=True)
             signals = _Signals()
 
-            def on_done(record, data):
+            def on_done(record: dict, data: bytes) -> None:
                 record = identify(config, record, data)
                 with signals.deferred():  # a signal now waits until both files are whole
                     store(out, record, data)

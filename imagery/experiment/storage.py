@@ -19,6 +19,7 @@ import io
 import json
 import re
 from pathlib import Path
+from typing import Any, Callable
 
 from .. import limits
 from ..files import FileRefused, atomic_bytes, probe_writable, read_file
@@ -81,7 +82,7 @@ class ResumeError(ConfigError):
     infant its name says); nothing was written.  The message names the file and the reason."""
 
 
-def _first_difference(theirs, ours, where: str = ""):
+def _first_difference(theirs: object, ours: object, where: str = "") -> tuple[str, object, object]:
     """(dotted field, their value, our value) of the first difference between two plain configs."""
     if isinstance(theirs, dict) and isinstance(ours, dict):
         for key in sorted(set(theirs) | set(ours), key=str):
@@ -91,11 +92,11 @@ def _first_difference(theirs, ours, where: str = ""):
     return where or "config", theirs, ours
 
 
-def _bad(path: Path):
+def _bad(path: Path) -> Callable[[str], ResumeError]:
     return lambda why: ResumeError(f"--resume: {path}: {why}")
 
 
-def check_header(path: Path, record, config: ExperimentConfig, job: Job) -> dict:
+def check_header(path: Path, record: Any, config: ExperimentConfig, job: Job) -> dict:
     """What every design's results record holds, validated as if hostile: the keys, the version
     and config that produced it, the job it is (name, simulation, age, index, seed), the
     infant's detectors and skills at its last age and its checkpoint's SHA-256."""
@@ -138,7 +139,7 @@ def check_header(path: Path, record, config: ExperimentConfig, job: Job) -> dict
     return record
 
 
-def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict:
+def check_record(path: Path, record: Any, config: ExperimentConfig, job: Job) -> dict:
     """A cross-sectional results file's record, validated as if hostile: every key the experiment
     uses, by type, range and consistency with ``job`` and ``config``.  Extra keys are allowed
     (and kept).  Raises :class:`ResumeError` naming the file and the field."""
@@ -174,7 +175,7 @@ def check_record(path: Path, record, config: ExperimentConfig, job: Job) -> dict
     return record
 
 
-def _read_record(path: Path):
+def _read_record(path: Path) -> Any:
     from ..checkpoint import parse_json
 
     try:

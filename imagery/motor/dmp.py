@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import torch
@@ -214,7 +215,7 @@ class DMP:
 
     @cached_property
     def centres(self) -> Tensor:
-        return basis_centres(self.n_basis, self.alpha_x, self.duration)
+        return basis_centres(self.n_basis, self.alpha_x, self.duration)  # type: ignore[arg-type]  # a float after __post_init__
 
     @cached_property
     def widths(self) -> Tensor:
@@ -223,12 +224,12 @@ class DMP:
     @cached_property
     def _step_forcing_basis(self) -> tuple[Tensor, Tensor]:
         """Phase and normalised basis at each step's midpoint, where the forcing is held."""
-        x_mid = phase(self.times[:-1] + 0.5 * self.dt, self.alpha_x)
+        x_mid = phase(self.times[:-1] + 0.5 * self.dt, self.alpha_x)  # type: ignore[arg-type]  # a float after __post_init__
         return x_mid, normalised_basis(x_mid, self.centres, self.widths)
 
     @cached_property
     def _propagators(self) -> tuple[Tensor, Tensor]:
-        return spring_damper_propagators(self.alpha_y, self.beta_y, self.dt, self.n_steps)
+        return spring_damper_propagators(self.alpha_y, self.beta_y, self.dt, self.n_steps)  # type: ignore[arg-type]  # a float after __post_init__
 
     def rollout(self, y0: Tensor, goal: Tensor, weights: Tensor) -> Tensor:
         """Joint positions of the movement from rest at y0 towards goal (Eqs. 7.2-7.5).
@@ -255,7 +256,7 @@ class DMP:
                 f"leading shapes of y0 {tuple(y0.shape)}, goal {tuple(goal.shape)} and "
                 f"weights {tuple(weights.shape)} do not broadcast"
             ) from err
-        like = {"dtype": y0.dtype, "device": y0.device}
+        like: dict[str, Any] = {"dtype": y0.dtype, "device": y0.device}
         y0 = y0.expand(*batch, j)
         goal = goal.expand(*batch, j)
         x_mid, psi_mid = (v.to(**like) for v in self._step_forcing_basis)
@@ -285,12 +286,12 @@ def fit_dmp(dmp: DMP, trajectory: Tensor) -> tuple[Tensor, Tensor]:
     """
     t_len, j = dmp.n_steps + 1, dmp.n_joints
     _check_tensor("trajectory", trajectory, (t_len, j), f"(..., {t_len}, {j})")
-    like = {"dtype": trajectory.dtype, "device": trajectory.device}
+    like: dict[str, Any] = {"dtype": trajectory.dtype, "device": trajectory.device}
     y0, goal = trajectory[..., 0, :], trajectory[..., -1, :]
     yd = torch.gradient(trajectory, spacing=dmp.dt, dim=-2, edge_order=2)[0]
     ydd = torch.gradient(yd, spacing=dmp.dt, dim=-2, edge_order=2)[0]
-    f_target = ydd - dmp.alpha_y * (dmp.beta_y * (goal[..., None, :] - trajectory) - yd)
-    x = phase(dmp.times, dmp.alpha_x)
+    f_target = ydd - dmp.alpha_y * (dmp.beta_y * (goal[..., None, :] - trajectory) - yd)  # type: ignore[operator]  # a float after __post_init__
+    x = phase(dmp.times, dmp.alpha_x)  # type: ignore[arg-type]
     psi = basis_activations(x, dmp.centres, dmp.widths).to(**like)
     x = x.to(**like)
     amplitude = goal - y0
