@@ -7,7 +7,7 @@ data, so a plain ``pip install .`` carries them); ``imagery.shipped.FOLDER`` fin
 them in either place.  Everything else is in pyproject.toml.
 
 Without a C compiler the install still succeeds and the table steps its scenes with
-the reference loop in Python (same results, slower): ``imagery.world.physics.COMPILED``
+the reference loop in Python (same results, slower): ``imagery.world.COMPILED``
 says which one runs.
 """
 

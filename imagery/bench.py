@@ -107,7 +107,8 @@ def _step_cost(table, contact: bool, steps: int = 20000) -> float:
     u, v = c.toy_start
     gap = 0.0 if contact else 0.2  # metres between the bar's edge and the toy's
     pose = np.array([u + c.toy_radius + 0.01 + gap, v, 0.0])  # the bar just beyond the toy, across the forward direction
-    world = table._scene(pose, np.array([u, v]))
+    world = table._world()
+    world.reset(pose, np.array([u, v]))
     space, rake = world.space, world.rake
     rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
     step, space_p = chipmunk.lib.cpSpaceStep, space._space
@@ -156,11 +157,10 @@ def _stopwatches(totals: dict[str, float]):
     from .brain.som import ImagerySOM
     from .playground import Playground
     from .vision import Camera
-    from .world import Table, physics
+    from .world import Table, stepping
 
     targets = [
-        (Table, "_simulate_reference", "physics"), (Table, "_simulate_compiled", "physics"), (Table, "_scene", "physics"), (Table, "_substeps", "physics"),
-        (physics, "_touch_margins", "physics"), (physics, "_near_steps", "physics"), (physics, "_touches", "physics"),
+        (stepping, "simulate", "physics"),
         (Table, "rake_state", "forward kinematics"),
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
         (DeltaRuleMap, "learn", "C1, C2"), (ImagerySOM, "learn", "C3"), (ImagerySOM, "learn_outcomes", "C3"),
@@ -301,15 +301,15 @@ def measure(quick: bool = False, progress=print) -> dict:
     from .infant import Infant
     from .threads import one_thread
 
-    from .world import physics
+    from .world import COMPILED
 
     repeats = 3 if quick else 10
     report: dict = {
         "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                     "python": platform.python_version(), "torch": torch.__version__},
         "quick": quick,
-        # Which physics ran (imagery.world.physics.COMPILED): the figures differ by about a third.
-        "physics": "compiled" if physics.COMPILED else "reference",
+        # Which physics ran (imagery.world.COMPILED): the figures differ by about a third.
+        "physics": "compiled" if COMPILED else "reference",
     }
     progress("worker start-up ...")
     # First, before this process has run torch: the fork server is started from here.

@@ -460,7 +460,7 @@ def _bench(args) -> int:
 
 
 def _physics_environment() -> str | None:
-    """What is wrong with ``IMAGERY_PHYSICS`` (imagery.world.physics), found before anything
+    """What is wrong with ``IMAGERY_PHYSICS`` (imagery.world.stepping), found before anything
     imports the physics: argparse would take the import's error for a bad flag value."""
     from importlib.machinery import EXTENSION_SUFFIXES
 

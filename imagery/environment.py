@@ -1,6 +1,6 @@
 """What the process's environment chooses, read without importing torch (the CLI checks it
 before anything else): ``IMAGERY_PHYSICS``, which physics the table runs
-(:data:`imagery.world.physics.COMPILED`)."""
+(:data:`imagery.world.stepping.COMPILED`)."""
 
 from __future__ import annotations
 

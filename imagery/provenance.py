@@ -40,7 +40,7 @@ def machine() -> dict[str, str]:
     import torch
 
     from . import __version__
-    from .world.physics import COMPILED
+    from .world.stepping import COMPILED
 
     return {
         "imagery": __version__,

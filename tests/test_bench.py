@@ -18,11 +18,11 @@ def test_a_batch_never_beats_its_floor():
 
 
 def test_the_breakdown_of_stage_a_adds_up():
-    from imagery.world import Table, physics
+    from imagery.world import stepping
 
-    threads, simulate, touches = torch.get_num_threads(), Table._simulate_compiled, physics._touches
+    threads, simulate = torch.get_num_threads(), stepping.simulate
     report = bench.stage_a_breakdown(age=14, seed=0)
-    assert Table._simulate_compiled is simulate and physics._touches is touches  # the timers are taken off again
+    assert stepping.simulate is simulate  # the timers are taken off again
     parts = report["components_s"]
     assert set(parts) == {"physics", "forward kinematics", "DMP", "camera", "C1, C2", "C3", "other"}
     # Every component was timed, and none twice: "other" (the total less the timed components) is left over.

@@ -130,7 +130,7 @@ def test_seen_retrieval_reads_the_toy_off_the_situation(playground):
 
 #: Both goal readings. The infants' ("offset") touches the toy more often: it is where a
 #: physics world that carried state from one scene to the next showed it (each scene now
-#: starts as a new world, imagery/world/physics.py).
+#: starts as a new world, imagery/world/scene.py).
 READINGS = ["absolute", "offset"]
 
 

@@ -1,5 +1,5 @@
 """The compiled physics (``imagery/world/_stepping.c``) against the reference in numpy and
-Python (:meth:`imagery.world.Table._simulate_reference`): the same paths, contacts and
+Python (:func:`imagery.world.stepping.simulate_reference`): the same paths, contacts and
 sub-steps bit for bit, on scenes that push, turn, miss and pass over the toy; and bad
 arguments refused, not read out of bounds."""
 
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import torch
 
-from imagery.world import Table, physics
+from imagery.world import Table, scene, stepping, sweep
 
 compiled = pytest.mark.skipif(
-    not physics.COMPILED, reason="the compiled physics was not built (no C compiler) or IMAGERY_PHYSICS=reference: the reference runs"
+    not stepping.COMPILED, reason="the compiled physics was not built (no C compiler) or IMAGERY_PHYSICS=reference: the reference runs"
 )
 
 
@@ -24,11 +24,11 @@ def test_the_compiled_loop_is_built_where_required():
     pymunk's cffi declarations (importing imagery.world fails otherwise)."""
     if os.environ.get("IMAGERY_PHYSICS") != "compiled":
         pytest.skip("IMAGERY_PHYSICS is not 'compiled'")
-    assert physics._stepping is not None and physics.COMPILED
+    assert stepping._stepping is not None and stepping.COMPILED
 
 
 def _physics_in_a_fresh_process(value: str) -> subprocess.CompletedProcess:
-    code = "import imagery.world.physics as p; print(p.COMPILED)"
+    code = "import imagery.world.stepping as p; print(p.COMPILED)"
     return subprocess.run([sys.executable, "-c", code], env=os.environ | {"IMAGERY_PHYSICS": value}, capture_output=True, text=True, timeout=120)
 
 
@@ -45,7 +45,7 @@ def test_the_environment_chooses_the_physics():
     )
     assert cli.returncode == 2 and cli.stderr.strip().splitlines() == ["imagery: error: IMAGERY_PHYSICS must be 'compiled' or 'reference' (or unset), got 'fast'"]
     required = _physics_in_a_fresh_process("compiled")
-    if physics._stepping is not None:
+    if stepping._stepping is not None:
         assert required.returncode == 0 and required.stdout.strip() == "True", required.stderr
     else:
         assert required.returncode != 0 and "was not built" in required.stderr
@@ -73,7 +73,7 @@ def exploration():
 def test_the_compiled_loop_steps_as_the_reference_loop(exploration, monkeypatch):
     pg, q, toy = exploration
     fast = pg.table.rollout(q, pg.dmp.dt, toy_start=toy)
-    monkeypatch.setattr(physics, "_LOOP", None)
+    monkeypatch.setattr(stepping, "_LOOP", None)
     reference = Table(pg.arm, pg.table.config).rollout(q, pg.dmp.dt, toy_start=toy)
     assert int(reference.touched.sum()) >= 20 and not bool(reference.touched.all())
     moved = (reference.displacement.norm(dim=1) > 0.01).sum()
@@ -103,7 +103,7 @@ def test_the_compiled_physics_equals_the_reference_on_random_play(monkeypatch):
         toy = torch.tensor(pg.table.config.toy_start, dtype=torch.float64) + 0.04 * (torch.rand(40, 2, generator=generator, dtype=torch.float64) - 0.5)
         batches.append((q, toy))
     fast = [pg.table.rollout(q, pg.dmp.dt, toy_start=toy) for q, toy in batches]
-    monkeypatch.setattr(physics, "_LOOP", None)
+    monkeypatch.setattr(stepping, "_LOOP", None)
     reference = Table(pg.arm, pg.table.config)
     pushed = 0
     for k, ((q, toy), r) in enumerate(zip(batches, fast)):
@@ -116,7 +116,7 @@ def test_the_compiled_physics_equals_the_reference_on_random_play(monkeypatch):
 
 def _batch(table, q, toy, dt) -> dict:
     """The keyword arguments the compiled physics takes for the batch ``q`` (B, T, 7) with the
-    toys at ``toy`` (B, 2), outputs cleared (as Table._simulate_compiled passes them)."""
+    toys at ``toy`` (B, 2), outputs cleared (as stepping._simulate_compiled passes them)."""
     r = table.rollout(q, dt)
     state = table.rake_state(r.q)
     pose = state.pose.double().numpy().copy()
@@ -125,13 +125,13 @@ def _batch(table, q, toy, dt) -> dict:
     low = state.head_height.numpy() < table.config.contact_height
     n, steps = pose.shape[:2]
     toy0 = toy.numpy().copy()
-    unit, by_time = table._substep_bounds(dt)
+    unit, by_time = sweep.substep_bounds(table.config, dt)
     from imagery.body import RAKE
 
     world = table._world()
-    return world.loop_arguments | dict(
+    return stepping._loop_arguments(world) | dict(
         half_width=RAKE.head_width / 2, toy_radius=table.config.toy_radius, head_radius=RAKE.head_radius, handle_radius=RAKE.handle_radius,
-        slack=physics._CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt, toy0=toy0, pose=pose, low=low, reach=reach,
+        slack=sweep.CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt, toy0=toy0, pose=pose, low=low, reach=reach,
         cos=np.cos(pose[..., 2]), sin=np.sin(pose[..., 2]), toy_out=np.repeat(toy0[:, None], steps, axis=1),
         contact_out=np.zeros((n, steps), dtype=bool), simulated_out=np.zeros((n, steps), dtype=np.int64),
     )
@@ -156,10 +156,10 @@ def test_threads_roll_out_at_once_as_one_thread_alone(exploration):
 @pytest.fixture(params=["compiled", "reference"])
 def backend(request, monkeypatch):
     """Each test run on both physics: the compiled loop (where built) and the reference."""
-    if request.param == "compiled" and not physics.COMPILED:
+    if request.param == "compiled" and not stepping.COMPILED:
         pytest.skip("the compiled physics was not built or IMAGERY_PHYSICS=reference")
     if request.param == "reference":
-        monkeypatch.setattr(physics, "_LOOP", None)
+        monkeypatch.setattr(stepping, "_LOOP", None)
     return request.param
 
 
@@ -228,10 +228,10 @@ def test_an_exception_in_a_collision_callback_is_raised_by_the_rollout(play, bac
     """The contacts are counted by Python callbacks inside chipmunk's step (which the compiled
     loop runs without the GIL; cffi takes it for them).  cffi would print what one raises and
     go on; instead the scene stops and the rollout raises it (a KeyboardInterrupt here, as Ctrl+C
-    or a signal handler would raise it there), on both physics.  The table then rolls out as new."""
+    or a signal handler would raise it there), on both stepping.  The table then rolls out as new."""
     pg, q, toy = play
     interrupt = KeyboardInterrupt("while the rake pushed the toy")
-    count = physics._World._begin.__wrapped__
+    count = scene.World._begin.__wrapped__
     failures = []
 
     def failing_once(world, *args):
@@ -240,7 +240,7 @@ def test_an_exception_in_a_collision_callback_is_raised_by_the_rollout(play, bac
             failures.append(interrupt)
             raise interrupt
 
-    monkeypatch.setattr(physics._World, "_begin", physics._guarded(failing_once))
+    monkeypatch.setattr(scene.World, "_begin", scene._guarded(failing_once))
     table = Table(pg.arm, pg.table.config)
     with pytest.raises(KeyboardInterrupt) as raised:
         table.rollout(q, pg.dmp.dt, toy_start=toy)
@@ -272,7 +272,8 @@ def test_the_compiled_physics_starts_and_leaves_the_space_empty(exploration):
     pg, q, toy = exploration
     fresh = Table(pg.arm, pg.table.config).rollout(q[:12], pg.dmp.dt, toy_start=toy[:12])
     table = Table(pg.arm, pg.table.config)
-    world = table._scene(np.array([0.4, -0.1, 0.0]), np.array(table.config.toy_start))
+    world = table._world()
+    world.reset(np.array([0.4, -0.1, 0.0]), np.array(table.config.toy_start))
     assert all(_in_space(world))
     again = table.rollout(q[:12], pg.dmp.dt, toy_start=toy[:12])
     assert bool(fresh.touched.any())
@@ -291,18 +292,18 @@ def test_bad_arguments_are_refused(exploration):
 
     def call(**changes):
         arguments = {k: (v.copy() if isinstance(v, np.ndarray) and k.endswith("_out") else v) for k, v in good.items()}
-        physics._stepping.simulate(**(arguments | changes))
+        stepping._stepping.simulate(**(arguments | changes))
         return arguments
 
     assert bool(call()["contact_out"].any()), "the batch should push the toy"  # well-formed: runs
     with pytest.raises(TypeError, match="keyword arguments only"):
-        physics._stepping.simulate(*good.values())
+        stepping._stepping.simulate(*good.values())
     with pytest.raises(TypeError, match="'dt'"):  # a misspelt name
-        physics._stepping.simulate(**{k: v for k, v in good.items() if k != "dt"}, time_step=good["dt"])
+        stepping._stepping.simulate(**{k: v for k, v in good.items() if k != "dt"}, time_step=good["dt"])
     with pytest.raises(TypeError, match="at most 25 keyword arguments"):
         call(speed=1.0)  # no such argument
     with pytest.raises(TypeError, match="simulated_out"):
-        physics._stepping.simulate(**{k: v for k, v in good.items() if k != "simulated_out"})
+        stepping._stepping.simulate(**{k: v for k, v in good.items() if k != "simulated_out"})
     # Swapped pairs: the same kind of value in the wrong place.
     with pytest.raises(ValueError, match="pose"):
         call(pose=good["toy_out"].copy(), toy_out=good["pose"].copy())
@@ -378,7 +379,7 @@ def test_a_failed_allocation_is_an_exception_not_a_crash(exploration):
     address = [ctypes.cast(h, ctypes.c_void_p).value for h in hooks]
     for changed in ({"cpPivotJointAlloc": address[0]}, {"cpGearJointAlloc": address[0], "cpPivotJointAlloc": address[1], "cpConstraintFree": address[2]}):
         with pytest.raises(MemoryError, match="could not allocate"):
-            physics._stepping.simulate(**(good | {"addresses": addresses | changed}))
+            stepping._stepping.simulate(**(good | {"addresses": addresses | changed}))
         assert not any(_in_space(world))
     assert len(allocated) == 1 and freed == allocated  # the pivot made before the gear failed is freed
     assert torch.equal(table.rollout(q[:12], pg.dmp.dt, toy_start=toy[:12]).toy, Table(pg.arm, pg.table.config).rollout(q[:12], pg.dmp.dt, toy_start=toy[:12]).toy)
@@ -388,30 +389,30 @@ def test_the_compiled_loop_is_used_only_if_it_matches_pymunk(monkeypatch):
     """A compiled loop declaring other struct layouts or function types than pymunk's cffi
     layer is not used: the reference runs instead (or, if IMAGERY_PHYSICS=compiled asks for
     it, importing the physics fails)."""
-    if physics._stepping is None:
+    if stepping._stepping is None:
         pytest.skip("not built")
     monkeypatch.delenv("IMAGERY_PHYSICS", raising=False)
-    assert physics._compiled_loop() is physics._stepping
-    signatures = list(physics._stepping.SIGNATURES)
+    assert stepping._compiled_loop() is stepping._stepping
+    signatures = list(stepping._stepping.SIGNATURES)
     signatures[0] = "void(*)(struct cpSpace *, float)"
 
     class Other:
-        FUNCTIONS, SIGNATURES, OBJECTS, layout = physics._stepping.FUNCTIONS, tuple(signatures), physics._stepping.OBJECTS, physics._stepping.layout
+        FUNCTIONS, SIGNATURES, OBJECTS, layout = stepping._stepping.FUNCTIONS, tuple(signatures), stepping._stepping.OBJECTS, stepping._stepping.layout
 
-    monkeypatch.setattr(physics, "_stepping", Other)
+    monkeypatch.setattr(stepping, "_stepping", Other)
     with pytest.warns(RuntimeWarning, match="_stepping was built but is not used: it declares chipmunk unlike"):
-        assert physics._compiled_loop() is None
-    Other.SIGNATURES = physics._stepping.SIGNATURES
+        assert stepping._compiled_loop() is None
+    Other.SIGNATURES = stepping._stepping.SIGNATURES
     Other.layout = staticmethod(lambda: {"cpVect": 8})
     with pytest.warns(RuntimeWarning, match="reference physics in Python runs instead"):
-        assert physics._compiled_loop() is None
+        assert stepping._compiled_loop() is None
     monkeypatch.setenv("IMAGERY_PHYSICS", "reference")  # asked for: no warning
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert physics._compiled_loop() is None
+        assert stepping._compiled_loop() is None
     monkeypatch.setenv("IMAGERY_PHYSICS", "compiled")
     with pytest.raises(ValueError, match="declares chipmunk unlike"):
-        physics._compiled_loop()
+        stepping._compiled_loop()
 
 
 def test_a_built_loop_that_does_not_import_is_warned_about(monkeypatch):
@@ -420,12 +421,12 @@ def test_a_built_loop_that_does_not_import_is_warned_about(monkeypatch):
     import importlib.util
 
     monkeypatch.delenv("IMAGERY_PHYSICS", raising=False)
-    monkeypatch.setattr(physics, "_stepping", None)
-    monkeypatch.setattr(physics, "_IMPORT_ERROR", ImportError("undefined symbol: PyFoo"), raising=False)
+    monkeypatch.setattr(stepping, "_stepping", None)
+    monkeypatch.setattr(stepping, "_IMPORT_ERROR", ImportError("undefined symbol: PyFoo"), raising=False)
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: object() if name == "imagery.world._stepping" else None)
     with pytest.warns(RuntimeWarning, match=r"built but is not used: it does not import \(undefined symbol: PyFoo\)"):
-        assert physics._compiled_loop() is None
+        assert stepping._compiled_loop() is None
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert physics._compiled_loop() is None
+        assert stepping._compiled_loop() is None

@@ -6,6 +6,7 @@ import torch
 
 from imagery.body import RAKE
 from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake
+from imagery.world import sweep
 from imagery.world.frames import part_distances
 
 from _geometry import bar_distance
@@ -289,9 +290,10 @@ def _every_step(table, q, dt, toy0):
     pose[:, 2] = np.unwrap(pose[:, 2])
     reach = state.handle_reach[0].double().numpy()
     low = state.head_height[0].numpy() < table.config.contact_height
-    substeps = table._substeps(pose[None], reach[None], dt)[0]
+    substeps = sweep.substeps(table.config, pose[None], reach[None], dt)[0]
     path, touched = [tuple(toy0)], [False]
-    world = table._scene(pose[0], np.asarray(toy0))
+    world = table._world()
+    world.reset(pose[0], np.asarray(toy0))
     space, rake, toy, head, handle, contacts = world.space, world.rake, world.toy, world.head, world.handle, world.contacts
     for t in range(len(pose) - 1):
         head.filter = pymunk.ShapeFilter() if low[t] else pymunk.ShapeFilter(mask=0)

@@ -1,4 +1,4 @@
-/* The physics of a batch of scenes (imagery.world.physics.Table._simulate_reference), compiled.
+/* The physics of a batch of scenes (imagery.world.stepping.simulate_reference), compiled.
  *
  * Per scene: the steps in which the rake can touch the resting toy, whether it touches it
  * at all, and the stepping loop, as the reference in Python does them, which stays the
@@ -6,18 +6,18 @@
  * are the same, in the same order, with the same double arithmetic.  The distances that
  * decide which steps can touch the toy use the C library's hypot, cos and sin where the
  * reference uses numpy's or Python's, which may differ in the last bit: those distances
- * are only compared with margins that hold a slack of 1e-4 m (physics._CONTACT_SLACK).
+ * are only compared with margins that hold a slack of 1e-4 m (sweep.CONTACT_SLACK).
  *
  * Chipmunk itself is pymunk's: its functions are reached through the addresses pymunk's
  * cffi layer gives (pymunk._chipmunk_cffi, pinned by pymunk>=7,<8), so nothing here links
- * against chipmunk.  The struct layouts below are chipmunk's; physics._compiled_loop
+ * against chipmunk.  The struct layouts below are chipmunk's; stepping._compiled_loop
  * checks them against pymunk's cffi declarations before this module is used.
  *
  * Built with -ffp-contract=off: a fused multiply-add rounds differently from the separate
  * products and sums of Python and numpy.
  *
  * Collision callbacks: chipmunk calls pymunk's (cffi's) while this loop runs without the GIL;
- * cffi takes the GIL for them.  physics._World's callbacks catch what they raise and set
+ * cffi takes the GIL for them.  scene.World's callbacks catch what they raise and set
  * contacts[2]; this loop then stops after that control step, and the rollout raises it.
  */
 #define PY_SSIZE_T_CLEAN
@@ -50,8 +50,8 @@ typedef void (*set_type_f)(void *, cpBodyType);
 typedef void *(*get_data_f)(void *);
 typedef void (*set_data_f)(void *, void *);
 
-/* The chipmunk functions and objects of one thread's world (physics._World), in the order
- * of FUNCTIONS and OBJECTS below, which physics._World reads to give their addresses. */
+/* The chipmunk functions and objects of one thread's world (scene.World), in the order
+ * of FUNCTIONS and OBJECTS below, which stepping._loop_arguments reads to give their addresses. */
 static const char *FUNCTIONS[] = {
     "cpSpaceStep", "cpBodySetPosition", "cpBodySetAngle", "cpBodySetVelocity", "cpBodySetAngularVelocity",
     "cpBodyGetPosition", "cpBodyGetAngularVelocity", "cpBodyGetVelocity", "cpShapeSetFilter", "cpSegmentShapeSetEndpoints",
@@ -60,7 +60,7 @@ static const char *FUNCTIONS[] = {
     "cpGearJointInit", "cpConstraintSetMaxBias", "cpConstraintSetMaxForce", "cpConstraintFree", "cpBodyInit", "cpBodySetType",
     "cpBodyGetUserData", "cpBodySetUserData", "cpSpaceSetCurrentTimeStep",
 };
-/* Their C types as cffi names them: physics._compiled_loop checks them against pymunk's. */
+/* Their C types as cffi names them: stepping._compiled_loop checks them against pymunk's. */
 static const char *SIGNATURES[] = {
     "void(*)(struct cpSpace *, double)", "void(*)(struct cpBody *, struct cpVect)", "void(*)(struct cpBody *, double)",
     "void(*)(struct cpBody *, struct cpVect)", "void(*)(struct cpBody *, double)", "struct cpVect(*)(struct cpBody *)",
@@ -139,7 +139,7 @@ static void renew(const World *w, void *body, double mass, double moment, int ki
     w->set_user_data(body, handle);
 }
 
-/* physics._World.reset: the space emptied and refilled as a new world at a scene's start
+/* scene.World.reset: the space emptied and refilled as a new world at a scene's start
  * (the rake at ``pose``, the toy at (u, v)): the bodies made new and new friction joints,
  * the same calls in the same order.  0, or -1 where a joint could not be allocated (the
  * space is then empty and nothing is left allocated). */
@@ -191,7 +191,7 @@ static int reset(World *w, const double *pose, double u, double v) {
 typedef struct {
     double half_width;    /* of the head bar */
     double toy_radius, head_radius, handle_radius;
-    double slack;         /* physics._CONTACT_SLACK */
+    double slack;         /* sweep.CONTACT_SLACK */
     double head_touch;    /* toy_radius + head_radius + slack, as Python sums it */
     double handle_touch;  /* toy_radius + handle_radius + slack */
     double travel_unit;   /* the most a point of the rake travels in a sub-step */
@@ -211,7 +211,7 @@ typedef struct {
     Py_ssize_t steps;
 } Scene;
 
-/* physics._part_distances: from (u, v) to the head bar's and the low handle's centre lines. */
+/* frames.part_distances: from (u, v) to the head bar's and the low handle's centre lines. */
 static void distances(const double *pose, double cos, double sin, double reach, double half, double u, double v, double *bar, double *stick) {
     double ru = u - pose[0], rv = v - pose[1];
     double across = fmin(fmax(-sin * ru + cos * rv, -half), half);
@@ -223,7 +223,7 @@ static void distances(const double *pose, double cos, double sin, double reach, 
 /* The longest arm of the rake about its pose in step t: the head bar's half or the low handle. */
 static double arm_at(const Scene *s, const Geometry *g, Py_ssize_t t) { return fmax(g->half_width, fmax(s->reach[t + 1], s->reach[t])); }
 
-/* physics.Table._substeps for step t: enough sub-steps that no point of the rake jumps over the toy. */
+/* sweep.substeps for step t: enough sub-steps that no point of the rake jumps over the toy. */
 static int64_t substeps_at(const Scene *s, const Geometry *g, Py_ssize_t t) {
     const double *a = s->pose + 3 * t, *b = a + 3;
     double travel = hypot(b[0] - a[0], b[1] - a[1]) + fabs(b[2] - a[2]) * arm_at(s, g, t) + fabs(s->reach[t + 1] - s->reach[t]);
@@ -231,7 +231,7 @@ static int64_t substeps_at(const Scene *s, const Geometry *g, Py_ssize_t t) {
     return by_travel > (double)g->by_time ? (int64_t)by_travel : g->by_time;
 }
 
-/* physics._near_steps with physics._touch_margins, for step t: whether a colliding part of
+/* sweep.near_steps with sweep.touch_margins, for step t: whether a colliding part of
  * the rake, starting the step at its pose, is within its margin of the toy at (u, v). */
 static int near_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, double v) {
     const double *a = s->pose + 3 * t, *b = a + 3;
@@ -244,7 +244,7 @@ static int near_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, do
     return (bar < travel + g->head_radius && s->low[t]) || (stick < travel + g->handle_radius && reach > 0);
 }
 
-/* physics._touches for step t: whether a colliding part touches the toy resting at (u, v) at
+/* sweep.touches for step t: whether a colliding part touches the toy resting at (u, v) at
  * one of the step's sub-step poses (the rake moves linearly from one control pose to the next). */
 static int touches_at(const Scene *s, const Geometry *g, Py_ssize_t t, double u, double v) {
     const double *a = s->pose + 3 * t, *b = a + 3;
@@ -273,7 +273,7 @@ static int touched(const Scene *s, const Geometry *g, double u, double v) {
     return 0;
 }
 
-/* physics.Table._simulate_scene: step the scene where something can happen, in a space reset
+/* stepping._simulate_scene: step the scene where something can happen, in a space reset
  * to its start.  The toy rests at (u, v) until the rake first comes near. */
 static void simulate(const World *w, const Scene *s, const Geometry *g, double u, double v) {
     Py_ssize_t last = s->steps - 1, t = next_near(s, g, 0, u, v);
@@ -413,9 +413,9 @@ PyDoc_STRVAR(simulate_doc,
              "simulate(*, addresses, collides, passes_over, contacts, slide_force, spin_force, toy_mass, toy_moment,\n"
              "         half_width, toy_radius, head_radius, handle_radius, slack, travel_unit, by_time, dt,\n"
              "         toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out)\n\n"
-             "The physics of a batch of B scenes of T time points (physics.Table._simulate_reference); keyword\n"
+             "The physics of a batch of B scenes of T time points (stepping.simulate_reference); keyword\n"
              "arguments only.  addresses: a dict of the addresses of FUNCTIONS in pymunk's cffi layer and of\n"
-             "the world's OBJECTS, by name; its space must be empty (physics._World.clear) and is empty again\n"
+             "the world's OBJECTS, by name; its space must be empty (scene.World.clear) and is empty again\n"
              "on return.  collides, passes_over: shape filters as (group, categories, mask), the second\n"
              "with no mask; contacts: the world's int64 [open contacts, a contact began, a callback failed];\n"
              "slide_force, spin_force: the toy's friction joints' maximum force and torque; toy_mass,\n"
@@ -526,7 +526,7 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     w.contacts = contacts.buf;
     const double *toy0 = views[0].buf;
     /* Without the GIL: another thread may run meanwhile (each thread has its own world,
-     * physics._World); pymunk's collision callbacks take the GIL themselves, as they do
+     * scene.World); pymunk's collision callbacks take the GIL themselves, as they do
      * when its cffi layer calls chipmunk (cffi releases the GIL around a C call). */
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t b = 0; b < batch && !w.contacts[2]; b++) {
@@ -590,7 +590,7 @@ static PyMethodDef methods[] = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, .m_name = "_stepping", .m_doc = "The compiled physics of imagery.world.physics.", .m_size = -1, .m_methods = methods,
+    PyModuleDef_HEAD_INIT, .m_name = "_stepping", .m_doc = "The compiled stepping loop of imagery.world.stepping.", .m_size = -1, .m_methods = methods,
 };
 
 PyMODINIT_FUNC PyInit__stepping(void) {

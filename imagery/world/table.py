@@ -1,0 +1,182 @@
+"""The table: batched rollouts of joint trajectories, the rake driven by forward kinematics.
+
+Rollouts
+    :meth:`Table.rollout` projects the rake's forward kinematics on the table
+    (:meth:`Table.rake_state`), stops each movement where the rake meets a solid
+    table, and rolls the batch out in planar pymunk scenes, one per sample, each
+    from a state equal to a new world's (:mod:`~imagery.world.scene`, stepped by
+    :mod:`~imagery.world.stepping`): a sample's outcome does not depend on the rest
+    of the batch, on the scenes the thread simulated before it, nor on the thread.
+    What happened comes back as a :class:`Rollout`.
+Rake over the table
+    The rake is a kinematic body with two colliding parts: the head bar and the
+    handle.  Its planar pose comes from forward kinematics of ``rake_head``
+    projected on the table.  A part touches the toy where it is lower than the top
+    of the toy (:attr:`TableConfig.contact_height`, from the same forward
+    kinematics): the head bar while its lowest end is, the handle along the stretch
+    from the head up to where it rises above the toy (a handle passing 2 cm above
+    the table where the toy is goes into the toy and pushes it).  Raised parts are
+    filtered out of collisions: they pass over the toy.
+Solid table
+    No part of the rake goes below the surface: a movement stops where the rake
+    meets the table (:attr:`TableConfig.solid_table`, the arm holds the last
+    configuration above it, as it holds at a joint limit), so pressing the rake
+    into the table never sweeps under the toy.
+Threads
+    A table can roll out batches in several threads at once: each thread has its own
+    :class:`~imagery.world.scene.World`, made once and reused by its scenes.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..body import RAKE, Arm
+from . import stepping
+from .frames import RakeState, TableConfig, table_direction, to_table
+from .scene import World
+
+__all__ = ["Table", "Rollout"]
+
+@dataclass
+class Rollout:
+    """What happened on the table, per sample: tensors with leading shape (B, T)."""
+
+    toy: torch.Tensor  # (B, T, 2) toy centre (u, v)
+    rake: torch.Tensor  # (B, T, 3) rake head pose (u, v, angle)
+    head_height: torch.Tensor  # (B, T) lowest point of the head above the table
+    handle_reach: torch.Tensor  # (B, T) table length of the handle's low stretch, from the head
+    contact: torch.Tensor  # (B, T) bool: rake and toy touched during the step ending at t
+    met_table: torch.Tensor  # (B,) bool: the movement stopped where the rake met the table
+    q: torch.Tensor = field(repr=False)  # (B, T, 7) the joint trajectory that was executed
+    #: (B, T) int: physics sub-steps simulated during the step ending at t (0: skipped,
+    #: nothing could touch the resting toy); what the physics cost (:mod:`imagery.bench`).
+    substeps: torch.Tensor = field(repr=False, default=None)
+
+    @property
+    def touched(self) -> torch.Tensor:
+        """(B,) bool: the rake touched the toy at some point."""
+        return self.contact.any(dim=1)
+
+    @property
+    def displacement(self) -> torch.Tensor:
+        """(B, 2) the toy's displacement from the first to the last step."""
+        return self.toy[:, -1] - self.toy[:, 0]
+
+
+class Table:
+    """Batched rollouts of joint trajectories on the table."""
+
+    def __init__(self, arm: Arm | None = None, config: TableConfig = TableConfig()):
+        self.arm = arm if arm is not None else Arm()
+        self.config = config
+        self._local = threading.local()
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_local"}  # the parts are per thread
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _local=threading.local())
+
+    # -- kinematics -> planar pose -------------------------------------------------
+    def rake_state(self, q: torch.Tensor) -> "RakeState":
+        """Where the rake is over the table for joints ``q`` (..., 7): pose and heights (:class:`RakeState`)."""
+        c = self.config
+        frame = self.arm.forward_kinematics(q, link="rake_head")
+        centre = to_table(frame[..., :3, 3], c)
+        handle = table_direction(frame[..., :3, 0])  # head frame x: along the handle, hand -> head
+        across = table_direction(frame[..., :3, 2])  # head frame z: along the head bar
+        angle = torch.atan2(handle[..., 1], handle[..., 0])
+        half = RAKE.head_width / 2
+        head = torch.minimum(centre[..., 2] + half * across[..., 2], centre[..., 2] - half * across[..., 2]) - RAKE.head_radius
+        # The handle runs from the head centre up to the hand: centre - s * handle, s in [0, L].
+        hand = centre[..., 2] - RAKE.handle_length * handle[..., 2]
+        lowest = torch.minimum(head, torch.minimum(centre[..., 2], hand) - RAKE.handle_radius)
+        if c.handle_contact:
+            # Its stretch from the head that is lower than the toy's top: s < room / rise.
+            rise = -handle[..., 2]  # height gained per metre from the head towards the hand
+            room = c.contact_height - (centre[..., 2] - RAKE.handle_radius)
+            whole = torch.where(room > 0, RAKE.handle_length, 0.0).to(room)
+            low = torch.where(rise > 0, (room / rise.clamp_min(1e-12)).clamp(0.0, RAKE.handle_length), whole)
+            reach = low * torch.hypot(handle[..., 0], handle[..., 1])
+        else:
+            reach = torch.zeros_like(head)
+        return RakeState(torch.cat([centre[..., :2], angle[..., None]], dim=-1), head, reach, lowest)
+
+    def rake_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Planar rake pose (..., 3) and the head's lowest height (...,) for joints ``q`` (..., 7).
+
+        The pose's angle is the direction of the handle projected on the table
+        (from the hand to the head); the head bar lies across it.
+        """
+        state = self.rake_state(q)
+        return state.pose, state.head_height
+
+    # -- physics --------------------------------------------------------------------
+    def _world(self) -> World:
+        """This thread's toy and rake, made once and reused by every scene, each of which
+        starts them as new (:meth:`World.reset`): building them cost more than most scenes' physics."""
+        world = getattr(self._local, "world", None)
+        if world is None:
+            world = self._local.world = World(self.config)
+        return world
+
+    def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
+        """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
+
+        ``toy_start`` (B, 2) places each scene's toy (default: :attr:`TableConfig.toy_start`).
+        The executed trajectory (:attr:`Rollout.q`) is ``q`` within the joint limits,
+        stopped where the rake meets a solid table.  Deterministic: the same input
+        gives the same output.
+        """
+        if q.ndim != 3 or q.shape[-1] != 7:
+            raise ValueError(f"q must have shape (B, T, 7), got {tuple(q.shape)}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number, got {dt!r}")
+        c = self.config
+        q = self.arm.clamp(q)
+        n, steps = q.shape[0], q.shape[1]
+        state = self.rake_state(q)
+        if c.solid_table:
+            # The movement stops at the last step before the rake goes into the table.
+            below = state.lowest < -c.table_tolerance
+            first = torch.where(below.any(dim=1), below.int().argmax(dim=1), steps)
+            time = torch.arange(steps)
+            index = torch.where(time >= first[:, None], (first - 1).clamp(min=0)[:, None], time)
+            q = q.gather(1, index[..., None].expand(-1, -1, 7))
+            state = state.at(index)
+            met_table = first < steps
+        else:
+            met_table = torch.zeros(n, dtype=torch.bool)
+        pose = state.pose.detach().cpu().double().numpy()
+        pose[..., 2] = np.unwrap(pose[..., 2], axis=1)
+        reach = state.handle_reach.detach().cpu().double().numpy()
+        low = state.head_height.detach().cpu().numpy() < c.contact_height
+        if toy_start is None:
+            toy0 = np.tile(np.asarray(c.toy_start, dtype=np.float64), (n, 1))
+        else:
+            toy0 = toy_start.detach().cpu().double().numpy().reshape(n, 2)
+            if not np.isfinite(toy0).all():
+                raise ValueError("toy_start holds NaN or infinite positions")
+        toy = np.empty((n, steps, 2))
+        toy[:] = toy0[:, None]
+        contact = np.zeros((n, steps), dtype=bool)
+        simulated = np.zeros((n, steps), dtype=np.int64)
+        if steps > 1 and n > 0:
+            cos, sin = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+            stepping.simulate(self._world(), c, pose, low, reach, cos, sin, toy0, dt, toy, contact, simulated)
+        return Rollout(
+            toy=torch.from_numpy(toy).to(q.dtype),
+            rake=state.pose.detach().clone(),
+            head_height=state.head_height.detach().clone(),
+            handle_reach=state.handle_reach.detach().clone(),
+            contact=torch.from_numpy(contact),
+            met_table=met_table,
+            q=q,
+            substeps=torch.from_numpy(simulated),
+        )
