@@ -98,25 +98,23 @@ def _pibb_batch():
     return pg, samples, starts
 
 
-def _step_cost(table, contact: bool, steps: int = 20000) -> float:
-    """Seconds of one chipmunk step (``cpSpaceStep`` through pymunk's cffi layer) on a scene of
-    the table: the rake's head bar pushing the toy, or moving beside it."""
-    import pymunk._chipmunk_cffi as chipmunk
+def _step_cost(config, contact: bool, steps: int = 20000) -> float:
+    """Seconds of one chipmunk step (``cpSpaceStep``, called as the stepping loop calls it) on a
+    scene of the table: the rake's head bar pushing the toy, or moving beside it."""
+    from .world.scene import World
 
-    c = table.config
-    u, v = c.toy_start
+    u, v = config.toy_start
     gap = 0.0 if contact else 0.2  # metres between the bar's edge and the toy's
-    pose = np.array([u + c.toy_radius + 0.01 + gap, v, 0.0])  # the bar just beyond the toy, across the forward direction
-    world = table._world()
+    pose = np.array([u + config.toy_radius + 0.01 + gap, v, 0.0])  # the bar just beyond the toy, across the forward direction
+    world = World(config)
     world.reset(pose, np.array([u, v]))
-    space, rake = world.space, world.rake
-    rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
-    step, space_p = chipmunk.lib.cpSpaceStep, space._space
+    world.rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
+    step, space = world.stepper()
     for _ in range(10):
-        step(space_p, 0.0025)
+        step(space, 0.0025)
     start = time.perf_counter()
     for _ in range(steps):
-        step(space_p, 0.0025)
+        step(space, 0.0025)
     return (time.perf_counter() - start) / steps
 
 
@@ -134,7 +132,7 @@ def batch_floor(repeats: int = 5) -> dict:
     batch = _timed(lambda: detect(pg.table.rollout(pg.trajectories(samples, starts), pg.dmp.dt)), repeats)
     dmp = _timed(lambda: pg.trajectories(samples, starts), repeats)
     fk = _timed(lambda: chain.poses(flat, ("rake_head",)), repeats)
-    contact_cost, free_cost = _step_cost(pg.table, True), _step_cost(pg.table, False)
+    contact_cost, free_cost = _step_cost(pg.table.config, True), _step_cost(pg.table.config, False)
     physics = contact_steps * contact_cost + free_steps * free_cost
     floor = dmp["median_s"] + fk["median_s"] + physics
     return {
@@ -151,41 +149,49 @@ def batch_floor(repeats: int = 5) -> dict:
 
 
 @contextmanager
-def _stopwatches(totals: dict[str, float]):
-    """Time every call of the model's components into ``totals`` (seconds by component)."""
+def _stopwatches(totals: dict[str, float], table):
+    """Time every call of the model's components into ``totals`` (seconds by component): the
+    stages of ``table``'s rollouts by its timer (:data:`imagery.world.table.STAGES`), the others
+    by wrapping their public methods."""
     from .brain.hebbian import DeltaRuleMap
     from .brain.som import ImagerySOM
     from .playground import Playground
     from .vision import Camera
-    from .world import Table, stepping
+
+    inside = set()
+
+    @contextmanager
+    def clock(component: str):
+        if component in inside:  # a timed method called from another of its component counts once
+            yield
+            return
+        inside.add(component)
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            totals[component] = totals.get(component, 0.0) + time.perf_counter() - start
+            inside.discard(component)
 
     targets = [
-        (stepping, "simulate", "physics"),
-        (Table, "rake_state", "forward kinematics"),
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
         (DeltaRuleMap, "learn", "C1, C2"), (ImagerySOM, "learn", "C3"), (ImagerySOM, "learn_outcomes", "C3"),
     ]
-    inside = set()
     saved = []
     for owner, name, component in targets:
         function = getattr(owner, name)
         saved.append((owner, name, function))
 
         def timed(*args, _function=function, _component=component, **kwargs):
-            if _component in inside:  # a timed method called from another of its component counts once
+            with clock(_component):
                 return _function(*args, **kwargs)
-            inside.add(_component)
-            start = time.perf_counter()
-            try:
-                return _function(*args, **kwargs)
-            finally:
-                totals[_component] = totals.get(_component, 0.0) + time.perf_counter() - start
-                inside.discard(_component)
 
         setattr(owner, name, timed)
+    previous, table.timer = table.timer, clock
     try:
         yield totals
     finally:
+        table.timer = previous
         for owner, name, function in saved:
             setattr(owner, name, function)
 
@@ -196,7 +202,7 @@ def stage_a_breakdown(age: int = 22, seed: int = 0) -> dict:
 
     infant = Infant(age, seed)
     totals: dict[str, float] = {}
-    with _stopwatches(totals):
+    with _stopwatches(totals, infant.playground.table):
         start = time.perf_counter()
         infant.develop()
         total = time.perf_counter() - start

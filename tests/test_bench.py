@@ -18,13 +18,15 @@ def test_a_batch_never_beats_its_floor():
 
 
 def test_the_breakdown_of_stage_a_adds_up():
-    from imagery.world import stepping
+    from imagery.infant import Infant
+    from imagery.vision import Camera
+    from imagery.world.table import STAGES
 
-    threads, simulate = torch.get_num_threads(), stepping.simulate
+    threads, see, table = torch.get_num_threads(), Camera.see, Infant(14, 0).playground.table
     report = bench.stage_a_breakdown(age=14, seed=0)
-    assert stepping.simulate is simulate  # the timers are taken off again
+    assert Camera.see is see and table.timer is None  # the timers are taken off again
     parts = report["components_s"]
-    assert set(parts) == {"physics", "forward kinematics", "DMP", "camera", "C1, C2", "C3", "other"}
+    assert set(parts) == {*STAGES, "DMP", "camera", "C1, C2", "C3", "other"}
     # Every component was timed, and none twice: "other" (the total less the timed components) is left over.
     assert all(seconds > 0 for seconds in parts.values()), parts
     assert torch.get_num_threads() == threads

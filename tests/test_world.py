@@ -345,3 +345,30 @@ def test_a_scene_does_not_remember_the_scenes_before_it(arm, dmp, six, pull, beh
             table.rollout(q, dmp.dt, toy_start=toy)
         again = table.rollout(q6, dmp.dt, toy_start=toys)
         assert torch.equal(first.toy, again.toy) and torch.equal(first.contact, again.contact), f"after {k} scenes"
+
+
+def test_a_timer_is_called_around_each_stage_of_a_rollout(arm, dmp, six):
+    """What ``imagery bench`` times a rollout's parts by: the table's timer around each of
+    STAGES, in order, once per rollout; the outcome is the untimed one, bit for bit."""
+    from contextlib import contextmanager
+
+    from imagery.world.table import STAGES
+
+    q6, toys = six
+    plain = Table(arm).rollout(q6, dmp.dt, toy_start=toys)
+    assert bool(plain.touched.any())
+    calls = []
+
+    @contextmanager
+    def timer(stage):
+        calls.append(("enter", stage))
+        yield
+        calls.append(("leave", stage))
+
+    table = Table(arm)
+    table.timer = timer
+    timed = table.rollout(q6, dmp.dt, toy_start=toys)
+    assert calls == [(side, stage) for stage in STAGES for side in ("enter", "leave")]
+    for name in ("toy", "contact", "substeps", "rake", "q"):
+        assert torch.equal(getattr(timed, name), getattr(plain, name)), name
+    assert Table(arm).timer is None  # set on one table only

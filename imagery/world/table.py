@@ -25,13 +25,18 @@ Solid table
 Threads
     A table can roll out batches in several threads at once: each thread has its own
     :class:`~imagery.world.scene.World`, made once and reused by its scenes.
+Timing
+    A rollout runs in :data:`STAGES`; :attr:`Table.timer`, where set, is called around
+    each (what ``imagery bench`` breaks stage A down by).
 """
 
 from __future__ import annotations
 
 import math
 import threading
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import torch
@@ -41,7 +46,17 @@ from . import stepping
 from .frames import RakeState, TableConfig, table_direction, to_table
 from .scene import World
 
-__all__ = ["Table", "Rollout"]
+__all__ = ["Table", "Rollout", "STAGES", "Timer"]
+
+#: The stages of :meth:`Table.rollout` a :attr:`Table.timer` is called around, in order: the
+#: rake's forward kinematics and its projection on the table (:meth:`Table.rake_state`), and
+#: the physics of the batch's scenes (:func:`imagery.world.stepping.simulate`).
+STAGES = ("forward kinematics", "physics")
+
+#: A :attr:`Table.timer`: called with the name of a stage (one of :data:`STAGES`), it gives
+#: the context manager the stage runs in.
+Timer = Callable[[str], AbstractContextManager[object]]
+
 
 @dataclass
 class Rollout:
@@ -72,6 +87,10 @@ class Rollout:
 class Table:
     """Batched rollouts of joint trajectories on the table."""
 
+    #: Called around each of a rollout's :data:`STAGES` (``with timer(stage): ...``) where set on
+    #: a table: how ``imagery bench`` times them.  None: nothing is timed.
+    timer: Timer | None = None
+
     def __init__(self, arm: Arm | None = None, config: TableConfig = TableConfig()):
         self.arm = arm if arm is not None else Arm()
         self.config = config
@@ -82,6 +101,10 @@ class Table:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state, _local=threading.local())
+
+    def _stage(self, name: str) -> AbstractContextManager[object]:
+        """The context stage ``name`` of a rollout runs in: :attr:`timer`'s, where set."""
+        return nullcontext() if self.timer is None else self.timer(name)
 
     # -- kinematics -> planar pose -------------------------------------------------
     def rake_state(self, q: torch.Tensor) -> "RakeState":
@@ -141,7 +164,8 @@ class Table:
         c = self.config
         q = self.arm.clamp(q)
         n, steps = q.shape[0], q.shape[1]
-        state = self.rake_state(q)
+        with self._stage("forward kinematics"):
+            state = self.rake_state(q)
         if c.solid_table:
             # The movement stops at the last step before the rake goes into the table.
             below = state.lowest < -c.table_tolerance
@@ -169,7 +193,8 @@ class Table:
         simulated = np.zeros((n, steps), dtype=np.int64)
         if steps > 1 and n > 0:
             cos, sin = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-            stepping.simulate(self._world(), c, pose, low, reach, cos, sin, toy0, dt, toy, contact, simulated)
+            with self._stage("physics"):
+                stepping.simulate(self._world(), c, pose, low, reach, cos, sin, toy0, dt, toy, contact, simulated)
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=state.pose.detach().clone(),
