@@ -56,14 +56,19 @@ import resource
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from .files import atomic_bytes, output_target
+
+if TYPE_CHECKING:
+    from .world import Table, TableConfig
 
 __all__ = ["main", "measure", "batch_floor", "stage_a_breakdown"]
 
@@ -98,7 +103,7 @@ def _pibb_batch():
     return pg, samples, starts
 
 
-def _step_cost(config, contact: bool, steps: int = 20000) -> float:
+def _step_cost(config: TableConfig, contact: bool, steps: int = 20000) -> float:
     """Seconds of one chipmunk step (``cpSpaceStep``, called as the stepping loop calls it) on a
     scene of the table: the rake's head bar pushing the toy, or moving beside it."""
     from .world.scene import World
@@ -149,7 +154,7 @@ def batch_floor(repeats: int = 5) -> dict:
 
 
 @contextmanager
-def _stopwatches(totals: dict[str, float], table):
+def _stopwatches(totals: dict[str, float], table: Table) -> Iterator[dict[str, float]]:
     """Time every call of the model's components into ``totals`` (seconds by component): the
     stages of ``table``'s rollouts by its timer (:data:`imagery.world.table.STAGES`), the others
     by wrapping their public methods."""
@@ -158,10 +163,10 @@ def _stopwatches(totals: dict[str, float], table):
     from .playground import Playground
     from .vision import Camera
 
-    inside = set()
+    inside: set[str] = set()
 
     @contextmanager
-    def clock(component: str):
+    def clock(component: str) -> Iterator[None]:
         if component in inside:  # a timed method called from another of its component counts once
             yield
             return

@@ -5,8 +5,7 @@ import pytest
 import torch
 
 from imagery.body import RAKE
-from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake
-from imagery.world import sweep
+from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake, sweep
 from imagery.world.frames import part_distances
 
 from _geometry import bar_distance

@@ -65,7 +65,7 @@ class TableConfig:
     #: the thinnest part (head bar radius) per physics step.
     max_travel_fraction: float = 0.5
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("toy_start", "reach_centre"):
             value = getattr(self, name)
             if not isinstance(value, tuple) or len(value) != 2:
@@ -118,7 +118,7 @@ class RakeState:
         )
 
 
-def part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray, cos_sin: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+def part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray, cos_sin: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Distances (...,) from ``point`` (..., 2) to the head bar's and to the low handle's centre lines
     (``cos_sin``: the cosine and sine of the pose's angle, where already known)."""
     half = RAKE.head_width / 2

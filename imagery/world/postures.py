@@ -94,7 +94,7 @@ def place_rake(
     return q.detach()[torch.arange(q.shape[0]), best]
 
 
-def solve_postures(arm: Arm | None = None, config: TableConfig = TableConfig(), seed: int = 0, anchor_weight: float = 1e-3) -> dict:
+def solve_postures(arm: Arm | None = None, config: TableConfig = TableConfig(), seed: int = 0, anchor_weight: float = 1e-3) -> dict[int, tuple[float, ...]]:
     """The joint configurations of :data:`POSTURES`, from :data:`POSTURE_TARGETS` by :func:`place_rake`.
 
     Posture 1 from 64 random starts; 2, 3 and 4 from posture 1 and 63 random

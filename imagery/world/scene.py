@@ -23,7 +23,8 @@ Collision callbacks
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pymunk
@@ -60,7 +61,7 @@ class World:
     """The toy (a disc held by two friction joints) and the rake (a kinematic body with two
     segments: the head bar and the handle's low stretch), and the space their scenes run in."""
 
-    def __init__(self, config: TableConfig):
+    def __init__(self, config: TableConfig) -> None:
         c = self.config = config
         #: The toy's mass and moment, which :meth:`reset` gives its body anew.
         self.toy_inertia = (c.toy_mass, pymunk.moment_for_circle(c.toy_mass, 0, c.toy_radius))
@@ -167,6 +168,7 @@ class World:
           numbered from 0 again, as in a new space (chipmunk files shapes in hash sets by
           number), and the space forgets the last time step (which scales the impulses it
           carries over, all new ones here).
+
         A new space per scene cost more than most scenes' physics."""
         cp, space = _chipmunk.lib, self.space._space
         self.clear()

@@ -37,7 +37,7 @@ from .scene import COLLIDES, PASSES_OVER, World
 from .sweep import CONTACT_SLACK, near, near_steps, substep_bounds, substeps, touch_margins, touches
 
 try:
-    from . import _stepping
+    from . import _stepping  # type: ignore[attr-defined]  # a C extension, without stubs
 
     _IMPORT_ERROR = None
 except ImportError as error:  # installed without a C compiler (see setup.py), or built for another Python
@@ -191,7 +191,8 @@ class _SceneData:
     cos: np.ndarray  # (B, T) of the pose's angle
     sin: np.ndarray
 
-    def row(self, b: int) -> _SceneData:
+    def row(self, b: int | np.integer) -> _SceneData:
+        """Scene ``b``'s arrays."""
         return _SceneData(*(getattr(self, f.name)[b] for f in fields(self)))
 
 

@@ -36,7 +36,8 @@ import math
 import threading
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -71,7 +72,7 @@ class Rollout:
     q: torch.Tensor = field(repr=False)  # (B, T, 7) the joint trajectory that was executed
     #: (B, T) int: physics sub-steps simulated during the step ending at t (0: skipped,
     #: nothing could touch the resting toy); what the physics cost (:mod:`imagery.bench`).
-    substeps: torch.Tensor = field(repr=False, default=None)
+    substeps: torch.Tensor = field(repr=False)
 
     @property
     def touched(self) -> torch.Tensor:
@@ -91,15 +92,15 @@ class Table:
     #: a table: how ``imagery bench`` times them.  None: nothing is timed.
     timer: Timer | None = None
 
-    def __init__(self, arm: Arm | None = None, config: TableConfig = TableConfig()):
+    def __init__(self, arm: Arm | None = None, config: TableConfig = TableConfig()) -> None:
         self.arm = arm if arm is not None else Arm()
         self.config = config
         self._local = threading.local()
 
-    def __getstate__(self) -> dict:
+    def __getstate__(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if k != "_local"}  # the parts are per thread
 
-    def __setstate__(self, state: dict) -> None:
+    def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state, _local=threading.local())
 
     def _stage(self, name: str) -> AbstractContextManager[object]:
@@ -107,7 +108,7 @@ class Table:
         return nullcontext() if self.timer is None else self.timer(name)
 
     # -- kinematics -> planar pose -------------------------------------------------
-    def rake_state(self, q: torch.Tensor) -> "RakeState":
+    def rake_state(self, q: torch.Tensor) -> RakeState:
         """Where the rake is over the table for joints ``q`` (..., 7): pose and heights (:class:`RakeState`)."""
         c = self.config
         frame = self.arm.forward_kinematics(q, link="rake_head")
