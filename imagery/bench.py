@@ -56,10 +56,11 @@ import resource
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
@@ -69,7 +70,7 @@ from .files import atomic_bytes, output_target
 if TYPE_CHECKING:
     from .infant import Infant
     from .playground import Playground
-    from .world import Table
+    from .world import Table, TableConfig
 
 __all__ = ["main", "measure", "batch_floor", "stage_a_breakdown"]
 
@@ -104,24 +105,23 @@ def _pibb_batch() -> tuple[Playground, torch.Tensor, torch.Tensor]:
     return pg, samples, starts
 
 
-def _step_cost(table: Table, contact: bool, steps: int = 20000) -> float:
-    """Seconds of one chipmunk step (``cpSpaceStep`` through pymunk's cffi layer) on a scene of
-    the table: the rake's head bar pushing the toy, or moving beside it."""
-    import pymunk._chipmunk_cffi as chipmunk
+def _step_cost(config: TableConfig, contact: bool, steps: int = 20000) -> float:
+    """Seconds of one chipmunk step (``cpSpaceStep``, called as the stepping loop calls it) on a
+    scene of the table: the rake's head bar pushing the toy, or moving beside it."""
+    from .world.scene import World
 
-    c = table.config
-    u, v = c.toy_start
+    u, v = config.toy_start
     gap = 0.0 if contact else 0.2  # metres between the bar's edge and the toy's
-    pose = np.array([u + c.toy_radius + 0.01 + gap, v, 0.0])  # the bar just beyond the toy, across the forward direction
-    world = table._scene(pose, np.array([u, v]))
-    space, rake = world.space, world.rake
-    rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
-    step, space_p = chipmunk.lib.cpSpaceStep, space._space
+    pose = np.array([u + config.toy_radius + 0.01 + gap, v, 0.0])  # the bar just beyond the toy, across the forward direction
+    world = World(config)
+    world.reset(pose, np.array([u, v]))
+    world.rake.velocity = (-0.05, 0.0)  # towards the body, through the toy's place
+    step, space = world.stepper()
     for _ in range(10):
-        step(space_p, 0.0025)
+        step(space, 0.0025)
     start = time.perf_counter()
     for _ in range(steps):
-        step(space_p, 0.0025)
+        step(space, 0.0025)
     return (time.perf_counter() - start) / steps
 
 
@@ -139,7 +139,7 @@ def batch_floor(repeats: int = 5) -> dict:
     batch = _timed(lambda: detect(pg.table.rollout(pg.trajectories(samples, starts), pg.dmp.dt)), repeats)
     dmp = _timed(lambda: pg.trajectories(samples, starts), repeats)
     fk = _timed(lambda: chain.poses(flat, ("rake_head",)), repeats)
-    contact_cost, free_cost = _step_cost(pg.table, True), _step_cost(pg.table, False)
+    contact_cost, free_cost = _step_cost(pg.table.config, True), _step_cost(pg.table.config, False)
     physics = contact_steps * contact_cost + free_steps * free_cost
     floor = dmp["median_s"] + fk["median_s"] + physics
     return {
@@ -156,42 +156,49 @@ def batch_floor(repeats: int = 5) -> dict:
 
 
 @contextmanager
-def _stopwatches(totals: dict[str, float]) -> Iterator[dict[str, float]]:
-    """Time every call of the model's components into ``totals`` (seconds by component)."""
+def _stopwatches(totals: dict[str, float], table: Table) -> Iterator[dict[str, float]]:
+    """Time every call of the model's components into ``totals`` (seconds by component): the
+    stages of ``table``'s rollouts by its timer (:data:`imagery.world.table.STAGES`), the others
+    by wrapping their public methods."""
     from .brain.hebbian import DeltaRuleMap
     from .brain.som import ImagerySOM
     from .playground import Playground
     from .vision import Camera
-    from .world import Table, physics
+
+    inside: set[str] = set()
+
+    @contextmanager
+    def clock(component: str) -> Iterator[None]:
+        if component in inside:  # a timed method called from another of its component counts once
+            yield
+            return
+        inside.add(component)
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            totals[component] = totals.get(component, 0.0) + time.perf_counter() - start
+            inside.discard(component)
 
     targets = [
-        (Table, "_simulate_reference", "physics"), (Table, "_simulate_compiled", "physics"), (Table, "_scene", "physics"), (Table, "_substeps", "physics"),
-        (physics, "_touch_margins", "physics"), (physics, "_near_steps", "physics"), (physics, "_touches", "physics"),
-        (Table, "rake_state", "forward kinematics"),
         (Playground, "trajectories", "DMP"), (Camera, "see", "camera"),
         (DeltaRuleMap, "learn", "C1, C2"), (ImagerySOM, "learn", "C3"), (ImagerySOM, "learn_outcomes", "C3"),
     ]
-    inside: set[str] = set()
     saved = []
     for owner, name, component in targets:
         function = getattr(owner, name)
         saved.append((owner, name, function))
 
         def timed(*args: Any, _function: Callable = function, _component: str = component, **kwargs: Any) -> Any:
-            if _component in inside:  # a timed method called from another of its component counts once
+            with clock(_component):
                 return _function(*args, **kwargs)
-            inside.add(_component)
-            start = time.perf_counter()
-            try:
-                return _function(*args, **kwargs)
-            finally:
-                totals[_component] = totals.get(_component, 0.0) + time.perf_counter() - start
-                inside.discard(_component)
 
         setattr(owner, name, timed)
+    previous, table.timer = table.timer, clock
     try:
         yield totals
     finally:
+        table.timer = previous
         for owner, name, function in saved:
             setattr(owner, name, function)
 
@@ -202,7 +209,7 @@ def stage_a_breakdown(age: int = 22, seed: int = 0) -> dict:
 
     infant = Infant(age, seed)
     totals: dict[str, float] = {}
-    with _stopwatches(totals):
+    with _stopwatches(totals, infant.playground.table):
         start = time.perf_counter()
         infant.develop()
         total = time.perf_counter() - start
@@ -307,15 +314,15 @@ def measure(quick: bool = False, progress: Callable[[str], object] = print) -> d
     from .infant import Infant
     from .threads import one_thread
 
-    from .world import physics
+    from .world import COMPILED
 
     repeats = 3 if quick else 10
     report: dict = {
         "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                     "python": platform.python_version(), "torch": torch.__version__},
         "quick": quick,
-        # Which physics ran (imagery.world.physics.COMPILED): the figures differ by about a third.
-        "physics": "compiled" if physics.COMPILED else "reference",
+        # Which physics ran (imagery.world.COMPILED): the figures differ by about a third.
+        "physics": "compiled" if COMPILED else "reference",
     }
     progress("worker start-up ...")
     # First, before this process has run torch: the fork server is started from here.

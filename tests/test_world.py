@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from imagery.body import RAKE
-from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake
+from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake, sweep
 from imagery.world.frames import part_distances
 
 from _geometry import bar_distance
@@ -289,9 +289,10 @@ def _every_step(table, q, dt, toy0):
     pose[:, 2] = np.unwrap(pose[:, 2])
     reach = state.handle_reach[0].double().numpy()
     low = state.head_height[0].numpy() < table.config.contact_height
-    substeps = table._substeps(pose[None], reach[None], dt)[0]
+    substeps = sweep.substeps(table.config, pose[None], reach[None], dt)[0]
     path, touched = [tuple(toy0)], [False]
-    world = table._scene(pose[0], np.asarray(toy0))
+    world = table._world()
+    world.reset(pose[0], np.asarray(toy0))
     space, rake, toy, head, handle, contacts = world.space, world.rake, world.toy, world.head, world.handle, world.contacts
     for t in range(len(pose) - 1):
         head.filter = pymunk.ShapeFilter() if low[t] else pymunk.ShapeFilter(mask=0)
@@ -343,3 +344,30 @@ def test_a_scene_does_not_remember_the_scenes_before_it(arm, dmp, six, pull, beh
             table.rollout(q, dmp.dt, toy_start=toy)
         again = table.rollout(q6, dmp.dt, toy_start=toys)
         assert torch.equal(first.toy, again.toy) and torch.equal(first.contact, again.contact), f"after {k} scenes"
+
+
+def test_a_timer_is_called_around_each_stage_of_a_rollout(arm, dmp, six):
+    """What ``imagery bench`` times a rollout's parts by: the table's timer around each of
+    STAGES, in order, once per rollout; the outcome is the untimed one, bit for bit."""
+    from contextlib import contextmanager
+
+    from imagery.world.table import STAGES
+
+    q6, toys = six
+    plain = Table(arm).rollout(q6, dmp.dt, toy_start=toys)
+    assert bool(plain.touched.any())
+    calls = []
+
+    @contextmanager
+    def timer(stage):
+        calls.append(("enter", stage))
+        yield
+        calls.append(("leave", stage))
+
+    table = Table(arm)
+    table.timer = timer
+    timed = table.rollout(q6, dmp.dt, toy_start=toys)
+    assert calls == [(side, stage) for stage in STAGES for side in ("enter", "leave")]
+    for name in ("toy", "contact", "substeps", "rake", "q"):
+        assert torch.equal(getattr(timed, name), getattr(plain, name)), name
+    assert Table(arm).timer is None  # set on one table only
