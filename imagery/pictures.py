@@ -599,7 +599,8 @@ def longitudinal_figure(curves: list[dict], cross_sectional: list[dict] | None =
                 rate = [float(r["success_rate"]) for r in beside]
                 ax.errorbar([int(r["age_months"]) + 0.2 for r in beside], rate,
                             yerr=[[x - float(r["ci_low"]) for x, r in zip(rate, beside)], [float(r["ci_high"]) - x for x, r in zip(rate, beside)]],
-                            color="tab:red", marker="s", linestyle="--", capsize=3, lw=1.5, label="cross-sectional (95% CI)")
+                            color="tab:red", marker="s", linestyle="--", capsize=3, lw=1.5,
+                            label=f"cross-sectional ({int(beside[0]['n_infants'])} infants per age, 95% Wilson CI)")
             if posture == 4:
                 ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
             if i == 0:
