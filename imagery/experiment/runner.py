@@ -24,7 +24,6 @@ from .lock import locked
 from .storage import identify, prepare, store
 
 if TYPE_CHECKING:
-    from concurrent.futures import ProcessPoolExecutor
     from multiprocessing.connection import Connection
 
 #: Stores one finished infant: (its results record, its checkpoint's bytes).
@@ -114,7 +113,7 @@ class _Signals:
                 raise _Stop(signum)
 
 
-def _worker_init(environment: dict[str, str], run_alive: Connection) -> None:
+def _worker_init(environment: dict[str, str], run_alive: Connection, report: Connection) -> None:
     """Worker initializer.  The run's environment, as a spawned worker would have it (a fork
     server keeps the one it started with).  Ctrl-C reaches the whole process group: the parent
     handles it (it stops the workers); a worker that took it would report it as the result of
@@ -124,7 +123,11 @@ def _worker_init(environment: dict[str, str], run_alive: Connection) -> None:
     down.  ``run_alive`` is the read end of a pipe whose write end only the run holds: it reads
     end-of-file once the run is gone, zombie or not.  (The worker's parent is the fork server,
     not the run; and the fork server and multiprocessing's resource tracker exit only once
-    every worker has closed its end of their pipes, so this takes them along too.)"""
+    every worker has closed its end of their pipes, so this takes them along too.)
+
+    ``report``: the write end of a pipe on which the worker tells the run its process id, so
+    that the run can stop it at once (:func:`_stop_workers`)."""
+    report.send_bytes(str(os.getpid()).encode())  # one short write: atomic among the workers
     os.environ.clear()
     os.environ.update(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -139,23 +142,33 @@ def _worker_init(environment: dict[str, str], run_alive: Connection) -> None:
     threading.Thread(target=watch, daemon=True, name="imagery-exit-with-run").start()
 
 
-def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """Stop a ProcessPoolExecutor's workers now (SIGTERM, then SIGKILL after :data:`STOP_GRACE`)."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())  # CPython's pool keeps them there
-    for process in processes:
+def _stop_workers(reports: Connection) -> None:
+    """Stop a pool's workers now: SIGTERM, then SIGKILL after :data:`STOP_GRACE`.  ``reports`` is the
+    read end of the pipe on which each worker told its process id (:func:`_worker_init`); the
+    workers are the fork server's children, not the run's, so they are waited for by their id."""
+    pids = []
+    while reports.poll():
+        pids.append(int(reports.recv_bytes()))
+
+    def alive(pid: int) -> bool:
         try:
-            process.terminate()
-        except (OSError, ValueError, AttributeError):
-            pass
-    deadline = time.monotonic() + STOP_GRACE
-    for process in processes:
-        try:
-            process.join(max(0.0, deadline - time.monotonic()))
-            if process.is_alive():
-                process.kill()
-                process.join(5.0)
-        except (OSError, ValueError, AttributeError, AssertionError):
-            pass
+            os.kill(pid, 0)
+        except (ProcessLookupError, PermissionError):
+            return False
+        return True
+
+    for sig, grace in ((signal.SIGTERM, STOP_GRACE), (signal.SIGKILL, 5.0)):
+        for pid in pids:
+            try:
+                os.kill(pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+        deadline = time.monotonic() + grace
+        while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        pids = [pid for pid in pids if alive(pid)]
+        if not pids:
+            return
 
 
 def _reason(error: BaseException) -> str:
@@ -193,7 +206,9 @@ def _local(config: ExperimentConfig, todo: list[Job], workers: int, on_done: OnD
     def pool_run(jobs_: list[Job], size: int) -> list[Job]:
         broken: list[Job] = []
         handled = set()
-        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init, initargs=(dict(os.environ), run_alive))
+        reports, report = context.Pipe(duplex=False)  # the workers' process ids (_stop_workers)
+        pool = ProcessPoolExecutor(max_workers=size, mp_context=context, initializer=_worker_init,
+                                   initargs=(dict(os.environ), run_alive, report))
         futures = {}
         try:
             for job in jobs_:
@@ -212,17 +227,19 @@ def _local(config: ExperimentConfig, todo: list[Job], workers: int, on_done: OnD
                 _store_or_fail(on_done, result, job, failed)
         except _Stop:
             with signals.deferred():  # a second Ctrl-C waits for this
-                _stop_workers(pool)
+                _stop_workers(reports)
                 for future, job in futures.items():  # finished, but not yet stored: keep them
                     if future not in handled and future.done() and not future.cancelled() and future.exception() is None:
                         on_done(*future.result())
             raise
         except BaseException:
-            _stop_workers(pool)
+            _stop_workers(reports)
             raise
         finally:
             with signals.deferred():  # a pool shut down half way would leak its semaphores
                 pool.shutdown(wait=True, cancel_futures=True)
+            reports.close()
+            report.close()
         return broken
 
     try:
