@@ -516,6 +516,21 @@ def affordance_figure(infant: Infant) -> Figure:
 
 # -- 5. the experiment -----------------------------------------------------------------------------
 
+def _age_panel(ax: Axes, simulation: str, posture: int, title: str | None, ylabel: str | None, margin: float) -> None:
+    """A development panel's frame: the ages (or training levels) of ``simulation`` across, success
+    from 0 to 1 up (``margin`` beyond), the infants' onset month marked at posture 4."""
+    if posture == 4:
+        ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
+    if title is not None:
+        ax.set_title(title, fontsize=10)
+    if ylabel is not None:
+        ax.set_ylabel(ylabel, fontsize=9)
+    ax.set_xlabel("age (months)", fontsize=9)
+    ax.set_xticks(sorted(AGES) if simulation == "im" else sorted(TRIALS_AGE.values()))
+    ax.set_ylim(-margin, 1 + margin)
+    ax.grid(alpha=0.3)
+
+
 def experiment_figure(table: list[dict], tests: int | None = None) -> Figure:
     """The experiment (:func:`imagery.experiment.run`'s ``figure.png``): success against age, one panel per simulation (rows) and posture (columns), with error bars.
 
@@ -545,17 +560,9 @@ def experiment_figure(table: list[dict], tests: int | None = None) -> Figure:
                 below = [r["success_rate"] - r["ci_low"] for r in chosen]
                 above = [r["ci_high"] - r["success_rate"] for r in chosen]
                 ax.errorbar(ages, rate, yerr=[below, above], color=colour, marker=marker, capsize=3, lw=1.5, label=f"{child} child")
-            if posture == 4:
-                ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
             ax.text(0.02, 0.97, infants[posture], transform=ax.transAxes, fontsize=8, va="top", color="0.25")
-            if i == 0:
-                ax.set_title(columns[posture], fontsize=10)
-            if j == 0:
-                ax.set_ylabel(f"{rows[simulation]}\nsuccess rate (95% CI)", fontsize=9)
-            ax.set_xlabel("age (months)", fontsize=9)
-            ax.set_xticks(sorted(AGES) if simulation == "im" else sorted(TRIALS_AGE.values()))
-            ax.set_ylim(-0.02, 1.02)
-            ax.grid(alpha=0.3)
+            _age_panel(ax, simulation, posture, columns[posture] if i == 0 else None,
+                       f"{rows[simulation]}\nsuccess rate (95% CI)" if j == 0 else None, margin=0.02)
     handles, labels = next((ax.get_legend_handles_labels() for row in axes for ax in row if ax.get_legend_handles_labels()[0]), ([], []))
     fig.tight_layout(rect=(0, 0.13, 1, 1))
     if handles:
@@ -601,16 +608,8 @@ def longitudinal_figure(curves: list[dict], cross_sectional: list[dict] | None =
                             yerr=[[x - float(r["ci_low"]) for x, r in zip(rate, beside)], [float(r["ci_high"]) - x for x, r in zip(rate, beside)]],
                             color="tab:red", marker="s", linestyle="--", capsize=3, lw=1.5,
                             label=f"cross-sectional ({int(beside[0]['n_infants'])} infants per age, 95% Wilson CI)")
-            if posture == 4:
-                ax.axvline(INFANT_ONSET_MONTHS, color="k", linestyle=":", linewidth=1)
-            if i == 0:
-                ax.set_title(f"{child} child, posture {posture}: {POSTURE_NAMES[posture]}", fontsize=10)
-            if j == 0:
-                ax.set_ylabel(f"{rows[hypothesis]}\nsuccess rate", fontsize=9)
-            ax.set_xlabel("age (months)", fontsize=9)
-            ax.set_xticks(sorted(AGES) if hypothesis == "im" else sorted(TRIALS_AGE.values()))
-            ax.set_ylim(-0.04, 1.04)
-            ax.grid(alpha=0.3)
+            _age_panel(ax, hypothesis, posture, f"{child} child, posture {posture}: {POSTURE_NAMES[posture]}" if i == 0 else None,
+                       f"{rows[hypothesis]}\nsuccess rate" if j == 0 else None, margin=0.04)
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7, loc="best", frameon=False)
     fig.tight_layout()

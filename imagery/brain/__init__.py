@@ -7,7 +7,7 @@ protocol (:mod:`imagery.brain.protocols`).
 
 from imagery.brain.forward import ForwardModel
 from imagery.brain.hebbian import N_AFFORDANCES, N_GOALS, AffordanceMap, DeltaRuleConfig, DeltaRuleMap, GoalMap
-from imagery.brain.protocols import AffordanceModel, GoalModel, ImageryModel, MapModule, QModel
+from imagery.brain.protocols import AffordanceModel, DeltaRuleModel, GoalModel, ImageryModel, MapModule, QModel
 from imagery.brain.qlearning import QConfig, QMap
 from imagery.brain.selection import softmax_probabilities, softmax_select
 from imagery.brain.som import ImagerySOM, SOMConfig
@@ -19,6 +19,7 @@ __all__ = [
     "AffordanceModel",
     "DeltaRuleConfig",
     "DeltaRuleMap",
+    "DeltaRuleModel",
     "ForwardModel",
     "GoalMap",
     "GoalModel",

@@ -32,7 +32,7 @@ from imagery.brain.hebbian import DeltaRuleConfig
 from imagery.brain.qlearning import QConfig
 from imagery.brain.som import SOMConfig
 
-__all__ = ["MapModule", "AffordanceModel", "GoalModel", "ImageryModel", "QModel"]
+__all__ = ["MapModule", "DeltaRuleModel", "AffordanceModel", "GoalModel", "ImageryModel", "QModel"]
 
 
 @runtime_checkable
@@ -48,41 +48,39 @@ class MapModule(Protocol):
 
 
 @runtime_checkable
-class AffordanceModel(MapModule, Protocol):
-    """C1, PC -> PMC: activation k is the expected success of DMP k from the situation seen
-    (shipped: :class:`~imagery.brain.hebbian.AffordanceMap`)."""
+class DeltaRuleModel(MapModule, Protocol):
+    """A map read and taught as C1 and C2 are: activations (..., n_out) of situations (..., n_pc),
+    each output moved towards a target on a situation (shipped: :class:`~imagery.brain.hebbian.DeltaRuleMap`)."""
 
     def __init__(self, n_pc: int, n_out: int, config: DeltaRuleConfig) -> None:
-        """``n_out`` = 10, one per DMP; ``config`` = ``InfantConfig.affordance``."""
+        """``n_out`` outputs; ``config`` the role's (``InfantConfig.affordance`` or ``.goals``)."""
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` (``nn.Module`` provides it)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Activations (..., n_out) for situations (..., n_pc); stage B adds them to C4's Q-values."""
+        """Activations (..., n_out) for situations (..., n_pc)."""
 
     def learn(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor, repeats: int = 1) -> torch.Tensor:
-        """Move output ``unit`` towards ``target`` (a success rate in [0, 1]) on ``x``, ``repeats``
-        times; returns the error before the last step."""
+        """Move output ``unit`` towards ``target`` on ``x``, ``repeats`` times; returns the error
+        before the last step."""
 
 
 @runtime_checkable
-class GoalModel(MapModule, Protocol):
-    """C2, PC -> HIP: activation g says event g is known to be achievable from the situation seen;
-    stage A stops learning an event known from everywhere (shipped: :class:`~imagery.brain.hebbian.GoalMap`)."""
+class AffordanceModel(DeltaRuleModel, Protocol):
+    """C1, PC -> PMC: ``n_out`` = 10, one per DMP; activation k is the expected success of DMP k
+    from the situation seen, taught towards its success rate in [0, 1] (``config`` =
+    ``InfantConfig.affordance``); stage B adds the activations to C4's Q-values (shipped:
+    :class:`~imagery.brain.hebbian.AffordanceMap`)."""
 
-    def __init__(self, n_pc: int, n_out: int, config: DeltaRuleConfig) -> None:
-        """``n_out`` = 6, one per event (:data:`imagery.events.EVENTS`); ``config`` = ``InfantConfig.goals``."""
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` (``nn.Module`` provides it)."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Activations (..., n_out) for situations (..., n_pc), compared with ``DevelopmentConfig.hip_threshold``."""
-
-    def learn(self, x: torch.Tensor, unit: int | torch.Tensor, target: float | torch.Tensor, repeats: int = 1) -> torch.Tensor:
-        """Move output ``unit`` (an event) towards ``target`` (1 on a success) on ``x``, ``repeats``
-        times; returns the error before the last step."""
+@runtime_checkable
+class GoalModel(DeltaRuleModel, Protocol):
+    """C2, PC -> HIP: ``n_out`` = 6, one per event (:data:`imagery.events.EVENTS`); activation g
+    says event g is known to be achievable from the situation seen, taught towards 1 on a
+    success (``config`` = ``InfantConfig.goals``); stage A compares it with
+    ``DevelopmentConfig.hip_threshold`` and stops learning an event known from everywhere
+    (shipped: :class:`~imagery.brain.hebbian.GoalMap`)."""
 
 
 @runtime_checkable
