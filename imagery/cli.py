@@ -184,7 +184,7 @@ def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser = _Parser(prog="imagery", description="A simulated iCub infant learning, through play, to use a rake "
-                     "(the model: docs/model.md; usage: README).")
+                     "(the model: docs/model.md; usage: docs/usage.md).")
     parser.add_argument("--version", action="version", version=f"imagery {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
@@ -200,7 +200,7 @@ def _parser() -> argparse.ArgumentParser:
     p = command("experiment", "run simulations 1 and 2 at population scale (the main job)",
                 "Simulation 1 develops infants of 14-22 months (2-6 IM detectors) and trains each for 10 trials; "
                 "simulation 2 trains 22-month infants for 0-10 trials. Every infant is tested as a reactive and a "
-                "planning child on postures 1 and 4. Writes DIR/summary.csv (columns: README), steps.csv, figure.png, "
+                "planning child on postures 1 and 4. Writes DIR/summary.csv (columns: docs/usage.md), steps.csv, figure.png, "
                 "config.toml and one checkpoint per infant; a run interrupted or failed is finished with --resume.")
     p.add_argument("--config", metavar="FILE.toml", help="experiment configuration (default: the thesis-scale run)")
     p.add_argument("--quick", action="store_true", help="a small configuration for tests and CI (a minute or two)")
@@ -215,9 +215,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_int(0), metavar="N", help="experiment seed, from which every infant's seed derives (overrides the config; default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    p = command("ablation", "the experiment with each change of the model switched on and off (README table)",
+    p = command("ablation", "the experiment with each change of the model switched on and off (docs/ablation-study.md)",
                 "One experiment per row (each ingredient of the model alone, all of them, all but one); writes "
-                "DIR/ablation.md, the table of the README.")
+                "DIR/ablation.md, the table of docs/ablation-study.md.")
     p.add_argument("--out", type=_path, default="runs/ablation", metavar="DIR", help="output folder, created if missing (default: runs/ablation)")
     p.add_argument("--infants", type=_int(1), default=12, metavar="N", help="infants per condition (default 12)")
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
