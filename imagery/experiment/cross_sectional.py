@@ -4,11 +4,10 @@ developed infant (:mod:`imagery.experiment`)."""
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 from .design import ExperimentConfig, Job, conditions, jobs
-from .designs import Design, register, write_figure
+from .designs import Design, checkpoint_bytes, register, train_and_test, write_figure
 from .statistics import onset_steps, summarise
 
 __all__ = ["CrossSectional"]
@@ -27,31 +26,17 @@ class CrossSectional(Design):
         """Develop one infant, then train and test a copy of it per condition."""
         import torch
 
-        from .. import sequencing
         from ..abilities import abilities
         from ..infant import Infant
 
         torch.set_num_threads(1)  # small tensors: one thread per worker process is fastest
         infant = Infant(job.age_months, job.seed, config.infant).develop()
         can = abilities(infant)
-        with tempfile.TemporaryDirectory(prefix="imagery-") as scratch:
-            checkpoint = infant.save(Path(scratch) / f"{job.name}.safetensors")
-            results = []
-            for trials, child, posture in conditions(config, job):
-                if not infant.skills:  # play found no event: nothing to do but fail every test
-                    results.append({
-                        "training_trials": trials, "child": child, "posture": posture, "successes": 0, "tests": config.tests,
-                        "paths": dict.fromkeys(sequencing.PATHS, 0),
-                    })
-                    continue
-                subject = infant.copy()  # every condition starts from the developed infant
-                sequencing.train(subject, child, posture, trials)
-                outcome = sequencing.evaluate(subject, child, posture, config.tests)
-                results.append({
-                    "training_trials": trials, "child": child, "posture": posture, "successes": outcome.successes, "tests": outcome.trials,
-                    "paths": outcome.paths(),
-                })
-            data = checkpoint.read_bytes()
+        results = [  # every condition starts from the developed infant
+            {"training_trials": trials, "child": child, "posture": posture} | train_and_test(infant.copy(), child, posture, trials, config.tests)
+            for trials, child, posture in conditions(config, job)
+        ]
+        data = checkpoint_bytes(infant, job.name)
         record = {
             "job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed,
             "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "results": results,

@@ -16,9 +16,10 @@ from typing import TYPE_CHECKING, ClassVar
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from ..infant import Infant
     from .design import ExperimentConfig, Job
 
-__all__ = ["Design", "DESIGNS", "register", "design_of", "write_figure"]
+__all__ = ["Design", "DESIGNS", "register", "design_of", "train_and_test", "checkpoint_bytes", "write_figure"]
 
 
 class Design:
@@ -67,6 +68,27 @@ def register(cls: type[Design]) -> type[Design]:
 def design_of(config: ExperimentConfig) -> Design:
     """The design an experiment config names."""
     return DESIGNS[config.design]
+
+
+def train_and_test(subject: Infant, child: str, posture: int, trials: int, tests: int) -> dict:
+    """One condition of a design: train ``subject`` (itself) for ``trials``, then test a copy of it
+    ``tests`` times, so that a test never teaches: {"successes", "tests", "paths"}.  An infant
+    whose play found no event has nothing to train and fails every test."""
+    from .. import sequencing
+
+    if not subject.skills:
+        return {"successes": 0, "tests": tests, "paths": dict.fromkeys(sequencing.PATHS, 0)}
+    sequencing.train(subject, child, posture, trials)
+    outcome = sequencing.evaluate(subject.copy(), child, posture, tests)
+    return {"successes": outcome.successes, "tests": outcome.trials, "paths": outcome.paths()}
+
+
+def checkpoint_bytes(infant: Infant, name: str) -> bytes:
+    """``infant``'s checkpoint as bytes, for the runner to store (a worker writes no shared file)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="imagery-") as scratch:
+        return infant.save(Path(scratch) / f"{name}.safetensors").read_bytes()
 
 
 def write_figure(path: Path, fig: Figure) -> Path:

@@ -35,14 +35,13 @@ per age, as ``summary.csv`` has it) and ``figure.png`` (the individual curves).
 from __future__ import annotations
 
 import statistics as stats
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..validate import is_integer, same
 from .design import CHILDREN, POSTURES, SIMULATIONS, TRIALS_AGE, ExperimentConfig, Job, infant_seed
-from .designs import Design, register, write_figure
+from .designs import Design, checkpoint_bytes, register, train_and_test, write_figure
 from .statistics import bootstrap_mean, wilson
 
 if TYPE_CHECKING:
@@ -204,7 +203,6 @@ class Longitudinal(Design):
     def run_job(self, config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
         import torch
 
-        from .. import sequencing
         from ..abilities import abilities
         from ..infant import Infant
 
@@ -222,18 +220,11 @@ class Longitudinal(Design):
                          "has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"]})
             for child in CHILDREN:
                 for posture in POSTURES:
-                    result = {"age_months": age, "training_trials": _trained(config, job.simulation, step, trials),
-                              "child": child, "posture": posture, "tests": config.tests}
-                    if not infant.skills:  # play found no event: nothing to do but fail every test
-                        results.append(result | {"successes": 0, "paths": dict.fromkeys(sequencing.PATHS, 0)})
-                        continue
                     subject = self._practising(infant, practised.get((child, posture)) if keep else None, job.simulation)
-                    sequencing.train(subject, child, posture, trials)
                     practised[child, posture] = subject
-                    outcome = sequencing.evaluate(subject.copy(), child, posture, config.tests)  # a test never teaches
-                    results.append(result | {"successes": outcome.successes, "paths": outcome.paths()})
-        with tempfile.TemporaryDirectory(prefix="imagery-") as scratch:
-            data = infant.save(Path(scratch) / f"{job.name}.safetensors").read_bytes()
+                    results.append({"age_months": age, "training_trials": _trained(config, job.simulation, step, trials),
+                                    "child": child, "posture": posture} | train_and_test(subject, child, posture, trials, config.tests))
+        data = checkpoint_bytes(infant, job.name)
         record = {
             "job": job.name, "simulation": job.simulation, "age_months": infant.age_months, "index": job.index, "seed": job.seed,
             "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "design": self.name,
