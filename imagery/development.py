@@ -82,12 +82,27 @@ class DevelopmentConfig:
     #: at a posture may be learnt again, by a free DMP, from the postures where it is
     #: low.  False: an acquired event is never learnt again (the earlier reading).
     extra_dmps: bool = True
-    #: docs/model.md's guard on the extra DMPs: they serve interaction goals only, never
-    #: pull (pulling derives from grasping the tool-toy composite, the seed) and never
-    #: a movement that brings the toy within reach from where it was learnt (that is
-    #: retrieving, whatever the toy's direction): either would be a one-move solution
-    #: of situation 4.  A guarded relearn is discarded and recorded (Infant.discarded).
+    #: docs/model.md's guard on the extra DMPs: an extra DMP never keeps a movement that
+    #: brings the toy within reach from a posture where the toy is not in the rake's pocket
+    #: (:meth:`~imagery.world.RakeState.holds`): that would be a one-move solution of a
+    #: tool-far situation.  Pulling the composite of rake and toy (the toy in the pocket)
+    #: is what a pull is, so a pull may be learnt again where the first one fails.
+    #: A guarded relearn is discarded and recorded (Infant.discarded).
     guard_extra_dmps: bool = True
+    #: PI^BB's mean hops between postures' solutions (binary costs average the successes of
+    #: every posture): True keeps the epoch's mean whose competence test was best (the
+    #: movement that worked best), False the last one (the earlier reading).
+    keep_best: bool = True
+    #: How an extra DMP starts (docs/model.md, "Extra DMPs"): "re-aimed", the infant's skill
+    #: for the event, its goals moved by the joint offset from the posture where it is
+    #: unknown to the posture where it works best (the same movement, started by bringing
+    #: the tool to where the skill is known to work); or "free", a free DMP's own random
+    #: parameters (the earlier reading).  Only with offset goals: an absolute goal already
+    #: ends in the same place from every posture.
+    extra_dmp_start: str = "re-aimed"
+    #: Share of an exploration batch's candidates, at a posture where an acquired event is
+    #: unknown, that start re-aimed (the rest explore the free DMP, for new events).
+    reaimed_share: float = 0.5
     #: What C3 learns from a competence test: "all" its rollouts (what the skill really
     #: does from each posture, docs/model.md, "C3 learns what really happened"), or only the
     #: "successes" (the seed's pseudocode, the earlier reading).
@@ -97,6 +112,8 @@ class DevelopmentConfig:
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
             check_positive("development", name, getattr(self, name), integer=True)
         check_floats(self)
+        if self.extra_dmp_start not in ("re-aimed", "free"):
+            raise ConfigError(f"development.extra_dmp_start must be 're-aimed' or 'free', got {self.extra_dmp_start!r}")
         if self.c3_learns not in ("all", "successes"):
             raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
         if self.min_epochs > self.epochs:
@@ -194,6 +211,8 @@ class Development:
         self.affordance, self.goals, self.imagery = affordance, goals, imagery
         self.rollouts = 0
         self.rejected = 0
+        #: (4,) bool: at which postures 1..4 the toy starts in the rake's pocket (the guard's tool-far postures are the others).
+        self.pocketed = tuple(bool(x) for x in playground.table.rake_state(playground.posture(torch.tensor(POSTURE_NUMBERS))).holds(playground.toy_start))
         # Goal offsets (rad) and shape weights live on different scales: a diagonal
         # exploration covariance with one std for each.
         self.covariance = torch.cat(
@@ -224,17 +243,43 @@ class Development:
             with torch.no_grad():
                 unknown = (self.goals(self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))) < c.hip_threshold).T
             again = enabled & ~wanted
-            if c.guard_extra_dmps:
-                again[EVENTS.index(PULL)] = False
             table |= again[:, None] & unknown
         return table
 
-    def explore(self, theta: torch.Tensor, novel: torch.Tensor) -> tuple[torch.Tensor, int, int] | None:
-        """One exploration batch around a DMP's parameters ``theta``: (parameters, event, posture) of the first novel event, or None."""
+    def reaimed(self, skills: list[Skill], theta: torch.Tensor, novel: torch.Tensor, wanted: torch.Tensor) -> dict[int, torch.Tensor]:
+        """Posture -> (k, N_PARAMS) starts of extra DMPs there: each acquired skill whose event is
+        novel at that posture, its goal offsets moved by (best posture - that posture)."""
+        c = self.config
+        if c.extra_dmp_start != "re-aimed" or self.playground.goals != "offset":
+            return {}
+        out: dict[int, list[torch.Tensor]] = {}
+        for skill in skills:
+            e = EVENTS.index(skill.event)
+            if bool(wanted[e]):
+                continue
+            best = POSTURE_NUMBERS[max(range(N_POSTURES), key=lambda i: skill.by_posture[i])]
+            for p in POSTURE_NUMBERS:
+                if bool(novel[e, p - 1]) and skill.by_posture[p - 1] < skill.by_posture[best - 1]:
+                    start = theta[skill.dmp].clone()
+                    start[:N_JOINTS] += self.playground.posture(best) - self.playground.posture(p)
+                    out.setdefault(p, []).append(start)
+        return {p: torch.stack(v) for p, v in out.items()}
+
+    def explore(self, theta: torch.Tensor, novel: torch.Tensor, reaimed: dict[int, torch.Tensor] | None = None) -> tuple[torch.Tensor, int, int] | None:
+        """One exploration batch around a DMP's parameters ``theta``: (parameters, event, posture) of the first novel event, or None.
+
+        ``reaimed``: posture -> starts of extra DMPs (:meth:`reaimed`); a share
+        (:attr:`DevelopmentConfig.reaimed_share`) of the candidates at those postures start from one of them."""
         c = self.config
         n = c.exploration_batch
         postures = torch.randint(1, N_POSTURES + 1, (n,), generator=self.generator)
         theta = theta.expand(n, -1).clone()
+        if reaimed:
+            coin = torch.rand(n, generator=self.generator) < c.reaimed_share
+            for p, starts in reaimed.items():
+                at = ((postures == p) & coin).nonzero().flatten()
+                if len(at):
+                    theta[at] = starts[torch.randint(len(starts), (len(at),), generator=self.generator)]
         theta[:, :N_JOINTS] += c.exploration_goal_std * torch.randn(n, N_JOINTS, generator=self.generator)
         events = detect(self.perform(theta, postures).rollout, self.events)
         hits = (events >= 0) & novel[events.clamp(min=0), postures - 1]
@@ -283,6 +328,7 @@ class Development:
         # One PI^BB update over the K samples of every posture (one batched rollout).
         pibb = PIBB(theta, dataclasses.replace(c.pibb, n_samples=len(postures)), self.covariance)
         previous = None
+        best: tuple[torch.Tensor, Competence, int] | None = None
         for epoch in range(1, c.epochs + 1):
             samples = pibb.ask(self.generator)
             outcome = self.perform(samples, postures)
@@ -293,9 +339,12 @@ class Development:
                 self.affordance.learn(self.playground.posture_view(p), dmp, rate, repeats=c.c1_repeats)
             test = self.measure(task, mean)
             self.learn_from(dmp, task, test)
+            if best is None or test.rate > best[1].rate or not c.keep_best:
+                best = (mean, test, epoch)
             if epoch >= c.min_epochs and previous is not None and abs(test.rate - previous) < c.min_competence_change:
                 break
             previous = test.rate
+        mean, test, _ = best
         # C1 last learns what the final competence test measured, postures interleaved:
         # the per-epoch signals come from noisy exploratory samples, posture after
         # posture on strongly correlated inputs, and left skills mis-ranked.
@@ -334,7 +383,7 @@ class Development:
                 current = int(free[torch.randint(len(free), (1,), generator=self.generator)])
             novel = self.novel(wanted, enabled)
             start = self.rollouts
-            found = self.explore(theta[current], novel)
+            found = self.explore(theta[current], novel, self.reaimed(skills, theta, novel, wanted))
             batches += 1
             spent_exploring += self.rollouts - start
             if found is None:
@@ -351,8 +400,8 @@ class Development:
                 reason = None
                 if max(test.by_posture[p - 1] for p in where) == 0:
                     reason = "never reaches its goal"  # adds nothing to the earlier skill
-                elif c.guard_extra_dmps and max(test.retrieving[p - 1] for p in where) >= 0.5:
-                    reason = "retrieves the toy"
+                elif c.guard_extra_dmps and max((test.retrieving[p - 1] for p in where if not self.pocketed[p - 1]), default=0.0) >= 0.5:
+                    reason = "retrieves the toy from a tool-far posture"
                 if reason is not None:
                     # Discarded: the DMP stays free and play goes on.
                     discarded.append({"event": EVENTS[event], "dmp": current, "learnt_at": list(where), "reason": reason})

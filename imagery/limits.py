@@ -261,6 +261,7 @@ FLOAT_RANGES: dict[str, dict[str, Range]] = {
         "execution_noise": Range(0.0, MAX_JOINT_STD),
         "min_competence_change": Range(0.0, 1.0),  # competence is a rate
         "hip_threshold": Range(0.0, 1.0, open_low=True, open_high=True),  # C2 learns targets of 1
+        "reaimed_share": Range(0.0, 1.0),  # a share of the candidates
     },
     "PIBBConfig": {
         # exp(-100) = 4e-44: a failed sample already weighs nothing beside a successful one.

@@ -110,6 +110,17 @@ class RakeState:
     handle_reach: torch.Tensor
     lowest: torch.Tensor  # (*S,) lowest point of the whole rake above the table
 
+    def holds(self, toy: torch.Tensor) -> torch.Tensor:
+        """``(*S,)`` bool: the toy at ``toy`` (*S, 2) is in the rake's pocket, where pulling the
+        rake along its handle drags it: on the hand side of the head bar, centred within the
+        bar's span, and no deeper than the bar is wide (the square the bar sweeps first).
+        The rake's height is not looked at (:attr:`head_height` says whether it is low)."""
+        c, s = torch.cos(self.pose[..., 2]), torch.sin(self.pose[..., 2])
+        du, dv = toy[..., 0] - self.pose[..., 0], toy[..., 1] - self.pose[..., 1]
+        along, across = c * du + s * dv, -s * du + c * dv
+        half = RAKE.head_width / 2
+        return (along < 0) & (along > -2 * half) & (across.abs() < half)
+
     def at(self, index: torch.Tensor) -> "RakeState":
         """The states at time steps ``index`` (B, T) of a (B, T) batch."""
         return RakeState(
