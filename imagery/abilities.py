@@ -30,17 +30,31 @@ if TYPE_CHECKING:
     from .infant import Infant
     from .playground import Outcome
 
-__all__ = ["skill_outcomes", "posture4_solutions", "abilities", "TOOL_FAR"]
+__all__ = ["skill_outcomes", "posture4_solutions", "abilities", "perform", "pull_skills", "after_pulls", "TOOL_FAR"]
 
 TOOL_FAR = 4
 
 
-def _perform(infant: Infant, dmps: list[int], q: torch.Tensor, toy: torch.Tensor) -> Outcome:
+def perform(infant: Infant, dmps: list[int], q: torch.Tensor, toy: torch.Tensor) -> Outcome:
+    """Skills ``dmps`` executed as learnt (mean parameters, no motor noise) from arm
+    configurations ``q`` (B, 7) with the toy at ``toy`` (B, 2)."""
     return infant.playground.perform(infant.theta[torch.tensor(dmps, dtype=torch.long)], q, toy)
 
 
-def _pulls(infant: Infant) -> list[int]:
+def pull_skills(infant: Infant) -> list[int]:
+    """The DMPs of the infant's pull skills."""
     return [s.dmp for s in infant.skills if s.event == PULL]
+
+
+def after_pulls(infant: Infant, first: Outcome) -> torch.Tensor:
+    """(P, B, 2): where each of the infant's P pull skills, performed next from where ``first``
+    left the arm and the toy, leaves the toy (P = 0: no pull skill)."""
+    pulls = pull_skills(infant)
+    k = first.q_end.shape[0]
+    if not pulls:
+        return first.toy_end.new_zeros(0, k, 2)
+    second = perform(infant, [p for p in pulls for _ in range(k)], first.q_end.repeat(len(pulls), 1), first.toy_end.repeat(len(pulls), 1))
+    return second.toy_end.view(len(pulls), k, 2)
 
 
 def skill_outcomes(infant: Infant) -> list[dict]:
@@ -57,15 +71,10 @@ def skill_outcomes(infant: Infant) -> list[dict]:
     postures = torch.tensor(sorted(POSTURES)).repeat(n)  # skill-major: skill i, postures 1..4
     dmps = [s.dmp for s in skills for _ in POSTURES]
     toy0 = pg.toy_start.expand(len(dmps), 2)
-    first = _perform(infant, dmps, pg.posture(postures), toy0)
+    first = perform(infant, dmps, pg.posture(postures), toy0)
     events = detect(first.rollout, infant.config.events)
     within = retrieved(first.toy_end, pg.table.config)
-    pulls = _pulls(infant)
-    then = None
-    if pulls:
-        k = len(dmps)
-        second = _perform(infant, [p for p in pulls for _ in range(k)], first.q_end.repeat(len(pulls), 1), first.toy_end.repeat(len(pulls), 1))
-        then = retrieved(second.toy_end, pg.table.config).view(len(pulls), k).any(dim=0)
+    then = retrieved(after_pulls(infant, first), pg.table.config).any(dim=0) if pull_skills(infant) else None
     out = []
     for i, skill in enumerate(skills):
         per = {}
@@ -95,9 +104,9 @@ def posture4_solutions(infant: Infant) -> dict:
         return {"one_move": [], "two_moves": []}
     n = len(dmps)
     q4 = pg.posture(TOOL_FAR).expand(n, N_JOINTS)
-    first = _perform(infant, dmps, q4, pg.toy_start.expand(n, 2))
+    first = perform(infant, dmps, q4, pg.toy_start.expand(n, 2))
     alone = retrieved(first.toy_end, pg.table.config)
-    second = _perform(infant, [b for _ in dmps for b in dmps], first.q_end.repeat_interleave(n, 0), first.toy_end.repeat_interleave(n, 0))
+    second = perform(infant, [b for _ in dmps for b in dmps], first.q_end.repeat_interleave(n, 0), first.toy_end.repeat_interleave(n, 0))
     both = retrieved(second.toy_end, pg.table.config).view(n, n)
     pairs = [[a, b] for i, a in enumerate(dmps) for j, b in enumerate(dmps) if not bool(alone[i]) and bool(both[i, j])]
     return {"one_move": [a for i, a in enumerate(dmps) if bool(alone[i])], "two_moves": pairs}
@@ -106,15 +115,18 @@ def posture4_solutions(infant: Infant) -> dict:
 def abilities(infant: Infant) -> dict:
     """What the infant can do (JSON-able): its skills' outcomes, the solutions of situation 4, and
 
-    ``has_hook``: some skill leaves the toy, from posture 4, where one of its pull
-    skills then retrieves it (the two-step "hook, then retrieve" of the thesis);
+    ``hooks``: the first moves of its hooks, the non-pull skills that leave the toy, from
+    posture 4, where one of its pull skills then retrieves it (the two-step "hook, then
+    retrieve" of the thesis), in DMP order; ``has_hook``: it has one;
     ``one_move_posture4``: some single skill retrieves the toy from posture 4.
     """
     solutions = posture4_solutions(infant)
-    pulls = set(_pulls(infant))
+    pulls = set(pull_skills(infant))
+    hooks = sorted({a for a, b in solutions["two_moves"] if b in pulls and a not in pulls})
     return {
         "skills": skill_outcomes(infant),
         "posture4": solutions,
-        "has_hook": any(b in pulls and a not in pulls for a, b in solutions["two_moves"]),
+        "hooks": hooks,
+        "has_hook": bool(hooks),
         "one_move_posture4": bool(solutions["one_move"]),
     }

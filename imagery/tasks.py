@@ -33,7 +33,7 @@ from .world import Rollout, TableConfig
 if TYPE_CHECKING:
     from .vision import Camera
 
-__all__ = ["EventTask", "retrieved", "seen_retrieved"]
+__all__ = ["EventTask", "reach_gap", "retrieved", "seen_retrieved"]
 
 
 @dataclass(frozen=True)
@@ -52,10 +52,15 @@ class EventTask:
         return (~self.achieved(rollout)).float()
 
 
-def retrieved(toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
-    """(B,) bool: the toy at ``toy`` (B, 2) is within the infant's reach."""
+def reach_gap(toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
+    """(...,) how far (m) the toy at ``toy`` (..., 2) is outside the infant's reach (negative: within it)."""
     centre = torch.tensor(table.reach_centre, dtype=toy.dtype, device=toy.device)
-    return (toy - centre).norm(dim=-1) < table.reach_radius
+    return (toy - centre).norm(dim=-1) - table.reach_radius
+
+
+def retrieved(toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
+    """(...,) bool: the toy at ``toy`` (..., 2) is within the infant's reach."""
+    return reach_gap(toy, table) < 0
 
 
 def seen_retrieved(x: torch.Tensor, camera: Camera, table: TableConfig) -> torch.Tensor:
