@@ -3,7 +3,8 @@
 The model (docs/model.md) in rooms, data flowing one way:
 body (arm + rake, forward kinematics) -> world (table physics) -> vision (camera, PC)
 -> events (what is interesting) -> motor (DMPs, PI^BB) -> brain (C1..C4)
--> development (stage A) -> sequencing (stage B) -> experiment (simulations 1 and 2).
+-> development (stage A) -> sequencing (stage B) -> experiment (simulations 1 and 2);
+abilities and chain say what one infant's skills do and where its chain to a posture-4 success breaks.
 
 The differentiable arm (a skill's DMP parameters to the rake's path, without the
 table's physics) is :func:`rake_path`; the Gymnasium task is :mod:`imagery.envs`.
@@ -30,7 +31,7 @@ _EXPORTS = {
 #: The public modules, reachable as attributes after ``import imagery`` (``imagery.shipped.path(22)``),
 #: imported when first used like the names above.
 MODULES = (
-    "abilities", "ablation", "bench", "body", "brain", "checkpoint", "config", "demo", "development",
+    "abilities", "ablation", "bench", "body", "brain", "chain", "checkpoint", "config", "demo", "development",
     "environment", "envs", "events", "experiment", "files", "infant", "limits", "motor", "pictures", "playground",
     "provenance", "rollout", "sequencing", "shipped", "tasks", "threads", "validate", "vision", "workers", "world",
 )

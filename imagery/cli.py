@@ -236,7 +236,8 @@ def _parser() -> argparse.ArgumentParser:
 
     p = command("inspect", "print what an infant learnt",
                 "Its IM detectors, skills and their competence, rejected movements, what each skill does from "
-                "each posture, its C1 (affordance) and C2 (goal) maps and the training it had.")
+                "each posture, the stages of its chain to a posture-4 success and where that chain breaks (stage B "
+                "judged on a trained copy: docs/usage.md), its C1 (affordance) and C2 (goal) maps and the training it had.")
     p.add_argument("checkpoint", help="an infant's checkpoint (.safetensors)")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     imports(p)
@@ -408,12 +409,14 @@ def _save(infant: Infant, out: Path) -> bool:
 
 def _inspect(args: argparse.Namespace) -> int:
     from .abilities import abilities
+    from .chain import STAGES, chain
     from .infant import Infant
     from .world import POSTURES
 
     _import_modules(args.imports)
     infant = Infant.load(args.checkpoint)
-    summary = infant.summary() | {"abilities": abilities(infant)}
+    can = abilities(infant)
+    summary = infant.summary() | {"abilities": can, "chain": chain(infant, can)}
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
@@ -440,6 +443,11 @@ def _inspect(args: argparse.Namespace) -> int:
     print(f"  posture 4 in one move: {', '.join(f'DMP {d}' for d in four['one_move']) or 'none'}")
     print(f"  posture 4 in two moves: {', '.join(f'DMP {a} then {b}' for a, b in four['two_moves']) or 'none'}")
     print(f"  hook (then pull): {'yes' if can['has_hook'] else 'no'}")
+    links = summary["chain"]
+    print("  the chain to a posture-4 success (imagery.chain):")
+    for stage, meaning in STAGES.items():
+        print(f"    {'yes' if links['stages'][stage] else 'no ':3} {stage:12} {meaning}")
+    print(f"  where it breaks ({links['break']['code']}): {links['break']['sentence']}")
     _print_map("C1, affordance: each DMP's estimated success rate at its event from each posture (delta rule on targets in [0, 1]; a linear read-out, so values can stray outside [0, 1])",
                [f"DMP {d}" for d in range(len(summary["affordance"]["1"]))], {p: row for p, row in summary["affordance"].items()})
     events = list(summary["goals"]["1"])

@@ -147,6 +147,14 @@ class TrialResult:
                 counts["other sequence"] += 1
         return counts
 
+    def first_moves(self) -> dict[int, int]:
+        """How many trials began with each DMP: the skill chosen at the first attempt."""
+        counts: dict[int, int] = {}
+        for a in self.attempts:
+            if a.attempt == 1:
+                counts[a.dmp] = counts.get(a.dmp, 0) + 1
+        return dict(sorted(counts.items()))
+
     def to_dict(self) -> dict:
         return {
             "mode": self.mode, "child": self.child, "posture": self.posture, "trials": self.trials,

@@ -5,6 +5,8 @@ conditions), :mod:`~imagery.experiment.designs` (how infants are followed over t
 the registered :mod:`~imagery.experiment.cross_sectional` design below, and
 :mod:`~imagery.experiment.longitudinal`, one infant through every age), :mod:`~imagery.experiment.runner` (local worker processes or Dask, signals),
 :mod:`~imagery.experiment.storage` (the run folder, ``--resume``'s checks, the CSV files),
+:mod:`~imagery.experiment.statistics` also writes the funnel (``funnel.csv``: :data:`FUNNEL`, the
+chain from play to a posture-4 success, :mod:`imagery.chain`, stage by stage),
 :mod:`~imagery.experiment.lock` (one run at a time in a folder),
 :mod:`~imagery.experiment.statistics` (Wilson and bootstrap intervals); the figure is
 :func:`imagery.pictures.experiment_figure`.  Every public name is importable from here.
@@ -55,16 +57,16 @@ from .designs import DESIGNS, Design, design_of, register
 from .lock import LOCK_NAME, FolderInUse, locked
 from .longitudinal import CURVE_COLUMNS, Longitudinal, LongitudinalJob, onset_month, suddenness
 from .runner import SCHEDULER_TIMEOUT, ExperimentInterrupted, connect, run, run_job, worker_context
-from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS, onset_steps, summarise, wilson
-from .storage import (ResumeError, check_output_folder, check_record, finished, identify, prepare, record_digest, store, stored,
-                      write_steps, write_summary)
+from .statistics import FUNNEL, FUNNEL_COLUMNS, STEP_COLUMNS, SUMMARY_COLUMNS, funnel, onset_steps, summarise, wilson
+from .storage import (ResumeError, check_chain_abilities, check_first_moves, check_output_folder, check_record, finished, identify, prepare,
+                      record_digest, store, stored, write_steps, write_summary)
 
 __all__ = [
     "ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config",
     "Design", "DESIGNS", "design_of", "register", "Longitudinal", "LongitudinalJob", "CURVE_COLUMNS", "onset_month", "suddenness",
     "ExperimentInterrupted", "SCHEDULER_TIMEOUT", "connect", "run", "run_job", "worker_context",
     "LOCK_NAME", "FolderInUse", "locked",
-    "SUMMARY_COLUMNS", "STEP_COLUMNS", "onset_steps", "summarise", "wilson",
-    "ResumeError", "check_output_folder", "check_record", "finished", "identify", "prepare", "record_digest", "store", "stored",
+    "SUMMARY_COLUMNS", "STEP_COLUMNS", "FUNNEL", "FUNNEL_COLUMNS", "funnel", "onset_steps", "summarise", "wilson",
+    "ResumeError", "check_chain_abilities", "check_first_moves", "check_output_folder", "check_record", "finished", "identify", "prepare", "record_digest", "store", "stored",
     "write_steps", "write_summary",
 ]

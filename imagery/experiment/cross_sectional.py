@@ -1,16 +1,24 @@
 """The cross-sectional design (Rat-Fischer, O'Regan & Fagard 2012): a fresh infant per age
 (simulation 1) or per population (simulation 2), every condition trained afresh from the
-developed infant (:mod:`imagery.experiment`)."""
+developed infant (:mod:`imagery.experiment`).  Writes ``summary.csv``, ``steps.csv``, ``funnel.csv``
+(:data:`~imagery.experiment.statistics.FUNNEL`) and ``figure.png``."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .design import ExperimentConfig, Job, conditions, jobs
-from .designs import Design, checkpoint_bytes, register, train_and_test, write_figure
-from .statistics import onset_steps, summarise
+from .design import TRIALS_AGE, ExperimentConfig, Job, conditions, jobs
+from .designs import Design, chain_abilities, checkpoint_bytes, funnel_lines, register, train_and_test, write_figure
+from .statistics import FUNNEL_COLUMNS, FUNNEL_POSTURE, funnel, onset_steps, summarise
 
-__all__ = ["CrossSectional"]
+__all__ = ["CrossSectional", "funnel_entries"]
+
+
+def funnel_entries(records: list[dict]) -> list[dict]:
+    """:func:`~imagery.experiment.statistics.funnel`'s entries: each infant's abilities with each of its posture-4 results."""
+    return [{"simulation": r["simulation"], "age_months": r["age_months"] if r["simulation"] == "im" else TRIALS_AGE[x["training_trials"]],
+             "training_trials": x["training_trials"], "child": x["child"], "abilities": r["abilities"], "result": x}
+            for r in records for x in r["results"] if x["posture"] == FUNNEL_POSTURE]
 
 
 @register
@@ -40,10 +48,7 @@ class CrossSectional(Design):
         record = {
             "job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed,
             "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "results": results,
-            "abilities": {
-                "has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"],
-                "posture4": can["posture4"], "discarded": len(infant.discarded),
-            },
+            "abilities": chain_abilities(can) | {"posture4": can["posture4"], "discarded": len(infant.discarded)},
         }
         return record, data
 
@@ -58,12 +63,14 @@ class CrossSectional(Design):
 
     def finish(self, config: ExperimentConfig, out: Path, records: list[dict]) -> dict:
         from ..pictures import experiment_figure
-        from .storage import write_steps, write_summary
+        from .storage import write_csv, write_steps, write_summary
 
         table = summarise(config, records)
         steps = onset_steps(records)
-        wrote = [write_summary(out, table), write_steps(out, steps), write_figure(out / "figure.png", experiment_figure(table, tests=config.tests))]
-        return {"table": table, "steps": steps, "wrote": wrote}
+        chain = funnel(funnel_entries(records))
+        wrote = [write_summary(out, table), write_steps(out, steps), write_csv(out / "funnel.csv", FUNNEL_COLUMNS, chain),
+                 write_figure(out / "figure.png", experiment_figure(table, tests=config.tests))]
+        return {"table": table, "steps": steps, "funnel": chain, "wrote": wrote}
 
     def describe(self, outcome: dict) -> list[str]:
         lines = ["success: share of the test trials that retrieved the toy, pooled over the n infants x their tests; "
@@ -75,4 +82,4 @@ class CrossSectional(Design):
         lines.append("simulation 1, posture 4: step in success from one age to the next (95% bootstrap interval over infants)")
         for r in outcome["steps"]:
             lines.append(f"  {r['child']:9} {r['from_months']}->{r['to_months']} months: {r['step']:+.2f}  [{r['ci_low']:+.2f}, {r['ci_high']:+.2f}]")
-        return lines
+        return lines + funnel_lines(outcome["funnel"])

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from ..infant import Infant
     from .design import ExperimentConfig, Job
 
-__all__ = ["Design", "DESIGNS", "register", "design_of", "train_and_test", "checkpoint_bytes", "write_figure"]
+__all__ = ["Design", "DESIGNS", "register", "design_of", "train_and_test", "chain_abilities", "funnel_lines", "checkpoint_bytes", "write_figure"]
 
 
 class Design:
@@ -72,15 +72,43 @@ def design_of(config: ExperimentConfig) -> Design:
 
 def train_and_test(subject: Infant, child: str, posture: int, trials: int, tests: int) -> dict:
     """One condition of a design: train ``subject`` (itself) for ``trials``, then test a copy of it
-    ``tests`` times, so that a test never teaches: {"successes", "tests", "paths"}.  An infant
-    whose play found no event has nothing to train and fails every test."""
+    ``tests`` times, so that a test never teaches: {"successes", "tests", "paths", "first_moves"}
+    (``first_moves``: how many test trials began with each DMP, keyed by the DMP as text, as
+    JSON has it).  An infant whose play found no event has nothing to train and fails every
+    test, with no first moves."""
     from .. import sequencing
 
     if not subject.skills:
-        return {"successes": 0, "tests": tests, "paths": dict.fromkeys(sequencing.PATHS, 0)}
+        return {"successes": 0, "tests": tests, "paths": dict.fromkeys(sequencing.PATHS, 0), "first_moves": {}}
     sequencing.train(subject, child, posture, trials)
     outcome = sequencing.evaluate(subject.copy(), child, posture, tests)
-    return {"successes": outcome.successes, "tests": outcome.trials, "paths": outcome.paths()}
+    return {"successes": outcome.successes, "tests": outcome.trials, "paths": outcome.paths(),
+            "first_moves": {str(dmp): n for dmp, n in outcome.first_moves().items()}}
+
+
+def chain_abilities(can: dict) -> dict:
+    """What a results record keeps of an infant's abilities (:func:`imagery.abilities.abilities`):
+    ``has_hook``, ``one_move_posture4``, the ``hooks``' first moves and the chain's ``stages``
+    (:data:`imagery.chain.STAGES`)."""
+    from ..chain import stages
+
+    return {"has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"], "hooks": list(can["hooks"]), "stages": stages(can)}
+
+
+def funnel_lines(rows: list[dict]) -> list[str]:
+    """The lines ``imagery experiment`` prints of ``funnel.csv``'s rows (:data:`~imagery.experiment.statistics.FUNNEL`)."""
+    def share(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    lines = ["funnel, posture 4: share of the infants at each stage of the chain (imagery.chain); among hook owners, the share of "
+             "their test trials starting with a hook and succeeding (columns: docs/usage.md, funnel.csv)",
+             f"{'simulation':10} {'age':>4} {'trials':>6} {'child':9} {'n':>3} {'pull@1':>6} {'event@4':>7} {'act-S':>5} {'hook':>5} "
+             f"{'1-move':>6} {'owners':>6} {'first':>5} {'success':>7}"]
+    for r in rows:
+        lines.append(f"{r['simulation']:10} {r['age_months']:>4} {r['training_trials']:>6} {r['child']:9} {r['n_infants']:>3} "
+                     f"{r['pull_from_1']:>6.2f} {r['event_from_4']:>7.2f} {r['action_s']:>5.2f} {r['hook']:>5.2f} {r['one_move']:>6.2f} "
+                     f"{r['owners']:>6} {share(r['owners_hook_first']):>5} {share(r['owners_success']):>7}")
+    return lines
 
 
 def checkpoint_bytes(infant: Infant, name: str) -> bytes:

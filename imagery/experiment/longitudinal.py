@@ -29,7 +29,8 @@ Outputs: ``curves.csv`` (:data:`CURVE_COLUMNS`, one row per infant, age, posture
 child), ``infants.csv`` (per infant and child at posture 4: the onset month and the
 suddenness), ``suddenness.csv`` (per hypothesis and child: the mean suddenness with a
 bootstrap interval over infants, the onsets), ``means.csv`` (the population's success
-per age, as ``summary.csv`` has it) and ``figure.png`` (the individual curves).
+per age, as ``summary.csv`` has it), ``funnel.csv`` (the chain's stages per age and child,
+:data:`~imagery.experiment.statistics.FUNNEL`) and ``figure.png`` (the individual curves).
 """
 
 from __future__ import annotations
@@ -41,15 +42,15 @@ from typing import TYPE_CHECKING
 
 from ..validate import is_integer, same
 from .design import CHILDREN, POSTURES, SIMULATIONS, TRIALS_AGE, ExperimentConfig, Job, infant_seed
-from .designs import Design, checkpoint_bytes, register, train_and_test, write_figure
-from .statistics import bootstrap_mean, wilson
+from .designs import Design, chain_abilities, checkpoint_bytes, funnel_lines, register, train_and_test, write_figure
+from .statistics import FUNNEL_COLUMNS, FUNNEL_POSTURE, bootstrap_mean, funnel, wilson
 
 if TYPE_CHECKING:
     from ..infant import Infant
 
 __all__ = [
     "Longitudinal", "LongitudinalJob", "CURVE_COLUMNS", "INFANT_COLUMNS", "SUDDENNESS_COLUMNS", "MEAN_COLUMNS",
-    "ONSET_RATE", "ONSET_POSTURE", "onset_month", "suddenness", "curves", "per_infant", "summary", "means",
+    "ONSET_RATE", "ONSET_POSTURE", "onset_month", "suddenness", "curves", "per_infant", "summary", "means", "funnel_entries",
 ]
 
 CURVE_COLUMNS = ("infant", "hypothesis", "age_months", "posture", "child", "successes", "tests")
@@ -181,6 +182,16 @@ def means(records: list[dict]) -> list[dict]:
     return rows
 
 
+def funnel_entries(records: list[dict]) -> list[dict]:
+    """:func:`~imagery.experiment.statistics.funnel`'s entries: each infant's abilities at each age with its posture-4 results there."""
+    entries = []
+    for r in records:
+        able = {a["age_months"]: a for a in r["abilities"]}
+        entries += [{"simulation": r["simulation"], "age_months": x["age_months"], "training_trials": x["training_trials"], "child": x["child"],
+                     "abilities": able[x["age_months"]], "result": x} for x in r["results"] if x["posture"] == FUNNEL_POSTURE]
+    return entries
+
+
 @register
 class Longitudinal(Design):
     """IM and planning maturation, each infant followed through every age."""
@@ -216,8 +227,7 @@ class Longitudinal(Design):
             if job.simulation == "im" and step:
                 infant.mature(age)
             can = abilities(infant)
-            able.append({"age_months": age, "skills": [s.event for s in infant.skills],
-                         "has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"]})
+            able.append({"age_months": age, "skills": [s.event for s in infant.skills]} | chain_abilities(can))
             for child in CHILDREN:
                 for posture in POSTURES:
                     subject = self._practising(infant, practised.get((child, posture)) if keep else None, job.simulation)
@@ -247,7 +257,7 @@ class Longitudinal(Design):
 
     def check_results(self, path: Path, record: dict, config: ExperimentConfig, job: Job) -> dict:
         from ..events import EVENTS
-        from .storage import ResumeError, check_header
+        from .storage import ResumeError, check_chain_abilities, check_first_moves, check_header
 
         record = check_header(path, record, config, job)
 
@@ -275,8 +285,13 @@ class Longitudinal(Design):
                 raise bad(f"results[{i}]: successes {x['successes']!r} of tests {x['tests']!r}; this run tests {config.tests} times")
         able = record.get("abilities")
         if not isinstance(able, list) or [a.get("age_months") if isinstance(a, dict) else None for a in able] != [a for a, _ in ages] \
-                or any(not isinstance(a.get("has_hook"), bool) or not all(e in EVENTS for e in a.get("skills", [None])) for a in able):
+                or any(not isinstance(a.get("skills"), list) or not all(e in EVENTS for e in a["skills"]) for a in able):
             raise bad("abilities must give, for each age, its skills and whether it has a hook")
+        for i, a in enumerate(able):
+            check_chain_abilities(a, f"abilities[{i}]", bad)
+        skilled = {a["age_months"]: bool(a["skills"]) for a in able}
+        for i, x in enumerate(results):
+            check_first_moves(x, f"results[{i}]", bad, skilled[x["age_months"]])
         return record
 
     def finish(self, config: ExperimentConfig, out: Path, records: list[dict]) -> dict:
@@ -287,14 +302,16 @@ class Longitudinal(Design):
         infants = per_infant(rows)
         table = summary(infants)
         population = means(records)
+        chain = funnel(funnel_entries(records))
         wrote = [
             write_csv(out / "curves.csv", CURVE_COLUMNS, rows),
             write_csv(out / "infants.csv", INFANT_COLUMNS, infants),
             write_csv(out / "suddenness.csv", SUDDENNESS_COLUMNS, table),
             write_csv(out / "means.csv", MEAN_COLUMNS, population),
+            write_csv(out / "funnel.csv", FUNNEL_COLUMNS, chain),
             write_figure(out / "figure.png", longitudinal_figure(rows)),
         ]
-        return {"table": table, "curves": rows, "infants": infants, "means": population, "wrote": wrote}
+        return {"table": table, "curves": rows, "infants": infants, "means": population, "funnel": chain, "wrote": wrote}
 
     def describe(self, outcome: dict) -> list[str]:
         def number(x: float | None, form: str) -> str:
@@ -307,4 +324,4 @@ class Longitudinal(Design):
             interval = f"[{number(r['ci_low'], '.2f')}, {number(r['ci_high'], '.2f')}]"
             lines.append(f"{r['hypothesis']:10} {r['child']:9} {r['n_infants']:>4} {r['n_rising']:>6} {number(r['suddenness'], '.2f'):>10}  "
                          f"{interval:13} {r['n_onset']:>5} {number(r['median_onset_months'], 'g'):>6}")
-        return lines
+        return lines + funnel_lines(outcome["funnel"])

@@ -3,12 +3,14 @@ success from one age to the next with bootstrap intervals over infants."""
 
 from __future__ import annotations
 
+from ..chain import STAGES
 from ..config import AGES
 from ..events import EVENTS
+from ..sequencing import PATHS
 from ..validate import integer
 from .design import CHILDREN, SIMULATIONS, TRIALS_AGE, ExperimentConfig
 
-__all__ = ["SUMMARY_COLUMNS", "STEP_COLUMNS", "bootstrap_mean", "onset_steps", "summarise", "wilson"]
+__all__ = ["SUMMARY_COLUMNS", "STEP_COLUMNS", "FUNNEL", "FUNNEL_COLUMNS", "FUNNEL_POSTURE", "bootstrap_mean", "funnel", "onset_steps", "summarise", "wilson"]
 
 SUMMARY_COLUMNS = (
     "simulation", "age_months", "im_detectors", "training_trials", "child", "posture",
@@ -126,3 +128,66 @@ def onset_steps(records: list[dict], posture: int = 4, draws: int = 2000, seed: 
                 "n_from": len(x), "n_to": len(y),
             })
     return rows
+
+
+
+#: The posture the funnel follows: the tool far from the toy (situation 4).
+FUNNEL_POSTURE = 4
+
+
+def _owners_path(path: str) -> str:
+    return f"owners_{path.replace(' ', '_')}"
+
+
+#: ``funnel.csv`` (:func:`funnel`), one row per simulation, age (training level) and child: each column and its meaning.
+FUNNEL = {
+    "simulation": "im (simulation 1) or planning (simulation 2)",
+    "age_months": "the infants' age (simulation 2: the age its training level stands for)",
+    "training_trials": "the condition's training trials (stage B)",
+    "child": "reactive or planning",
+    "n_infants": "infants in the row",
+    **{stage: f"share of the infants at this stage of the chain: {meaning} (imagery.chain.STAGES)" for stage, meaning in STAGES.items()},
+    "owners": "the infants owning a hook (hook true)",
+    "owners_hook_first": "hook owners: share of their posture-4 test trials whose first move is one of their hooks' first moves",
+    "owners_success": "hook owners: share of their posture-4 test trials that retrieved the toy",
+    **{_owners_path(path): f"hook owners: share of their posture-4 test trials that retrieved the toy by the path '{path}' "
+       "(imagery.sequencing.PATHS; these add up to owners_success)" for path in PATHS},
+}
+FUNNEL_COLUMNS = tuple(FUNNEL)
+
+
+def funnel(entries: list[dict]) -> list[dict]:
+    """The rows of ``funnel.csv`` (:data:`FUNNEL`) from one entry per infant and condition at
+    :data:`FUNNEL_POSTURE`: {simulation, age_months, training_trials, child, abilities (the
+    record's, with ``stages`` and ``hooks``), result (the condition's, with ``successes``,
+    ``tests``, ``paths`` and ``first_moves``)}.  The hook owners' shares pool their test
+    trials (None where a row has no hook owner)."""
+    rows: dict[tuple, dict] = {}
+    for e in entries:
+        key = (e["simulation"], e["age_months"], e["training_trials"], e["child"])
+        row = rows.setdefault(key, {"n": 0, "stages": dict.fromkeys(STAGES, 0), "owners": 0, "tests": 0, "first": 0, "successes": 0,
+                                    "paths": dict.fromkeys(PATHS, 0)})
+        can, result = e["abilities"], e["result"]
+        row["n"] += 1
+        for stage in STAGES:
+            row["stages"][stage] += bool(can["stages"][stage])
+        if can["stages"]["hook"]:
+            row["owners"] += 1
+            row["tests"] += result["tests"]
+            row["first"] += sum(result["first_moves"].get(str(a), 0) for a in can["hooks"])
+            row["successes"] += result["successes"]
+            for path in PATHS:
+                row["paths"][path] += result["paths"].get(path, 0)
+    order = {s: i for i, s in enumerate(SIMULATIONS)}
+    table = []
+    for key in sorted(rows, key=lambda k: (order[k[0]], k[1], k[2], CHILDREN.index(k[3]))):
+        row = rows[key]
+
+        def share(count: int) -> float | None:
+            return round(count / row["tests"], 4) if row["tests"] else None
+
+        table.append(dict(zip(FUNNEL_COLUMNS[:5], (*key, row["n"])))
+                     | {stage: round(count / row["n"], 4) for stage, count in row["stages"].items()}
+                     | {"owners": row["owners"], "owners_hook_first": share(row["first"]), "owners_success": share(row["successes"])}
+                     | {_owners_path(path): share(n) for path, n in row["paths"].items()})
+    return table

@@ -29,7 +29,7 @@ from ..validate import integer, is_integer, same
 from .design import ExperimentConfig, Job, conditions, dump_toml, load_config
 from .statistics import STEP_COLUMNS, SUMMARY_COLUMNS
 
-__all__ = ["ResumeError", "check_output_folder", "check_header", "check_record", "finished", "identify", "prepare", "record_digest",
+__all__ = ["ResumeError", "check_output_folder", "check_header", "check_record", "check_chain_abilities", "check_first_moves", "finished", "identify", "prepare", "record_digest",
            "store", "stored", "write_csv", "write_steps", "write_summary"]
 
 #: The key of a results file's content hash (:func:`record_digest`).
@@ -139,6 +139,40 @@ def check_header(path: Path, record: Any, config: ExperimentConfig, job: Job) ->
     return record
 
 
+def check_chain_abilities(abilities: Any, where: str, bad: Callable[[str], ResumeError]) -> None:
+    """An infant's abilities as a results record keeps them (:func:`~imagery.experiment.designs.chain_abilities`),
+    validated as if hostile: ``has_hook`` and ``one_move_posture4`` true or false, ``hooks`` distinct
+    DMPs (some exactly when ``has_hook``), ``stages`` every stage of :data:`imagery.chain.STAGES`, true
+    or false, agreeing with the rest (an action-S is a hook and an event from posture 4)."""
+    from ..chain import STAGES
+    from ..infant import N_DMPS
+
+    if not isinstance(abilities, dict) or any(not isinstance(abilities.get(k), bool) for k in ("has_hook", "one_move_posture4")):
+        raise bad(f"{where} must be an object whose has_hook and one_move_posture4 are true or false, got {show(abilities)}")
+    hooks = abilities.get("hooks")
+    if not (isinstance(hooks, list) and all(is_integer(a, 0, N_DMPS - 1) for a in hooks) and len(set(hooks)) == len(hooks)
+            and bool(hooks) == abilities["has_hook"]):
+        raise bad(f"{where}.hooks must list distinct DMPs 0..{N_DMPS - 1}, some exactly when has_hook is true, got {show(hooks)}")
+    stages = abilities.get("stages")
+    if not (isinstance(stages, dict) and set(stages) == set(STAGES) and all(isinstance(v, bool) for v in stages.values())):
+        raise bad(f"{where}.stages must give each of {', '.join(STAGES)} as true or false, got {show(stages)}")
+    if (stages["hook"], stages["one_move"]) != (abilities["has_hook"], abilities["one_move_posture4"]) \
+            or (stages["action_s"] and not (stages["hook"] and stages["event_from_4"])):
+        raise bad(f"{where}.stages disagree with has_hook, one_move_posture4 or each other (an action_s is a hook and an event_from_4), got {show(stages)}")
+
+
+def check_first_moves(result: dict, where: str, bad: Callable[[str], ResumeError], has_skills: bool) -> None:
+    """A condition's ``first_moves`` (:func:`~imagery.experiment.designs.train_and_test`), validated as if
+    hostile: test trials counted by the DMP (as text) of their first move, one per test trial (none
+    for an infant without skills, which is never tested)."""
+    from ..infant import N_DMPS
+
+    moves, tests = result.get("first_moves"), result["tests"] if has_skills else 0
+    if not (isinstance(moves, dict) and all(isinstance(k, str) and k.isdecimal() and str(int(k)) == k and int(k) < N_DMPS
+                                            and is_integer(n, 1, tests) for k, n in moves.items()) and sum(moves.values()) == tests):
+        raise bad(f"{where}.first_moves must count its {tests} test trials by the DMP (0..{N_DMPS - 1}, as text) of their first move, got {show(moves)}")
+
+
 def check_record(path: Path, record: Any, config: ExperimentConfig, job: Job) -> dict:
     """A cross-sectional results file's record, validated as if hostile: every key the experiment
     uses, by type, range and consistency with ``job`` and ``config``.  Extra keys are allowed
@@ -169,9 +203,9 @@ def check_record(path: Path, record: Any, config: ExperimentConfig, job: Job) ->
         if not (isinstance(paths, dict) and all(isinstance(k, str) and is_integer(v, 0, config.tests) for k, v in paths.items())
                 and sum(paths.values()) <= result["successes"]):
             raise bad(f"{where}.paths must count at most its {result['successes']} successes by path, got {show(paths)}")
-    abilities = record.get("abilities")
-    if not isinstance(abilities, dict) or any(not isinstance(abilities.get(k), bool) for k in ("has_hook", "one_move_posture4")):
-        raise bad(f"abilities must be an object whose has_hook and one_move_posture4 are true or false, got {show(abilities)}")
+        # funnel counts test trials by their first move, and infants by the chain's stages.
+        check_first_moves(result, where, bad, bool(record["skills"]))
+    check_chain_abilities(record.get("abilities"), "abilities", bad)
     return record
 
 

@@ -1,0 +1,221 @@
+"""The chain from play to a posture-4 success: which of its stages an infant owns, and where it breaks.
+
+The seed's claim (Figure 7.8a): "if the outcome of action-S [from situation 4] is similar
+to the tool use situation 1, the system should exhibit action-P after this".  For one
+developed infant, its skills executed as learnt (:mod:`imagery.abilities`: mean
+parameters, no motor noise), the chain's stages (:data:`STAGES`) are
+
+- ``pull_from_1``: some pull skill retrieves the toy from posture 1 (the tool behind it);
+- ``event_from_4``: some interaction (non-pull) skill causes its own event from posture 4;
+- ``action_s``: some hook's first move causes its own event from posture 4: the seed's action-S;
+- ``hook``: some hook (``abilities()["has_hook"]``): a non-pull skill that alone does not
+  retrieve from posture 4, after which one of the infant's pull skills does;
+- ``one_move``: some single skill retrieves from posture 4 (``one_move_posture4``).
+
+:func:`why` names the first place the chain breaks (:data:`BREAKS`, in the order of the
+chain): no pull; no skill reaches the toy from 4; for the event-causing skill closest
+to working, the state it leaves (the rake lifted, the toy outside the pocket, the pull's
+stroke too short from there); then stage B, on a copy: the hook never chosen by the
+reactive child after the default training, or the second step not imagined by the
+planning child's C3.  The infant passed in is never changed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
+
+import torch
+
+from .abilities import TOOL_FAR, abilities, after_pulls, perform
+from .body import RAKE
+from .events import PULL
+from .playground import N_JOINTS
+from .tasks import reach_gap
+
+if TYPE_CHECKING:
+    from .infant import Infant
+    from .world import TableConfig
+
+__all__ = ["STAGES", "BREAKS", "Break", "stages", "own_event_from_4", "in_pocket", "why", "chain"]
+
+#: The stages of the chain, by name: what an infant owns at each (its skills as learnt).
+STAGES = {
+    "pull_from_1": "some pull skill retrieves the toy from posture 1 (the tool behind the toy)",
+    "event_from_4": "some interaction (non-pull) skill causes its own event from posture 4",
+    "action_s": "some hook's first move causes its own event from posture 4 (the seed's action-S)",
+    "hook": "some hook: a non-pull skill that alone does not retrieve from posture 4, after which one of its pull skills retrieves",
+    "one_move": "some single skill retrieves the toy from posture 4",
+}
+
+#: Where a chain breaks, by code: the issue's name of each break, in the order of the chain.
+BREAKS = {
+    "no-pull": "no pull",
+    "no-event-from-4": "no skill reaches the toy from 4",
+    "one-move-only": "the skills reaching the toy from 4 retrieve it alone",
+    "rake-lifted": "the rake left lifted",
+    "outside-pocket": "the toy left outside the pocket",
+    "stroke-short": "the pull's stroke too short from there",
+    "hook-not-chosen": "the hook never chosen",
+    "not-imagined": "the second step not imagined",
+    "holds": "the chain holds",
+}
+
+
+@dataclass(frozen=True)
+class Break:
+    """Where one infant's chain breaks: a code of :data:`BREAKS` and one sentence saying why."""
+
+    code: str
+    sentence: str
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _dmps(found: list[int]) -> str:
+    return ", ".join(f"DMP {d}" for d in found)
+
+
+def own_event_from_4(can: dict) -> list[int]:
+    """The interaction (non-pull) skills of ``can`` (:func:`imagery.abilities.abilities`) that
+    cause their own event from posture 4, in the infant's skill order."""
+    return [s["dmp"] for s in can["skills"] if s["event"] != PULL and s["postures"][str(TOOL_FAR)]["event"] == s["event"]]
+
+
+def stages(can: dict) -> dict[str, bool]:
+    """The stages (:data:`STAGES`) an infant owns, from its abilities ``can`` (:func:`imagery.abilities.abilities`)."""
+    causing = set(own_event_from_4(can))
+    return {
+        "pull_from_1": any(s["event"] == PULL and s["postures"]["1"]["retrieved"] for s in can["skills"]),
+        "event_from_4": bool(causing),
+        "action_s": any(a in causing for a in can["hooks"]),
+        "hook": bool(can["has_hook"]),
+        "one_move": bool(can["one_move_posture4"]),
+    }
+
+
+def in_pocket(pose: torch.Tensor, toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
+    """(...,) bool: the toy at ``toy`` (..., 2) is where a pull along the handle drags it, for
+    planar rake poses ``pose`` (..., 3) (:attr:`imagery.world.RakeState.pose`).
+
+    A pull moves the rake towards the hand, along its handle; what the head bar then sweeps
+    is the strip on the hand side of the bar, as wide as the bar, widened by the toy's
+    radius (a toy whose centre is beyond the bar's end by less than that is still caught).
+    So, in the head's frame (``along`` the handle from the hand to the head, ``across`` it
+    along the bar), the toy is in the pocket when it is on the hand side of the bar
+    (``along < 0``) and within ``RAKE.head_width / 2 + toy_radius`` of the handle's line.
+    """
+    along, across = _head_frame(pose, toy)
+    return (along < 0) & (across.abs() <= RAKE.head_width / 2 + table.toy_radius)
+
+
+def _head_frame(pose: torch.Tensor, toy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The toy's coordinates in the rake head's frame: (along the handle, hand to head; along the bar)."""
+    ru, rv = toy[..., 0] - pose[..., 0], toy[..., 1] - pose[..., 1]
+    c, s = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
+    return c * ru + s * rv, -s * ru + c * rv
+
+
+def _defaults(trials: int | None, tests: int | None) -> tuple[int, int]:
+    """Stage B's default training and tests: the experiment's (:class:`~imagery.experiment.ExperimentConfig`)."""
+    from .experiment.design import ExperimentConfig
+
+    config = ExperimentConfig()
+    return (config.im_training_trials if trials is None else trials), (config.tests if tests is None else tests)
+
+
+def why(infant: Infant, can: dict | None = None, trials: int | None = None, tests: int | None = None) -> Break:
+    """Where ``infant``'s chain breaks first (:data:`BREAKS`), and why, in one sentence.
+
+    ``can``: its :func:`~imagery.abilities.abilities`, where already computed.  Stage B is
+    judged on a copy: trained for ``trials`` (default: the experiment's
+    ``im_training_trials``) as a reactive child on posture 4, then tested ``tests`` times
+    (default: the experiment's ``tests``); and on C3, read-only.
+    """
+    can = abilities(infant) if can is None else can
+    owns = stages(can)
+    outcomes = {s["dmp"]: s for s in can["skills"]}
+    pulls = [d for d, s in outcomes.items() if s["event"] == PULL]
+    if not owns["pull_from_1"]:
+        if not pulls:
+            return Break("no-pull", "no pull: it has no pull skill, so nothing retrieves the toy even with the rake behind it (posture 1)")
+        verb = "do not retrieve" if len(pulls) > 1 else "does not retrieve"
+        return Break("no-pull", f"no pull: its pull skill{'s' if len(pulls) > 1 else ''} ({_dmps(pulls)}) {verb} the toy from posture 1")
+    causing = own_event_from_4(can)
+    if not causing:
+        interactions = [s for s in can["skills"] if s["event"] != PULL]
+        what = (f"none of its {len(interactions)} interaction skills ({', '.join(s['event'] for s in interactions)}) causes its own event there"
+                if interactions else "it has no interaction skill")
+        return Break("no-event-from-4", f"no skill reaches the toy from 4: {what}")
+    if not owns["action_s"]:
+        return _physical(infant, can, causing)
+    return _stage_b(infant, can, pulls, *_defaults(trials, tests))
+
+
+def _physical(infant: Infant, can: dict, causing: list[int]) -> Break:
+    """The state the event-causing skill closest to working (its toy nearest the reach zone
+    after a pull) leaves from posture 4: the rake lifted, the toy outside the pocket, or a
+    pull that falls short."""
+    pg = infant.playground
+    table = pg.table.config
+    first4 = set(can["posture4"]["one_move"])
+    candidates = [d for d in causing if d not in first4]
+    if not candidates:
+        return Break("one-move-only", f"{BREAKS['one-move-only']}: {_dmps(causing)} cause their event from posture 4 and retrieve the "
+                     "toy alone, a one-move solution; no skill leaves it for a pull")
+    n = len(candidates)
+    first = perform(infant, candidates, pg.posture(TOOL_FAR).expand(n, N_JOINTS), pg.toy_start.expand(n, 2))
+    gaps = reach_gap(after_pulls(infant, first), table)  # (P, n): how far each pull leaves the toy outside reach
+    best, pull = gaps.min(dim=0)
+    i = int(best.argmin())
+    event_of = {s["dmp"]: s["event"] for s in can["skills"]}
+    dmp, gap = candidates[i], float(best[i])
+    state = pg.table.rake_state(first.q_end[i])
+    where = f"after DMP {dmp} ({event_of[dmp]}) from posture 4"
+    ends = f"the best pull then leaves the toy {100 * gap:.1f} cm outside reach"
+    if float(state.head_height) > table.contact_height:
+        return Break("rake-lifted", f"the rake left lifted: {where} the head bar's lowest point is {100 * float(state.head_height):.1f} cm above "
+                     f"the table, above the toy's top ({100 * table.contact_height:.1f} cm), so a pull passes over the toy; {ends}")
+    if not bool(in_pocket(state.pose, first.toy_end[i], table)):
+        along, across = (float(x) for x in _head_frame(state.pose, first.toy_end[i]))
+        side = "beyond the head bar" if along >= 0 else f"{100 * (abs(across) - RAKE.head_width / 2):.1f} cm past the head bar's end"
+        return Break("outside-pocket", f"the toy left outside the pocket: {where} the toy is {side}, not on the hand side within the bar's "
+                     f"half-width plus its radius, so a pull along the handle does not drag it; {ends}")
+    pulls = [d for d, e in event_of.items() if e == PULL]
+    return Break("stroke-short", f"the pull's stroke too short from there: {where} the toy is in the pocket and the rake low, but the "
+                 f"best pull (DMP {pulls[int(pull[i])]}) leaves it {100 * gap:.1f} cm outside reach")
+
+
+def _stage_b(infant: Infant, can: dict, pulls: list[int], trials: int, tests: int) -> Break:
+    """Stage B of an infant that owns an action-S hook: is a hook chosen, is its second step imagined?"""
+    from . import sequencing
+
+    hooks = can["hooks"]
+    trained = infant.copy()
+    sequencing.train(trained, "reactive", TOOL_FAR, trials)
+    firsts = sequencing.evaluate(trained, "reactive", TOOL_FAR, tests).first_moves()
+    chosen = sum(firsts.get(a, 0) for a in hooks)
+    if chosen == 0:
+        started = ", ".join(f"DMP {d} ({n})" for d, n in firsts.items())
+        return Break("hook-not-chosen", f"the hook never chosen: after {trials} training trials as a reactive child on posture 4, none of its "
+                     f"{tests} test trials starts with a hook's first move ({_dmps(hooks)}); they start with {started}")
+    planner = sequencing.PlanningChild(infant)
+    pg = infant.playground
+    pairs = torch.tensor([(a, p) for a in hooks for p in pulls], dtype=torch.long)
+    x4 = pg.posture_view(TOOL_FAR).expand(len(pairs), -1)
+    imagined = planner.rewarding(planner.imagine(planner.imagine(x4, pairs[:, 0]), pairs[:, 1]))
+    hooked = f"chosen first in {chosen} of {tests} test trials"
+    if not bool(imagined.any()):
+        return Break("not-imagined", f"the second step not imagined: its hook is {hooked}, but C3 imagines that a pull after the hook's "
+                     f"first move ({_dmps(hooks)}) from posture 4 does not bring the toy within reach")
+    a, p = (int(x) for x in pairs[int(imagined.float().argmax())])
+    return Break("holds", f"the chain holds: its hook is {hooked}, and the planning child imagines DMP {a} then the pull DMP {p} "
+                 "retrieving the toy from posture 4")
+
+
+def chain(infant: Infant, can: dict | None = None, trials: int | None = None, tests: int | None = None) -> dict:
+    """The chain of one infant (JSON-able): its ``stages`` (:data:`STAGES`), its ``hooks``' first
+    moves and where it breaks (``break``: :func:`why`'s code and sentence)."""
+    can = abilities(infant) if can is None else can
+    return {"stages": stages(can), "hooks": list(can["hooks"]), "break": why(infant, can, trials, tests).to_dict()}
