@@ -1,0 +1,244 @@
+"""The chain from play to a posture-4 success (imagery.chain): each stage and each break on constructed infants.
+
+Every infant here is the developed seed-0 infant (``_infants.fresh``, its maps) given
+constructed skills instead of its own: straight reaches solved by inverse kinematics from
+the postures (``place_rake``), so that what each does is the table's real physics and does
+not depend on what stage A happens to learn.  The pull moves the rake head 12 cm towards the
+body from posture 1; the sweeps go from posture 4 to the left of the toy, the handle pushing
+it (an interaction skill causing its own event), and leave it where the test needs it.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import pytest
+import torch
+
+import _infants
+from imagery import chain
+from imagery.abilities import TOOL_FAR, abilities
+from imagery.development import Skill
+from imagery.events import EVENTS, PULL, detect
+from imagery.motor.dmp import fit_dmp, pack_parameters
+from imagery.world import place_rake
+
+#: Where each constructed sweep puts the rake head's centre from posture 4 (table u, v).
+SWEEPS = {
+    "action_s": (0.42, -0.02),  # the toy pushed left into the pocket, within the pull's stroke
+    "short": (0.42, 0.04),  # pushed further left, in the pocket, beyond the pull's stroke
+    "outside": (0.39, -0.16),  # the head bar passes in front of the toy: it ends beyond the bar
+    "one_move": (0.39, -0.12),  # pushed left and towards the body, into reach
+}
+
+
+def _reach(start: torch.Tensor, targets: list[tuple[float, float]], height: float | None = None) -> torch.Tensor:
+    pg = _infants.fresh().playground
+    q = start.double()
+    n = len(targets)
+    extra = {} if height is None else {"height": height}
+    return place_rake(torch.tensor(targets, dtype=torch.float64), q[None, None].expand(n, 1, 7), pg.arm,
+                      anchor=q[None].expand(n, 7), iterations=300, **extra).float()
+
+
+def _straight(start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
+    """A skill that goes straight (in joint space) from ``start`` to ``end``: offset goal, no shape weights."""
+    theta = torch.zeros(35)
+    theta[:7] = end - start
+    return theta
+
+
+@lru_cache(maxsize=None)
+def moves() -> dict[str, torch.Tensor]:
+    """The constructed skills' parameters, by name (solved once per process)."""
+    pg = _infants.fresh().playground
+    q1, q4 = pg.posture(1), pg.posture(TOOL_FAR)
+    out = {"pull": _straight(q1, _reach(q1, [(0.36, -0.15)])[0]), "still": torch.zeros(35)}
+    ends = _reach(q4, list(SWEEPS.values()))
+    out |= {name: _straight(q4, end) for name, end in zip(SWEEPS, ends)}
+    # Lifted: the "short" sweep in the first 30 % of the movement, then the head raised to 7 cm.
+    high = _reach(ends[1], [SWEEPS["short"]], height=0.07)[0]
+    t = torch.linspace(0, 1, pg.dmp.n_steps + 1)[:, None]
+
+    def smooth(s: torch.Tensor) -> torch.Tensor:
+        s = s.clamp(0, 1)
+        return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+    demo = q4 + smooth(t / 0.3) * (ends[1] - q4) + smooth((t - 0.3) / 0.7) * (high - ends[1])
+    goal, weights = fit_dmp(pg.dmp, demo)
+    out["lifted"] = pack_parameters(goal - q4, weights)
+    return out
+
+
+def _event_from_4(infant, theta: torch.Tensor) -> str:
+    pg = infant.playground
+    outcome = pg.perform(theta[None], pg.posture(TOOL_FAR)[None])
+    found = int(detect(outcome.rollout, infant.config.events)[0])
+    assert found >= 0, "a constructed sweep no longer moves the toy 5 cm from posture 4"
+    return EVENTS[found]
+
+
+def constructed(*names: str, own_pull: bool = False):
+    """The seed-0 infant with the constructed skills ``names`` (on DMPs it never used): "pull",
+    "still" (holds still, labelled towards-left) and the sweeps, each labelled with the event it
+    causes from posture 4; ``own_pull``: with its own pull skill (learnt in stage A) too."""
+    infant = _infants.fresh()
+    free = (~infant.taken).nonzero().flatten().tolist()
+    assert len(free) >= len(names), f"the reference infant leaves {len(free)} DMPs free, these need {len(names)}"
+    skills = [infant.skill(PULL)] if own_pull else []
+    for dmp, name in zip(free, names):
+        theta = moves()[name]
+        infant.theta[dmp] = theta
+        event = PULL if name == "pull" else ("towards-left" if name == "still" else _event_from_4(infant, theta))
+        assert name in ("pull", "still") or event != PULL, f"the {name} sweep pulls"
+        skills.append(Skill(dmp, event, 0.0, 1, 0, (0.0,) * 4))
+    infant.taken[torch.tensor(free[: len(names)])] = True
+    _infants.keep_skills(infant, skills)
+    return infant, {s.event if own_pull and i == 0 else names[i - own_pull]: s.dmp for i, s in enumerate(skills)}
+
+
+def _teach_c1(infant, preferred: int, others: list[int]) -> None:
+    """C1 affords ``preferred`` at posture 4, not ``others``: the reactive child's first choice there."""
+    x4 = infant.playground.posture_view(TOOL_FAR)
+    infant.affordance.learn(x4, preferred, 1.0, repeats=50)
+    for dmp in others:
+        infant.affordance.learn(x4, dmp, 0.0, repeats=50)
+
+
+def _teach_c3(infant, hook: int, pull: int) -> None:
+    """C3 sees the hook's real outcome from posture 4, and the pull's from there."""
+    pg = infant.playground
+    first = pg.perform(infant.theta[hook][None], pg.posture(TOOL_FAR)[None])
+    second = pg.perform(infant.theta[pull][None], first.q_end, first.toy_end)
+    infant.imagery.learn(pg.posture_view(TOOL_FAR), hook, first.seen_after[0], repeats=50)
+    infant.imagery.learn(first.seen_after[0], pull, second.seen_after[0], repeats=50)
+
+
+def _why(infant) -> chain.Break:
+    found = chain.why(infant)
+    assert found.code in chain.BREAKS and found.sentence.startswith(chain.BREAKS[found.code] + ":"), found
+    return found
+
+
+# -- the pocket --------------------------------------------------------------------------
+
+
+def test_the_pocket_is_the_hand_side_of_the_head_bar():
+    infant = _infants.fresh()
+    pg = infant.playground
+    table = pg.table.config
+    toy = pg.toy_start
+    pose1, pose4 = pg.table.rake_state(pg.posture(1)).pose, pg.table.rake_state(pg.posture(TOOL_FAR)).pose
+    assert bool(chain.in_pocket(pose1, toy, table))  # posture 1: the toy between handle and head
+    assert not bool(chain.in_pocket(pose4, toy, table))  # posture 4: the head far to its right
+    # Beyond the head bar (away from the hand): not dragged by a pull.
+    ahead = pose1[:2] + 0.05 * torch.stack([torch.cos(pose1[2]), torch.sin(pose1[2])])
+    assert not bool(chain.in_pocket(pose1, ahead, table))
+    # Batched, like the rest of the package.
+    assert chain.in_pocket(torch.stack([pose1, pose4]), toy.expand(2, 2), table).tolist() == [True, False]
+
+
+# -- the stages --------------------------------------------------------------------------
+
+
+def test_an_action_s_infant_owns_every_stage_but_one_move():
+    infant, dmps = constructed("pull", "action_s")
+    can = abilities(infant)
+    assert chain.stages(can) == {"pull_from_1": True, "event_from_4": True, "action_s": True, "hook": True, "one_move": False}
+    assert can["hooks"] == [dmps["action_s"]] and chain.own_event_from_4(can) == [dmps["action_s"]]
+
+
+def test_a_hook_that_causes_no_event_is_a_hook_but_no_action_s():
+    infant, hook = _infants.with_constructed_hook()
+    can = abilities(infant)
+    assert can["hooks"] == [hook]
+    assert chain.stages(can) == {"pull_from_1": True, "event_from_4": False, "action_s": False, "hook": True, "one_move": False}
+
+
+def test_a_sweep_into_reach_is_a_one_move_solution():
+    infant, dmps = constructed("pull", "one_move")
+    can = abilities(infant)
+    owns = chain.stages(can)
+    assert owns["one_move"] and owns["event_from_4"] and not owns["action_s"]
+    found = _why(infant)
+    assert found.code == "one-move-only" and f"DMP {dmps['one_move']}" in found.sentence
+
+
+# -- where the chain breaks ---------------------------------------------------------------
+
+
+def test_no_pull_skill():
+    infant, _ = constructed("action_s")
+    assert not chain.stages(abilities(infant))["pull_from_1"]
+    found = _why(infant)
+    assert found.code == "no-pull" and "no pull skill" in found.sentence
+
+
+def test_a_pull_that_holds_still_does_not_retrieve_from_posture_1():
+    infant, dmps = constructed("still", "action_s")
+    infant.skills = [Skill(dmps["still"], PULL, 0.0, 1, 0, (0.0,) * 4)] + [s for s in infant.skills if s.dmp != dmps["still"]]
+    found = _why(infant)
+    assert found.code == "no-pull" and f"(DMP {dmps['still']}) does not retrieve" in found.sentence
+
+
+def test_no_interaction_skill_causes_its_event_from_posture_4():
+    infant, _ = constructed("pull", "still")
+    owns = chain.stages(abilities(infant))
+    assert owns["pull_from_1"] and not owns["event_from_4"]
+    found = _why(infant)
+    assert found.code == "no-event-from-4" and "towards-left" in found.sentence
+
+
+def test_the_rake_left_lifted():
+    """The sweep then a lift to 7 cm: the infant's own pull (stage A's) then misses the toy."""
+    infant, dmps = constructed("lifted", own_pull=True)
+    owns = chain.stages(abilities(infant))
+    assert owns["pull_from_1"] and owns["event_from_4"] and not owns["hook"], "the lifted sweep no longer defeats the own pull"
+    found = _why(infant)
+    assert found.code == "rake-lifted", found
+    assert f"DMP {dmps['lifted']}" in found.sentence and "above the toy's top" in found.sentence
+
+
+@pytest.mark.parametrize("sweep, code", [("outside", "outside-pocket"), ("short", "stroke-short")])
+def test_the_state_an_event_causing_skill_leaves(sweep, code):
+    infant, dmps = constructed("pull", sweep)
+    owns = chain.stages(abilities(infant))
+    assert owns["pull_from_1"] and owns["event_from_4"] and not owns["hook"]
+    found = _why(infant)
+    assert found.code == code, found
+    assert f"DMP {dmps[sweep]}" in found.sentence and "cm outside reach" in found.sentence
+
+
+def test_the_event_causing_skill_closest_to_working_is_judged():
+    """Of a sweep left outside the pocket and one whose pull falls short, the nearer miss is named."""
+    infant, dmps = constructed("pull", "outside", "short")
+    assert _why(infant).code == "stroke-short"
+
+
+def test_the_hook_never_chosen():
+    infant, dmps = constructed("pull", "action_s")
+    _teach_c1(infant, dmps["pull"], [dmps["action_s"]])
+    found = _why(infant)
+    assert found.code == "hook-not-chosen", found
+    assert f"they start with DMP {dmps['pull']} (10)" in found.sentence
+
+
+def test_the_second_step_not_imagined():
+    infant, dmps = constructed("pull", "action_s")
+    _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
+    found = _why(infant)
+    assert found.code == "not-imagined", found
+
+
+def test_the_chain_holds_and_why_changes_nothing():
+    infant, dmps = constructed("pull", "action_s")
+    _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
+    _teach_c3(infant, dmps["action_s"], dmps["pull"])
+    before = (infant.q.state_dict(), infant.generator.get_state(), list(infant.training), infant.affordance.state_dict())
+    report = chain.chain(infant)
+    assert report["break"]["code"] == "holds", report
+    assert report["hooks"] == [dmps["action_s"]] and report["stages"]["action_s"]
+    after = (infant.q.state_dict(), infant.generator.get_state(), list(infant.training), infant.affordance.state_dict())
+    torch.testing.assert_close(after[0], before[0], rtol=0, atol=0)
+    assert torch.equal(after[1], before[1]) and after[2] == before[2]
+    torch.testing.assert_close(after[3], before[3], rtol=0, atol=0)
