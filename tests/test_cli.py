@@ -126,6 +126,21 @@ def test_inspect_json(checkpoint, capsys):
     assert len({s["dmp"] for s in summary["skills"]}) == len(summary["skills"])  # one DMP per skill
 
 
+def test_inspect_says_where_the_chain_breaks(checkpoint, capsys):
+    """The stages of the chain and its break (imagery.chain), in JSON and in text, as the library has them."""
+    from imagery import chain
+
+    expected = chain.chain(Infant.load(checkpoint))
+    code, out, err = cli(["inspect", checkpoint, "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["chain"] == expected
+    code, out, err = cli(["inspect", checkpoint], capsys)
+    assert code == 0, err
+    for stage, owned in expected["stages"].items():
+        assert re.search(rf"{'yes' if owned else 'no'}\s+{stage}\s", out), stage
+    assert f"where it breaks ({expected['break']['code']}): {expected['break']['sentence']}" in out
+
+
 def test_inspect_text(checkpoint, capsys):
     code, out, err = cli(["inspect", checkpoint], capsys)
     assert code == 0, err
@@ -632,6 +647,14 @@ RECORD_DAMAGE = {
     "abilities-a-list": (lambda r: r.update(abilities=[1]), "abilities must be"),
     "hook-a-string": (lambda r: r.update(abilities={"has_hook": "yes"}), "abilities must be"),
     "paths-beyond-successes": (lambda r: r["results"][0].update(paths={"one move": r["results"][0]["successes"] + 1}), "results[0].paths"),
+    # what funnel.csv reads
+    "no-first-moves": (lambda r: r["results"][0].pop("first_moves"), "results[0].first_moves"),
+    "first-moves-miscounted": (lambda r: r["results"][0].update(first_moves={"0": 99}), "results[0].first_moves"),
+    "first-move-not-a-dmp": (lambda r: r["results"][0].update(first_moves={"x": 1}), "results[0].first_moves"),
+    "no-stages": (lambda r: r["abilities"].pop("stages"), "abilities.stages"),
+    "stage-not-a-bool": (lambda r: r["abilities"]["stages"].update(hook=1), "abilities.stages"),
+    "stages-disagree": (lambda r: r["abilities"]["stages"].update(hook=not r["abilities"]["has_hook"]), "abilities.stages disagree"),
+    "hooks-not-dmps": (lambda r: r["abilities"].update(hooks=["x"]), "abilities.hooks"),
 }
 
 

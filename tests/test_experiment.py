@@ -70,7 +70,7 @@ def quick(tmp_path_factory):
 def test_quick_run_succeeds_and_writes_its_files(quick):
     out, code = quick
     assert code == 0
-    for name in ("summary.csv", "figure.png", "config.toml"):
+    for name in ("summary.csv", "funnel.csv", "figure.png", "config.toml"):
         assert (out / name).is_file(), name
     assert (out / "checkpoints").is_dir() and (out / "results").is_dir()
     leftovers = [str(p.relative_to(out)) for p in out.rglob(".*")]
@@ -111,6 +111,48 @@ def test_quick_summary_rates_and_intervals(quick):
         assert n == config.infants * config.tests, row
         assert float(row["success_rate"]) == pytest.approx(successes / n, abs=5e-5), row  # written to 4 decimals
         assert (float(row["ci_low"]), float(row["ci_high"])) == pytest.approx(wilson(successes, n), abs=1e-4), row
+
+
+def test_quick_funnel_agrees_with_the_records(quick):
+    """funnel.csv: one row per simulation, age (level) and child, its shares recounted from the results files."""
+    from imagery import chain
+    from imagery.abilities import abilities
+    from imagery.experiment import FUNNEL_COLUMNS
+
+    out, _ = quick
+    columns, rows = _rows(out / "funnel.csv")
+    assert tuple(columns) == FUNNEL_COLUMNS
+    config = quick_config()
+    expected = {("im", age, config.im_training_trials, c) for age in config.ages for c in CHILDREN}
+    expected |= {("planning", TRIALS_AGE[t], t, c) for t in config.training_levels for c in CHILDREN}
+    assert {(r["simulation"], int(r["age_months"]), int(r["training_trials"]), r["child"]) for r in rows} == expected
+    records = [json.loads(p.read_text()) for p in sorted((out / "results").iterdir())]
+    for row in rows:
+        group = [(rec, x) for rec in records for x in rec["results"] if rec["simulation"] == row["simulation"] and x["posture"] == 4
+                 and x["child"] == row["child"] and x["training_trials"] == int(row["training_trials"])
+                 and (rec["simulation"] == "planning" or rec["age_months"] == int(row["age_months"]))]
+        assert int(row["n_infants"]) == len(group) == config.infants
+        for stage in chain.STAGES:
+            assert float(row[stage]) == pytest.approx(sum(rec["abilities"]["stages"][stage] for rec, _ in group) / len(group))
+        owners = [(rec, x) for rec, x in group if rec["abilities"]["has_hook"]]
+        assert int(row["owners"]) == len(owners)
+        if not owners:
+            assert row["owners_hook_first"] == row["owners_success"] == ""
+            continue
+        tests = sum(x["tests"] for _, x in owners)
+        first = sum(x["first_moves"].get(str(a), 0) for rec, x in owners for a in rec["abilities"]["hooks"])
+        assert float(row["owners_hook_first"]) == pytest.approx(first / tests, abs=1e-4)
+        assert float(row["owners_success"]) == pytest.approx(sum(x["successes"] for _, x in owners) / tests, abs=1e-4)
+        by_path = sum(float(row[f"owners_{p.replace(' ', '_')}"]) for p in ("one move", "hook then pull", "other sequence"))
+        assert by_path == pytest.approx(float(row["owners_success"]), abs=1e-3)
+    # Each test trial has one first move; the stages are the chain's of the infant itself.
+    for rec in records:
+        for x in rec["results"]:
+            assert sum(x["first_moves"].values()) == (x["tests"] if rec["skills"] else 0)
+    first = records[0]
+    infant = Infant.load(out / "checkpoints" / f"{first['job']}.safetensors")
+    can = abilities(infant)
+    assert first["abilities"]["stages"] == chain.stages(can) and first["abilities"]["hooks"] == can["hooks"]
 
 
 def test_quick_figure_is_a_png(quick):
