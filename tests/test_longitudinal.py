@@ -168,8 +168,12 @@ def test_the_longitudinal_run_writes_the_curves_and_agrees_with_the_cross_sectio
     assert cells == {(h, a, c, p) for h, ages in (("im", (14, 18)), ("planning", (12, 16))) for a in ages
                      for c in ("reactive", "planning") for p in (1, 4)}
     assert len(rows) == len(cells) and all(r["infant"] == "0" and r["tests"] == "2" for r in rows)
-    for name in ("infants.csv", "suddenness.csv", "means.csv", "figure.png"):
+    for name in ("infants.csv", "suddenness.csv", "means.csv", "funnel.csv", "figure.png"):
         assert (out / name).stat().st_size > 0, name
+    with open(out / "funnel.csv", newline="") as f:  # posture 4 only: one row per hypothesis, age and child, one infant each
+        funnel = list(csv.DictReader(f))
+    assert {(r["simulation"], int(r["age_months"]), r["child"]) for r in funnel} == {(h, a, c) for h, a, c, p in cells if p == 4}
+    assert all(r["n_infants"] == "1" for r in funnel)
     # The IM infant starts as the cross-sectional 14-month infant of its index ...
     im, planning = _json(out, "im-14to18m-000"), _json(out, "planning-12to16m-000")
     first = {(x["child"], x["posture"]): x["successes"] for x in im["results"] if x["age_months"] == 14}
@@ -189,6 +193,24 @@ def test_a_longitudinal_run_resumes_keeping_every_infant(runs, capsys):
     assert main(["experiment", "--config", str(out / "config.toml"), "--out", str(out), "--resume", "--workers", "1", "--no-progress"]) == 0
     assert "0 infants developed and tested in this run, 2 reused from an earlier run (--resume)" in capsys.readouterr().out
     assert (out / "curves.csv").read_bytes() == before
+
+
+def test_a_longitudinal_resume_refuses_corrupt_first_moves(runs, tmp_path, capsys):
+    import shutil
+
+    from imagery.experiment import record_digest
+
+    folder, _, _ = runs
+    out = shutil.copytree(folder / "long", tmp_path / "long")
+    path = out / "results" / "im-14to18m-000.json"
+    record = json.loads(path.read_text())
+    record["results"][0]["first_moves"] = {"0": 99}
+    record["abilities"][0].pop("stages")
+    path.write_text(json.dumps(record | {"record_sha256": record_digest(record)}))
+    capsys.readouterr()
+    assert main(["experiment", "--config", str(out / "config.toml"), "--out", str(out), "--resume", "--workers", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "im-14to18m-000.json" in err and "abilities[0].stages" in err
 
 
 def test_an_unknown_design_is_refused_in_one_line(tmp_path, capsys):
