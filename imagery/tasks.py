@@ -13,7 +13,9 @@ stage reads it from here:
     It scores a stage-B trial and guards stage A's extra DMPs.
 :func:`seen_retrieved`
     Seen retrieval: the toy *looks* within reach in a PC situation, seen or
-    imagined (an imagined situation has no physics behind it).  It is the
+    imagined (an imagined situation has no physics behind it): wherever the
+    camera's view leaves it may be, it is within reach, so a toy seen retrieved
+    is retrieved (tests/test_belief.py).  It is the
     toy-related reward of stage B (docs/model.md, "Stage B").
 
 To reward something else (a new event definition, another reach zone), change it
@@ -54,12 +56,22 @@ class EventTask:
 
 def retrieved(toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
     """(B,) bool: the toy at ``toy`` (B, 2) is within the infant's reach."""
-    centre = torch.tensor(table.reach_centre, dtype=toy.dtype, device=toy.device)
-    return (toy - centre).norm(dim=-1) < table.reach_radius
+    return _from_reach_centre(toy, table) < table.reach_radius
 
 
 def seen_retrieved(x: torch.Tensor, camera: Camera, table: TableConfig) -> torch.Tensor:
-    """(B,) bool: the toy looks within reach in situations ``x`` (B, n_pc), seen or imagined;
-    False where no toy is seen (``camera`` is the :class:`~imagery.vision.Camera` that made them)."""
-    toy = camera.locate_toy(x)
-    return retrieved(toy, table) & torch.isfinite(toy).all(-1)
+    """(B,) bool: the toy looks within reach in situations ``x`` (B, n_pc), seen or imagined
+    (``camera`` is the :class:`~imagery.vision.Camera` that made them): every place where the
+    toy may be, given what the camera shows (:meth:`~imagery.vision.Camera.toy_region`, within
+    :attr:`~imagery.vision.CameraConfig.localisation_error` of the rectangle it returns), is
+    within reach.  False where no toy is seen."""
+    low, high = camera.toy_region(x)
+    # The farthest point of the rectangle from the reach centre is one of its corners.
+    corners = torch.stack([torch.stack([u, v], -1) for u in (low[:, 0], high[:, 0]) for v in (low[:, 1], high[:, 1])], 1)
+    farthest = _from_reach_centre(corners, table).amax(-1) + camera.config.localisation_error
+    return farthest < table.reach_radius  # NaN (no toy seen) compares False
+
+
+def _from_reach_centre(points: torch.Tensor, table: TableConfig) -> torch.Tensor:
+    """Distances (...) of table points ``points`` (..., 2) from the reach zone's centre."""
+    return (points - torch.tensor(table.reach_centre, dtype=points.dtype, device=points.device)).norm(dim=-1)

@@ -69,6 +69,16 @@ class CameraConfig:
     #: A pixel is red (green) when its red (green) channel exceeds both others by this much.
     colour_margin: float = 0.3
     arm_radius: float = 0.025
+    #: How far (m) the toy :meth:`Camera.locate_toy` finds may be from the real one: the infant
+    #: believes the toy within reach only when every place this close to where it sees it is
+    #: (:func:`imagery.tasks.seen_retrieved`), so the camera never reports a retrieval the table
+    #: does not have.  The PC's cells are 8 cm and the toy 6 cm wide: a toy wholly inside one cell
+    #: looks the same anywhere within 1 cm of its centre, and the 1 cm pixels add their edges.
+    #: Measured at the defaults over the 50,421 end states of stages A and B of 20 infants
+    #: (tests/test_belief.py): at most 1.98 cm for a toy wholly in view.  The price: a toy
+    #: retrieved by less than this is not seen retrieved (1,033 of those 3,878 end states, 12 of
+    #: stage B's 35; with 0, 525 false retrievals, 4 in stage B).  Remeasure it with another grid.
+    localisation_error: float = 0.022
 
     def __post_init__(self) -> None:
         if not isinstance(self.view, tuple) or len(self.view) != 4:
@@ -143,6 +153,12 @@ class Camera:
         self._cell_centres = (centres + self.pixels[cell // 2 - 1 :: cell, cell // 2 - 1 :: cell].reshape(g * g, 2)) / 2
         kernel = torch.tensor([0.25, 0.5, 0.25])
         self._blur = (kernel[:, None] * kernel[None, :]).expand(2, 1, 3, 3).contiguous()
+        # The blur along one axis of the grid, zero-padded as perceive's, as a (g, g) matrix, and its
+        # inverse (the blur is separable): locate_toy undoes it.  Its eigenvalues are
+        # 0.5 + 0.5 cos(k pi / (g + 1)) > 0, so it is invertible at every grid.
+        blur = sum(torch.diag(torch.full((g - abs(k),), w, dtype=torch.float64), k) for k, w in ((-1, 0.25), (0, 0.5), (1, 0.25)))
+        self._unblur = torch.linalg.inv(blur).float()
+        self._cell_size = torch.tensor([(u1 - u0) / g, (v1 - v0) / g])
         # Each colour's population norm: the toy's share of the PC's activity, the rake the rest.
         self._colour_norms = config.pc_norm * torch.tensor([math.sqrt(config.toy_share), math.sqrt(1.0 - config.toy_share)])[:, None]
 
@@ -207,17 +223,39 @@ class Camera:
 
     def locate_toy(self, pc: torch.Tensor) -> torch.Tensor:
         """Where the toy looks to be (B, 2), from the red half of PC vectors (B, n_pc): the
-        centroid of the red cells' centres weighted by their activity.  Works on
-        imagined situations as on seen ones; NaN where no toy is seen: a seen toy's red
-        half has norm ``pc_norm * sqrt(toy_share)``, and a situation with less than half
-        of it (an imagined average of outcomes most of which lost the toy from view)
-        shows no toy, rather than one at the centroid of a faint trace."""
+        centroid of the red cells' centres weighted by their masses before the receptive
+        fields' blur (undone here: the zero-padded blur loses a quarter of a border cell's
+        mass per axis, which pulled a toy near the view's edge up to 3.3 cm inwards).  Works on
+        imagined situations as on seen ones (masses below 0 count as 0); NaN where no toy is
+        seen: a seen toy's red half has norm ``pc_norm * sqrt(toy_share)``, and a situation with
+        less than half of it (an imagined average of outcomes most of which lost the toy from
+        view) shows no toy, rather than one at the centroid of a faint trace."""
         g = self.config.grid
         red = pc.reshape(-1, 2, g * g)[:, 0].clamp_min(0)
-        centres = self._cell_centres.to(red)
-        mass = red.sum(-1, keepdim=True)
-        seen = red.norm(dim=-1, keepdim=True) >= 0.5 * self._colour_norms[0].to(red)
-        return torch.where(seen, red @ centres / mass.clamp_min(1e-12), torch.full_like(red[:, :2], float("nan")))
+        unblur = self._unblur.to(red)
+        mass = (unblur @ red.reshape(-1, g, g) @ unblur.T).clamp_min(0).flatten(1)
+        total = mass.sum(-1, keepdim=True)
+        seen = (red.norm(dim=-1, keepdim=True) >= 0.5 * self._colour_norms[0].to(red)) & (total > 0)
+        centroid = mass @ self._cell_centres.to(red) / total.clamp_min(1e-12)
+        return torch.where(seen, centroid, torch.full_like(red[:, :2], float("nan")))
+
+    def toy_region(self, pc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Where the toy's centre may be, given PC vectors (B, n_pc): within
+        :attr:`CameraConfig.localisation_error` of the rectangle from ``low`` to ``high`` (each
+        (B, 2), NaN where no toy is seen).  It is the located toy, except beside the view's edge:
+        a toy the edge cuts puts all its red into the border cells (it is narrower than a cell),
+        so it is located at their centre whether it is wholly in view or mostly beyond the edge.
+        A toy located within half a cell and the error of an edge may therefore be anywhere out
+        to a toy's radius beyond that edge (a toy pushed off the view's left edge looked 6 cm
+        nearer than it was)."""
+        toy = self.locate_toy(pc)
+        u0, u1, v0, v1 = self.config.view
+        first, last = torch.tensor([u0, v0]).to(toy), torch.tensor([u1, v1]).to(toy)
+        zone = self._cell_size.to(toy) / 2 + self.config.localisation_error
+        beyond = self.table.toy_radius
+        low = torch.where(toy - first < zone, first - beyond, toy)
+        high = torch.where(last - toy < zone, last + beyond, toy)
+        return low, high
 
     @one_thread
     def see(self, q: torch.Tensor, toy: torch.Tensor) -> torch.Tensor:
