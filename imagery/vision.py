@@ -74,10 +74,12 @@ class CameraConfig:
     #: (:func:`imagery.tasks.seen_retrieved`), so the camera never reports a retrieval the table
     #: does not have.  The PC's cells are 8 cm and the toy 6 cm wide: a toy wholly inside one cell
     #: looks the same anywhere within 1 cm of its centre, and the 1 cm pixels add their edges.
-    #: Measured at the defaults over the 50,421 end states of stages A and B of 20 infants
-    #: (tests/test_belief.py): at most 1.98 cm for a toy wholly in view.  The price: a toy
-    #: retrieved by less than this is not seen retrieved (1,033 of those 3,878 end states, 12 of
-    #: stage B's 35; with 0, 525 false retrievals, 4 in stage B).  Remeasure it with another grid.
+    #: Measured at the defaults: at most 2.13 cm over a 2 mm sweep of every place wholly in view
+    #: (tests/test_belief.py sweeps every 5 mm), 1.98 cm over the 50,421 end states of stages A and
+    #: B of 20 infants.  With 0 those end states held 525 false retrievals (4 in stage B); with
+    #: 2.2 cm none, and a toy retrieved by less than it is not seen retrieved: 1,281 of their 3,878
+    #: retrievals (12 of stage B's 35, a pull that retrieves by 3 mm), and the planning child's
+    #: posture-1 successes fell from 130 to 114 of 200.  Remeasure it with another grid or view.
     localisation_error: float = 0.022
 
     def __post_init__(self) -> None:
