@@ -38,6 +38,9 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "c3-all": ("C3 learns every competence rollout", {"development": {"c3_learns": "successes"}}),
     "reach": ("toy one pull event out of reach (0.39 m)", {"table": {"reach_radius": 0.32}}),
     "familiarity": ("C3 trusts only close likeness (0.3)", {"sequencing": {"familiarity": 0.6}}),
+    "keep-best": ("PI^BB keeps the best-tested mean", {"development": {"keep_best": False}}),
+    "extra-pulls": ("the guard judges tool-far postures only; pulls relearnt", {"development": {"extra_pulls": False}}),
+    "camera-bound": ("believed retrieved only beyond the camera's 2.2 cm error", {"camera": {"localisation_error": 0.0}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {
@@ -45,6 +48,7 @@ ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "temperature-0.3": ("a softmax temperature of 0.3 (default 0.1)", {"sequencing": {"temperature": 0.3}}),
     "no-affordance": ("C1 left out of action selection (weight 0, default 1)", {"sequencing": {"affordance_weight": 0.0}}),
     "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
+    "re-aimed": ("extra DMPs started from the skill, re-aimed", {"development": {"extra_dmp_start": "re-aimed"}}),
 }
 AGES = (14, 18, 22)
 LEVELS = (0, 10)

@@ -32,12 +32,13 @@ from .body import RAKE
 from .events import PULL
 from .playground import N_JOINTS
 from .tasks import reach_gap
+from .world import head_frame
 
 if TYPE_CHECKING:
     from .infant import Infant
     from .world import TableConfig
 
-__all__ = ["STAGES", "BREAKS", "Break", "stages", "own_event_from_4", "in_pocket", "why", "chain"]
+__all__ = ["STAGES", "BREAKS", "Break", "stages", "own_event_from_4", "why", "chain"]
 
 #: The stages of the chain, by name: what an infant owns at each (its skills as learnt).
 STAGES = {
@@ -93,28 +94,6 @@ def stages(can: dict) -> dict[str, bool]:
         "hook": bool(can["has_hook"]),
         "one_move": bool(can["one_move_posture4"]),
     }
-
-
-def in_pocket(pose: torch.Tensor, toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
-    """(...,) bool: the toy at ``toy`` (..., 2) is where a pull along the handle drags it, for
-    planar rake poses ``pose`` (..., 3) (:attr:`imagery.world.RakeState.pose`).
-
-    A pull moves the rake towards the hand, along its handle; what the head bar then sweeps
-    is the strip on the hand side of the bar, as wide as the bar, widened by the toy's
-    radius (a toy whose centre is beyond the bar's end by less than that is still caught).
-    So, in the head's frame (``along`` the handle from the hand to the head, ``across`` it
-    along the bar), the toy is in the pocket when it is on the hand side of the bar
-    (``along < 0``) and within ``RAKE.head_width / 2 + toy_radius`` of the handle's line.
-    """
-    along, across = _head_frame(pose, toy)
-    return (along < 0) & (across.abs() <= RAKE.head_width / 2 + table.toy_radius)
-
-
-def _head_frame(pose: torch.Tensor, toy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The toy's coordinates in the rake head's frame: (along the handle, hand to head; along the bar)."""
-    ru, rv = toy[..., 0] - pose[..., 0], toy[..., 1] - pose[..., 1]
-    c, s = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
-    return c * ru + s * rv, -s * ru + c * rv
 
 
 def _defaults(trials: int | None, tests: int | None) -> tuple[int, int]:
@@ -177,8 +156,8 @@ def _physical(infant: Infant, can: dict, causing: list[int]) -> Break:
     if float(state.head_height) > table.contact_height:
         return Break("rake-lifted", f"the rake left lifted: {where} the head bar's lowest point is {100 * float(state.head_height):.1f} cm above "
                      f"the table, above the toy's top ({100 * table.contact_height:.1f} cm), so a pull passes over the toy; {ends}")
-    if not bool(in_pocket(state.pose, first.toy_end[i], table)):
-        along, across = (float(x) for x in _head_frame(state.pose, first.toy_end[i]))
+    if not bool(state.holds(first.toy_end[i], table.toy_radius)):
+        along, across = (float(x) for x in head_frame(state.pose, first.toy_end[i]))
         side = "beyond the head bar" if along >= 0 else f"{100 * (abs(across) - RAKE.head_width / 2):.1f} cm past the head bar's end"
         return Break("outside-pocket", f"the toy left outside the pocket: {where} the toy is {side}, not on the hand side within the bar's "
                      f"half-width plus its radius, so a pull along the handle does not drag it; {ends}")

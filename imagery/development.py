@@ -10,7 +10,8 @@ Exploration
     events never found are reported as missing skills.
 Learning
     Up to ``epochs`` epochs, stopping once competence changes by less than
-    ``min_competence_change``.  Each epoch draws 10 PI^BB samples around the mean
+    ``min_competence_change``; the skill keeps the epoch's mean that tested best
+    (``keep_best``).  Each epoch draws 10 PI^BB samples around the mean
     for each of the 4 postures (40 samples, one batched rollout) and makes one
     PI^BB update over them (cost 0 if the skill's event happened, else 1); C1 is
     then trained 10 times per posture with the teaching signal successes / 10.
@@ -83,23 +84,30 @@ class DevelopmentConfig:
     #: low.  False: an acquired event is never learnt again (the earlier reading).
     extra_dmps: bool = True
     #: docs/model.md's guard on the extra DMPs: an extra DMP never keeps a movement that
-    #: brings the toy within reach from a posture where the toy is not in the rake's pocket
-    #: (:meth:`~imagery.world.RakeState.holds`): that would be a one-move solution of a
-    #: tool-far situation.  Pulling the composite of rake and toy (the toy in the pocket)
-    #: is what a pull is, so a pull may be learnt again where the first one fails.
-    #: A guarded relearn is discarded and recorded (Infant.discarded).
+    #: would be a one-move solution of a tool-far situation.  A guarded relearn is discarded
+    #: and recorded (Infant.discarded).
     guard_extra_dmps: bool = True
+    #: What the guard calls a one-move solution.  True: a movement that brings the toy within
+    #: reach from a posture where the toy is not in the rake's pocket
+    #: (:meth:`~imagery.world.RakeState.holds`); pulling the composite of rake and toy is what
+    #: a pull is, so a pull may be learnt again where the first one fails.  False (the
+    #: earlier reading): any movement that brings the toy within reach from where it was
+    #: learnt, and never a pull.
+    extra_pulls: bool = True
     #: PI^BB's mean hops between postures' solutions (binary costs average the successes of
     #: every posture): True keeps the epoch's mean whose competence test was best (the
     #: movement that worked best), False the last one (the earlier reading).
     keep_best: bool = True
-    #: How an extra DMP starts (docs/model.md, "Extra DMPs"): "re-aimed", the infant's skill
-    #: for the event, its goals moved by the joint offset from the posture where it is
-    #: unknown to the posture where it works best (the same movement, started by bringing
-    #: the tool to where the skill is known to work); or "free", a free DMP's own random
-    #: parameters (the earlier reading).  Only with offset goals: an absolute goal already
-    #: ends in the same place from every posture.
-    extra_dmp_start: str = "re-aimed"
+    #: How an extra DMP starts (docs/model.md, "Extra DMPs"): "free", a free DMP's own random
+    #: parameters; or "re-aimed", the infant's skill for the event with its goal offsets
+    #: moved by the joint offset from the posture where it is unknown to the posture where
+    #: it works best (the same movement, started by bringing the tool to where it is known
+    #: to work; offset goals only: an absolute goal already ends in the same place from every
+    #: posture).  Re-aimed, 22-month infants (seeds 100-119) own an interaction skill causing
+    #: its own event from posture 4 in 17 of 20 instead of 13, a hook in 5 instead of 4, an
+    #: action-S hook in 2 instead of 3 and a one-move solution in 5 instead of 2: an
+    #: alternative in the ablation, not the default.
+    extra_dmp_start: str = "free"
     #: Share of an exploration batch's candidates, at a posture where an acquired event is
     #: unknown, that start re-aimed (the rest explore the free DMP, for new events).
     reaimed_share: float = 0.5
@@ -212,7 +220,7 @@ class Development:
         self.rollouts = 0
         self.rejected = 0
         #: (4,) bool: at which postures 1..4 the toy starts in the rake's pocket (the guard's tool-far postures are the others).
-        self.pocketed = tuple(bool(x) for x in playground.table.rake_state(playground.posture(torch.tensor(POSTURE_NUMBERS))).holds(playground.toy_start))
+        self.pocketed = tuple(bool(x) for x in playground.table.rake_state(playground.posture(torch.tensor(POSTURE_NUMBERS))).holds(playground.toy_start, playground.table.config.toy_radius))
         # Goal offsets (rad) and shape weights live on different scales: a diagonal
         # exploration covariance with one std for each.
         self.covariance = torch.cat(
@@ -243,6 +251,8 @@ class Development:
             with torch.no_grad():
                 unknown = (self.goals(self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))) < c.hip_threshold).T
             again = enabled & ~wanted
+            if c.guard_extra_dmps and not c.extra_pulls:
+                again[EVENTS.index(PULL)] = False
             table |= again[:, None] & unknown
         return table
 
@@ -320,7 +330,8 @@ class Development:
     def learn(self, dmp: int, task: EventTask, theta: torch.Tensor, where: tuple[int, ...]) -> tuple[torch.Tensor, Competence, int]:
         """PI^BB on DMP ``dmp`` for ``task`` from ``theta``, sampling postures ``where``.
 
-        Returns (mean, the last competence test, epochs).
+        Returns (the mean kept, its competence test, epochs run): the last epoch's, or with
+        :attr:`DevelopmentConfig.keep_best` the best-tested epoch's.
         """
         c = self.config
         k = c.pibb.n_samples
@@ -344,6 +355,7 @@ class Development:
             if epoch >= c.min_epochs and previous is not None and abs(test.rate - previous) < c.min_competence_change:
                 break
             previous = test.rate
+        assert best is not None  # epochs >= 1 (DevelopmentConfig)
         mean, test, _ = best
         # C1 last learns what the final competence test measured, postures interleaved:
         # the per-epoch signals come from noisy exploratory samples, posture after
@@ -400,7 +412,7 @@ class Development:
                 reason = None
                 if max(test.by_posture[p - 1] for p in where) == 0:
                     reason = "never reaches its goal"  # adds nothing to the earlier skill
-                elif c.guard_extra_dmps and max((test.retrieving[p - 1] for p in where if not self.pocketed[p - 1]), default=0.0) >= 0.5:
+                elif c.guard_extra_dmps and max((test.retrieving[p - 1] for p in where if not (c.extra_pulls and self.pocketed[p - 1])), default=0.0) >= 0.5:
                     reason = "retrieves the toy from a tool-far posture"
                 if reason is not None:
                     # Discarded: the DMP stays free and play goes on.

@@ -1,6 +1,6 @@
 """One developed infant per test process, shared by the stage A / B / checkpoint tests.
 
-Developing the default 22-month, seed-0 infant takes seconds, so it is done once per
+Developing the default 22-month, seed-110 infant takes seconds, so it is done once per
 process (:func:`reference`), saved to a temporary checkpoint, and every test that
 needs it gets its own copy with :func:`fresh` (``Infant.load`` of that file), so no
 test sees what another one did to its maps, its generator or its skills.
@@ -23,7 +23,7 @@ import torch
 
 from imagery.infant import Infant
 
-AGE, SEED = 22, 0
+AGE, SEED = 22, 110
 
 
 @dataclass(frozen=True)
@@ -75,8 +75,10 @@ def keep_skills(infant: Infant, skills: list) -> Infant:
 
 
 def with_constructed_hook():
-    """The seed-0 infant reduced to its pull plus an interaction skill: a plain reach, built by
-    inverse kinematics, from posture 4 to the rake-head position of posture 1 (behind the toy).
+    """The seed-110 infant reduced to a pull plus an interaction skill, both plain reaches built by
+    inverse kinematics: the interaction skill from posture 4 to the rake-head position of
+    posture 1 (behind the toy), the pull (on its pull DMP) from posture 1 to 12 cm nearer the
+    body, so that neither depends on what stage A happens to learn.
 
     The interaction skill moves no toy, so stage A never made it reliable: C1 does not
     afford it anywhere (like a young infant's skill found once and never again), and
@@ -89,11 +91,17 @@ def with_constructed_hook():
     pg = infant.playground
     q4 = pg.posture(4).double()
     behind = place_rake(torch.tensor([POSTURE_TARGETS[1]], dtype=torch.float64), q4[None, None], pg.arm, anchor=q4[None], iterations=300)[0]
+    q1 = pg.posture(1).double()
+    u, v = POSTURE_TARGETS[1]
+    near = place_rake(torch.tensor([(u - 0.12, v)], dtype=torch.float64), q1[None, None], pg.arm, anchor=q1[None], iterations=300)[0]
+    pull = infant.skill("pull")
+    infant.theta[pull.dmp] = 0.0
+    infant.theta[pull.dmp, :7] = (near - q1).float()
     dmp = int((~infant.taken).nonzero()[0])
     infant.theta[dmp] = 0.0
     infant.theta[dmp, :7] = (behind - q4).float()
     infant.taken[dmp] = True
-    keep_skills(infant, [infant.skill("pull"), Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))])
+    keep_skills(infant, [pull, Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))])
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
     return infant, dmp

@@ -1,6 +1,6 @@
 """The chain from play to a posture-4 success (imagery.chain): each stage and each break on constructed infants.
 
-Every infant here is the developed seed-0 infant (``_infants.fresh``, its maps) given
+Every infant here is the developed seed-110 infant (``_infants.fresh``, its maps) given
 constructed skills instead of its own: straight reaches solved by inverse kinematics from
 the postures (``place_rake``), so that what each does is the table's real physics and does
 not depend on what stage A happens to learn.  The pull moves the rake head 12 cm towards the
@@ -25,7 +25,7 @@ from imagery.world import place_rake
 
 #: Where each constructed sweep puts the rake head's centre from posture 4 (table u, v).
 SWEEPS = {
-    "action_s": (0.42, -0.02),  # the toy pushed left into the pocket, within the pull's stroke
+    "action_s": (0.42, -0.04),  # the toy pushed left into the pocket, within the pull's stroke
     "short": (0.42, 0.04),  # pushed further left, in the pocket, beyond the pull's stroke
     "outside": (0.39, -0.16),  # the head bar passes in front of the toy: it ends beyond the bar
     "one_move": (0.39, -0.12),  # pushed left and towards the body, into reach
@@ -79,7 +79,7 @@ def _event_from_4(infant, theta: torch.Tensor) -> str:
 
 
 def constructed(*names: str, own_pull: bool = False):
-    """The seed-0 infant with the constructed skills ``names`` (on DMPs it never used): "pull",
+    """The seed-110 infant with the constructed skills ``names`` (on DMPs it never used): "pull",
     "still" (holds still, labelled towards-left) and the sweeps, each labelled with the event it
     causes from posture 4; ``own_pull``: with its own pull skill (learnt in stage A) too."""
     infant = _infants.fresh()
@@ -128,14 +128,11 @@ def test_the_pocket_is_the_hand_side_of_the_head_bar():
     pg = infant.playground
     table = pg.table.config
     toy = pg.toy_start
-    pose1, pose4 = pg.table.rake_state(pg.posture(1)).pose, pg.table.rake_state(pg.posture(TOOL_FAR)).pose
-    assert bool(chain.in_pocket(pose1, toy, table))  # posture 1: the toy between handle and head
-    assert not bool(chain.in_pocket(pose4, toy, table))  # posture 4: the head far to its right
-    # Beyond the head bar (away from the hand): not dragged by a pull.
-    ahead = pose1[:2] + 0.05 * torch.stack([torch.cos(pose1[2]), torch.sin(pose1[2])])
-    assert not bool(chain.in_pocket(pose1, ahead, table))
-    # Batched, like the rest of the package.
-    assert chain.in_pocket(torch.stack([pose1, pose4]), toy.expand(2, 2), table).tolist() == [True, False]
+    state = pg.table.rake_state(torch.stack([pg.posture(1), pg.posture(TOOL_FAR)]))
+    pose1 = state.pose[0]
+    assert state.holds(toy.expand(2, 2), table.toy_radius).tolist() == [True, False]  # the toy between handle and head; the head far to its right
+    one = pg.table.rake_state(pg.posture(1))
+    assert not bool(one.holds(pose1[:2] + 0.05 * torch.stack([torch.cos(pose1[2]), torch.sin(pose1[2])]), table.toy_radius))  # beyond the bar
 
 
 # -- the stages --------------------------------------------------------------------------

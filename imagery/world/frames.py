@@ -21,7 +21,7 @@ import torch
 from ..body import RAKE
 from ..limits import check_floats, show
 
-__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "part_distances"]
+__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances"]
 
 @dataclass(frozen=True)
 class TableConfig:
@@ -110,16 +110,20 @@ class RakeState:
     handle_reach: torch.Tensor
     lowest: torch.Tensor  # (*S,) lowest point of the whole rake above the table
 
-    def holds(self, toy: torch.Tensor) -> torch.Tensor:
-        """``(*S,)`` bool: the toy at ``toy`` (*S, 2) is in the rake's pocket, where pulling the
-        rake along its handle drags it: on the hand side of the head bar, centred within the
-        bar's span, and no deeper than the bar is wide (the square the bar sweeps first).
-        The rake's height is not looked at (:attr:`head_height` says whether it is low)."""
-        c, s = torch.cos(self.pose[..., 2]), torch.sin(self.pose[..., 2])
-        du, dv = toy[..., 0] - self.pose[..., 0], toy[..., 1] - self.pose[..., 1]
-        along, across = c * du + s * dv, -s * du + c * dv
-        half = RAKE.head_width / 2
-        return (along < 0) & (along > -2 * half) & (across.abs() < half)
+    def holds(self, toy: torch.Tensor, toy_radius: float) -> torch.Tensor:
+        """``(*S,)`` bool: the toy at ``toy`` (*S, 2) is in the rake's pocket, where a pull along
+        the handle drags it.
+
+        A pull moves the rake towards the hand, along its handle; what the head bar then
+        sweeps is the strip on the hand side of the bar, as wide as the bar, widened by the
+        toy's radius (a toy whose centre is beyond the bar's end by less than that is still
+        caught).  So, in the head's frame (:func:`head_frame`), the toy is in the pocket when
+        it is on the hand side of the bar (``along < 0``) and within ``RAKE.head_width / 2 +
+        toy_radius`` of the handle's line.  The rake's height is not looked at
+        (:attr:`head_height` says whether it is low enough to touch the toy).
+        """
+        along, across = head_frame(self.pose, toy)
+        return (along < 0) & (across.abs() <= RAKE.head_width / 2 + toy_radius)
 
     def at(self, index: torch.Tensor) -> "RakeState":
         """The states at time steps ``index`` (B, T) of a (B, T) batch."""
@@ -127,6 +131,14 @@ class RakeState:
             self.pose.gather(1, index[..., None].expand(-1, -1, 3)),
             *(x.gather(1, index) for x in (self.head_height, self.handle_reach, self.lowest)),
         )
+
+
+def head_frame(pose: torch.Tensor, point: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Table points ``point`` (..., 2) in the rake head's frame, for planar poses ``pose`` (..., 3):
+    (``along`` the handle, from the hand to the head; ``across`` it, along the bar, to the left)."""
+    ru, rv = point[..., 0] - pose[..., 0], point[..., 1] - pose[..., 1]
+    c, s = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
+    return c * ru + s * rv, -s * ru + c * rv
 
 
 def part_distances(pose: np.ndarray, reach: np.ndarray, point: np.ndarray, cos_sin: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
