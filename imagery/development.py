@@ -87,6 +87,10 @@ class DevelopmentConfig:
     #: would be a one-move solution of a tool-far situation.  A guarded relearn is discarded
     #: and recorded (Infant.discarded).
     guard_extra_dmps: bool = True
+    #: Whom the guard applies to: True, every skill (a new event's too: a skill learnt from all
+    #: four postures that solves a tool-far one alone is discarded, and play goes on looking
+    #: for the event); False, the extra DMPs only (the earlier reading).
+    guard_every_skill: bool = True
     #: What the guard calls a one-move solution.  True: a movement that brings the toy within
     #: reach from a posture where the toy is not in the rake's pocket
     #: (:meth:`~imagery.world.RakeState.holds`); pulling the composite of rake and toy is what
@@ -115,6 +119,13 @@ class DevelopmentConfig:
     #: does from each posture, docs/model.md, "C3 learns what really happened"), or only the
     #: "successes" (the seed's pseudocode, the earlier reading).
     c3_learns: str = "all"
+    #: What C2 (HIP) learns from a competence test, per posture: "outcomes", every rollout's
+    #: (a target of 1 for a success, 0 for a failure, so HIP estimates how reachable the goal
+    #: is from there, and is low where the skill fails: the extra DMPs' gate), or only the
+    #: "successes" (target 1, the seed's pseudocode, the earlier reading: trained on
+    #: positives alone, the linear read-out generalises to every similar situation, and HIP
+    #: of a pull learnt from posture 3 alone read 1.2 at postures 1 and 2).
+    c2_learns: str = "outcomes"
 
     def __post_init__(self) -> None:
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
@@ -122,6 +133,8 @@ class DevelopmentConfig:
         check_floats(self)
         if self.extra_dmp_start not in ("re-aimed", "free"):
             raise ConfigError(f"development.extra_dmp_start must be 're-aimed' or 'free', got {self.extra_dmp_start!r}")
+        if self.c2_learns not in ("outcomes", "successes"):
+            raise ConfigError(f"development.c2_learns must be 'outcomes' or 'successes', got {self.c2_learns!r}")
         if self.c3_learns not in ("all", "successes"):
             raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
         if self.min_epochs > self.epochs:
@@ -312,6 +325,18 @@ class Development:
         )
         return Competence(postures, success, outcome, by_posture, retrieving)
 
+    def solves_alone(self, mean: torch.Tensor, test: Competence, where: tuple[int, ...]) -> bool:
+        """The guard's one-move solution: from a posture of ``where`` the guard calls tool-far,
+        the skill brings the toy within reach, as learnt (``mean``, no motor noise) or in half
+        its competence rollouts (``test``)."""
+        far = [p for p in where if not (self.config.extra_pulls and self.pocketed[p - 1])]
+        if not far:
+            return False
+        if max(test.retrieving[p - 1] for p in far) >= 0.5:
+            return True
+        outcome = self.perform(mean.expand(len(far), -1), torch.tensor(far))
+        return bool(retrieved(outcome.toy_end, self.playground.table.config).any())
+
     def learn_from(self, dmp: int, task: EventTask, test: Competence) -> None:
         """C2 and C3 learn from a competence test of DMP ``dmp``: C2 the goal on each success, C3 the outcomes."""
         c = self.config
@@ -322,7 +347,10 @@ class Development:
             before = view(p)
             # C2 learns the same sample for every success; C3 learns the rollouts'
             # outcomes interleaved, so that it imagines their average, not the last one.
-            if bool(hits.any()):
+            if c.c2_learns == "outcomes":
+                at = test.postures == p
+                self.goals.learn(before, task.event, float(hits.sum()) / int(at.sum()), repeats=c.c2_repeats * int(at.sum()))
+            elif bool(hits.any()):
                 self.goals.learn(before, task.event, 1.0, repeats=c.c2_repeats * int(hits.sum()))
             if bool(learnt.any()):
                 self.imagery.learn_outcomes(before, dmp, test.outcome.seen_after[learnt], repeats=c.som_repeats)
@@ -408,11 +436,12 @@ class Development:
                 discovered(current, event, parameters)
             start = self.rollouts
             mean, test, epochs = self.learn(current, EventTask(event, self.events), parameters, where)
-            if not wanted[event]:  # an extra DMP
+            extra = not wanted[event]
+            if extra or c.guard_every_skill:
                 reason = None
-                if max(test.by_posture[p - 1] for p in where) == 0:
+                if extra and max(test.by_posture[p - 1] for p in where) == 0:
                     reason = "never reaches its goal"  # adds nothing to the earlier skill
-                elif c.guard_extra_dmps and max((test.retrieving[p - 1] for p in where if not (c.extra_pulls and self.pocketed[p - 1])), default=0.0) >= 0.5:
+                elif c.guard_extra_dmps and self.solves_alone(mean, test, where):
                     reason = "retrieves the toy from a tool-far posture"
                 if reason is not None:
                     # Discarded: the DMP stays free and play goes on.
