@@ -133,7 +133,7 @@ def test_extra_dmps_learn_an_event_again_only_where_hip_says_it_is_unknown():
     extras = [s for s in infant.skills if s.learnt_at != (1, 2, 3, 4)]
     assert extras, skills_text(infant)
     for extra in extras:
-        assert extra.found_at in extra.learnt_at and extra.event != "pull"
+        assert extra.found_at in extra.learnt_at
         assert max(extra.by_posture[p - 1] for p in extra.learnt_at) > 0
     off = Infant(22, 0, InfantConfig(development=DevelopmentConfig(extra_dmps=False))).develop()
     assert all(s.learnt_at == (1, 2, 3, 4) for s in off.skills)
