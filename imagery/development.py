@@ -337,19 +337,24 @@ class Development:
         outcome = self.perform(mean.expand(len(far), -1), torch.tensor(far))
         return bool(retrieved(outcome.toy_end, self.playground.table.config).any())
 
-    def learn_from(self, dmp: int, task: EventTask, test: Competence) -> None:
-        """C2 and C3 learn from a competence test of DMP ``dmp``: C2 the goal on each success, C3 the outcomes."""
+    def learn_from(self, dmp: int, task: EventTask, test: Competence, known: torch.Tensor) -> None:
+        """C2 and C3 learn from a competence test of DMP ``dmp``: C2 the goal, C3 the outcomes.
+
+        ``known`` (4,): HIP of the goal at each posture before this skill, which an
+        ``"outcomes"`` C2 keeps where the skill does less well (the goal stays reachable
+        from there by the skills that reached it)."""
         c = self.config
         view = self.playground.posture_view
         for p in POSTURE_NUMBERS:
-            hits = test.success & (test.postures == p)
-            learnt = hits if c.c3_learns == "successes" else test.postures == p
+            at = test.postures == p
+            hits = test.success & at
+            learnt = hits if c.c3_learns == "successes" else at
             before = view(p)
             # C2 learns the same sample for every success; C3 learns the rollouts'
             # outcomes interleaved, so that it imagines their average, not the last one.
             if c.c2_learns == "outcomes":
-                at = test.postures == p
-                self.goals.learn(before, task.event, float(hits.sum()) / int(at.sum()), repeats=c.c2_repeats * int(at.sum()))
+                rate = max(float(hits.sum()) / int(at.sum()), float(known[p - 1]))
+                self.goals.learn(before, task.event, rate, repeats=c.c2_repeats * int(at.sum()))
             elif bool(hits.any()):
                 self.goals.learn(before, task.event, 1.0, repeats=c.c2_repeats * int(hits.sum()))
             if bool(learnt.any()):
@@ -366,6 +371,9 @@ class Development:
         postures = torch.tensor(where).repeat_interleave(k)
         # One PI^BB update over the K samples of every posture (one batched rollout).
         pibb = PIBB(theta, dataclasses.replace(c.pibb, n_samples=len(postures)), self.covariance)
+        views = self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))
+        with torch.no_grad():
+            known = self.goals(views)[:, task.event].clamp(0.0, 1.0)
         previous = None
         best: tuple[torch.Tensor, Competence, int] | None = None
         for epoch in range(1, c.epochs + 1):
@@ -377,7 +385,7 @@ class Development:
                 rate = float((costs[postures == p] == 0).float().mean())
                 self.affordance.learn(self.playground.posture_view(p), dmp, rate, repeats=c.c1_repeats)
             test = self.measure(task, mean)
-            self.learn_from(dmp, task, test)
+            self.learn_from(dmp, task, test, known)
             if best is None or test.rate > best[1].rate or not c.keep_best:
                 best = (mean, test, epoch)
             if epoch >= c.min_epochs and previous is not None and abs(test.rate - previous) < c.min_competence_change:
@@ -391,6 +399,10 @@ class Development:
         for _ in range(c.c1_repeats):
             for p in POSTURE_NUMBERS:
                 self.affordance.learn(self.playground.posture_view(p), dmp, test.by_posture[p - 1])
+        if c.c2_learns == "outcomes":  # and HIP what the kept skill (or an earlier one) reaches from each posture
+            for _ in range(c.c2_repeats * c.competence_rollouts):
+                for p in POSTURE_NUMBERS:
+                    self.goals.learn(views[p - 1], task.event, max(test.by_posture[p - 1], float(known[p - 1])))
         return mean, test, epoch
 
     def run(self, theta: torch.Tensor, enabled: torch.Tensor, progress: Callable[[Skill], object] | None = None,
