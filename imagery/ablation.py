@@ -40,6 +40,8 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "familiarity": ("C3 trusts only close likeness (0.3)", {"sequencing": {"familiarity": 0.6}}),
     "keep-best": ("PI^BB keeps the best-tested mean", {"development": {"keep_best": False}}),
     "extra-pulls": ("the guard judges tool-far postures only; pulls relearnt", {"development": {"extra_pulls": False}}),
+    "guard-all": ("the guard applies to every skill", {"development": {"guard_every_skill": False}}),
+    "c2-outcomes": ("C2 learns every competence outcome", {"development": {"c2_learns": "successes"}}),
     "camera-bound": ("believed retrieved only beyond the camera's 2.2 cm error", {"camera": {"localisation_error": 0.0}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
