@@ -83,9 +83,9 @@ class DevelopmentConfig:
     #: at a posture may be learnt again, by a free DMP, from the postures where it is
     #: low.  False: an acquired event is never learnt again (the earlier reading).
     extra_dmps: bool = True
-    #: docs/model.md's guard on the extra DMPs: an extra DMP never keeps a movement that
-    #: would be a one-move solution of a tool-far situation.  A guarded relearn is discarded
-    #: and recorded (Infant.discarded).
+    #: docs/model.md's guard (named for the extra DMPs, which it first served): no skill keeps
+    #: a movement that would be a one-move solution of a tool-far situation; it is discarded
+    #: and recorded (Infant.discarded), its DMP stays free and play goes on.  False: no guard.
     guard_extra_dmps: bool = True
     #: Whom the guard applies to: True, every skill (a new event's too: a skill learnt from all
     #: four postures that solves a tool-far one alone is discarded, and play goes on looking

@@ -15,6 +15,7 @@ import _infants
 from imagery.config import DevelopmentConfig, InfantConfig
 from imagery.events import EVENTS, detect, event_index
 from imagery.infant import Infant
+from imagery.tasks import retrieved
 
 #: Competence protocol of docs/model.md: 10 rollouts from each of the 4 postures.
 PER_POSTURE = 10
@@ -141,6 +142,19 @@ def test_extra_dmps_learn_an_event_again_only_where_hip_says_it_is_unknown():
     assert len({s.event for s in off.skills}) == len(off.skills)
 
 
+@pytest.mark.parametrize("seed", [100, 101, 102])
+def test_no_skill_keeps_a_one_move_solution_of_the_tool_far_posture(seed):
+    """The guard (``guard_every_skill``): no skill of a 22-month infant retrieves the toy alone
+    from posture 4, where the toy is not in the rake's pocket; without it, some do (measured:
+    2-4 of 20 infants), and what the guard discarded is recorded."""
+    infant = Infant(22, seed).develop()
+    pg = infant.playground
+    q4 = pg.posture(4).expand(len(infant.skills), -1)
+    outcome = pg.perform(infant.theta[[s.dmp for s in infant.skills]], q4)
+    assert not bool(retrieved(outcome.toy_end, pg.table.config).any()), skills_text(infant)
+    assert all(d["reason"] in ("never reaches its goal", "retrieves the toy from a tool-far posture") for d in infant.discarded)
+
+
 # -- the maps ---------------------------------------------------------------------------
 
 
@@ -163,15 +177,20 @@ def test_c1_ranks_skills_that_work_at_a_posture_above_those_that_do_not(infant):
 
 
 def test_hip_knows_which_goals_are_reachable_where(infant, bounded):
-    """C2: acquired goals are active (> 0.5) where their skill works; goals never acquired stay 0."""
+    """C2 (``c2_learns = "outcomes"``): a goal's HIP at a posture is how well the best of its
+    skills reaches it from there (within 0.15), so it is high where one works and low where
+    all fail, the extra DMPs' gate; goals never acquired stay 0."""
     views = infant.playground.posture_view(POSTURES)
     with torch.no_grad():
         hip = infant.goals(views)
+    best: dict[int, list[float]] = {}
     for skill in infant.skills:
         g = event_index(skill.event)
+        best[g] = [max(a, b) for a, b in zip(best.get(g, [0.0] * 4), skill.by_posture)]
+    for g, rates in best.items():
         for p in range(4):
-            if skill.by_posture[p] > 0:
-                assert float(hip[p, g]) > 0.5, f"{skill.event} at posture {p + 1}: HIP {float(hip[p, g]):.3f}"
+            assert abs(float(hip[p, g]) - rates[p]) < 0.15, f"{EVENTS[g]} at posture {p + 1}: HIP {float(hip[p, g]):.3f}, best skill {rates[p]}"
+    assert any(r == 0 for rates in best.values() for r in rates)  # a goal unreachable from somewhere: the gate has work
     small = bounded
     assert small.missing, "the bounded infant should miss some goals"
     seen = torch.cat([views, small.playground.perform(small.theta, small.playground.posture(torch.arange(10) % 4 + 1)).seen_after])
@@ -182,7 +201,7 @@ def test_hip_knows_which_goals_are_reachable_where(infant, bounded):
     for skill in small.skills:
         g = event_index(skill.event)
         for p in range(4):
-            if skill.by_posture[p] > 0:
+            if skill.by_posture[p] >= 0.8:
                 assert float(hip[p, g]) > 0.5
 
 
