@@ -451,7 +451,7 @@ def _inspect(args: argparse.Namespace) -> int:
     _print_map("C1, affordance: each DMP's estimated success rate at its event from each posture (delta rule on targets in [0, 1]; a linear read-out, so values can stray outside [0, 1])",
                [f"DMP {d}" for d in range(len(summary["affordance"]["1"]))], {p: row for p, row in summary["affordance"].items()})
     events = list(summary["goals"]["1"])
-    _print_map("C2, goals: how well each event is known to be achievable from each posture (target 1 on success; linear, can exceed 1)",
+    _print_map("C2, goals: how well each event is known to be achievable from each posture (development.c2_learns 'outcomes': the best of its skills' success rates; 'successes': target 1 on success only; linear, can stray outside [0, 1])",
                events, {p: [row[e] for e in events] for p, row in summary["goals"].items()})
     for h in summary["history"]:
         print(f"  at {h['age_months']} months ({len(h['detectors'])} detectors, {h['rollouts']} rollouts): acquired {', '.join(h['acquired']) or 'nothing'}")
