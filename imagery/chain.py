@@ -36,7 +36,6 @@ from .world import head_frame
 
 if TYPE_CHECKING:
     from .infant import Infant
-    from .world import TableConfig
 
 __all__ = ["STAGES", "BREAKS", "Break", "stages", "own_event_from_4", "why", "chain"]
 
