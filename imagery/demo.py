@@ -72,7 +72,8 @@ def demo(out: str | Path, infant: Infant | None = None) -> Demo:
     ]
     if not infant.skills:
         return Demo(paths, infant)
-    skill = next((s for s in infant.skills if s.event == PULL), infant.skills[0])
+    pulls = [s for s in infant.skills if s.event == PULL]
+    skill = max(pulls, key=lambda s: s.by_posture[0]) if pulls else infant.skills[0]  # its best pull from posture 1
     with torch.no_grad():
         outcome = pg.perform(infant.theta[skill.dmp][None], pg.posture(ANIMATED_POSTURE)[None])
     title = (f"{pictures.infant_title(infant)}:\nDMP {skill.dmp} ({skill.event}) from posture {ANIMATED_POSTURE}, "
