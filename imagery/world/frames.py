@@ -111,7 +111,7 @@ class RakeState:
     lowest: torch.Tensor  # (*S,) lowest point of the whole rake above the table
 
     def holds(self, toy: torch.Tensor, toy_radius: float) -> torch.Tensor:
-        """``(*S,)`` bool: the toy at ``toy`` (*S, 2) is in the rake's pocket, where a pull along
+        """``(*S,)`` bool: the toy at ``toy`` ``(*S, 2)`` is in the rake's pocket, where a pull along
         the handle drags it.
 
         A pull moves the rake towards the hand, along its handle; what the head bar then
