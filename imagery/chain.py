@@ -127,13 +127,14 @@ def why(infant: Infant, can: dict | None = None, trials: int | None = None, test
                 if interactions else "it has no interaction skill")
         return Break("no-event-from-4", f"no skill reaches the toy from 4: {what}")
     if not owns["action_s"]:
-        return _physical(infant, can, causing)
+        return _physical(infant, can, causing, pulls)
     return _stage_b(infant, can, pulls, *_defaults(trials, tests))
 
 
-def _physical(infant: Infant, can: dict, causing: list[int]) -> Break:
+def _physical(infant: Infant, can: dict, causing: list[int], pulls: list[int]) -> Break:
     """The state the event-causing skill closest to working (its toy nearest the reach zone
-    after a pull) leaves from posture 4: the rake lifted, the toy outside the pocket, or a
+    after one of its ``pulls``, in skill order as :func:`~imagery.abilities.after_pulls`
+    performs them) leaves from posture 4: the rake lifted, the toy outside the pocket, or a
     pull that falls short."""
     pg = infant.playground
     table = pg.table.config
@@ -160,7 +161,6 @@ def _physical(infant: Infant, can: dict, causing: list[int]) -> Break:
         side = "beyond the head bar" if along >= 0 else f"{100 * (abs(across) - RAKE.head_width / 2):.1f} cm past the head bar's end"
         return Break("outside-pocket", f"the toy left outside the pocket: {where} the toy is {side}, not on the hand side within the bar's "
                      f"half-width plus its radius, so a pull along the handle does not drag it; {ends}")
-    pulls = [d for d, e in event_of.items() if e == PULL]
     return Break("stroke-short", f"the pull's stroke too short from there: {where} the toy is in the pocket and the rake low, but the "
                  f"best pull (DMP {pulls[int(pull[i])]}) leaves it {100 * gap:.1f} cm outside reach")
 

@@ -130,7 +130,6 @@ def onset_steps(records: list[dict], posture: int = 4, draws: int = 2000, seed: 
     return rows
 
 
-
 #: The posture the funnel follows: the tool far from the toy (situation 4).
 FUNNEL_POSTURE = 4
 
