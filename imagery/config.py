@@ -20,7 +20,7 @@ from .brain import DeltaRuleConfig, QConfig, SOMConfig
 from .development import DevelopmentConfig
 from .events import EventConfig
 from .limits import MAX_TD_STEP, ConfigError
-from .playground import DEFAULT_SKILL_GOALS, SKILL_GOALS
+from .playground import DEFAULT_MOVEMENT_STOPS, DEFAULT_SKILL_GOALS, MOVEMENT_STOPS, SKILL_GOALS
 from .sequencing import SequencingConfig
 from .validate import choice, from_dict
 from .vision import CameraConfig
@@ -64,6 +64,10 @@ class InfantConfig:
     #: table and the extra DMPs the two readings gave hooks in 0 and 1 of 4 22-month
     #: infants (seeds 0-3), too few to prefer the seed's; the ablation compares them.
     skill_goals: str = DEFAULT_SKILL_GOALS
+    #: When a movement stops (:data:`imagery.playground.MOVEMENT_STOPS`, whose docstring says
+    #: why): "after-interaction", once it has caused an event other than the pull, or "never"
+    #: before its end (the earlier reading).
+    movement_stops: str = DEFAULT_MOVEMENT_STOPS
     table: TableConfig = field(default_factory=TableConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     events: EventConfig = field(default_factory=EventConfig)
@@ -78,6 +82,7 @@ class InfantConfig:
         choice(self.detectors, DETECTOR_CHOICES, "detectors", ConfigError)
         choice(self.detector_order, DETECTOR_ORDERS, "detector_order", ConfigError)
         choice(self.skill_goals, SKILL_GOALS, "skill_goals", ConfigError)
+        choice(self.movement_stops, MOVEMENT_STOPS, "movement_stops", ConfigError)
         gain = self.q.lr * self.camera.pc_norm**2  # the share of the TD error one update closes
         if not gain < MAX_TD_STEP:
             raise ConfigError(

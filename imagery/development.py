@@ -55,6 +55,19 @@ class DevelopmentConfig:
     exploration_batch: int = 40
     #: Exploration gives up after this many batches in all and reports the skills not found.
     max_exploration_batches: int = 40
+    #: Which free DMP an exploration batch varies: "redrawn", one drawn afresh for every batch,
+    #: or "kept", the same one until it finds an event (the seed's pseudocode, the earlier
+    #: reading).  A kept DMP whose smart move never reaches the toy spends the whole budget:
+    #: seed 121 at 14 months found nothing in 160 batches.  22-month infants (seeds 100-139):
+    #: a pull retrieving from posture 1 in 37 of 40 instead of 31; 14 months: 38 instead of 33.
+    exploration_dmp: str = "redrawn"
+    #: How long play goes on (within the budget): "known", while some enabled event is new
+    #: from some posture (:meth:`Development.novel`: not acquired, or acquired and unknown
+    #: there by HIP, where an extra DMP may learn it); "acquired", only while an enabled event
+    #: has no skill (the earlier reading: a young infant whose two events are acquired stops
+    #: playing, and its extra DMPs never open).  14 months (seeds 100-139): a pull retrieving
+    #: from posture 1 in 39 of 40 instead of 38.
+    play_until: str = "known"
     #: The "smart move" a free DMP starts from: a minimum-jerk reach of random joint
     #: offsets (std, rad) with a random per-joint over/undershoot (fraction of the offset).
     smart_move_std: float = 0.4
@@ -131,6 +144,10 @@ class DevelopmentConfig:
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
             check_positive("development", name, getattr(self, name), integer=True)
         check_floats(self)
+        if self.exploration_dmp not in ("redrawn", "kept"):
+            raise ConfigError(f"development.exploration_dmp must be 'redrawn' or 'kept', got {self.exploration_dmp!r}")
+        if self.play_until not in ("known", "acquired"):
+            raise ConfigError(f"development.play_until must be 'known' or 'acquired', got {self.play_until!r}")
         if self.extra_dmp_start not in ("re-aimed", "free"):
             raise ConfigError(f"development.extra_dmp_start must be 're-aimed' or 'free', got {self.extra_dmp_start!r}")
         if self.c2_learns not in ("outcomes", "successes"):
@@ -427,18 +444,20 @@ class Development:
         batches = 0
         current = None
         spent_exploring = 0
-        while bool(wanted.any()) and batches < c.max_exploration_batches:
+        while batches < c.max_exploration_batches:
+            novel = self.novel(wanted, enabled)
             free = (~taken).nonzero().flatten()
-            if len(free) == 0:
+            if not bool((novel if c.play_until == "known" else wanted).any()) or len(free) == 0:
                 break
             if current is None:
                 current = int(free[torch.randint(len(free), (1,), generator=self.generator)])
-            novel = self.novel(wanted, enabled)
             start = self.rollouts
             found = self.explore(theta[current], novel, self.reaimed(skills, theta, novel, wanted))
             batches += 1
             spent_exploring += self.rollouts - start
             if found is None:
+                if c.exploration_dmp == "redrawn":
+                    current = None
                 continue
             parameters, event, posture = found
             # A new event is learnt from every posture (the seed); an acquired one again

@@ -35,7 +35,7 @@ from .limits import check_floats
 if TYPE_CHECKING:
     from .world import Rollout
 
-__all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index"]
+__all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index", "first_event"]
 
 #: The event that brings the toy towards the body: the one that retrieves it, the one that
 #: develops first (``InfantConfig.detectors = "pull-first"``), the second step of "hook then pull".
@@ -78,3 +78,20 @@ def classify(displacement: torch.Tensor, touched: torch.Tensor, config: EventCon
 def detect(rollout: Rollout, config: EventConfig = EventConfig()) -> torch.Tensor:
     """Event index of each sample of a :class:`~imagery.world.Rollout` (B,), -1 where none."""
     return classify(rollout.displacement, rollout.touched, config)
+
+
+def first_event(rollout: Rollout, config: EventConfig = EventConfig()) -> tuple[torch.Tensor, torch.Tensor]:
+    """When each sample's first event happened, and which: (step (B,), event (B,)).
+
+    The first step at which the rake, having touched the toy, has displaced it by
+    :attr:`EventConfig.min_displacement` from its start, and the event of that displacement;
+    (-1, -1) for a sample with no event on the way.  What a detector sees as the movement
+    goes on: :func:`detect` judges the whole movement instead."""
+    displacement = rollout.toy - rollout.toy[:, :1]
+    touched = rollout.contact.cumsum(dim=1) > 0
+    hit = (displacement.norm(dim=-1) >= config.min_displacement) & touched
+    happened = hit.any(dim=1)
+    step = hit.int().argmax(dim=1)  # the first True (0 where none: masked below)
+    at = displacement[torch.arange(len(step), device=step.device), step]
+    event = classify(at, happened, config)
+    return torch.where(happened, step, torch.full_like(step, NO_EVENT)), event

@@ -12,7 +12,10 @@ weights (28).  The goal is read one of two ways (:data:`SKILL_GOALS`):
     and the skill has the same joint-space shape from every posture.
 
 A playground reads goals as the infants do unless told otherwise, so a skill taken
-from an infant does here what it does in ``infant.playground``.
+from an infant does here what it does in ``infant.playground``.  So it does for when a
+movement stops (:data:`MOVEMENT_STOPS`): by default a movement stops once it has caused
+an interaction event (the seed's "stop moving" when an event happens; a pull goes on
+bringing the toy in).
 
 :meth:`Playground.perform` executes a batch of skills from a batch of start
 states (arm configuration and toy position) in one rollout and returns what
@@ -35,18 +38,34 @@ import torch
 
 from . import limits
 from .body import JOINT_NAMES, Arm
+from .events import EVENTS, PULL, EventConfig, first_event
 from .motor import DMP, unpack_parameters
 from .threads import one_thread
 from .vision import Camera, CameraConfig
 from .world import POSTURES, Rollout, Table, TableConfig
 
-__all__ = ["Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "DEFAULT_SKILL_GOALS", "shared_playground", "check_tensor"]
+__all__ = [
+    "Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "DEFAULT_SKILL_GOALS", "MOVEMENT_STOPS", "DEFAULT_MOVEMENT_STOPS",
+    "shared_playground", "check_tensor",
+]
 
 SKILL_GOALS = ("absolute", "offset")
 #: How an infant reads its skills' goals unless configured otherwise (:attr:`imagery.config.InfantConfig.skill_goals`,
 #: whose docstring says why), and so how a playground reads them by default.
 DEFAULT_SKILL_GOALS = "offset"
 
+#: When a movement stops: ``"never"`` early (it runs its whole 2 s, the earlier reading), or
+#: ``"after-interaction"``: as soon as it has caused an event other than the pull
+#: (:func:`imagery.events.first_event`), the arm holding still from that step.  The seed's
+#: exploration says "if a new interesting event happened: stop moving"; read for every
+#: movement, an interaction skill no longer carries the toy on or lifts the rake after its
+#: event, so from posture 4 it leaves a situation a pull can work from.  The pull is carried
+#: through: its event is 5 cm, and the toy is seen retrieved only some 6 cm nearer
+#: (:attr:`~imagery.vision.CameraConfig.localisation_error`).  22-month infants (seeds
+#: 100-139): an action-S hook in 13 of 40 instead of 7, the rake left lifted after the
+#: interaction closest to working in 1 instead of 12 (docs/choices.md).
+MOVEMENT_STOPS = ("never", "after-interaction")
+DEFAULT_MOVEMENT_STOPS = "after-interaction"
 #: The movement's make, a constant of the body like :data:`~imagery.body.RAKE`, not a config
 #: option (a checkpoint's DMP parameters mean nothing with another): 7 joints of 4 basis
 #: functions each, timed as :class:`~imagery.motor.DMP`'s defaults (2 s at 0.01 s steps).
@@ -109,10 +128,16 @@ class Playground:
         dmp: DMP | None = None,
         arm: Arm | None = None,
         goals: str = DEFAULT_SKILL_GOALS,
+        stops: str = DEFAULT_MOVEMENT_STOPS,
+        events: EventConfig = EventConfig(),
     ):
         if goals not in SKILL_GOALS:
             raise ValueError(f"goals must be one of {', '.join(SKILL_GOALS)}, got {goals!r}")
+        if stops not in MOVEMENT_STOPS:
+            raise ValueError(f"stops must be one of {', '.join(MOVEMENT_STOPS)}, got {stops!r}")
         self.goals = goals
+        self.stops = stops
+        self.events = events
         self.arm = arm if arm is not None else Arm()
         self.table = Table(self.arm, table)
         self.camera = Camera(self.arm, camera, table)
@@ -183,9 +208,24 @@ class Playground:
         if bool(rejected.any()):
             q = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), q)
         rollout = self.table.rollout(q, self.dmp.dt, toy)  # the arm stops at its joint limits
+        if self.stops == "after-interaction":
+            rollout = self._stopped_after_interaction(rollout, toy)
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
         return Outcome(rollout, q_end, toy_end, rejected, self.camera)
+
+    def _stopped_after_interaction(self, rollout: Rollout, toy: torch.Tensor) -> Rollout:
+        """``rollout`` with each sample whose first event is an interaction (not a pull) performed
+        again holding the arm still from that event's step (:data:`MOVEMENT_STOPS`).  The physics is
+        deterministic, so up to that step the second rollout is the first."""
+        step, event = first_event(rollout, self.events)
+        rows = ((event >= 0) & (event != EVENTS.index(PULL))).nonzero().flatten()
+        if len(rows) == 0:
+            return rollout
+        steps = rollout.q.shape[1]
+        held = torch.arange(steps, device=step.device)[None, :].minimum(step[rows, None])
+        q = torch.gather(rollout.q[rows], 1, held[..., None].expand(-1, -1, rollout.q.shape[2]))
+        return rollout.with_rows(rows, self.table.rollout(q, self.dmp.dt, toy[rows]))
 
     def end_states(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Where skills ``theta`` (B, 35) performed from ``start`` (B, 7) with the toy at ``toy``
@@ -232,6 +272,7 @@ def _row_bytes(t: torch.Tensor) -> list[bytes]:
 
 
 @lru_cache(maxsize=4)
-def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig(), goals: str = DEFAULT_SKILL_GOALS) -> Playground:
+def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig(), goals: str = DEFAULT_SKILL_GOALS,
+                      stops: str = DEFAULT_MOVEMENT_STOPS, events: EventConfig = EventConfig()) -> Playground:
     """One playground per configuration and process: building the arm and the posture views costs ~1 s."""
-    return Playground(table, camera, goals=goals)
+    return Playground(table, camera, goals=goals, stops=stops, events=events)

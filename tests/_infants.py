@@ -65,6 +65,18 @@ def fresh() -> Infant:
     return Infant.load(reference().path)
 
 
+def never_stopping(infant: Infant) -> Infant:
+    """``infant`` with movements that run their whole 2 s (``InfantConfig.movement_stops = "never"``,
+    the earlier reading): for constructed movements meant to go on after their event."""
+    from dataclasses import replace
+
+    from imagery.playground import shared_playground
+
+    infant.config = c = replace(infant.config, movement_stops="never")
+    infant.playground = shared_playground(c.table, c.camera, c.skill_goals, c.movement_stops, c.events)
+    return infant
+
+
 def keep_skills(infant: Infant, skills: list) -> Infant:
     """``infant`` as if stage A had given it just ``skills``: the other DMPs free again, its
     history saying it acquired these (so that it saves and loads)."""

@@ -19,7 +19,7 @@ import _infants
 from imagery import chain
 from imagery.abilities import TOOL_FAR, abilities
 from imagery.development import Skill
-from imagery.events import EVENTS, PULL, detect
+from imagery.events import EVENTS, PULL, detect, first_event
 from imagery.motor.dmp import fit_dmp, pack_parameters
 from imagery.world import place_rake
 
@@ -78,11 +78,14 @@ def _event_from_4(infant, theta: torch.Tensor) -> str:
     return EVENTS[found]
 
 
-def constructed(*names: str, own_pull: bool = False):
+def constructed(*names: str, own_pull: bool = False, stopping: bool = True):
     """The seed-110 infant with the constructed skills ``names`` (on DMPs it never used): "pull",
     "still" (holds still, labelled towards-left) and the sweeps, each labelled with the event it
-    causes from posture 4; ``own_pull``: with its own pull skill (learnt in stage A) too."""
-    infant = _infants.fresh()
+    causes from posture 4; ``own_pull``: with its own pull skill (learnt in stage A) too.
+    ``stopping=False``: movements run their whole 2 s (``movement_stops = "never"``), for the
+    sweeps that carry the toy on or lift the rake after their event, which the default
+    stop after an interaction event forbids (tests/test_playground.py)."""
+    infant = _infants.fresh() if stopping else _infants.never_stopping(_infants.fresh())
     free = (~infant.taken).nonzero().flatten().tolist()
     assert len(free) >= len(names), f"the reference infant leaves {len(free)} DMPs free, these need {len(names)}"
     skills = [infant.skill(PULL)] if own_pull else []
@@ -135,6 +138,39 @@ def test_the_pocket_is_the_hand_side_of_the_head_bar():
     assert not bool(one.holds(pose1[:2] + 0.05 * torch.stack([torch.cos(pose1[2]), torch.sin(pose1[2])]), table.toy_radius))  # beyond the bar
 
 
+# -- a movement stops after its interaction event -----------------------------------------
+
+
+def test_a_movement_stops_once_it_has_caused_an_interaction_event():
+    """The lifted sweep (its event, then the head raised to 7 cm) stops where its event happens:
+    the same movement up to that step, then the arm held, the rake low by the toy and the toy some
+    5 cm from its start.  Run to its end (``movement_stops = "never"``) it lifts the rake."""
+    stopping = _infants.fresh().playground
+    never = _infants.never_stopping(_infants.fresh()).playground
+    theta, q4 = moves()["lifted"][None], stopping.posture(TOOL_FAR)[None]
+    stopped, whole = stopping.perform(theta, q4), never.perform(theta, q4)
+    step, event = (int(x) for x in first_event(stopped.rollout))
+    assert EVENTS[event] != PULL and 0 < step < whole.rollout.q.shape[1] - 1
+    assert (step, event) == tuple(int(x) for x in first_event(whole.rollout))
+    assert torch.equal(stopped.rollout.q[0, : step + 1], whole.rollout.q[0, : step + 1])
+    assert bool((stopped.rollout.q[0, step:] == stopped.rollout.q[0, step]).all())
+    table = stopping.table.config
+    heights = [float(pg.table.rake_state(o.q_end).head_height) for pg, o in ((stopping, stopped), (never, whole))]
+    assert heights[0] < table.contact_height < heights[1]
+    moved = float((stopped.toy_end - stopping.toy_start).norm())
+    assert 0.05 <= moved < 0.07  # the event's 5 cm, and the short slide of a quasi-static toy
+
+
+def test_a_pull_is_carried_through():
+    """A pull's event does not stop it: from posture 1 it moves the toy as far as when nothing stops."""
+    stopping = _infants.fresh().playground
+    never = _infants.never_stopping(_infants.fresh()).playground
+    theta, q1 = moves()["pull"][None], stopping.posture(1)[None]
+    a, b = stopping.perform(theta, q1), never.perform(theta, q1)
+    assert EVENTS[int(first_event(a.rollout)[1])] == PULL
+    assert torch.equal(a.toy_end, b.toy_end) and float((a.toy_end - stopping.toy_start).norm()) > 0.07
+
+
 # -- the stages --------------------------------------------------------------------------
 
 
@@ -153,7 +189,7 @@ def test_a_hook_that_causes_no_event_is_a_hook_but_no_action_s():
 
 
 def test_a_sweep_into_reach_is_a_one_move_solution():
-    infant, dmps = constructed("pull", "one_move")
+    infant, dmps = constructed("pull", "one_move", stopping=False)
     can = abilities(infant)
     owns = chain.stages(can)
     assert owns["one_move"] and owns["event_from_4"] and not owns["action_s"]
@@ -188,7 +224,7 @@ def test_no_interaction_skill_causes_its_event_from_posture_4():
 
 def test_the_rake_left_lifted():
     """The sweep then a lift to 7 cm: the infant's own pull (stage A's) then misses the toy."""
-    infant, dmps = constructed("lifted", own_pull=True)
+    infant, dmps = constructed("lifted", own_pull=True, stopping=False)
     owns = chain.stages(abilities(infant))
     assert owns["pull_from_1"] and owns["event_from_4"] and not owns["hook"], "the lifted sweep no longer defeats the own pull"
     found = _why(infant)
@@ -208,7 +244,7 @@ def test_the_state_an_event_causing_skill_leaves(sweep, code):
 
 def test_the_event_causing_skill_closest_to_working_is_judged():
     """Of a sweep left outside the pocket and one whose pull falls short, the nearer miss is named."""
-    infant, dmps = constructed("pull", "outside", "short")
+    infant, dmps = constructed("pull", "outside", "short", stopping=False)
     assert _why(infant).code == "stroke-short"
 
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 import threading
 from contextlib import AbstractContextManager, nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from collections.abc import Callable
 from typing import Any
 
@@ -83,6 +83,15 @@ class Rollout:
     def displacement(self) -> torch.Tensor:
         """(B, 2) the toy's displacement from the first to the last step."""
         return self.toy[:, -1] - self.toy[:, 0]
+
+    def with_rows(self, rows: torch.Tensor, other: Rollout) -> Rollout:
+        """This rollout with samples ``rows`` (K,) replaced by ``other``'s (K samples of the same length)."""
+        def merged(mine: torch.Tensor, theirs: torch.Tensor) -> torch.Tensor:
+            out = mine.clone()
+            out[rows] = theirs.to(mine.dtype)
+            return out
+
+        return Rollout(**{f.name: merged(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)})
 
 
 class Table:
