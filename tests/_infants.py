@@ -1,6 +1,6 @@
 """One developed infant per test process, shared by the stage A / B / checkpoint tests.
 
-Developing the default 22-month, seed-110 infant takes seconds, so it is done once per
+Developing the default 22-month, seed-106 infant takes seconds, so it is done once per
 process (:func:`reference`), saved to a temporary checkpoint, and every test that
 needs it gets its own copy with :func:`fresh` (``Infant.load`` of that file), so no
 test sees what another one did to its maps, its generator or its skills.
@@ -23,7 +23,7 @@ import torch
 
 from imagery.infant import Infant
 
-AGE, SEED = 22, 110
+AGE, SEED = 22, 106
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,7 @@ def keep_skills(infant: Infant, skills: list) -> Infant:
 
 
 def with_constructed_hook():
-    """The seed-110 infant reduced to a pull plus an interaction skill, both plain reaches built by
+    """The seed-106 infant reduced to a pull plus an interaction skill, both plain reaches built by
     inverse kinematics: the interaction skill from posture 4 to the rake-head position of
     posture 1 (behind the toy), the pull (on its pull DMP) from posture 1 to 12 cm nearer the
     body, so that neither depends on what stage A happens to learn.

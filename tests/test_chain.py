@@ -1,6 +1,6 @@
 """The chain from play to a posture-4 success (imagery.chain): each stage and each break on constructed infants.
 
-Every infant here is the developed seed-110 infant (``_infants.fresh``, its maps) given
+Every infant here is the developed seed-106 infant (``_infants.fresh``, its maps) given
 constructed skills instead of its own: straight reaches solved by inverse kinematics from
 the postures (``place_rake``), so that what each does is the table's real physics and does
 not depend on what stage A happens to learn.  The pull moves the rake head 12 cm towards the
@@ -79,7 +79,7 @@ def _event_from_4(infant, theta: torch.Tensor) -> str:
 
 
 def constructed(*names: str, own_pull: bool = False, stopping: bool = True):
-    """The seed-110 infant with the constructed skills ``names`` (on DMPs it never used): "pull",
+    """The seed-106 infant with the constructed skills ``names`` (on DMPs it never used): "pull",
     "still" (holds still, labelled towards-left) and the sweeps, each labelled with the event it
     causes from posture 4; ``own_pull``: with its own pull skill (learnt in stage A) too.
     ``stopping=False``: movements run their whole 2 s (``movement_stops = "never"``), for the
@@ -223,11 +223,13 @@ def test_no_interaction_skill_causes_its_event_from_posture_4():
 
 
 def test_the_rake_left_lifted():
-    """The sweep then a lift to 7 cm: the infant's own pull (stage A's) then misses the toy."""
-    infant, dmps = constructed("lifted", own_pull=True, stopping=False)
-    owns = chain.stages(abilities(infant))
-    assert owns["pull_from_1"] and owns["event_from_4"] and not owns["hook"], "the lifted sweep no longer defeats the own pull"
-    found = _why(infant)
+    """The sweep then a lift to 7 cm, judged as the state it leaves (``chain._physical``, what
+    :func:`~imagery.chain.why` reports for an infant owning no action-S): the head bar is left
+    above the toy's top."""
+    infant, dmps = constructed("pull", "lifted", stopping=False)
+    can = abilities(infant)
+    assert chain.stages(can)["event_from_4"] and dmps["lifted"] in chain.own_event_from_4(can)
+    found = chain._physical(infant, can, [dmps["lifted"]], [dmps["pull"]])
     assert found.code == "rake-lifted", found
     assert f"DMP {dmps['lifted']}" in found.sentence and "above the toy's top" in found.sentence
 

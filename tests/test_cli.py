@@ -100,7 +100,7 @@ def test_infant_command_writes_a_checkpoint(made):
 
 
 def test_infant_command_is_the_library_infant(made):
-    """The CLI (its own process, its progress bar) develops exactly the reference ``Infant(22, 110).develop()``."""
+    """The CLI (its own process, its progress bar) develops exactly the reference ``Infant(22, 106).develop()``."""
     path, _ = made
     got, expected = load_file(path), load_file(_infants.reference().path)
     assert set(got) == set(expected)
@@ -759,7 +759,11 @@ def test_resume_refuses_a_hand_edited_results_file_in_one_line(existing, capsys)
     out, config = existing
     path = out / "results" / "im-14m-000.json"
     original = json.loads(path.read_text())
-    _edit_record(out, "im-14m-000", lambda r: r["results"][0].update(successes=r["results"][0]["tests"]), seal=False)
+    def raised(record):  # to the number of tests, or down by one where it is already there: the record changes
+        first = record["results"][0]
+        first["successes"] = first["tests"] if first["successes"] < first["tests"] else first["tests"] - 1
+
+    _edit_record(out, "im-14m-000", raised, seal=False)
     err = _refused_untouched(out, config, capsys, "im-14m-000.json", "content hash mismatch", "delete it to have im-14m-000 redone")
     _edit_record(out, "im-14m-000", lambda r: r.pop("record_sha256"), seal=False)
     _refused_untouched(out, config, capsys, "im-14m-000.json", "record_sha256", "redone")
