@@ -43,6 +43,9 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "guard-all": ("the guard applies to every skill", {"development": {"guard_every_skill": False}}),
     "c2-outcomes": ("C2 learns every competence outcome", {"development": {"c2_learns": "successes"}}),
     "camera-bound": ("believed retrieved only beyond the camera's 2.2 cm error", {"camera": {"localisation_error": 0.0}}),
+    "redrawn": ("exploration varies a freshly drawn DMP each batch", {"development": {"exploration_dmp": "kept"}}),
+    "play-on": ("play goes on while an event is unknown somewhere", {"development": {"play_until": "acquired"}}),
+    "stop": ("a movement stops once it has caused an interaction event", {"movement_stops": "never"}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {
