@@ -1,8 +1,9 @@
 """Stage A, skill acquisition through play (the seed's Figure 7.5, docs/model.md, "Stage A").
 
 Exploration
-    A random free DMP is reinitialised again and again from a random posture with
-    noisy goal offsets and rolled out (:attr:`DevelopmentConfig.exploration_batch`
+    A random free DMP (drawn afresh for each batch, :attr:`DevelopmentConfig.exploration_dmp`)
+    is reinitialised again and again from a random posture with noisy goal offsets and
+    rolled out (:attr:`DevelopmentConfig.exploration_batch`
     reinitialisations at once, examined in order, so the first interesting one
     wins exactly as in the sequential pseudocode).  When an enabled detector whose
     event is not yet acquired fires, those parameters are kept and learnt.
