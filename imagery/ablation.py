@@ -46,6 +46,7 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "redrawn": ("exploration varies a freshly drawn DMP each batch", {"development": {"exploration_dmp": "kept"}}),
     "play-on": ("play goes on while an event is unknown somewhere", {"development": {"play_until": "acquired"}}),
     "stop": ("a movement stops once it has caused an interaction event", {"movement_stops": "never"}),
+    "c3-practice": ("stage B's practice teaches C3; the planning child acts where it cannot imagine", {"sequencing": {"imagery_from_practice": False}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {

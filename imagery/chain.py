@@ -17,7 +17,7 @@ chain): no pull; no skill reaches the toy from 4; for the event-causing skill cl
 to working, the state it leaves (the rake lifted, the toy outside the pocket, the pull's
 stroke too short from there); then stage B, on a copy: the hook never chosen by the
 reactive child after the default training, or the second step not imagined by the
-planning child's C3.  The infant passed in is never changed.
+planning child's C3 after as much practice.  The infant passed in is never changed.
 """
 
 from __future__ import annotations
@@ -107,9 +107,11 @@ def why(infant: Infant, can: dict | None = None, trials: int | None = None, test
     """Where ``infant``'s chain breaks first (:data:`BREAKS`), and why, in one sentence.
 
     ``can``: its :func:`~imagery.abilities.abilities`, where already computed.  Stage B is
-    judged on a copy: trained for ``trials`` (default: the experiment's
+    judged on copies: trained for ``trials`` (default: the experiment's
     ``im_training_trials``) as a reactive child on posture 4, then tested ``tests`` times
-    (default: the experiment's ``tests``); and on C3, read-only.
+    (default: the experiment's ``tests``); and trained as long as a planning child, whose
+    practice may teach C3 (:attr:`~imagery.sequencing.SequencingConfig.imagery_from_practice`),
+    then asked what it imagines.
     """
     can = abilities(infant) if can is None else can
     owns = stages(can)
@@ -178,15 +180,18 @@ def _stage_b(infant: Infant, can: dict, pulls: list[int], trials: int, tests: in
         started = ", ".join(f"DMP {d} ({n})" for d, n in firsts.items())
         return Break("hook-not-chosen", f"the hook never chosen: after {trials} training trials as a reactive child on posture 4, none of its "
                      f"{tests} test trials starts with a hook's first move ({_dmps(hooks)}); they start with {started}")
-    planner = sequencing.PlanningChild(infant)
+    practised = infant.copy()  # what the planning child imagines after its default practice (which may teach C3)
+    sequencing.train(practised, "planning", TOOL_FAR, trials)
+    planner = sequencing.PlanningChild(practised)
     pg = infant.playground
     pairs = torch.tensor([(a, p) for a in hooks for p in pulls], dtype=torch.long)
     x4 = pg.posture_view(TOOL_FAR).expand(len(pairs), -1)
     imagined = planner.rewarding(planner.imagine(planner.imagine(x4, pairs[:, 0]), pairs[:, 1]))
     hooked = f"chosen first in {chosen} of {tests} test trials"
     if not bool(imagined.any()):
-        return Break("not-imagined", f"the second step not imagined: its hook is {hooked}, but C3 imagines that a pull after the hook's "
-                     f"first move ({_dmps(hooks)}) from posture 4 does not bring the toy within reach")
+        return Break("not-imagined", f"the second step not imagined: its hook is {hooked}, but after {trials} training trials as a "
+                     f"planning child C3 imagines that a pull after the hook's first move ({_dmps(hooks)}) from posture 4 does not "
+                     "bring the toy within reach")
     a, p = (int(x) for x in pairs[int(imagined.float().argmax())])
     return Break("holds", f"the chain holds: its hook is {hooked}, and the planning child imagines DMP {a} then the pull DMP {p} "
                  "retrieving the toy from posture 4")

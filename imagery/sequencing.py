@@ -19,7 +19,9 @@ Children (strategies)
 :class:`PlanningChild` (docs/model.md's reading of "in mind")
     In training it practises on imagined transitions: x1 is its forward model's
     (C3's, :class:`~imagery.brain.ForwardModel`) prediction of (x0, action) and
-    nothing moves.  In evaluation, before each real attempt it
+    nothing moves, except a move it cannot imagine, which it makes for real (after the
+    trial's imagined moves) and C3 learns
+    (:attr:`~imagery.config.SequencingConfig.imagery_from_practice`).  In evaluation, before each real attempt it
     imagines the outcome of its best softmax candidates
     (:attr:`~imagery.config.SequencingConfig.planning_candidates`, most probable
     first) and acts on the first whose imagined outcome is rewarding, or leads to
@@ -30,7 +32,8 @@ Children (strategies)
     (:attr:`~imagery.config.SequencingConfig.familiarity`).
 Training
     C4 learns by Q-learning on every attempt (seed Eq. 7.1, TD form; a rewarded
-    attempt and the trial's last attempt are terminal: no future value after them).
+    attempt and the trial's last attempt are terminal: no future value after them),
+    and C3 learns every real movement (``imagery_from_practice``).
 Evaluation
     Every attempt is real, and evaluation never changes the infant's maps.
 """
@@ -80,6 +83,15 @@ class SequencingConfig:
     #: imagined to change nothing, rather than to do what the action did in some other
     #: situation.  Chosen by measurement (docs/choices.md, "Measurements behind the defaults").
     familiarity: float = 0.3
+    #: Whether stage B's practice teaches C3 (the seed allows reading "train the SOM" for every
+    #: real movement, not stage A's alone).  True: every real movement of training teaches C3
+    #: what it did (``DevelopmentConfig.som_repeats`` times), and the planning child, which
+    #: practises in mind, performs for real a move it cannot imagine (an unfamiliar cue),
+    #: after the moves it imagined earlier in the trial, so that the table is where it
+    #: believes; what it learns there it imagines next time.  False (the earlier reading):
+    #: stage B never teaches C3, and the planning child imagines an unfamiliar move to change
+    #: nothing.  Evaluation never teaches either way.
+    imagery_from_practice: bool = True
 
     def __post_init__(self) -> None:
         for name in ("attempts", "planning_candidates", "planning_depth"):
@@ -175,18 +187,44 @@ class Step:
 
 
 class _Scene:
-    """The physical state of a batch of trials: arm configurations and toy positions."""
+    """The physical state of a batch of trials: arm configurations, toy positions and what is seen.
 
-    def __init__(self, playground: Playground, posture: int, n: int) -> None:
+    ``teach``: an infant whose C3 learns every real movement made here (stage B's practice,
+    :attr:`SequencingConfig.imagery_from_practice`), ``repeats`` times each; None: nothing learns.
+    ``pending`` holds, per trial, the moves imagined since the table last moved, for
+    :meth:`replay`."""
+
+    def __init__(self, playground: Playground, posture: int, n: int, teach: Infant | None = None, repeats: int = 1) -> None:
         self.playground = playground
         self.q = playground.posture(posture).expand(n, playground.postures.shape[1]).clone()
         self.toy = playground.toy_start.expand(n, 2).clone()
+        self.seen = playground.posture_view(posture).expand(n, -1).clone()
+        self.teach, self.repeats = teach, repeats
+        self.pending: list[list[int]] = [[] for _ in range(n)]
 
-    def perform(self, theta: torch.Tensor, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Perform skills ``theta`` (B, N_PARAMS) in the live trials: (x1, retrieved)."""
+    def perform(self, theta: torch.Tensor, live: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Perform skills ``theta`` (B, N_PARAMS), DMPs ``action`` (B,), in the live trials: (x1, retrieved)."""
         q_end, toy_end, seen = self.playground.end_states(theta, self.q[live], self.toy[live])
-        self.q[live], self.toy[live] = q_end, toy_end
+        if self.teach is not None:
+            for before, dmp, after in zip(self.seen[live], action.tolist(), seen):
+                self.teach.imagery.learn_outcomes(before, dmp, after[None], repeats=self.repeats)
+        self.q[live], self.toy[live], self.seen[live] = q_end, toy_end, seen
+        for b in live.tolist():
+            self.pending[b] = []
         return seen, retrieved(toy_end, self.playground.table.config)
+
+    def imagined(self, live: torch.Tensor, action: torch.Tensor) -> None:
+        """Remember that the live trials made ``action`` (B,) in mind: the table has not moved."""
+        for b, dmp in zip(live.tolist(), action.tolist()):
+            self.pending[b].append(dmp)
+
+    def replay(self, theta: torch.Tensor, live: torch.Tensor) -> None:
+        """Perform for real, in order, the moves the live trials imagined since the table last moved
+        (``theta``: the infant's DMP parameters), one at a time."""
+        for b in live.tolist():
+            for dmp in list(self.pending[b]):
+                one, action = torch.tensor([b]), torch.tensor([dmp])
+                self.perform(theta[action], one, action)
 
 
 class Child:
@@ -227,7 +265,7 @@ class Child:
 
     def act(self, x: torch.Tensor, action: torch.Tensor, scene: _Scene, live: torch.Tensor, thoughts: list[list[dict]] | None = None) -> Step:
         """Perform ``action`` for real in the live trials of ``scene``."""
-        after, got = scene.perform(self.infant.theta[action], live)
+        after, got = scene.perform(self.infant.theta[action], live, action)
         return Step(action, after, got, thoughts if thoughts is not None else [[] for _ in range(len(action))])
 
     def attempt(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
@@ -254,18 +292,31 @@ class PlanningChild(Child):
         super().__init__(infant)
         self.forward_model = infant.imagery if forward_model is None else forward_model
 
-    def imagine(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Predicted situations after ``action`` (B,) in ``x`` (B, n_pc); unfamiliar pairs change nothing."""
+    def recall(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(imagined situations (B, n_pc), familiar (B,) bool) after ``action`` (B,) in ``x`` (B, n_pc):
+        an unfamiliar pair (:attr:`SequencingConfig.familiarity`) is imagined to change nothing."""
         model = self.forward_model
         with torch.no_grad():
             recall = getattr(model, "recall", None)  # both at once, where the model can
             predicted, distance = recall(x, action) if recall is not None else (model.imagine(x, action), model.match_distance(x, action))
-        return torch.where((distance <= self.config.familiarity)[:, None], predicted, x)
+        familiar = distance <= self.config.familiarity
+        return torch.where(familiar[:, None], predicted, x), familiar
+
+    def imagine(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Predicted situations after ``action`` (B,) in ``x`` (B, n_pc); unfamiliar pairs change nothing."""
+        return self.recall(x, action)[0]
 
     def practise(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
-        """In training the planning child practises on imagined transitions: nothing moves."""
+        """In training the planning child practises on imagined transitions: nothing moves.  With
+        :attr:`SequencingConfig.imagery_from_practice`, a move it cannot imagine (in any live trial:
+        training runs one trial at a time) is performed for real, after the trial's imagined moves."""
         action = self.choose(x)
-        return Step(action, self.imagine(x, action), None, [[] for _ in range(len(action))])
+        after, familiar = self.recall(x, action)
+        if self.config.imagery_from_practice and not bool(familiar.all()):
+            scene.replay(self.infant.theta, live)
+            return self.act(x, action, scene, live)
+        scene.imagined(live, action)
+        return Step(action, after, None, [[] for _ in range(len(action))])
 
     def attempt(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
         action, thoughts = self.plan(x)
@@ -345,9 +396,10 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
     pg, c = child.playground, child.config
     records: list[Attempt] = []
     successes = 0
+    teach = child.infant if learn is not None and c.imagery_from_practice else None  # training only: a test never teaches
     for first in range(0, trials, batch):
         n = min(batch, trials - first)
-        scene = _Scene(pg, posture, n)
+        scene = _Scene(pg, posture, n, teach, child.infant.config.development.som_repeats)
         x = pg.posture_view(posture).expand(n, -1).clone()
         done = torch.zeros(n, dtype=torch.bool)
         won = torch.zeros(n, dtype=torch.bool)

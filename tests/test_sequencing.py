@@ -11,6 +11,8 @@ import functools
 import itertools
 import json
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -231,10 +233,31 @@ def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
     infant.imagery = ImagerySOM(infant.playground.n_pc, 10, infant.config.imagery, torch.Generator().manual_seed(0))
     _, thoughts = PlanningChild(infant).plan(x1)
     assert thoughts[0] and not any(e["rewarding"] for e in thoughts[0])
-    # With nothing known in mind, training in mind teaches C4 nothing.
-    q = infant.q.weight.clone()
-    sequencing.train(infant, "planning", 1, 5)
-    assert torch.equal(infant.q.weight, q)
+    # With nothing known in mind and practice teaching C3 nothing (the earlier reading),
+    # training in mind teaches C4 nothing: every move is imagined to change nothing.
+    blank = infant.copy()
+    blank.config = replace(blank.config, sequencing=replace(blank.config.sequencing, imagery_from_practice=False))
+    q = blank.q.weight.clone()
+    result = sequencing.train(blank, "planning", 1, 5)
+    assert torch.equal(blank.q.weight, q) and {a.performed for a in result.attempts} == {"imagined"}
+
+
+def test_practice_teaches_c3_what_the_planning_child_could_not_imagine():
+    """``imagery_from_practice``: with a blank C3 the planning child cannot imagine its moves, so it
+    makes them for real in training; C3 learns them, and then it imagines the pull retrieving
+    the toy from posture 1.  A test never teaches."""
+    infant = _infants.fresh()
+    infant.imagery = ImagerySOM(infant.playground.n_pc, 10, infant.config.imagery, torch.Generator().manual_seed(0))
+    x1 = infant.playground.posture_view(1)[None]
+    pull = infant.skill("pull").dmp
+    tested = infant.copy()
+    before = tested.imagery.prototypes.clone()
+    sequencing.evaluate(tested, "planning", 1, 10)
+    assert torch.equal(tested.imagery.prototypes, before)
+    result = sequencing.train(infant, "planning", 1, 10)
+    assert "real" in {a.performed for a in result.attempts}
+    _, thoughts = PlanningChild(infant).plan(x1)
+    assert any(e["dmp"] == pull and e["rewarding"] for e in thoughts[0]), thoughts
 
 
 # -- records ---------------------------------------------------------------------------------
