@@ -15,7 +15,7 @@ from imagery import Infant
 from imagery.config import AGES
 from imagery.experiment.designs import train_and_test
 from imagery.sequencing import CHILDREN, TEST_POSTURES
-from imagery.tasks import retrieved, seen_retrieved
+from imagery.tasks import reach_gap, retrieved, seen_retrieved
 from imagery.vision import Camera, CameraConfig
 
 #: 20 infants of every age, developed at the default config (what an experiment does).
@@ -70,10 +70,14 @@ def test_no_end_state_of_twenty_infants_is_seen_retrieved_unless_retrieved(end_s
     assert not bool(false.any()), (
         f"stage {stage}: {int(false.sum())} of {len(real)} end states look retrieved and are not, "
         f"e.g. the toy at {toy[false][0].tolist()}")
-    # Not by never believing: most real retrievals are seen (measured: 2,574 of 3,843 in stage A,
-    # 23 of 35 in stage B; a toy retrieved by less than the camera's error is not).
-    assert int(real.sum()) >= 20
-    assert int((believed & real).sum()) > int(real.sum()) / 2
+    # Not by never believing: a toy well within reach (by more than twice the camera's error, so
+    # that where the camera locates it is within reach by more than its error) is seen retrieved
+    # (measured: 1,717 of 1,722 in stage A, every one in stage B).  A toy retrieved by less is
+    # not, and there may be many such (stage B: 32 of 64 retrievals).
+    table = Infant(*INFANTS[0]).playground.table.config
+    deep = real & (reach_gap(toy, table) < -2 * CameraConfig().localisation_error)
+    assert int(deep.sum()) >= 10, f"stage {stage}: only {int(deep.sum())} end states well within reach"
+    assert float(believed[deep].float().mean()) > 0.99, f"stage {stage}: {int((~believed & deep).sum())} of {int(deep.sum())} toys well within reach not seen retrieved"
 
 
 #: Toys at the centres of PC cells (the camera locates them there exactly, by symmetry): one

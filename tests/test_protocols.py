@@ -168,9 +168,11 @@ def test_maps_written_against_the_protocols_develop_train_save_and_load(tmp_path
     infant.develop()
     assert infant.skills, "stage A learnt nothing with the maps of one's own"
     assert bool(infant.imagery.after.any()) and bool(infant.affordance.w.any()) and bool(infant.goals.w.any())
-    practised = sequencing.train(infant, "planning", 4, 2)  # imagined transitions: C3's recall, C4's learn
+    # Imagined transitions (C3's recall, C4's learn), and real ones where C3 cannot imagine, which
+    # teach C3 through its learn_outcomes (SequencingConfig.imagery_from_practice).
+    practised = sequencing.train(infant, "planning", 4, 2)
     acted = sequencing.train(infant, "reactive", 4, 2)
-    assert {a.performed for a in practised.attempts} == {"imagined"}
+    assert {a.performed for a in practised.attempts} <= {"imagined", "real"}
     assert int(infant.q.updates) == len(practised.attempts) + len(acted.attempts)  # C4 learnt on every attempt
     tested = sequencing.evaluate(infant, "planning", 4, 3)
     assert tested.trials == 3 and all(a.imagined for a in tested.attempts)
