@@ -189,22 +189,25 @@ class Step:
 class _Scene:
     """The physical state of a batch of trials: arm configurations, toy positions and what is seen.
 
-    ``teach``: an infant whose C3 learns every real movement made here (stage B's practice,
+    ``theta``: the DMPs' parameters of the infant acting.  ``teach``: an infant whose C3 learns
+    every real movement made here (stage B's practice,
     :attr:`SequencingConfig.imagery_from_practice`), ``repeats`` times each; None: nothing learns.
     ``pending`` holds, per trial, the moves imagined since the table last moved, for
     :meth:`replay`."""
 
-    def __init__(self, playground: Playground, posture: int, n: int, teach: Infant | None = None, repeats: int = 1) -> None:
+    def __init__(self, playground: Playground, posture: int, n: int, theta: torch.Tensor, teach: Infant | None = None,
+                 repeats: int = 1) -> None:
         self.playground = playground
+        self.theta = theta
         self.q = playground.posture(posture).expand(n, playground.postures.shape[1]).clone()
         self.toy = playground.toy_start.expand(n, 2).clone()
         self.seen = playground.posture_view(posture).expand(n, -1).clone()
         self.teach, self.repeats = teach, repeats
         self.pending: list[list[int]] = [[] for _ in range(n)]
 
-    def perform(self, theta: torch.Tensor, live: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Perform skills ``theta`` (B, N_PARAMS), DMPs ``action`` (B,), in the live trials: (x1, retrieved)."""
-        q_end, toy_end, seen = self.playground.end_states(theta, self.q[live], self.toy[live])
+    def perform(self, action: torch.Tensor, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Perform the skills of DMPs ``action`` (B,) in the live trials: (x1, retrieved)."""
+        q_end, toy_end, seen = self.playground.end_states(self.theta[action], self.q[live], self.toy[live])
         if self.teach is not None:
             for before, dmp, after in zip(self.seen[live], action.tolist(), seen):
                 self.teach.imagery.learn_outcomes(before, dmp, after[None], repeats=self.repeats)
@@ -218,13 +221,11 @@ class _Scene:
         for b, dmp in zip(live.tolist(), action.tolist()):
             self.pending[b].append(dmp)
 
-    def replay(self, theta: torch.Tensor, live: torch.Tensor) -> None:
-        """Perform for real, in order, the moves the live trials imagined since the table last moved
-        (``theta``: the infant's DMP parameters), one at a time."""
+    def replay(self, live: torch.Tensor) -> None:
+        """Perform for real, in order, the moves the live trials imagined since the table last moved, one at a time."""
         for b in live.tolist():
             for dmp in list(self.pending[b]):
-                one, action = torch.tensor([b]), torch.tensor([dmp])
-                self.perform(theta[action], one, action)
+                self.perform(torch.tensor([dmp]), torch.tensor([b]))
 
 
 class Child:
@@ -265,7 +266,7 @@ class Child:
 
     def act(self, x: torch.Tensor, action: torch.Tensor, scene: _Scene, live: torch.Tensor, thoughts: list[list[dict]] | None = None) -> Step:
         """Perform ``action`` for real in the live trials of ``scene``."""
-        after, got = scene.perform(self.infant.theta[action], live, action)
+        after, got = scene.perform(action, live)
         return Step(action, after, got, thoughts if thoughts is not None else [[] for _ in range(len(action))])
 
     def attempt(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
@@ -313,7 +314,7 @@ class PlanningChild(Child):
         action = self.choose(x)
         after, familiar = self.recall(x, action)
         if self.config.imagery_from_practice and not bool(familiar.all()):
-            scene.replay(self.infant.theta, live)
+            scene.replay(live)
             return self.act(x, action, scene, live)
         scene.imagined(live, action)
         return Step(action, after, None, [[] for _ in range(len(action))])
@@ -396,10 +397,10 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
     pg, c = child.playground, child.config
     records: list[Attempt] = []
     successes = 0
-    teach = child.infant if learn is not None and c.imagery_from_practice else None  # training only: a test never teaches
+    teach = child.infant if mode == "train" and c.imagery_from_practice else None  # a test never teaches
     for first in range(0, trials, batch):
         n = min(batch, trials - first)
-        scene = _Scene(pg, posture, n, teach, child.infant.config.development.som_repeats)
+        scene = _Scene(pg, posture, n, child.infant.theta, teach, child.infant.config.development.som_repeats)
         x = pg.posture_view(posture).expand(n, -1).clone()
         done = torch.zeros(n, dtype=torch.bool)
         won = torch.zeros(n, dtype=torch.bool)
