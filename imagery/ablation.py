@@ -47,6 +47,7 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "play-on": ("play goes on while an event is unknown somewhere", {"development": {"play_until": "acquired"}}),
     "stop": ("a movement stops once it has caused an interaction event", {"movement_stops": "never"}),
     "c3-practice": ("stage B's practice teaches C3; the planning child acts where it cannot imagine", {"sequencing": {"imagery_from_practice": False}}),
+    "in-hand": ("a real move is rewarded when the toy is within reach, not when it looks so", {"sequencing": {"real_reward": "seen"}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {

@@ -4,13 +4,15 @@ A trial puts the arm in posture 1 (tool behind toy) or 4 (tool far from toy) wit
 the toy at its start; the infant then has up to
 :attr:`~imagery.config.SequencingConfig.attempts` attempts.  Each attempt: see
 (x0); PMC activation = C1 affordance + C4 Q-values; a softmax over the acquired
-skills picks one; perform it; see (x1); reward 1 if the toy looks retrieved.
+skills picks one; perform it; see (x1); reward 1 if the toy is retrieved.
 
 Reward
-    The infant judges from what it sees: :func:`imagery.tasks.seen_retrieved` (the
-    red blob of x1 in the reach zone), the same test for an imagined x1, which has
-    no physics behind it.  An evaluation trial's success is scored on the physics:
-    :func:`imagery.tasks.retrieved`, the toy really within reach.
+    An imagined move is judged from what the infant sees in mind:
+    :func:`imagery.tasks.seen_retrieved` (the red blob of x1 wholly in the reach zone),
+    as there is no physics behind it.  A real move is rewarded when the toy really
+    comes within reach, the infant grasps it (:func:`imagery.tasks.retrieved`;
+    :attr:`~imagery.config.SequencingConfig.real_reward`).  An evaluation trial's
+    success is scored on the physics too.
 Children (strategies)
     A child is a :class:`Child`: how it picks and performs an attempt in training
     (:meth:`Child.practise`) and in evaluation (:meth:`Child.attempt`).
@@ -48,7 +50,7 @@ import torch
 from . import limits
 from .brain import ForwardModel, softmax_probabilities
 from .events import PULL
-from .limits import NonFiniteError, check_floats, check_positive, show
+from .limits import ConfigError, NonFiniteError, check_floats, check_positive, show
 from .tasks import retrieved, seen_retrieved
 from .validate import choice, integer
 
@@ -58,10 +60,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
-    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES",
+    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES", "REAL_REWARDS",
 ]
 
 TEST_POSTURES = (1, 4)
+#: What may reward a real move of stage B (:attr:`SequencingConfig.real_reward`).
+REAL_REWARDS = ("seen", "in-hand")
 PATHS = ("one move", "hook then pull", "other sequence")
 
 
@@ -92,11 +96,19 @@ class SequencingConfig:
     #: stage B never teaches C3, and the planning child imagines an unfamiliar move to change
     #: nothing.  Evaluation never teaches either way.
     imagery_from_practice: bool = True
+    #: What rewards a real move (:data:`REAL_REWARDS`).  "in-hand": the toy really within reach,
+    #: which the infant grasps (the toy-related reward of the seed's Figure 7.6).  "seen" (the
+    #: earlier reading): the camera showing it within reach, which it does only for a toy within
+    #: reach by more than :attr:`~imagery.vision.CameraConfig.localisation_error`, so that most
+    #: real retrievals of stage B (a pull that retrieves by millimetres) taught C4 nothing.
+    #: Imagined moves are judged by what the infant sees in mind either way.
+    real_reward: str = "in-hand"
 
     def __post_init__(self) -> None:
         for name in ("attempts", "planning_candidates", "planning_depth"):
             check_positive("sequencing", name, getattr(self, name), integer=True)
         check_floats(self)
+        choice(self.real_reward, REAL_REWARDS, "sequencing.real_reward", ConfigError)
 
 
 @dataclass
@@ -249,6 +261,13 @@ class Child:
     def rewarding(self, x: torch.Tensor) -> torch.Tensor:
         """(B,) bool: the toy-related reward of situations ``x`` (B, n_pc), seen or imagined."""
         return seen_retrieved(x, self.playground.camera, self.playground.table.config)
+
+    def reward(self, x1: torch.Tensor, retrieved: torch.Tensor | None) -> torch.Tensor:
+        """(B,) float: the reward of an attempt that led to ``x1``; ``retrieved`` is the physics'
+        (B,) bool for a real move, None for an imagined one (:attr:`SequencingConfig.real_reward`)."""
+        if retrieved is not None and self.config.real_reward == "in-hand":
+            return retrieved.float()
+        return self.rewarding(x1).float()
 
     def probabilities(self, x: torch.Tensor) -> torch.Tensor:
         """Softmax over PMC activation (C1 affordance + C4 value), acquired skills only: (B, 10)."""
@@ -411,7 +430,7 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
             x0 = x[live]
             made = step(x0, scene, live)
             action, x1, got = made.action, made.after, made.retrieved
-            reward = child.rewarding(x1).float()
+            reward = child.reward(x1, got)
             if learn is not None:
                 learn(child, x0, action, reward, x1, attempt == c.attempts)
             x[live] = x1
