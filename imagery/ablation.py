@@ -45,6 +45,7 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "camera-bound": ("believed retrieved only beyond the camera's 2.2 cm error", {"camera": {"localisation_error": 0.0}}),
     "redrawn": ("exploration varies a freshly drawn DMP each batch", {"development": {"exploration_dmp": "kept"}}),
     "play-on": ("play goes on while an event is unknown somewhere", {"development": {"play_until": "acquired"}}),
+    "forget": ("a discarded skill's learning is undone in C1-C3", {"development": {"forget_discarded": False}}),
     "stop": ("a movement stops once it has caused an interaction event", {"movement_stops": "never"}),
     "c3-practice": ("stage B's practice teaches C3; the planning child acts where it cannot imagine", {"sequencing": {"imagery_from_practice": False}}),
     "in-hand": ("a real move is rewarded when the toy is within reach, not when it looks so", {"sequencing": {"real_reward": "seen"}}),

@@ -27,6 +27,7 @@ Competence
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
@@ -105,6 +106,11 @@ class DevelopmentConfig:
     #: four postures that solves a tool-far one alone is discarded, and play goes on looking
     #: for the event); False, the extra DMPs only (the earlier reading).
     guard_every_skill: bool = True
+    #: A discarded skill teaches nothing: what C1, C2 and C3 learnt while PI^BB refined it is
+    #: undone with it, as its DMP is freed.  False (the earlier reading): the maps keep it, so a
+    #: discarded pull that retrieved from posture 1 leaves C2 believing the pull reachable
+    #: there (HIP 0.96 in a 22-month infant, seed 100), and no pull is learnt there again.
+    forget_discarded: bool = True
     #: What the guard calls a one-move solution.  True: a movement that brings the toy within
     #: reach from a posture where the toy is not in the rake's pocket
     #: (:meth:`~imagery.world.RakeState.holds`); pulling the composite of rake and toy is what
@@ -467,6 +473,8 @@ class Development:
             if discovered is not None:
                 discovered(current, event, parameters)
             start = self.rollouts
+            maps = (self.affordance, self.goals, self.imagery)
+            kept = [copy.deepcopy(m.state_dict()) for m in maps] if c.forget_discarded else []
             mean, test, epochs = self.learn(current, EventTask(event, self.events), parameters, where)
             extra = not wanted[event]
             if extra or c.guard_every_skill:
@@ -478,6 +486,8 @@ class Development:
                 if reason is not None:
                     # Discarded: the DMP stays free and play goes on.
                     discarded.append({"event": EVENTS[event], "dmp": current, "learnt_at": list(where), "reason": reason})
+                    for m, state in zip(maps, kept):
+                        m.load_state_dict(state)
                     current, spent_exploring = None, 0
                     continue
             theta[current] = mean

@@ -13,6 +13,7 @@ import torch
 
 import _infants
 from imagery.config import DevelopmentConfig, InfantConfig
+from imagery.development import Development
 from imagery.events import EVENTS, detect, event_index
 from imagery.infant import Infant
 from imagery.tasks import retrieved
@@ -153,6 +154,28 @@ def test_no_skill_keeps_a_one_move_solution_of_the_tool_far_posture(seed):
     outcome = pg.perform(infant.theta[[s.dmp for s in infant.skills]], q4)
     assert not bool(retrieved(outcome.toy_end, pg.table.config).any()), skills_text(infant)
     assert all(d["reason"] in ("never reaches its goal", "retrieves the toy from a tool-far posture") for d in infant.discarded)
+
+
+class _GuardDiscardsAll(Development):
+    """A stage A whose guard calls every skill a one-move solution: every skill is discarded."""
+
+    def solves_alone(self, mean, test, where):
+        return True
+
+
+@pytest.mark.parametrize("forget", [True, False])
+def test_a_discarded_skill_teaches_the_maps_nothing(forget):
+    """``forget_discarded``: what C1-C3 learnt while PI^BB refined a skill the guard then
+    discards is undone with it; switched off (the earlier reading), the maps keep it."""
+    config = InfantConfig(development=DevelopmentConfig(max_exploration_batches=3, forget_discarded=forget))
+    infant = Infant(22, 0, config)
+    maps = {"c1": infant.affordance, "c2": infant.goals, "c3": infant.imagery}
+    before = {name: {k: v.clone() for k, v in m.state_dict().items()} for name, m in maps.items()}
+    report = _GuardDiscardsAll(infant.playground, config.development, config.events, infant.generator,
+                               infant.affordance, infant.goals, infant.imagery).run(infant.theta, infant.enabled)
+    assert report.discarded and not report.skills
+    unchanged = {name: all(torch.equal(v, before[name][k]) for k, v in m.state_dict().items()) for name, m in maps.items()}
+    assert unchanged == {name: forget for name in maps}, unchanged
 
 
 # -- the maps ---------------------------------------------------------------------------

@@ -283,6 +283,12 @@ def check_records(infant, result, mode, child, posture, trials, performed):
             else:
                 assert isinstance(a.retrieved, bool) and len(a.toy) == 2
                 assert a.retrieved == bool(tasks.retrieved(torch.tensor([a.toy]), infant.playground.table.config)[0])
+                # A real move is rewarded by the toy in hand ("in-hand"), or by what the camera
+                # shows ("seen"), which never reports a retrieval the table does not have.
+                if infant.config.sequencing.real_reward == "in-hand":
+                    assert a.reward == float(a.retrieved)
+                else:
+                    assert a.reward <= float(a.retrieved)
                 finished = a.reward > 0 or a.retrieved
             # A trial stops at its first success, else after 5 attempts.
             if i < len(attempts) - 1:
@@ -311,6 +317,16 @@ def test_training_and_test_records_of_the_reactive_child():
     for name, value in maps(infant).items():
         assert torch.equal(value, after_training[name]), f"testing changed {name}"
     assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
+
+
+def test_a_real_move_may_be_rewarded_by_what_the_camera_shows():
+    """``real_reward = "seen"`` (the earlier reading): the camera judges real moves too, and the
+    records hold its reward, never a retrieval the table does not have."""
+    infant = _infants.fresh()
+    seen = replace(infant.config, sequencing=replace(infant.config.sequencing, real_reward="seen"))
+    infant.config = seen
+    trained = sequencing.train(infant, "reactive", 1, 10)
+    check_records(infant, trained, "train", "reactive", 1, 10, "real")
 
 
 class HesitantChild(sequencing.Child):
