@@ -262,11 +262,12 @@ class Child:
         """(B,) bool: the toy-related reward of situations ``x`` (B, n_pc), seen or imagined."""
         return seen_retrieved(x, self.playground.camera, self.playground.table.config)
 
-    def reward(self, x1: torch.Tensor, retrieved: torch.Tensor | None) -> torch.Tensor:
-        """(B,) float: the reward of an attempt that led to ``x1``; ``retrieved`` is the physics'
-        (B,) bool for a real move, None for an imagined one (:attr:`SequencingConfig.real_reward`)."""
-        if retrieved is not None and self.config.real_reward == "in-hand":
-            return retrieved.float()
+    def reward(self, x1: torch.Tensor, in_reach: torch.Tensor | None) -> torch.Tensor:
+        """(B,) float: the reward of an attempt that led to ``x1``; ``in_reach`` is the physics'
+        (B,) bool (the toy really within reach) for a real move, None for an imagined one
+        (:attr:`SequencingConfig.real_reward`)."""
+        if in_reach is not None and self.config.real_reward == "in-hand":
+            return in_reach.float()
         return self.rewarding(x1).float()
 
     def probabilities(self, x: torch.Tensor) -> torch.Tensor:
