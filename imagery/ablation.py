@@ -56,6 +56,7 @@ ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "temperature-0.3": ("a softmax temperature of 0.3 (default 0.1)", {"sequencing": {"temperature": 0.3}}),
     "no-affordance": ("C1 left out of action selection (weight 0, default 1)", {"sequencing": {"affordance_weight": 0.0}}),
     "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
+    "replay": ("reverse replay of a rewarded training trial (once; default none)", {"sequencing": {"reverse_replay": 1}}),
     "re-aimed": ("extra DMPs started from the skill, re-aimed", {"development": {"extra_dmp_start": "re-aimed"}}),
 }
 AGES = (14, 18, 22)

@@ -64,7 +64,8 @@ MAX_BATCH = 2_048
 #: 2,048 samples, a fifth of a worker's share of a 2-core, 8 GB machine more than
 #: the 450 MB a worker needs anyway.
 MAX_BATCH_BYTES = 1 << 30
-#: Repeated presentations per success (c1, c2, SOM repeats: Python loops, time only).
+#: Repeated presentations per success (c1, c2, SOM repeats, stage B's reverse replays:
+#: Python loops, time only).
 MAX_REPEATS = 10_000
 #: Attempts per stage B trial (default 5) and the planning child's look-ahead
 #: depth (default 2; each level imagines candidates**2 more transitions).
@@ -153,6 +154,7 @@ def check_infant(config: Any, where: str = "infant") -> None:
     if som.rows * som.cols > MAX_SOM_UNITS:
         raise LimitError(f"{p}imagery: rows x cols = {som.rows * som.cols} units, at most {MAX_SOM_UNITS} (imagery.limits.MAX_SOM_UNITS)")
     check_count(f"{p}sequencing.attempts", seq.attempts, MAX_ATTEMPTS, 1)
+    check_count(f"{p}sequencing.reverse_replay", seq.reverse_replay, MAX_REPEATS, 0)
     check_count(f"{p}sequencing.planning_depth", seq.planning_depth, MAX_PLANNING_DEPTH, 1)
     # Read when checked: this module imports nothing of the model.
     from .world.postures import POSTURES

@@ -103,10 +103,20 @@ class SequencingConfig:
     #: real retrievals of stage B (a pull that retrieves by millimetres) taught C4 nothing.
     #: Imagined moves are judged by what the infant sees in mind either way.
     real_reward: str = "in-hand"
+    #: Reverse replay after a success, an alternative reading (the ablation's ``all+replay``):
+    #: a training trial that ends with a reward is learnt again this many times, its attempts
+    #: last first, so that the first move of a two-move solution takes its value from the
+    #: second's reward within the trial (as rats replay a rewarded path backwards, Foster &
+    #: Wilson 2006).  0: Eq. 7.1 once per attempt, as the seed.  At 1, 22-month infants (seeds
+    #: 100-139), posture 4 after 10 training trials: reactive child 0.33 instead of 0.29,
+    #: planning child 0.35 instead of 0.31; hook owners' reactive success 112 of 190 tests
+    #: instead of 102 (docs/choices.md).
+    reverse_replay: int = 0
 
     def __post_init__(self) -> None:
         for name in ("attempts", "planning_candidates", "planning_depth"):
             check_positive("sequencing", name, getattr(self, name), integer=True)
+        check_positive("sequencing", "reverse_replay", self.reverse_replay, integer=True, allow_zero=True)
         check_floats(self)
         choice(self.real_reward, REAL_REWARDS, "sequencing.real_reward", ConfigError)
 
@@ -424,6 +434,7 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
         x = pg.posture_view(posture).expand(n, -1).clone()
         done = torch.zeros(n, dtype=torch.bool)
         won = torch.zeros(n, dtype=torch.bool)
+        learnt: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool]] = []
         for attempt in range(1, c.attempts + 1):
             live = (~done).nonzero().flatten()
             if len(live) == 0:
@@ -434,6 +445,7 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
             reward = child.reward(x1, got)
             if learn is not None:
                 learn(child, x0, action, reward, x1, attempt == c.attempts)
+                learnt.append((live, x0, action, reward, x1, attempt == c.attempts))
             x[live] = x1
             finished = reward > 0 if got is None else (reward > 0) | got
             for i, b in enumerate(live.tolist()):
@@ -445,8 +457,20 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
                 ))
             won[live] |= reward > 0 if got is None else got
             done[live] |= finished
+        if learn is not None:
+            _replay(child, learn, learnt, won)
         successes += int(won.sum())
     return TrialResult(mode, child.name, posture, trials, successes, records)
+
+
+def _replay(child: Child, learn: Callable[[Child, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool], None],
+            learnt: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool]], won: torch.Tensor) -> None:
+    """:attr:`SequencingConfig.reverse_replay`: the attempts of the won trials learnt again, last first."""
+    for _ in range(child.config.reverse_replay):
+        for live, x0, action, reward, x1, last in reversed(learnt):
+            keep = won[live]
+            if bool(keep.any()):
+                learn(child, x0[keep], action[keep], reward[keep], x1[keep], last)
 
 
 def train(infant: Infant, child: str | Child | type[Child], posture: int, trials: int) -> TrialResult:

@@ -329,6 +329,31 @@ def test_a_real_move_may_be_rewarded_by_what_the_camera_shows():
     check_records(infant, trained, "train", "reactive", 1, 10, "real")
 
 
+def _replaying(infant, passes: int):
+    infant.config = replace(infant.config, sequencing=replace(infant.config.sequencing, reverse_replay=passes))
+    return infant
+
+
+def test_reverse_replay_gives_a_two_move_solutions_first_move_its_value():
+    """``reverse_replay``: a won training trial is learnt again, last attempt first, so the
+    first move of a two-move success takes value from the second's reward in that trial.
+    The same trial (same generator) without replay leaves that value lower."""
+    base = _infants.fresh()  # owns an action-S hook: some trials on posture 4 are hook then pull
+    x4 = base.playground.posture_view(4)[None]
+    for _ in range(30):
+        once, replayed = base.copy(), _replaying(base.copy(), 1)
+        a = sequencing.train(once, "reactive", 4, 1)
+        b = sequencing.train(replayed, "reactive", 4, 1)
+        assert [t.dmp for t in a.attempts] == [t.dmp for t in b.attempts]  # replay comes after the trial
+        if a.successes and len(a.attempts) >= 2:
+            first = a.attempts[0].dmp
+            with torch.no_grad():
+                assert float(replayed.q(x4)[0, first]) > float(once.q(x4)[0, first])
+            return
+        base = once
+    pytest.fail("no two-move success of posture 4 in 30 training trials")
+
+
 class HesitantChild(sequencing.Child):
     """README "Extending": a custom child, of two softmax draws the less probable."""
 
