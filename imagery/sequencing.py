@@ -420,8 +420,14 @@ def _learn_c4(child: Child, x0: torch.Tensor, action: torch.Tensor, reward: torc
     child.infant.q.learn(x0, action, reward, x1, (reward > 0) | last, mask=child.mask)
 
 
+#: C4's learning from one attempt: (child, x0, action, reward, x1, last attempt).
+_Learn = Callable[[Child, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool], None]
+#: One attempt as learnt, for the reverse replay: (live trials, x0, action, reward, x1, last attempt).
+_Learnt = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool]
+
+
 def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step: Callable[[torch.Tensor, _Scene, torch.Tensor], Step],
-            learn: Callable[[Child, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool], None] | None = None) -> TrialResult:
+            learn: _Learn | None = None) -> TrialResult:
     """``trials`` trials, ``batch`` at a time: each attempt is ``step(x0, scene, live)``
     (:meth:`Child.practise` or :meth:`Child.attempt`), then ``learn`` if given."""
     pg, c = child.playground, child.config
@@ -434,7 +440,7 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
         x = pg.posture_view(posture).expand(n, -1).clone()
         done = torch.zeros(n, dtype=torch.bool)
         won = torch.zeros(n, dtype=torch.bool)
-        learnt: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool]] = []
+        learnt: list[_Learnt] = []  # kept for the reverse replay only
         for attempt in range(1, c.attempts + 1):
             live = (~done).nonzero().flatten()
             if len(live) == 0:
@@ -445,7 +451,8 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
             reward = child.reward(x1, got)
             if learn is not None:
                 learn(child, x0, action, reward, x1, attempt == c.attempts)
-                learnt.append((live, x0, action, reward, x1, attempt == c.attempts))
+                if c.reverse_replay:
+                    learnt.append((live, x0, action, reward, x1, attempt == c.attempts))
             x[live] = x1
             finished = reward > 0 if got is None else (reward > 0) | got
             for i, b in enumerate(live.tolist()):
@@ -458,13 +465,12 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
             won[live] |= reward > 0 if got is None else got
             done[live] |= finished
         if learn is not None:
-            _replay(child, learn, learnt, won)
+            _reverse_replay(child, learn, learnt, won)
         successes += int(won.sum())
     return TrialResult(mode, child.name, posture, trials, successes, records)
 
 
-def _replay(child: Child, learn: Callable[[Child, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool], None],
-            learnt: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool]], won: torch.Tensor) -> None:
+def _reverse_replay(child: Child, learn: _Learn, learnt: list[_Learnt], won: torch.Tensor) -> None:
     """:attr:`SequencingConfig.reverse_replay`: the attempts of the won trials learnt again, last first."""
     for _ in range(child.config.reverse_replay):
         for live, x0, action, reward, x1, last in reversed(learnt):
