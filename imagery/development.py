@@ -473,11 +473,13 @@ class Development:
             if discovered is not None:
                 discovered(current, event, parameters)
             start = self.rollouts
-            maps = (self.affordance, self.goals, self.imagery)
-            kept = [copy.deepcopy(m.state_dict()) for m in maps] if c.forget_discarded else []
-            mean, test, epochs = self.learn(current, EventTask(event, self.events), parameters, where)
             extra = not wanted[event]
-            if extra or c.guard_every_skill:
+            guarded = extra or c.guard_every_skill
+            maps = (self.affordance, self.goals, self.imagery)
+            # What the maps were, for the guard to restore (only where it may discard the skill).
+            kept = [copy.deepcopy(m.state_dict()) for m in maps] if guarded and c.forget_discarded else []
+            mean, test, epochs = self.learn(current, EventTask(event, self.events), parameters, where)
+            if guarded:
                 reason = None
                 if extra and max(test.by_posture[p - 1] for p in where) == 0:
                     reason = "never reaches its goal"  # adds nothing to the earlier skill
