@@ -57,6 +57,7 @@ ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "no-affordance": ("C1 left out of action selection (weight 0, default 1)", {"sequencing": {"affordance_weight": 0.0}}),
     "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
     "replay": ("reverse replay of a rewarded training trial (once; default none)", {"sequencing": {"reverse_replay": 1}}),
+    "slide": ("the rake slides on the table where a movement presses it in (default: the movement stops)", {"table": {"table_contact": "slides"}}),
     "re-aimed": ("extra DMPs started from the skill, re-aimed", {"development": {"extra_dmp_start": "re-aimed"}}),
 }
 AGES = (14, 18, 22)

@@ -225,6 +225,8 @@ FLOAT_RANGES: dict[str, dict[str, Range]] = {
         "contact_height": Range(1e-3, 1.0),
         # How far the rake may press into the table: more than 0.5 m is no table at all.
         "table_tolerance": Range(0.0, 0.5),
+        # Where a sliding rake is kept: within the tolerance (TableConfig checks it).
+        "slide_depth": Range(0.0, 0.5),
         "reach_radius": Range(0.01, 2.0),
         # At most 100 sub-steps per 0.01 s control step; beyond 1 s, one per step anyway.
         "max_substep": Range(MIN_SUBSTEP, 1.0),

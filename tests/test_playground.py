@@ -131,12 +131,15 @@ def test_seen_retrieval_reads_the_toy_off_the_situation(playground):
 #: Both goal readings. The infants' ("offset") touches the toy more often: it is where a
 #: physics world that carried state from one scene to the next showed it (each scene now
 #: starts as a new world, imagery/world/scene.py).
-READINGS = ["absolute", "offset"]
+#: (skill goals, table contact): both readings of a goal, and the sliding table (whose arm gives
+#: way through gradient steps, TableConfig.table_contact) under the default goals.
+READINGS = [("absolute", "stops"), ("offset", "stops"), ("offset", "slides")]
 
 
-@pytest.fixture(params=READINGS)
+@pytest.fixture(params=READINGS, ids=["absolute", "offset", "offset-sliding"])
 def each_reading(request):
-    return shared_playground(goals=request.param)
+    goals, contact = request.param
+    return shared_playground(TableConfig(table_contact=contact), goals=goals)
 
 
 def test_a_sample_does_the_same_in_any_batch(each_reading):

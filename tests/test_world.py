@@ -137,17 +137,26 @@ def test_the_low_handle_pushes_the_toy_only_when_it_collides(arm, dmp):
     assert float(moved[1]) > 0.01 and abs(float(moved[0])) < float(moved[1])  # to the left
 
 
-def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
-    """Pressing the head 10 cm into the table: the arm holds where the rake meets it."""
-    solid = Table(arm, TableConfig(solid_table=True))
+def _pressed(table: Table, pull: float = 0.0) -> torch.Tensor:
+    """Joints that put the head 10 cm below the surface, from posture 1, and ``pull`` (m) nearer the body."""
     q1 = _posture(1)
+    goal = table.rake_state(q1).pose[0] - pull
     down = q1.clone().requires_grad_()
     optimiser = torch.optim.Adam([down], lr=0.02)
-    for _ in range(200):  # the joints that put the head 10 cm below the surface
+    for _ in range(300):
         optimiser.zero_grad()
-        (solid.rake_state(down).head_height + 0.10).square().backward()
+        state = table.rake_state(down)
+        ((state.head_height + 0.10).square() + (pull > 0) * (state.pose[0] - goal).square()).backward()
         optimiser.step()
-    down = down.detach()
+    return down.detach()
+
+
+def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
+    """Pressing the head 10 cm into the table (the earlier reading, ``table_contact = "stops"``):
+    the arm holds where the rake meets it."""
+    solid = Table(arm, TableConfig(solid_table=True, table_contact="stops"))
+    q1 = _posture(1)
+    down = _pressed(solid)
     assert float(solid.rake_state(down).head_height) < -0.08
     traj = dmp.rollout(q1, down, _still())[None]
     r = solid.rollout(traj, dmp.dt)
@@ -156,6 +165,28 @@ def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
     assert bool((r.q[0, -1] != traj[0, -1]).any())
     free = Table(arm, TableConfig(solid_table=False)).rollout(traj, dmp.dt)
     assert not bool(free.met_table[0]) and float(free.head_height[0, -1]) < -0.05
+
+
+def test_a_sliding_rake_goes_on_along_the_table(arm, dmp):
+    """A pull that presses the head 10 cm into the table (``table_contact = "slides"``, an
+    alternative): the arm gives way upwards and the rake slides on at the slide depth, never
+    beyond the tolerance, and ends nearer the body than where the stopped movement held."""
+    sliding = Table(arm, TableConfig(table_contact="slides"))
+    stopping = Table(arm, TableConfig(table_contact="stops"))
+    q1 = _posture(1)
+    down = _pressed(sliding, pull=0.12)
+    traj = dmp.rollout(q1, down, _still())[None]
+    slid, stopped = sliding.rollout(traj, dmp.dt), stopping.rollout(traj, dmp.dt)
+    c = sliding.config
+    assert bool(stopped.met_table[0]) and not bool(slid.met_table[0])
+    lowest = sliding.rake_state(slid.q[0]).lowest
+    assert float(lowest.min()) >= -c.table_tolerance
+    assert abs(float(lowest[-1]) + c.slide_depth) < 0.002  # riding on the table at the slide depth
+    clamped = arm.clamp(traj[0])
+    pressed = stopping.rake_state(clamped).lowest < -c.table_tolerance
+    torch.testing.assert_close(slid.q[0, ~pressed], clamped[~pressed], rtol=0, atol=0)  # only the pressed steps give way
+    assert float(slid.rake[0, -1, 0]) < float(stopped.rake[0, -1, 0]) - 0.05
+    torch.testing.assert_close(slid.rake, sliding.rake_pose(slid.q)[0], rtol=0, atol=1e-12)
 
 
 def test_rake_is_driven_kinematically_by_forward_kinematics(table, dmp, pull):

@@ -21,7 +21,10 @@ import torch
 from ..body import RAKE
 from ..limits import check_floats, show
 
-__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances"]
+#: What a solid table does to a movement pressing the rake into it (:attr:`TableConfig.table_contact`).
+TABLE_CONTACTS = ("slides", "stops")
+
+__all__ = ["TABLE_CONTACTS", "TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances"]
 
 @dataclass(frozen=True)
 class TableConfig:
@@ -51,6 +54,20 @@ class TableConfig:
     #: surface (and touches the toy, never passes under it).  Measured on 22-month
     #: infants, seeds 0-3: at 0.005 only 2 of 4 found a pull skill, at 0.03 all 4.
     table_tolerance: float = 0.03
+    #: What the solid table does to a movement that would press the rake deeper than
+    #: :attr:`table_tolerance` (:data:`TABLE_CONTACTS`): "stops", the arm holds its last
+    #: configuration above the table (the reading of every result so far); or "slides", an
+    #: alternative: the arm gives way upwards by the smallest joint change that keeps the
+    #: rake's lowest point at :attr:`slide_depth`, and the movement goes on, the rake sliding
+    #: on the table as an infant's hand goes on pulling.  Stopped, pulls met the table in 33
+    #: of 44 cases from posture 1 and in 40 of 56 after a sweep from posture 4, ending after a
+    #: median 81 and 90 of their 200 steps, so the pull after a sweep fell short.  Sliding,
+    #: 22-month infants (seeds 100-199) own an action-S hook in far more cases (docs/choices.md).
+    table_contact: str = "stops"
+    #: Where a sliding rake is kept (m below the surface): within the tolerance, so that the
+    #: linearised steps that find the arm's give (:data:`~imagery.world.table.SLIDE_STEPS`)
+    #: seldom leave it beyond; where they do, the movement stops there as under "stops".
+    slide_depth: float = 0.025
     #: The toy is retrieved once it is within this distance of the right shoulder's
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
     #: The toy starts 0.43 m away, one pull event out of reach: a pull event (5 cm within
@@ -71,7 +88,10 @@ class TableConfig:
             if not isinstance(value, tuple) or len(value) != 2:
                 raise ValueError(f"TableConfig.{name} must be two numbers (u, v), got {show(value)}")
         check_floats(self)
-
+        if self.table_contact not in TABLE_CONTACTS:
+            raise ValueError(f"TableConfig.table_contact must be one of {', '.join(map(repr, TABLE_CONTACTS))}, got {show(self.table_contact)}")
+        if not 0.0 <= self.slide_depth <= self.table_tolerance:
+            raise ValueError(f"TableConfig.slide_depth must be within [0, table_tolerance = {self.table_tolerance}], got {show(self.slide_depth)}")
 
 
 def to_table(points: torch.Tensor, config: TableConfig) -> torch.Tensor:

@@ -18,10 +18,12 @@ Rake over the table
     the table where the toy is goes into the toy and pushes it).  Raised parts are
     filtered out of collisions: they pass over the toy.
 Solid table
-    No part of the rake goes below the surface: a movement stops where the rake
-    meets the table (:attr:`TableConfig.solid_table`, the arm holds the last
-    configuration above it, as it holds at a joint limit), so pressing the rake
-    into the table never sweeps under the toy.
+    No part of the rake goes below the surface by more than the grip's compliance
+    (:attr:`TableConfig.solid_table`, :attr:`TableConfig.table_tolerance`), so pressing
+    the rake into the table never sweeps under the toy.  Where a movement would press
+    it deeper, it stops there (the arm holds the last configuration above it, as at a
+    joint limit), or, an alternative (:attr:`TableConfig.table_contact`), the arm gives
+    way upwards and the rake slides on along the table.
 Threads
     A table can roll out batches in several threads at once: each thread has its own
     :class:`~imagery.world.scene.World`, made once and reused by its scenes.
@@ -47,12 +49,18 @@ from . import stepping
 from .frames import RakeState, TableConfig, table_direction, to_table
 from .scene import World
 
-__all__ = ["Table", "Rollout", "STAGES", "Timer"]
+__all__ = ["Table", "Rollout", "STAGES", "SLIDE_STEPS", "Timer"]
 
 #: The stages of :meth:`Table.rollout` a :attr:`Table.timer` is called around, in order: the
 #: rake's forward kinematics and its projection on the table (:meth:`Table.rake_state`), and
 #: the physics of the batch's scenes (:func:`imagery.world.stepping.simulate`).
 STAGES = ("forward kinematics", "physics")
+#: Gauss-Newton steps that find a sliding rake's arm configuration (TableConfig.table_contact):
+#: a numerical choice, not the model's.  22-month infants (seeds 100-139), slide depth 2.9 cm:
+#: an action-S hook in 19, 22 and 24 of 40 at 1, 2 and 4 steps (the steps still beyond the
+#: tolerance stop the movement), stage A 1.8, 2.2 and 2.7 times as long as stopping; at the
+#: default 2.5 cm and 2 steps, 26 of 40.
+SLIDE_STEPS = 2
 
 #: A :attr:`Table.timer`: called with the name of a stage (one of :data:`STAGES`), it gives
 #: the context manager the stage runs in.
@@ -159,6 +167,30 @@ class Table:
             world = self._local.world = World(self.config)
         return world
 
+    def _slid(self, q: torch.Tensor, state: RakeState) -> tuple[torch.Tensor, RakeState]:
+        """``q`` (B, T, 7) where the rake slides on the table (:attr:`TableConfig.table_contact`),
+        and its state: each step that would press the rake beyond the tolerance is moved by
+        :data:`SLIDE_STEPS` Gauss-Newton steps along the gradient of the rake's lowest point
+        (the least joint change, to first order) to :attr:`TableConfig.slide_depth`."""
+        c = self.config
+        below = state.lowest < -c.table_tolerance
+        if not bool(below.any()):
+            return q, state
+        # In double precision: the gradient's kernels differ with the batch in the last bits,
+        # which rounding back to the trajectory's precision hides (a sample slides the same in
+        # any batch, tests/test_playground.py).
+        pressed = q[below].double()
+        for _ in range(SLIDE_STEPS):
+            with torch.enable_grad():
+                x = pressed.detach().requires_grad_()
+                lowest = self.rake_state(x).lowest
+                (gradient,) = torch.autograd.grad(lowest.sum(), x)
+            lift = (-c.slide_depth - lowest.detach()).clamp_min(0.0)
+            pressed = self.arm.clamp(x.detach() + (lift / gradient.pow(2).sum(-1).clamp_min(1e-12))[:, None] * gradient)
+        q = q.clone()
+        q[below] = pressed.to(q.dtype)
+        return q, self.rake_state(q)
+
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
 
@@ -177,6 +209,8 @@ class Table:
         with self._stage("forward kinematics"):
             state = self.rake_state(q)
         if c.solid_table:
+            if c.table_contact == "slides":
+                q, state = self._slid(q, state)
             # The movement stops at the last step before the rake goes into the table.
             below = state.lowest < -c.table_tolerance
             first = torch.where(below.any(dim=1), below.int().argmax(dim=1), steps)
