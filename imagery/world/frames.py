@@ -62,7 +62,8 @@ class TableConfig:
     #: on the table as an infant's hand goes on pulling.  Stopped, pulls met the table in 33
     #: of 44 cases from posture 1 and in 40 of 56 after a sweep from posture 4, ending after a
     #: median 81 and 90 of their 200 steps, so the pull after a sweep fell short.  Sliding,
-    #: 22-month infants (seeds 100-199) own an action-S hook in far more cases (docs/choices.md).
+    #: 22-month infants (seeds 100-199) own an action-S hook in 58 of 100 instead of 28 and
+    #: solve posture 4 at 0.49 / 0.48 (reactive / planning) instead of 0.26 / 0.25 (docs/choices.md).
     table_contact: str = "stops"
     #: Where a sliding rake is kept (m below the surface): within the tolerance, so that the
     #: linearised steps that find the arm's give (:data:`~imagery.world.table.SLIDE_STEPS`)

@@ -58,8 +58,8 @@ STAGES = ("forward kinematics", "physics")
 #: Gauss-Newton steps that find a sliding rake's arm configuration (TableConfig.table_contact):
 #: a numerical choice, not the model's.  22-month infants (seeds 100-139), slide depth 2.9 cm:
 #: an action-S hook in 19, 22 and 24 of 40 at 1, 2 and 4 steps (the steps still beyond the
-#: tolerance stop the movement), stage A 1.8, 2.2 and 2.7 times as long as stopping; at the
-#: default 2.5 cm and 2 steps, 26 of 40.
+#: tolerance stop the movement); at the default 2.5 cm and 2 steps (in double precision),
+#: 26 of 40, an infant developing in about 2.5 times as long as when movements stop.
 SLIDE_STEPS = 2
 
 #: A :attr:`Table.timer`: called with the name of a stage (one of :data:`STAGES`), it gives
