@@ -49,6 +49,7 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "stop": ("a movement stops once it has caused an interaction event", {"movement_stops": "never"}),
     "c3-practice": ("stage B's practice teaches C3; the planning child acts where it cannot imagine", {"sequencing": {"imagery_from_practice": False}}),
     "in-hand": ("a real move is rewarded when the toy is within reach, not when it looks so", {"sequencing": {"real_reward": "seen"}}),
+    "slide": ("the rake slides on where a movement presses it into the table", {"table": {"table_contact": "stops"}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {
@@ -57,7 +58,6 @@ ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "no-affordance": ("C1 left out of action selection (weight 0, default 1)", {"sequencing": {"affordance_weight": 0.0}}),
     "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
     "replay": ("reverse replay of a rewarded training trial (once; default none)", {"sequencing": {"reverse_replay": 1}}),
-    "slide": ("the rake slides on the table where a movement presses it in (default: the movement stops)", {"table": {"table_contact": "slides"}}),
     "re-aimed": ("extra DMPs started from the skill, re-aimed", {"development": {"extra_dmp_start": "re-aimed"}}),
 }
 AGES = (14, 18, 22)

@@ -55,16 +55,16 @@ class TableConfig:
     #: infants, seeds 0-3: at 0.005 only 2 of 4 found a pull skill, at 0.03 all 4.
     table_tolerance: float = 0.03
     #: What the solid table does to a movement that would press the rake deeper than
-    #: :attr:`table_tolerance` (:data:`TABLE_CONTACTS`): "stops", the arm holds its last
-    #: configuration above the table (the reading of every result so far); or "slides", an
-    #: alternative: the arm gives way upwards by the smallest joint change that keeps the
-    #: rake's lowest point at :attr:`slide_depth`, and the movement goes on, the rake sliding
-    #: on the table as an infant's hand goes on pulling.  Stopped, pulls met the table in 33
-    #: of 44 cases from posture 1 and in 40 of 56 after a sweep from posture 4, ending after a
-    #: median 81 and 90 of their 200 steps, so the pull after a sweep fell short.  Sliding,
-    #: 22-month infants (seeds 100-199) own an action-S hook in 58 of 100 instead of 28 and
-    #: solve posture 4 at 0.49 / 0.48 (reactive / planning) instead of 0.26 / 0.25 (docs/choices.md).
-    table_contact: str = "stops"
+    #: :attr:`table_tolerance` (:data:`TABLE_CONTACTS`): "slides", the arm gives way upwards
+    #: by the smallest joint change that keeps the rake's lowest point at :attr:`slide_depth`,
+    #: and the movement goes on, the rake sliding on the table as an infant's hand goes on
+    #: pulling; or "stops" (the earlier reading), the arm holds its last configuration above
+    #: the table.  Stopped, pulls met the table in 33 of 44 cases from posture 1 and in 40 of
+    #: 56 after a sweep from posture 4, ending after a median 81 and 90 of their 200 steps, so
+    #: the pull after a sweep fell short.  Sliding, 22-month infants (seeds 100-199) own an
+    #: action-S hook in 58 of 100 instead of 28 and solve posture 4 at 0.49 / 0.48 (reactive /
+    #: planning) instead of 0.26 / 0.25 (docs/choices.md; ablation ingredient "slide").
+    table_contact: str = "slides"
     #: Where a sliding rake is kept (m below the surface): within the tolerance, so that the
     #: linearised steps that find the arm's give (:data:`~imagery.world.table.SLIDE_STEPS`)
     #: seldom leave it beyond; where they do, the movement stops there as under "stops".

@@ -21,9 +21,9 @@ Solid table
     No part of the rake goes below the surface by more than the grip's compliance
     (:attr:`TableConfig.solid_table`, :attr:`TableConfig.table_tolerance`), so pressing
     the rake into the table never sweeps under the toy.  Where a movement would press
-    it deeper, it stops there (the arm holds the last configuration above it, as at a
-    joint limit), or, an alternative (:attr:`TableConfig.table_contact`), the arm gives
-    way upwards and the rake slides on along the table.
+    it deeper, the arm gives way upwards and the rake slides on along the table, or, the
+    earlier reading (:attr:`TableConfig.table_contact`), the movement stops there (the
+    arm holds the last configuration above it, as at a joint limit).
 Threads
     A table can roll out batches in several threads at once: each thread has its own
     :class:`~imagery.world.scene.World`, made once and reused by its scenes.
@@ -196,7 +196,7 @@ class Table:
 
         ``toy_start`` (B, 2) places each scene's toy (default: :attr:`TableConfig.toy_start`).
         The executed trajectory (:attr:`Rollout.q`) is ``q`` within the joint limits,
-        stopped where the rake meets a solid table.  Deterministic: the same input
+        slid or stopped where the rake meets a solid table.  Deterministic: the same input
         gives the same output.
         """
         if q.ndim != 3 or q.shape[-1] != 7:
