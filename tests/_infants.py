@@ -1,6 +1,6 @@
 """One developed infant per test process, shared by the stage A / B / checkpoint tests.
 
-Developing the default 22-month, seed-106 infant takes seconds, so it is done once per
+Developing the default 22-month, seed-128 infant takes seconds, so it is done once per
 process (:func:`reference`), saved to a temporary checkpoint, and every test that
 needs it gets its own copy with :func:`fresh` (``Infant.load`` of that file), so no
 test sees what another one did to its maps, its generator or its skills.
@@ -23,7 +23,9 @@ import torch
 
 from imagery.infant import Infant
 
-AGE, SEED = 22, 106
+#: A 22-month infant whose chain holds (an action-S hook then a pull solves posture 4,
+#: ``imagery.chain.why``), with 8 skills on its 10 DMPs.
+AGE, SEED = 22, 128
 
 
 @dataclass(frozen=True)
@@ -86,8 +88,27 @@ def keep_skills(infant: Infant, skills: list) -> Infant:
     return infant
 
 
+def unused(infant: Infant, n: int, keep: tuple[int, ...] = ()) -> list[int]:
+    """``n`` DMPs of ``infant`` other than ``keep``, made as if never used: the free ones first,
+    then those of its last-acquired skills, each with a newborn's parameters, C1 and C4 rows and
+    C3 band (an infant takes most of its DMPs, so constructed skills need ones it learnt on).
+    Their skills, if any, are the caller's to drop (:func:`keep_skills`)."""
+    newborn = Infant(infant.age_months, SEED, infant.config)
+    free = (~infant.taken).nonzero().flatten().tolist()
+    used = [s.dmp for s in reversed(infant.skills) if s.dmp not in keep]
+    dmps = sorted([d for d in free if d not in keep][:n] + used[: max(0, n - len(free))])[:n]
+    assert len(dmps) == n, f"the infant has no {n} DMPs besides {keep}"
+    band = infant.imagery.band
+    for dmp in dmps:
+        infant.theta[dmp] = newborn.theta[dmp]
+        infant.affordance.weight[dmp] = newborn.affordance.weight[dmp]
+        infant.q.weight[dmp] = newborn.q.weight[dmp]
+        infant.imagery.prototypes[band == dmp] = newborn.imagery.prototypes[band == dmp]
+    return dmps
+
+
 def with_constructed_hook():
-    """The seed-106 infant reduced to a pull plus an interaction skill, both plain reaches built by
+    """The reference infant reduced to a pull plus an interaction skill, both plain reaches built by
     inverse kinematics: the interaction skill from posture 4 to the rake-head position of
     posture 1 (behind the toy), the pull (on its pull DMP) from posture 1 to 12 cm nearer the
     body, so that neither depends on what stage A happens to learn.
@@ -109,7 +130,7 @@ def with_constructed_hook():
     pull = infant.skill("pull")
     infant.theta[pull.dmp] = 0.0
     infant.theta[pull.dmp, :7] = (near - q1).float()
-    dmp = int((~infant.taken).nonzero()[0])
+    (dmp,) = unused(infant, 1, keep=(pull.dmp,))
     infant.theta[dmp] = 0.0
     infant.theta[dmp, :7] = (behind - q4).float()
     infant.taken[dmp] = True

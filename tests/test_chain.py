@@ -1,6 +1,6 @@
 """The chain from play to a posture-4 success (imagery.chain): each stage and each break on constructed infants.
 
-Every infant here is the developed seed-106 infant (``_infants.fresh``, its maps) given
+Every infant here is the developed reference (seed-128) infant (``_infants.fresh``, its maps) given
 constructed skills instead of its own: straight reaches solved by inverse kinematics from
 the postures (``place_rake``), so that what each does is the table's real physics and does
 not depend on what stage A happens to learn.  The pull moves the rake head 12 cm towards the
@@ -26,7 +26,8 @@ from imagery.world import place_rake
 #: Where each constructed sweep puts the rake head's centre from posture 4 (table u, v).
 SWEEPS = {
     "action_s": (0.42, -0.04),  # the toy pushed left into the pocket, within the pull's stroke
-    "short": (0.42, 0.04),  # pushed further left, in the pocket, beyond the pull's stroke
+    "short": (0.42, 0.04),  # pushed further left, in the pocket (lifted after it: "lifted")
+    "beyond": (0.52, -0.02),  # pushed left and away from the body, in the pocket, beyond the pull's stroke
     "outside": (0.39, -0.16),  # the head bar passes in front of the toy: it ends beyond the bar
     "one_move": (0.39, -0.12),  # pushed left and towards the body, into reach
 }
@@ -79,23 +80,21 @@ def _event_from_4(infant, theta: torch.Tensor) -> str:
 
 
 def constructed(*names: str, own_pull: bool = False, stopping: bool = True):
-    """The seed-106 infant with the constructed skills ``names`` (on DMPs it never used): "pull",
+    """The reference infant with the constructed skills ``names`` (on DMPs made unused): "pull",
     "still" (holds still, labelled towards-left) and the sweeps, each labelled with the event it
     causes from posture 4; ``own_pull``: with its own pull skill (learnt in stage A) too.
     ``stopping=False``: movements run their whole 2 s (``movement_stops = "never"``), for the
     sweeps that carry the toy on or lift the rake after their event, which the default
     stop after an interaction event forbids (tests/test_playground.py)."""
     infant = _infants.fresh() if stopping else _infants.never_stopping(_infants.fresh())
-    free = (~infant.taken).nonzero().flatten().tolist()
-    assert len(free) >= len(names), f"the reference infant leaves {len(free)} DMPs free, these need {len(names)}"
     skills = [infant.skill(PULL)] if own_pull else []
+    free = _infants.unused(infant, len(names), keep=tuple(s.dmp for s in skills))
     for dmp, name in zip(free, names):
         theta = moves()[name]
         infant.theta[dmp] = theta
         event = PULL if name == "pull" else ("towards-left" if name == "still" else _event_from_4(infant, theta))
         assert name in ("pull", "still") or event != PULL, f"the {name} sweep pulls"
         skills.append(Skill(dmp, event, 0.0, 1, 0, (0.0,) * 4))
-    infant.taken[torch.tensor(free[: len(names)])] = True
     _infants.keep_skills(infant, skills)
     return infant, {s.event if own_pull and i == 0 else names[i - own_pull]: s.dmp for i, s in enumerate(skills)}
 
@@ -109,8 +108,13 @@ def _teach_c1(infant, preferred: int, others: list[int]) -> None:
 
 
 def _teach_c3(infant, hook: int, pull: int) -> None:
-    """C3 sees the hook's real outcome from posture 4, and the pull's from there."""
+    """C3 sees the hook's real outcome from posture 4, and the pull's from there and from each
+    posture (as stage A teaches it), so that practice pulling from posture 4 does not overwrite
+    what it knows of the pull after the hook."""
     pg = infant.playground
+    for posture in (1, 2, 3, TOOL_FAR):
+        alone = pg.perform(infant.theta[pull][None], pg.posture(posture)[None])
+        infant.imagery.learn(pg.posture_view(posture), pull, alone.seen_after[0], repeats=50)
     first = pg.perform(infant.theta[hook][None], pg.posture(TOOL_FAR)[None])
     second = pg.perform(infant.theta[pull][None], first.q_end, first.toy_end)
     infant.imagery.learn(pg.posture_view(TOOL_FAR), hook, first.seen_after[0], repeats=50)
@@ -234,7 +238,7 @@ def test_the_rake_left_lifted():
     assert f"DMP {dmps['lifted']}" in found.sentence and "above the toy's top" in found.sentence
 
 
-@pytest.mark.parametrize("sweep, code", [("outside", "outside-pocket"), ("short", "stroke-short")])
+@pytest.mark.parametrize("sweep, code", [("outside", "outside-pocket"), ("beyond", "stroke-short")])
 def test_the_state_an_event_causing_skill_leaves(sweep, code):
     infant, dmps = constructed("pull", sweep)
     owns = chain.stages(abilities(infant))
@@ -246,7 +250,7 @@ def test_the_state_an_event_causing_skill_leaves(sweep, code):
 
 def test_the_event_causing_skill_closest_to_working_is_judged():
     """Of a sweep left outside the pocket and one whose pull falls short, the nearer miss is named."""
-    infant, dmps = constructed("pull", "outside", "short", stopping=False)
+    infant, dmps = constructed("pull", "outside", "beyond", stopping=False)
     assert _why(infant).code == "stroke-short"
 
 

@@ -84,7 +84,7 @@ def test_events_come_from_real_contact(infant):
     really pushes the toy with the (lowered) rake and triggers its event."""
     pg, events = infant.playground, infant.config.events
     generator = torch.Generator().manual_seed(11)
-    n = 8
+    n = 40  # the competence protocol's rollouts: a skill kept at 0.1 shows its event in 40 at 98.5 %
     for skill in infant.skills:
         posture = 1 + max(range(4), key=lambda i: skill.by_posture[i])
         theta = infant.theta[skill.dmp].expand(n, -1).clone()
@@ -93,8 +93,8 @@ def test_events_come_from_real_contact(infant):
         found = detect(rollout, events)
         hit = found == event_index(skill.event)
         where = f"{skill.event}@{skill.dmp} from posture {posture}: events {found.tolist()}"
-        # "Most" for skills that work well there; a weak skill (away-right: 0.4 at
-        # best) must still show its event at least once.
+        # "Most" for skills that work well there; a weak skill (the reference's second
+        # towards-left: 0.1 at best) must still show its event at least once.
         assert int(hit.sum()) > (n // 2 if max(skill.by_posture) >= 0.8 else 0), where
         assert bool(rollout.touched[hit].all()), where
         assert bool((rollout.displacement[hit].norm(dim=-1) >= events.min_displacement).all()), where

@@ -21,6 +21,7 @@ from imagery import tasks
 from imagery import sequencing
 from imagery.brain import ImagerySOM
 from imagery.infant import Infant
+from imagery.limits import MAX_BATCH
 from imagery.sequencing import CHILDREN, PlanningChild
 
 ATTEMPTS = 5
@@ -100,13 +101,17 @@ def _never_touching(infant) -> list:
     while True:
         culprit = None
         for length in range(1, ATTEMPTS + 1):
-            sequences = list(itertools.product([s.dmp for s in kept], repeat=length))
-            q = pg.posture(4).expand(len(sequences), 7)
-            toy = pg.toy_start.expand(len(sequences), 2)
-            for step, outcome in enumerate(chain_batch(infant, sequences, q, toy)):
-                moved = outcome.rollout.touched | (outcome.toy_end - pg.toy_start).norm(dim=-1).gt(1e-6)
-                if bool(moved.any()):
-                    culprit = sequences[int(moved.nonzero()[0])][step]
+            every = list(itertools.product([s.dmp for s in kept], repeat=length))
+            for first in range(0, len(every), MAX_BATCH):  # a playground batch holds at most MAX_BATCH
+                sequences = every[first : first + MAX_BATCH]
+                q = pg.posture(4).expand(len(sequences), 7)
+                toy = pg.toy_start.expand(len(sequences), 2)
+                for step, outcome in enumerate(chain_batch(infant, sequences, q, toy)):
+                    moved = outcome.rollout.touched | (outcome.toy_end - pg.toy_start).norm(dim=-1).gt(1e-6)
+                    if bool(moved.any()):
+                        culprit = sequences[int(moved.nonzero()[0])][step]
+                        break
+                if culprit is not None:
                     break
             if culprit is not None:
                 break
