@@ -3,7 +3,7 @@
 What "reproducible" means (:mod:`imagery.provenance`): on the build and kind of CPU
 that wrote a file, bit for bit; on any other (another instruction set, another
 torch), the same skills, events and competences, with every float tensor equal
-within ``provenance.RTOL``/``ATOL``.  When a change to the model changes what an
+within ``provenance.tolerance``.  When a change to the model changes what an
 infant learns, ``test_regenerate_reproduces`` fails: regenerate the files with
 ``python -m imagery.shipped`` and commit them.
 """
@@ -60,7 +60,8 @@ def _assert_reproduces(written: Path, committed_path: Path) -> bool:
         if exact or not got.is_floating_point():
             assert torch.equal(got, want), f"{name} differs from the shipped file (run python -m imagery.shipped)"
         else:
-            torch.testing.assert_close(got, want, rtol=provenance.RTOL, atol=provenance.ATOL, msg=lambda m: f"{name}: {m}")
+            rtol, atol = provenance.tolerance(want)
+            torch.testing.assert_close(got, want, rtol=rtol, atol=atol, msg=lambda m: f"{name}: {m}")
     # What it learnt: the same skills from the same DMPs, the same competences and play.
     a, b = theirs.summary(), ours.summary()
     for key in ("im_detectors", "skills", "missing_skills", "rollouts", "rejected_movements", "discarded_skills", "training"):
