@@ -93,10 +93,10 @@ def unused(infant: Infant, n: int, keep: tuple[int, ...] = ()) -> list[int]:
     then those of its last-acquired skills, each with a newborn's parameters, C1 and C4 rows and
     C3 band (an infant takes most of its DMPs, so constructed skills need ones it learnt on).
     Their skills, if any, are the caller's to drop (:func:`keep_skills`)."""
-    newborn = Infant(infant.age_months, SEED, infant.config)
+    newborn = Infant(infant.age_months, infant.seed, infant.config)
     free = (~infant.taken).nonzero().flatten().tolist()
     used = [s.dmp for s in reversed(infant.skills) if s.dmp not in keep]
-    dmps = sorted([d for d in free if d not in keep][:n] + used[: max(0, n - len(free))])[:n]
+    dmps = sorted((free + used)[:n])
     assert len(dmps) == n, f"the infant has no {n} DMPs besides {keep}"
     band = infant.imagery.band
     for dmp in dmps:

@@ -21,7 +21,7 @@ from imagery.abilities import TOOL_FAR, abilities
 from imagery.development import Skill
 from imagery.events import EVENTS, PULL, detect, first_event
 from imagery.motor.dmp import fit_dmp, pack_parameters
-from imagery.world import place_rake
+from imagery.world import POSTURES, place_rake
 
 #: Where each constructed sweep puts the rake head's centre from posture 4 (table u, v).
 SWEEPS = {
@@ -88,8 +88,8 @@ def constructed(*names: str, own_pull: bool = False, stopping: bool = True):
     stop after an interaction event forbids (tests/test_playground.py)."""
     infant = _infants.fresh() if stopping else _infants.never_stopping(_infants.fresh())
     skills = [infant.skill(PULL)] if own_pull else []
-    free = _infants.unused(infant, len(names), keep=tuple(s.dmp for s in skills))
-    for dmp, name in zip(free, names):
+    dmps = _infants.unused(infant, len(names), keep=tuple(s.dmp for s in skills))
+    for dmp, name in zip(dmps, names):
         theta = moves()[name]
         infant.theta[dmp] = theta
         event = PULL if name == "pull" else ("towards-left" if name == "still" else _event_from_4(infant, theta))
@@ -112,7 +112,7 @@ def _teach_c3(infant, hook: int, pull: int) -> None:
     posture (as stage A teaches it), so that practice pulling from posture 4 does not overwrite
     what it knows of the pull after the hook."""
     pg = infant.playground
-    for posture in (1, 2, 3, TOOL_FAR):
+    for posture in POSTURES:
         alone = pg.perform(infant.theta[pull][None], pg.posture(posture)[None])
         infant.imagery.learn(pg.posture_view(posture), pull, alone.seen_after[0], repeats=50)
     first = pg.perform(infant.theta[hook][None], pg.posture(TOOL_FAR)[None])

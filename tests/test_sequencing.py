@@ -96,28 +96,26 @@ def _never_touching_dmps() -> tuple[int, ...]:
 
 def _never_touching(infant) -> list:
     """The skills that, from posture 4, chained up to 5 times in any order, never move the toy."""
-    pg = infant.playground
     kept = list(infant.skills)
-    while True:
-        culprit = None
-        for length in range(1, ATTEMPTS + 1):
-            every = list(itertools.product([s.dmp for s in kept], repeat=length))
-            for first in range(0, len(every), MAX_BATCH):  # a playground batch holds at most MAX_BATCH
-                sequences = every[first : first + MAX_BATCH]
-                q = pg.posture(4).expand(len(sequences), 7)
-                toy = pg.toy_start.expand(len(sequences), 2)
-                for step, outcome in enumerate(chain_batch(infant, sequences, q, toy)):
-                    moved = outcome.rollout.touched | (outcome.toy_end - pg.toy_start).norm(dim=-1).gt(1e-6)
-                    if bool(moved.any()):
-                        culprit = sequences[int(moved.nonzero()[0])][step]
-                        break
-                if culprit is not None:
-                    break
-            if culprit is not None:
-                break
-        if culprit is None:
-            return kept
+    while (culprit := _first_mover(infant, [s.dmp for s in kept])) is not None:
         kept = [s for s in kept if s.dmp != culprit]
+    return kept
+
+
+def _first_mover(infant, dmps: list[int]) -> int | None:
+    """A DMP that moves the toy in some chain of up to 5 of ``dmps`` from posture 4, or None."""
+    pg = infant.playground
+    for length in range(1, ATTEMPTS + 1):
+        every = list(itertools.product(dmps, repeat=length))
+        for first in range(0, len(every), MAX_BATCH):  # a playground batch holds at most MAX_BATCH
+            sequences = every[first : first + MAX_BATCH]
+            q = pg.posture(4).expand(len(sequences), 7)
+            toy = pg.toy_start.expand(len(sequences), 2)
+            for step, outcome in enumerate(chain_batch(infant, sequences, q, toy)):
+                moved = outcome.rollout.touched | (outcome.toy_end - pg.toy_start).norm(dim=-1).gt(1e-6)
+                if bool(moved.any()):
+                    return sequences[int(moved.nonzero()[0])][step]
+    return None
 
 
 def chain_batch(infant, sequences, q, toy):
