@@ -131,8 +131,8 @@ def test_seen_retrieval_reads_the_toy_off_the_situation(playground):
 #: Both goal readings. The infants' ("offset") touches the toy more often: it is where a
 #: physics world that carried state from one scene to the next showed it (each scene now
 #: starts as a new world, imagery/world/scene.py).
-#: (skill goals, table contact): both readings of a goal, and the sliding table (whose arm gives
-#: way through gradient steps, TableConfig.table_contact) under the default goals.
+#: (skill goals, table contact): both readings of a goal on the stopping table, and the default
+#: sliding table (whose arm gives way through gradient steps, TableConfig.table_contact).
 READINGS = [("absolute", "stops"), ("offset", "stops"), ("offset", "slides")]
 
 

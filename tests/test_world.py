@@ -168,8 +168,8 @@ def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
 
 
 def test_a_sliding_rake_goes_on_along_the_table(arm, dmp):
-    """A pull that presses the head 10 cm into the table (``table_contact = "slides"``, an
-    alternative): the arm gives way upwards and the rake slides on at the slide depth, never
+    """A pull that presses the head 10 cm into the table (``table_contact = "slides"``, the
+    default): the arm gives way upwards and the rake slides on at the slide depth, never
     beyond the tolerance, and ends nearer the body than where the stopped movement held."""
     sliding = Table(arm, TableConfig(table_contact="slides"))
     stopping = Table(arm, TableConfig(table_contact="stops"))

@@ -13,18 +13,20 @@ Rake over the table
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 import torch
 
 from ..body import RAKE
 from ..limits import check_floats, show
+from ..validate import choice
 
 #: What a solid table does to a movement pressing the rake into it (:attr:`TableConfig.table_contact`).
 TABLE_CONTACTS = ("slides", "stops")
 
-__all__ = ["TABLE_CONTACTS", "TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances"]
+__all__ = ["TABLE_CONTACTS", "TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances", "with_rows"]
 
 @dataclass(frozen=True)
 class TableConfig:
@@ -89,10 +91,26 @@ class TableConfig:
             if not isinstance(value, tuple) or len(value) != 2:
                 raise ValueError(f"TableConfig.{name} must be two numbers (u, v), got {show(value)}")
         check_floats(self)
-        if self.table_contact not in TABLE_CONTACTS:
-            raise ValueError(f"TableConfig.table_contact must be one of {', '.join(map(repr, TABLE_CONTACTS))}, got {show(self.table_contact)}")
+        choice(self.table_contact, TABLE_CONTACTS, "TableConfig.table_contact")
         if not 0.0 <= self.slide_depth <= self.table_tolerance:
             raise ValueError(f"TableConfig.slide_depth must be within [0, table_tolerance = {self.table_tolerance}], got {show(self.slide_depth)}")
+
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+_Rows = TypeVar("_Rows", bound="DataclassInstance")
+
+
+def with_rows(batch: _Rows, rows: torch.Tensor, other: _Rows) -> _Rows:
+    """A dataclass of tensors ``batch`` with the entries ``rows`` (indices or a boolean mask of
+    their leading dimensions) of every field replaced by ``other``'s, in ``batch``'s dtypes."""
+    def merged(mine: torch.Tensor, theirs: torch.Tensor) -> torch.Tensor:
+        out = mine.clone()
+        out[rows] = theirs.to(mine.dtype)
+        return out
+
+    return type(batch)(**{f.name: merged(getattr(batch, f.name), getattr(other, f.name)) for f in fields(batch)})
 
 
 def to_table(points: torch.Tensor, config: TableConfig) -> torch.Tensor:
@@ -145,6 +163,11 @@ class RakeState:
         """
         along, across = head_frame(self.pose, toy)
         return (along < 0) & (across.abs() <= RAKE.head_width / 2 + toy_radius)
+
+    def with_rows(self, rows: torch.Tensor, other: "RakeState") -> "RakeState":
+        """This state with the entries ``rows`` (a boolean mask of its leading shape) replaced by
+        ``other``'s (one entry per true element, in order)."""
+        return with_rows(self, rows, other)
 
     def at(self, index: torch.Tensor) -> "RakeState":
         """The states at time steps ``index`` (B, T) of a (B, T) batch."""

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import threading
 from contextlib import AbstractContextManager, nullcontext
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from collections.abc import Callable
 from typing import Any
 
@@ -46,7 +46,7 @@ import torch
 
 from ..body import RAKE, Arm
 from . import stepping
-from .frames import RakeState, TableConfig, table_direction, to_table
+from .frames import RakeState, TableConfig, table_direction, to_table, with_rows
 from .scene import World
 
 __all__ = ["Table", "Rollout", "STAGES", "SLIDE_STEPS", "Timer"]
@@ -94,12 +94,7 @@ class Rollout:
 
     def with_rows(self, rows: torch.Tensor, other: Rollout) -> Rollout:
         """This rollout with samples ``rows`` (K,) replaced by ``other``'s (K samples of the same length)."""
-        def merged(mine: torch.Tensor, theirs: torch.Tensor) -> torch.Tensor:
-            out = mine.clone()
-            out[rows] = theirs.to(mine.dtype)
-            return out
-
-        return Rollout(**{f.name: merged(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)})
+        return with_rows(self, rows, other)
 
 
 class Table:
@@ -189,7 +184,7 @@ class Table:
             pressed = self.arm.clamp(x.detach() + (lift / gradient.pow(2).sum(-1).clamp_min(1e-12))[:, None] * gradient)
         q = q.clone()
         q[below] = pressed.to(q.dtype)
-        return q, self.rake_state(q)
+        return q, state.with_rows(below, self.rake_state(q[below]))  # the other steps' state is unchanged
 
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
