@@ -49,6 +49,8 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "stop": ("a movement stops once it has caused an interaction event", {"movement_stops": "never"}),
     "c3-practice": ("stage B's practice teaches C3; the planning child acts where it cannot imagine", {"sequencing": {"imagery_from_practice": False}}),
     "in-hand": ("a real move is rewarded when the toy is within reach, not when it looks so", {"sequencing": {"real_reward": "seen"}}),
+    "reserve": ("extra DMPs leave a DMP for each event not yet acquired", {"development": {"reserve_for_new": False}}),
+    "unreached": ("a skill that never reaches its goal is discarded, a new event's too", {"development": {"discard_unreached": False}}),
     "slide": ("the rake slides on where a movement presses it into the table", {"table": {"table_contact": "stops"}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).

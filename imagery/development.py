@@ -98,6 +98,14 @@ class DevelopmentConfig:
     #: at a posture may be learnt again, by a free DMP, from the postures where it is
     #: low.  False: an acquired event is never learnt again (the earlier reading).
     extra_dmps: bool = True
+    #: The seed's DMPs are one for each event and 4 extra.  True: an extra DMP never takes
+    #: the DMP an enabled event not yet acquired would need (while the free DMPs are no more
+    #: than those events, only they are novel).  False (the earlier reading): the first novel
+    #: event found takes any free DMP, and a 22-month infant's interaction events, learnt
+    #: again posture by posture, took all ten before a pull was found (seed 114).
+    #: Measured with :attr:`discard_unreached` below (22 months, seeds 100-199): a pull
+    #: retrieving from posture 1 in 94.5 % of infants instead of 92 %.
+    reserve_for_new: bool = True
     #: docs/model.md's guard (named for the extra DMPs, which it first served): no skill keeps
     #: a movement that would be a one-move solution of a tool-far situation; it is discarded
     #: and recorded (Infant.discarded), its DMP stays free and play goes on.  False: no guard.
@@ -106,6 +114,11 @@ class DevelopmentConfig:
     #: four postures that solves a tool-far one alone is discarded, and play goes on looking
     #: for the event); False, the extra DMPs only (the earlier reading).
     guard_every_skill: bool = True
+    #: A skill that never reaches its goal from the postures it was learnt at is discarded:
+    #: True for every skill (a new event's too: its DMP stays free and the event stays wanted);
+    #: False, for an extra DMP only (the earlier reading: a new event's skill that never causes
+    #: it, such as seed 135's first pull at 22 months, disabled the event's detector all the same).
+    discard_unreached: bool = True
     #: A discarded skill teaches nothing: what C1, C2 and C3 learnt while PI^BB refined it is
     #: undone with it, as its DMP is freed.  False (the earlier reading): the maps keep it, so a
     #: discarded pull that retrieved from posture 1 leaves C2 believing the pull reachable
@@ -454,6 +467,8 @@ class Development:
         while batches < c.max_exploration_batches:
             novel = self.novel(wanted, enabled)
             free = (~taken).nonzero().flatten()
+            if c.reserve_for_new and len(free) <= int(wanted.sum()):
+                novel &= wanted[:, None]  # the last free DMPs are the new events'
             if not bool((novel if c.play_until == "known" else wanted).any()) or len(free) == 0:
                 break
             if current is None:
@@ -474,16 +489,16 @@ class Development:
                 discovered(current, event, parameters)
             start = self.rollouts
             extra = not wanted[event]
-            guarded = extra or c.guard_every_skill
+            guarded = extra or c.guard_every_skill or c.discard_unreached
             maps = (self.affordance, self.goals, self.imagery)
             # What the maps were, for the guard to restore (only where it may discard the skill).
             kept = [copy.deepcopy(m.state_dict()) for m in maps] if guarded and c.forget_discarded else []
             mean, test, epochs = self.learn(current, EventTask(event, self.events), parameters, where)
             if guarded:
                 reason = None
-                if extra and max(test.by_posture[p - 1] for p in where) == 0:
-                    reason = "never reaches its goal"  # adds nothing to the earlier skill
-                elif c.guard_extra_dmps and self.solves_alone(mean, test, where):
+                if (extra or c.discard_unreached) and max(test.by_posture[p - 1] for p in where) == 0:
+                    reason = "never reaches its goal"  # is no skill, or adds nothing to the earlier one
+                elif c.guard_extra_dmps and (extra or c.guard_every_skill) and self.solves_alone(mean, test, where):
                     reason = "retrieves the toy from a tool-far posture"
                 if reason is not None:
                     # Discarded: the DMP stays free and play goes on.
