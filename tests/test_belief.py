@@ -71,14 +71,23 @@ def test_no_end_state_of_twenty_infants_is_seen_retrieved_unless_retrieved(end_s
         f"stage {stage}: {int(false.sum())} of {len(real)} end states look retrieved and are not, "
         f"e.g. the toy at {toy[false][0].tolist()}")
     # Not by never believing: a toy well within reach (by more than twice the camera's error, so
-    # that where the camera locates it is within reach by more than its error) is seen retrieved
-    # (measured: 5,127 of 5,252 in stage A, 22 of 23 in stage B; most of the others a sliding
-    # pull dragged behind the shoulder, u < 0, the rest lie 25-29 cm ahead and 6-7 cm to the
-    # left).  A toy retrieved by less is not, and there may be many such (stage B: 40 of 63).
+    # that where the camera locates it is within reach by more than its error) and away from the
+    # view's edges is seen retrieved.  A toy retrieved by less is not, and there may be many
+    # such; nor, rightly, is one located within half a cell and the error of an
+    # edge, which Camera.toy_region widens to beyond that edge (it may be mostly out of view):
+    # stage B's two such toys lay 6.7 and 7.9 cm to the left, 4 to 5 cm from the edge.  Measured:
+    # every one of the others is seen retrieved (5,021 in stage A, 23 in stage B); the floor
+    # leaves room for another CPU's kernels.
+    camera = CameraConfig()
     table = Infant(*INFANTS[0]).playground.table.config
-    deep = real & (reach_gap(toy, table) < -2 * CameraConfig().localisation_error)
+    u0, u1, v0, v1 = camera.view
+    margin = torch.tensor([(u1 - u0) / camera.grid, (v1 - v0) / camera.grid]) / 2 + 2 * camera.localisation_error
+    inside = ((toy >= torch.tensor([u0, v0]) + margin) & (toy <= torch.tensor([u1, v1]) - margin)).all(-1)
+    deep = real & inside & (reach_gap(toy, table) < -2 * camera.localisation_error)
+    missed = deep & ~believed
     assert int(deep.sum()) >= 10, f"stage {stage}: only {int(deep.sum())} end states well within reach"
-    assert float(believed[deep].float().mean()) > 0.95, f"stage {stage}: {int((~believed & deep).sum())} of {int(deep.sum())} toys well within reach not seen retrieved"
+    assert float(believed[deep].float().mean()) > 0.95, (
+        f"stage {stage}: {int(missed.sum())} of {int(deep.sum())} toys well within reach not seen retrieved, e.g. at {toy[missed][:3].tolist()}")
 
 
 #: Toys at the centres of PC cells (the camera locates them there exactly, by symmetry): one

@@ -384,8 +384,9 @@ RED_TEAM = {"pc_norm": ("camera", 1e30), "weight_std": ("development", 1e12), "s
             "temperature": ("sequencing", 1e-300)}
 
 
-def _red_team_config(field: str) -> str:
-    """CHEAP as TOML with one of the red team's values (validation would refuse to build it)."""
+def _red_team_config(field: str, development: dict | None = None) -> str:
+    """CHEAP as TOML with one of the red team's values (validation would refuse to build it),
+    and the ``development`` fields given."""
     import tomli_w
 
     from imagery.config import to_dict
@@ -393,6 +394,7 @@ def _red_team_config(field: str) -> str:
     section, value = RED_TEAM[field]
     data = to_dict(_runs.CHEAP)
     data["infant"][section][field] = value
+    data["infant"]["development"].update(development or {})
     return tomli_w.dumps(data)
 
 
@@ -414,12 +416,15 @@ def test_values_that_make_the_model_non_finite_are_refused_before_anything_runs(
 @pytest.fixture
 def looser_limit(monkeypatch, tmp_path):
     """development.weight_std = 1e12 let past its limit (as a value the bounds missed would be): the
-    learnt DMP weights reach 8e11, beyond what any checkpoint may hold (MAX_ABS_VALUE)."""
+    learnt DMP weights reach 8e11, beyond what any checkpoint may hold (MAX_ABS_VALUE).  Such
+    skills never reach their goal, so the default discards them (``discard_unreached``; the
+    14-month infant of seed 0 then keeps no skill, its largest parameter 5.5e3): the earlier
+    reading keeps them, and its infant is what these tests need."""
     from imagery import limits
 
     monkeypatch.setitem(limits.FLOAT_RANGES["DevelopmentConfig"], "weight_std", limits.Range(0.0, 1e13, open_low=True))
     path = tmp_path / "loose.toml"
-    path.write_text(_red_team_config("weight_std"))
+    path.write_text(_red_team_config("weight_std", {"discard_unreached": False}))
     return path
 
 
