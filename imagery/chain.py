@@ -36,6 +36,7 @@ from .world import head_frame
 
 if TYPE_CHECKING:
     from .infant import Infant
+    from .sequencing import TrialResult
 
 __all__ = ["STAGES", "BREAKS", "Break", "stages", "own_event_from_4", "why", "chain"]
 
@@ -181,20 +182,36 @@ def _stage_b(infant: Infant, can: dict, pulls: list[int], trials: int, tests: in
         return Break("hook-not-chosen", f"the hook never chosen: after {trials} training trials as a reactive child on posture 4, none of its "
                      f"{tests} test trials starts with a hook's first move ({_dmps(hooks)}); they start with {started}")
     practised = infant.copy()  # what the planning child imagines after its default practice (which may teach C3)
-    sequencing.train(practised, "planning", TOOL_FAR, trials)
+    practice = sequencing.train(practised, "planning", TOOL_FAR, trials)
     planner = sequencing.PlanningChild(practised)
     pg = infant.playground
     pairs = torch.tensor([(a, p) for a in hooks for p in pulls], dtype=torch.long)
     x4 = pg.posture_view(TOOL_FAR).expand(len(pairs), -1)
-    imagined = planner.rewarding(planner.imagine(planner.imagine(x4, pairs[:, 0]), pairs[:, 1]))
+    after_hook, hook_known = planner.recall(x4, pairs[:, 0])
+    after_pull, pull_known = planner.recall(after_hook, pairs[:, 1])
+    imagined = planner.rewarding(after_pull)  # an unfamiliar pair is imagined to change nothing
     hooked = f"chosen first in {chosen} of {tests} test trials"
     if not bool(imagined.any()):
         return Break("not-imagined", f"the second step not imagined: its hook is {hooked}, but after {trials} training trials as a "
-                     f"planning child C3 imagines that a pull after the hook's first move ({_dmps(hooks)}) from posture 4 does not "
-                     "bring the toy within reach")
+                     f"planning child {_unimagined(practice, hooks, pulls, hook_known, pull_known & hook_known)}")
     a, p = (int(x) for x in pairs[int(imagined.float().argmax())])
     return Break("holds", f"the chain holds: its hook is {hooked}, and the planning child imagines DMP {a} then the pull DMP {p} "
                  "retrieving the toy from posture 4")
+
+
+def _unimagined(practice: TrialResult, hooks: list[int], pulls: list[int], hook_known: torch.Tensor, pull_known: torch.Tensor) -> str:
+    """Why C3 does not imagine a pull after a hook retrieving, the end of a "not-imagined" sentence:
+    the hook's own outcome unknown; a pull after it known but imagined short of reach; or a pull
+    after it unknown, with how many trials of the practice (``practice``) made a pull right after a hook."""
+    if not bool(hook_known.any()):
+        return f"C3 does not know what the hook's first move ({_dmps(hooks)}) does from posture 4"
+    if bool(pull_known.any()):
+        return ("C3 knows what a pull does after the hook's first move from posture 4, but imagines the toy short of the "
+                "reach zone")
+    attempts = practice.attempts
+    followed = {b.trial for a, b in zip(attempts, attempts[1:]) if a.trial == b.trial and a.dmp in hooks and b.dmp in pulls}
+    return (f"C3 does not know what a pull does after the hook's first move ({_dmps(hooks)}) from posture 4: its practice made a "
+            f"pull ({_dmps(pulls)}) right after a hook in {len(followed)} of its {practice.trials} trials")
 
 
 def chain(infant: Infant, can: dict | None = None, trials: int | None = None, tests: int | None = None) -> dict:

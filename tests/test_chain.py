@@ -10,6 +10,7 @@ it (an interaction skill causing its own event), and leave it where the test nee
 
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 
 import pytest
@@ -107,10 +108,11 @@ def _teach_c1(infant, preferred: int, others: list[int]) -> None:
         infant.affordance.learn(x4, dmp, 0.0, repeats=50)
 
 
-def _teach_c3(infant, hook: int, pull: int) -> None:
+def _teach_c3(infant, hook: int, pull: int, pull_moves: bool = True) -> None:
     """C3 sees the hook's real outcome from posture 4, and the pull's from there and from each
     posture (as stage A teaches it), so that practice pulling from posture 4 does not overwrite
-    what it knows of the pull after the hook."""
+    what it knows of the pull after the hook.  ``pull_moves=False``: C3 is taught instead that
+    the pull after the hook leaves everything where it is."""
     pg = infant.playground
     for posture in POSTURES:
         alone = pg.perform(infant.theta[pull][None], pg.posture(posture)[None])
@@ -118,7 +120,7 @@ def _teach_c3(infant, hook: int, pull: int) -> None:
     first = pg.perform(infant.theta[hook][None], pg.posture(TOOL_FAR)[None])
     second = pg.perform(infant.theta[pull][None], first.q_end, first.toy_end)
     infant.imagery.learn(pg.posture_view(TOOL_FAR), hook, first.seen_after[0], repeats=50)
-    infant.imagery.learn(first.seen_after[0], pull, second.seen_after[0], repeats=50)
+    infant.imagery.learn(first.seen_after[0], pull, (second if pull_moves else first).seen_after[0], repeats=50)
 
 
 def _why(infant) -> chain.Break:
@@ -267,6 +269,30 @@ def test_the_second_step_not_imagined():
     _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
     found = _why(infant)
     assert found.code == "not-imagined", found
+    told = re.search(rf"C3 does not know what a pull does after the hook's first move \(DMP {dmps['action_s']}\) from posture 4: "
+                     rf"its practice made a pull \(DMP {dmps['pull']}\) right after a hook in (\d+) of its 10 trials$", found.sentence)
+    assert told is not None and int(told[1]) <= 10, found
+
+
+def test_the_hook_itself_not_imagined():
+    """Without practice C3 knows only stage A's movements, from the postures: not the constructed hook's."""
+    infant, dmps = constructed("pull", "action_s")
+    _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
+    found = chain.why(infant, trials=0)
+    assert found.code == "not-imagined", found
+    assert found.sentence.endswith(f"C3 does not know what the hook's first move (DMP {dmps['action_s']}) does from posture 4"), found
+
+
+def test_the_second_step_imagined_short_of_reach():
+    """C3 knows the hook, and that a pull after it leaves the toy where it is: it imagines no retrieval
+    (judged before any practice, which here finds the sweep made twice and teaches C3 what it does)."""
+    infant, dmps = constructed("pull", "action_s")
+    _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
+    _teach_c3(infant, dmps["action_s"], dmps["pull"], pull_moves=False)
+    found = chain.why(infant, trials=0)
+    assert found.code == "not-imagined", found
+    assert found.sentence.endswith("C3 knows what a pull does after the hook's first move from posture 4, but imagines the toy short "
+                                   "of the reach zone"), found
 
 
 def test_the_chain_holds_and_why_changes_nothing():
