@@ -123,8 +123,8 @@ def _teach_c3(infant, hook: int, pull: int, pull_moves: bool = True) -> None:
     infant.imagery.learn(first.seen_after[0], pull, (second if pull_moves else first).seen_after[0], repeats=50)
 
 
-def _why(infant) -> chain.Break:
-    found = chain.why(infant)
+def _why(infant, trials: int | None = None) -> chain.Break:
+    found = chain.why(infant, trials=trials)
     assert found.code in chain.BREAKS and found.sentence.startswith(chain.BREAKS[found.code] + ":"), found
     return found
 
@@ -278,7 +278,7 @@ def test_the_hook_itself_not_imagined():
     """Without practice C3 knows only stage A's movements, from the postures: not the constructed hook's."""
     infant, dmps = constructed("pull", "action_s")
     _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
-    found = chain.why(infant, trials=0)
+    found = _why(infant, trials=0)
     assert found.code == "not-imagined", found
     assert found.sentence.endswith(f"C3 does not know what the hook's first move (DMP {dmps['action_s']}) does from posture 4"), found
 
@@ -289,7 +289,7 @@ def test_the_second_step_imagined_short_of_reach():
     infant, dmps = constructed("pull", "action_s")
     _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
     _teach_c3(infant, dmps["action_s"], dmps["pull"], pull_moves=False)
-    found = chain.why(infant, trials=0)
+    found = _why(infant, trials=0)
     assert found.code == "not-imagined", found
     assert found.sentence.endswith("C3 knows what a pull does after the hook's first move from posture 4, but imagines the toy short "
                                    "of the reach zone"), found
