@@ -104,7 +104,7 @@ class DevelopmentConfig:
     #: event found takes any free DMP, and a 22-month infant's interaction events, learnt
     #: again posture by posture, took all ten before a pull was found (seed 114).
     #: Measured with :attr:`discard_unreached` below (22 months, seeds 100-199): a pull
-    #: retrieving from posture 1 in 94.5 % of infants instead of 92 %.
+    #: retrieving from posture 1 in 95 % of infants instead of 92 %.
     reserve_for_new: bool = True
     #: docs/model.md's guard (named for the extra DMPs, which it first served): no skill keeps
     #: a movement that would be a one-move solution of a tool-far situation; it is discarded
