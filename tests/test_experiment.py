@@ -118,6 +118,7 @@ def test_quick_funnel_agrees_with_the_records(quick):
     from imagery import chain
     from imagery.abilities import abilities
     from imagery.experiment import FUNNEL_COLUMNS
+    from imagery.experiment.statistics import bootstrap_mean
 
     out, _ = quick
     columns, rows = _rows(out / "funnel.csv")
@@ -137,12 +138,19 @@ def test_quick_funnel_agrees_with_the_records(quick):
         owners = [(rec, x) for rec, x in group if rec["abilities"]["has_hook"]]
         assert int(row["owners"]) == len(owners)
         if not owners:
-            assert row["owners_hook_first"] == row["owners_success"] == ""
+            assert row["owners_hook_first"] == row["owners_success"] == row["owners_success_low"] == row["owners_always"] == ""
             continue
         tests = sum(x["tests"] for _, x in owners)
         first = sum(x["first_moves"].get(str(a), 0) for rec, x in owners for a in rec["abilities"]["hooks"])
         assert float(row["owners_hook_first"]) == pytest.approx(first / tests, abs=1e-4)
         assert float(row["owners_success"]) == pytest.approx(sum(x["successes"] for _, x in owners) / tests, abs=1e-4)
+        # The interval is over owners, each owner's own success rate resampled, and holds the pooled share.
+        rates = sorted(x["successes"] / x["tests"] for _, x in owners)
+        low, high = float(row["owners_success_low"]), float(row["owners_success_high"])
+        assert (low, high) == bootstrap_mean(rates)[1:]
+        assert min(rates) <= low <= float(row["owners_success"]) <= high <= max(rates)
+        assert float(row["owners_always"]) == pytest.approx(sum(r == 1 for r in rates) / len(owners), abs=1e-4)
+        assert float(row["owners_never"]) == pytest.approx(sum(r == 0 for r in rates) / len(owners), abs=1e-4)
         by_path = sum(float(row[f"owners_{p.replace(' ', '_')}"]) for p in ("one move", "hook then pull", "other sequence"))
         assert by_path == pytest.approx(float(row["owners_success"]), abs=1e-3)
     # Each test trial has one first move; the stages are the chain's of the infant itself.

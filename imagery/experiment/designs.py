@@ -101,13 +101,17 @@ def funnel_lines(rows: list[dict]) -> list[str]:
         return "-" if x is None else f"{x:.2f}"
 
     lines = ["funnel, posture 4: share of the infants at each stage of the chain (imagery.chain); among hook owners, the share of "
-             "their test trials starting with a hook and succeeding (columns: docs/usage.md, funnel.csv)",
+             "their test trials starting with a hook and succeeding (95% bootstrap interval over owners), and the share of owners "
+             "succeeding always / never (columns: docs/usage.md, funnel.csv)",
              f"{'simulation':10} {'age':>4} {'trials':>6} {'child':9} {'n':>3} {'pull@1':>6} {'event@4':>7} {'act-S':>5} {'hook':>5} "
-             f"{'1-move':>6} {'owners':>6} {'first':>5} {'success':>7}"]
+             f"{'1-move':>6} {'owners':>6} {'first':>5} {'success':>18} {'always/never':>12}"]
     for r in rows:
+        success = share(r["owners_success"]) if r["owners_success"] is None else \
+            f"{r['owners_success']:.2f} [{r['owners_success_low']:.2f}, {r['owners_success_high']:.2f}]"
+        always = "-" if r["owners_always"] is None else f"{r['owners_always']:.2f} / {r['owners_never']:.2f}"
         lines.append(f"{r['simulation']:10} {r['age_months']:>4} {r['training_trials']:>6} {r['child']:9} {r['n_infants']:>3} "
                      f"{r['pull_from_1']:>6.2f} {r['event_from_4']:>7.2f} {r['action_s']:>5.2f} {r['hook']:>5.2f} {r['one_move']:>6.2f} "
-                     f"{r['owners']:>6} {share(r['owners_hook_first']):>5} {share(r['owners_success']):>7}")
+                     f"{r['owners']:>6} {share(r['owners_hook_first']):>5} {success:>18} {always:>12}")
     return lines
 
 

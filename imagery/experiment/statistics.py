@@ -149,6 +149,11 @@ FUNNEL = {
     "owners": "the infants owning a hook (hook true)",
     "owners_hook_first": "hook owners: share of their posture-4 test trials whose first move is one of their hooks' first moves",
     "owners_success": "hook owners: share of their posture-4 test trials that retrieved the toy",
+    "owners_success_low": "hook owners: the 95% percentile bootstrap interval of owners_success over the owners (infants are the unit: "
+                          "an infant's test trials share its skills), its low end",
+    "owners_success_high": "the same interval's high end",
+    "owners_always": "hook owners: share of them that retrieved the toy in every posture-4 test trial",
+    "owners_never": "hook owners: share of them that retrieved the toy in none (with owners_always: success is mostly all or none per infant)",
     **{_owners_path(path): f"hook owners: share of their posture-4 test trials that retrieved the toy by the path '{path}' "
        "(imagery.sequencing.PATHS; these add up to owners_success)" for path in PATHS},
 }
@@ -160,12 +165,13 @@ def funnel(entries: list[dict]) -> list[dict]:
     :data:`FUNNEL_POSTURE`: {simulation, age_months, training_trials, child, abilities (the
     record's, with ``stages`` and ``hooks``), result (the condition's, with ``successes``,
     ``tests``, ``paths`` and ``first_moves``)}.  The hook owners' shares pool their test
-    trials (None where a row has no hook owner)."""
+    trials (every infant has as many), with a bootstrap interval over the owners
+    (:func:`bootstrap_mean`); None where a row has no hook owner."""
     rows: dict[tuple, dict] = {}
     for e in entries:
         key = (e["simulation"], e["age_months"], e["training_trials"], e["child"])
         row = rows.setdefault(key, {"n": 0, "stages": dict.fromkeys(STAGES, 0), "owners": 0, "tests": 0, "first": 0, "successes": 0,
-                                    "paths": dict.fromkeys(PATHS, 0)})
+                                    "rates": [], "paths": dict.fromkeys(PATHS, 0)})
         can, result = e["abilities"], e["result"]
         row["n"] += 1
         for stage in STAGES:
@@ -175,6 +181,7 @@ def funnel(entries: list[dict]) -> list[dict]:
             row["tests"] += result["tests"]
             row["first"] += sum(result["first_moves"].get(str(a), 0) for a in can["hooks"])
             row["successes"] += result["successes"]
+            row["rates"].append(result["successes"] / result["tests"])
             for path in PATHS:
                 row["paths"][path] += result["paths"].get(path, 0)
     order = {s: i for i, s in enumerate(SIMULATIONS)}
@@ -185,8 +192,14 @@ def funnel(entries: list[dict]) -> list[dict]:
         def share(count: int) -> float | None:
             return round(count / row["tests"], 4) if row["tests"] else None
 
+        # Sorted, so that the interval does not depend on the order in which the infants finished.
+        rates = sorted(row["rates"])
+        _, low, high = bootstrap_mean(rates) if rates else (None, None, None)
         table.append(dict(zip(FUNNEL_COLUMNS[:5], (*key, row["n"])))
                      | {stage: round(count / row["n"], 4) for stage, count in row["stages"].items()}
-                     | {"owners": row["owners"], "owners_hook_first": share(row["first"]), "owners_success": share(row["successes"])}
+                     | {"owners": row["owners"], "owners_hook_first": share(row["first"]), "owners_success": share(row["successes"]),
+                        "owners_success_low": low, "owners_success_high": high,
+                        "owners_always": round(sum(r == 1 for r in rates) / len(rates), 4) if rates else None,
+                        "owners_never": round(sum(r == 0 for r in rates) / len(rates), 4) if rates else None}
                      | {_owners_path(path): share(n) for path, n in row["paths"].items()})
     return table
