@@ -106,7 +106,7 @@ def funnel_lines(rows: list[dict]) -> list[str]:
              f"{'simulation':10} {'age':>4} {'trials':>6} {'child':9} {'n':>3} {'pull@1':>6} {'event@4':>7} {'act-S':>5} {'hook':>5} "
              f"{'1-move':>6} {'owners':>6} {'first':>5} {'success':>18} {'always/never':>12}"]
     for r in rows:
-        success = share(r["owners_success"]) if r["owners_success"] is None else \
+        success = "-" if r["owners_success"] is None else \
             f"{r['owners_success']:.2f} [{r['owners_success_low']:.2f}, {r['owners_success_high']:.2f}]"
         always = "-" if r["owners_always"] is None else f"{r['owners_always']:.2f} / {r['owners_never']:.2f}"
         lines.append(f"{r['simulation']:10} {r['age_months']:>4} {r['training_trials']:>6} {r['child']:9} {r['n_infants']:>3} "
