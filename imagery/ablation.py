@@ -52,6 +52,7 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "reserve": ("extra DMPs leave a DMP for each event not yet acquired", {"development": {"reserve_for_new": False}}),
     "unreached": ("a skill that never reaches its goal is discarded, a new event's too", {"development": {"discard_unreached": False}}),
     "slide": ("the rake slides on where a movement presses it into the table", {"table": {"table_contact": "stops"}}),
+    "c2-fitted": ("C2 holds exactly the best of a goal's skills at each posture", {"development": {"c2_consolidation": "rounds"}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {

@@ -159,6 +159,16 @@ class DevelopmentConfig:
     #: positives alone, the linear read-out generalises to every similar situation, and HIP
     #: of a pull learnt from posture 3 alone read 1.2 at postures 1 and 2).
     c2_learns: str = "outcomes"
+    #: How C2 ends a skill's learning (with ``c2_learns = "outcomes"``), made to hold at each
+    #: posture the best that the goal's skills reach there: "fitted", exactly (the limit of the
+    #: delta rule repeated over the four postures in turn, :meth:`~imagery.brain.DeltaRuleMap.fit`;
+    #: HIP is read at the four postures only); "rounds", 100 such rounds (the earlier reading),
+    #: which leave postures 1 and 2, whose views are alike (cosine 0.98), about 40 % of the
+    #: difference of their errors: a pull that works from posture 2 alone read 0.42 at posture 1,
+    #: and an extra pull there made it 0.53 ("known", so no pull was learnt there; seed 140 at
+    #: 22 months).  22 months, seeds 100-199: an action-S hook in 66 instead of 59 (none lost),
+    #: a pull retrieving from posture 1 in 94 instead of 95 (docs/choices.md).
+    c2_consolidation: str = "fitted"
 
     def __post_init__(self) -> None:
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
@@ -172,6 +182,8 @@ class DevelopmentConfig:
             raise ConfigError(f"development.extra_dmp_start must be 're-aimed' or 'free', got {self.extra_dmp_start!r}")
         if self.c2_learns not in ("outcomes", "successes"):
             raise ConfigError(f"development.c2_learns must be 'outcomes' or 'successes', got {self.c2_learns!r}")
+        if self.c2_consolidation not in ("fitted", "rounds"):
+            raise ConfigError(f"development.c2_consolidation must be 'fitted' or 'rounds', got {self.c2_consolidation!r}")
         if self.c3_learns not in ("all", "successes"):
             raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
         if self.min_epochs > self.epochs:
@@ -437,9 +449,13 @@ class Development:
             for p in POSTURE_NUMBERS:
                 self.affordance.learn(self.playground.posture_view(p), dmp, test.by_posture[p - 1])
         if c.c2_learns == "outcomes":  # and HIP what the kept skill (or an earlier one) reaches from each posture
-            for _ in range(c.c2_repeats * c.competence_rollouts):
-                for p in POSTURE_NUMBERS:
-                    self.goals.learn(views[p - 1], task.event, max(test.by_posture[p - 1], float(known[p - 1])))
+            reached = torch.maximum(torch.tensor(test.by_posture, dtype=known.dtype), known)
+            if c.c2_consolidation == "fitted":
+                self.goals.fit(views, task.event, reached)
+            else:
+                for _ in range(c.c2_repeats * c.competence_rollouts):
+                    for p in POSTURE_NUMBERS:
+                        self.goals.learn(views[p - 1], task.event, float(reached[p - 1]))
         return mean, test, epoch
 
     def run(self, theta: torch.Tensor, enabled: torch.Tensor, progress: Callable[[Skill], object] | None = None,

@@ -227,11 +227,12 @@ def test_c1_ranks_skills_that_work_at_a_posture_above_those_that_do_not(infant):
 
 
 def test_hip_knows_which_goals_are_reachable_where(infant, bounded):
-    """C2 (``c2_learns = "outcomes"``): a goal's HIP at a posture follows how well the best of its
-    skills reaches it from there, so it is above the extra DMPs' gate (``hip_threshold``) where
-    one works reliably and below it where all fail; goals never acquired stay 0.  (Not closer:
-    the read-out is linear, and the views of postures 1 and 2 differ by a 6 cm shift of the
-    rake, so a goal reached from one and not the other reads in between.)"""
+    """C2 (``c2_learns = "outcomes"``, ``c2_consolidation = "fitted"``): a goal's HIP at a posture is
+    how well the best of its skills reaches it from there, so it is above the extra DMPs' gate
+    (``hip_threshold``) where one works reliably and below it where all fail; goals never
+    acquired stay 0.  Exactly, although the views of postures 1 and 2 differ only by a 6 cm
+    shift of the rake (with 100 rounds of the delta rule a goal reached from one and not the
+    other read in between)."""
     views = infant.playground.posture_view(POSTURES)
     with torch.no_grad():
         hip = infant.goals(views)
@@ -243,6 +244,7 @@ def test_hip_knows_which_goals_are_reachable_where(infant, bounded):
     for g, rates in best.items():
         for p in range(4):
             text = f"{EVENTS[g]} at posture {p + 1}: HIP {float(hip[p, g]):.3f}, best skill {rates[p]}"
+            assert float(hip[p, g]) == pytest.approx(rates[p], abs=1e-4), text
             if rates[p] >= 0.8:
                 assert float(hip[p, g]) > gate, text
             elif rates[p] == 0:

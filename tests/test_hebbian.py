@@ -48,6 +48,42 @@ def test_two_situations_keep_their_own_targets():
     assert c1(b)[0].item() == pytest.approx(0.2, abs=0.02)
 
 
+def alike(generator: torch.Generator, k: int = 4, cosine: float = 0.98) -> torch.Tensor:
+    """``k`` PC-like situations, each at about ``cosine`` to a common one (as postures 1 and 2 are)."""
+    base = situation(generator)
+    rest = torch.stack([situation(generator) for _ in range(k)])
+    mixed = cosine * base / base.norm() + (1 - cosine**2) ** 0.5 * rest / rest.norm(dim=1, keepdim=True)
+    return mixed / mixed.norm(dim=1, keepdim=True) * PC_NORM
+
+
+def test_fit_is_the_limit_of_interleaved_rounds():
+    """``fit`` gives the weights that many rounds of the delta rule over the inputs reach, which
+    100 rounds do not where the inputs are alike."""
+    g = torch.Generator().manual_seed(5)
+    x, target = alike(g), torch.tensor([0.1, 0.9, 0.0, 0.4])
+    fitted, rounds, hundred = GoalMap(128), GoalMap(128), GoalMap(128)
+    start = 0.01 * torch.randn(6, 128, generator=g)
+    for m in (fitted, rounds, hundred):
+        m.weight.copy_(start)
+    fitted.fit(x, 2, target)
+    for n, m in ((20000, rounds), (100, hundred)):
+        for _ in range(n):
+            for i in range(len(x)):
+                m.learn(x[i], 2, float(target[i]))
+    torch.testing.assert_close(fitted(x)[:, 2], target, atol=1e-5, rtol=0)
+    torch.testing.assert_close(fitted.weight, rounds.weight, atol=1e-4, rtol=0)
+    assert float((hundred(x)[:, 2] - target).abs().max()) > 0.05
+    assert torch.equal(fitted.weight[torch.arange(6) != 2], start[torch.arange(6) != 2])
+
+
+def test_fit_of_one_input_with_two_targets_is_their_mean():
+    g = torch.Generator().manual_seed(6)
+    x = situation(g)
+    c2 = GoalMap(128)
+    c2.fit(torch.stack([x, x]), 0, torch.tensor([0.2, 0.6]))
+    assert c2(x)[0].item() == pytest.approx(0.4, abs=1e-5)
+
+
 def test_batched_step_equals_the_rows_updated_together():
     g = torch.Generator().manual_seed(3)
     x = torch.stack([situation(g), situation(g)])
@@ -95,6 +131,8 @@ def test_seed_sizes():
         lambda m: m.learn(torch.zeros(2, 128), torch.tensor([0, 1, 2]), 1.0),
         lambda m: m.learn(torch.zeros(2, 2, 128), 0, 1.0),
         lambda m: m.learn(torch.zeros(128), 0, 1.0, repeats=0),
+        lambda m: m.fit(torch.zeros(2, 128), torch.tensor([0, 1]), torch.zeros(2)),
+        lambda m: m.fit(torch.zeros(128), 0, torch.zeros(())),
     ],
 )
 def test_bad_arguments_raise_value_error(call):

@@ -145,6 +145,27 @@ class DeltaRuleMap(nn.Module):
         return error
 
 
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor, unit: int, target: torch.Tensor) -> None:
+        """Output neuron ``unit`` made to hold ``target`` (K,) on the inputs ``x`` (K, n_in): the
+        limit of :meth:`learn` repeated over them in turn, in closed form.
+
+        One NLMS step is a (relaxed) Kaczmarz projection, so interleaved rounds converge to the
+        weights nearest the present ones that give every target: the present row plus
+        ``pinv(x_hat) (target - x_hat w)``.  Rounds converge slowly where inputs are alike
+        (two postures' views at cosine 0.98 keep about 40 % of the difference of their errors
+        after 100 rounds at lr 0.2); targets that no row can hold (one input, two targets) get
+        the least-squares compromise.  Solved in double precision.
+        """
+        x_hat, units, targets = self._prepared(x, unit, target)
+        if x_hat.dim() != 2 or units.dim() != 1 or bool((units != units[0]).any()):
+            raise ValueError(f"fit takes (K, n_in) inputs and one unit, got x {tuple(x.shape)}")
+        row = self.weight[int(units[0])]
+        x64 = x_hat.double()
+        residual = targets.double() - x64 @ row.double()
+        row += (torch.linalg.pinv(x64) @ residual).to(row.dtype)
+
+
 class AffordanceMap(DeltaRuleMap):
     """C1, PC -> PMC: activation of PMC neuron k = expected success of DMP k here.
 
