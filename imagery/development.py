@@ -47,6 +47,11 @@ __all__ = ["DevelopmentConfig", "DevelopmentReport", "Development", "Skill", "de
 N_POSTURES = len(POSTURES)
 #: The postures' numbers (1..4, :data:`~imagery.world.POSTURES`), in the order of a table's columns.
 POSTURE_NUMBERS = tuple(sorted(POSTURES))
+#: How far below :attr:`DevelopmentConfig.hip_threshold` HIP must read for a goal to be unknown.
+#: A fitted C2 holds success rates of 10 rollouts exactly, 0.5 among them, and float32 put a
+#: rate of 0.5 either side of the gate by 3e-8, infant by infant and machine by machine: a
+#: rate at the gate reads as at it (known), as the gate means.
+HIP_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -311,7 +316,7 @@ class Development:
         table = wanted[:, None].expand(-1, N_POSTURES).clone()
         if c.extra_dmps:
             with torch.no_grad():
-                unknown = (self.goals(self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))) < c.hip_threshold).T
+                unknown = (self.goals(self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))) < c.hip_threshold - HIP_TOLERANCE).T
             again = enabled & ~wanted
             if c.guard_extra_dmps and not c.extra_pulls:
                 again[EVENTS.index(PULL)] = False

@@ -13,7 +13,7 @@ import torch
 
 import _infants
 from imagery.config import DevelopmentConfig, InfantConfig
-from imagery.development import Development
+from imagery.development import POSTURE_NUMBERS, Development
 from imagery.events import EVENTS, PULL, detect, event_index
 from imagery.infant import Infant
 from imagery.tasks import retrieved
@@ -141,6 +141,20 @@ def test_extra_dmps_learn_an_event_again_only_where_hip_says_it_is_unknown():
     off = Infant(22, 0, InfantConfig(development=DevelopmentConfig(extra_dmps=False))).develop()
     assert all(s.learnt_at == (1, 2, 3, 4) for s in off.skills)
     assert len({s.event for s in off.skills}) == len(off.skills)
+
+
+def test_a_goal_reached_half_the_time_is_known_there():
+    """The extra DMPs' gate on a fitted C2: HIP holds rates of 10 rollouts exactly, and float32
+    rounding leaves a rate of 0.5 a few 1e-8 either side of the gate; it reads as known
+    (``HIP_TOLERANCE``), a rate below it as unknown, whatever the rounding."""
+    infant = Infant(22, 0)
+    stage_a = Development(infant.playground, infant.config.development, infant.config.events, torch.Generator(),
+                          infant.affordance, infant.goals, infant.imagery)
+    views = infant.playground.posture_view(torch.tensor(POSTURE_NUMBERS))
+    gate = infant.config.development.hip_threshold
+    infant.goals.fit(views, event_index(PULL), torch.tensor([gate - 3e-8, gate + 3e-8, gate - 0.05, 0.9]))
+    wanted, enabled = torch.zeros(len(EVENTS), dtype=torch.bool), torch.ones(len(EVENTS), dtype=torch.bool)
+    assert stage_a.novel(wanted, enabled)[event_index(PULL)].tolist() == [False, False, True, False]
 
 
 @pytest.mark.parametrize("seed", [100, 101, 102])
