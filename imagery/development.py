@@ -171,8 +171,9 @@ class DevelopmentConfig:
     #: which leave postures 1 and 2, whose views are alike (cosine 0.98), about 40 % of the
     #: difference of their errors: a pull that works from posture 2 alone read 0.42 at posture 1,
     #: and an extra pull there made it 0.53 ("known", so no pull was learnt there; seed 140 at
-    #: 22 months).  22 months, seeds 100-199: an action-S hook in 66 instead of 59 (none lost),
-    #: a pull retrieving from posture 1 in 94 instead of 95 (docs/choices.md).
+    #: 22 months).  22 months, seeds 100-199: an action-S hook in 65 instead of 59 (none lost),
+    #: a pull retrieving from posture 1 in 94 instead of 95; in the 100-infant run 50 % instead
+    #: of 53 %: within the noise (docs/choices.md).
     c2_consolidation: str = "fitted"
 
     def __post_init__(self) -> None:
