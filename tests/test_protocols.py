@@ -109,7 +109,10 @@ class OwnAffordance(_Linear):
 
 @register_map("c2")
 class OwnGoals(OwnAffordance):
-    pass
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor, unit: int, target: torch.Tensor) -> None:
+        # The smallest row that holds the targets (rather than the one closest to the present row).
+        self.w[unit] = torch.linalg.pinv(nn.functional.normalize(x, dim=-1)) @ target
 
 
 @register_map("c3")

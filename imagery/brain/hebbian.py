@@ -144,7 +144,6 @@ class DeltaRuleMap(nn.Module):
             error = self._step(x_hat, units, targets, rows)
         return error
 
-
     @torch.no_grad()
     def fit(self, x: torch.Tensor, unit: int, target: torch.Tensor) -> None:
         """Output neuron ``unit`` made to hold ``target`` (K,) on the inputs ``x`` (K, n_in): the

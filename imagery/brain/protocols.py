@@ -82,6 +82,11 @@ class GoalModel(DeltaRuleModel, Protocol):
     ``DevelopmentConfig.hip_threshold`` and stops learning an event known from everywhere
     (shipped: :class:`~imagery.brain.hebbian.GoalMap`)."""
 
+    def fit(self, x: torch.Tensor, unit: int, target: torch.Tensor) -> None:
+        """Make output ``unit`` hold ``target`` (K,) on the situations ``x`` (K, n_pc): how a
+        skill's learning ends (``DevelopmentConfig.c2_consolidation = "fitted"``, the four
+        postures' views and the best rate its goal's skills reach from each)."""
+
 
 @runtime_checkable
 class ImageryModel(ForwardModel, MapModule, Protocol):
