@@ -6,6 +6,7 @@ teaches C4 to value a movement that retrieves nothing (issue 21: a hook learnt a
 """
 
 import math
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import pytest
@@ -17,17 +18,17 @@ from imagery.experiment.designs import train_and_test
 from imagery.sequencing import CHILDREN, TEST_POSTURES
 from imagery.tasks import reach_gap, retrieved, seen_retrieved
 from imagery.vision import Camera, CameraConfig
+from imagery.workers import worker_context
 
 #: 20 infants of every age, developed at the default config (what an experiment does).
 INFANTS = [(list(AGES)[i % len(AGES)], 100 + i) for i in range(20)]
 
 
-@pytest.fixture(scope="module")
-def end_states():
-    """Every end state (arm, toy) of stage A (exploration, PI^BB, competence) and of stage B
-    (training and tests of both children at postures 1 and 4, 10 trials each) of :data:`INFANTS`,
-    by stage: recorded from the playground the infants share while they develop."""
-    playground = Infant(*INFANTS[0]).playground
+def _end_states_of(infants: list[tuple[int, int]]) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """stage -> (toys, seen) of every end state of stage A and stage B of ``infants``,
+    recorded from the playground they share while they develop, and what the camera sees there."""
+    torch.set_num_threads(1)  # one worker a core
+    playground = Infant(*infants[0]).playground
     recorded = {"A": [], "B": []}
     stage = ["A"]
     perform = playground.perform
@@ -39,7 +40,7 @@ def end_states():
 
     playground.perform = recording
     try:
-        for age, seed in INFANTS:
+        for age, seed in infants:
             playground.forget_end_states()  # stage B remembers movements: each infant makes its own
             stage[0] = "A"
             infant = Infant(age, seed)
@@ -58,7 +59,21 @@ def end_states():
         # the batch is): 3 times faster than in the order they came, and the same pixels.
         order = torch.argsort(q[:, 0])
         q, toy = q[order], toy[order]
-        seen = torch.cat([playground.camera.see(q[i : i + 64], toy[i : i + 64]) for i in range(0, len(q), 64)])
+        states[name] = (toy, torch.cat([playground.camera.see(q[i : i + 64], toy[i : i + 64]) for i in range(0, len(q), 64)]))
+    return states
+
+
+@pytest.fixture(scope="module")
+def end_states():
+    """Every end state of stage A (exploration, PI^BB, competence) and of stage B (training and
+    tests of both children at postures 1 and 4, 10 trials each) of :data:`INFANTS`, by stage:
+    (retrieved on the table, seen retrieved, the toy).  Two workers, half the infants each."""
+    with ProcessPoolExecutor(max_workers=2, mp_context=worker_context()) as pool:
+        halves = list(pool.map(_end_states_of, [INFANTS[0::2], INFANTS[1::2]]))
+    playground = Infant(*INFANTS[0]).playground
+    states = {}
+    for name in ("A", "B"):
+        toy, seen = (torch.cat(x) for x in zip(*(half[name] for half in halves)))
         states[name] = (retrieved(toy, playground.table.config), seen_retrieved(seen, playground.camera, playground.table.config), toy)
     return states
 

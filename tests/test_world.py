@@ -4,7 +4,9 @@ rake that pushes, a raised rake that passes over, batching, determinism, bad inp
 import pytest
 import torch
 
+from imagery import Infant, shipped
 from imagery.body import RAKE
+from imagery.config import AGES
 from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake, sweep
 from imagery.world.frames import part_distances
 
@@ -402,3 +404,41 @@ def test_a_timer_is_called_around_each_stage_of_a_rollout(arm, dmp, six):
     for name in ("toy", "contact", "substeps", "rake", "q"):
         assert torch.equal(getattr(timed, name), getattr(plain, name)), name
     assert Table(arm).timer is None  # set on one table only
+
+
+
+@pytest.fixture(scope="module")
+def shipped_movements():
+    """age -> (the DMPs, planned and executed trajectories) of every skill of the shipped
+    infant, performed as learnt from every posture."""
+    out = {}
+    for age in AGES:
+        infant = Infant.load(shipped.path(age))
+        playground = infant.playground
+        dmps = torch.tensor([s.dmp for s in infant.skills]).repeat_interleave(len(POSTURES))
+        start = playground.posture(torch.tensor(sorted(POSTURES)).repeat(len(infant.skills)))
+        planned = playground.arm.clamp(playground.trajectories(infant.theta[dmps], start))
+        out[age] = dmps, planned, playground.perform(infant.theta[dmps], start).rollout.q
+    return out
+
+
+def _largest_step(q: torch.Tensor) -> torch.Tensor:
+    """(B,) the largest change of any joint between two steps of trajectories ``q`` (B, T, 7)."""
+    return (q[:, 1:] - q[:, :-1]).abs().amax(-1).amax(-1)
+
+
+def test_no_planned_movement_moves_a_joint_faster_than_20_rad_s(shipped_movements):
+    """The DMPs' own movements (their largest step is 0.16 rad in 10 ms)."""
+    for age, (_, planned, _) in shipped_movements.items():
+        assert float(_largest_step(planned).max()) <= 0.2, f"{age} months"
+
+
+@pytest.mark.xfail(strict=True, reason="a known defect (docs/choices.md, 'What the slide gets wrong'): each step "
+                   "is slid from its planned configuration alone, so a plan deep in the table can reach the "
+                   "surface by another configuration at the next step")
+def test_a_sliding_arm_never_jumps(shipped_movements):
+    """No joint of the executed arm moves more than 0.2 rad in one 10 ms step either.  Today the
+    16-month infant's DMP 4 from posture 1 jumps 0.98 rad, and the rake sends the toy off at 54 m/s."""
+    for age, (dmps, _, executed) in shipped_movements.items():
+        jump = _largest_step(executed)
+        assert float(jump.max()) <= 0.2, f"{age} months: DMP {int(dmps[jump.argmax()])} jumps {float(jump.max()):.2f} rad in one step"
