@@ -406,7 +406,6 @@ def test_a_timer_is_called_around_each_stage_of_a_rollout(arm, dmp, six):
     assert Table(arm).timer is None  # set on one table only
 
 
-
 @pytest.fixture(scope="module")
 def shipped_movements():
     """age -> (the DMPs, planned and executed trajectories) of every skill of the shipped
@@ -428,7 +427,8 @@ def _largest_step(q: torch.Tensor) -> torch.Tensor:
 
 
 def test_no_planned_movement_moves_a_joint_faster_than_20_rad_s(shipped_movements):
-    """The DMPs' own movements (their largest step is 0.16 rad in 10 ms)."""
+    """The DMPs' own movements: their largest step is 0.09 rad in 10 ms (0.16 among the
+    22-month infants of the 100-infant run)."""
     for age, (_, planned, _) in shipped_movements.items():
         assert float(_largest_step(planned).max()) <= 0.2, f"{age} months"
 
