@@ -53,6 +53,7 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "unreached": ("a skill that never reaches its goal is discarded, a new event's too", {"development": {"discard_unreached": False}}),
     "slide": ("the rake slides on where a movement presses it into the table", {"table": {"table_contact": "stops"}}),
     "c2-fitted": ("C2 holds exactly the best of a goal's skills at each posture", {"development": {"c2_consolidation": "rounds"}}),
+    "soft-slide": ("a sliding arm gives way along a soft minimum of the rake's parts", {"table": {"slide_softness": 0.0}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {

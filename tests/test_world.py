@@ -1,6 +1,8 @@
 """The table world: the four postures, real contact (pull, miss, bring-behind), a kinematic
 rake that pushes, a raised rake that passes over, batching, determinism, bad input."""
 
+import math
+
 import pytest
 import torch
 
@@ -183,12 +185,31 @@ def test_a_sliding_rake_goes_on_along_the_table(arm, dmp):
     assert bool(stopped.met_table[0]) and not bool(slid.met_table[0])
     lowest = sliding.rake_state(slid.q[0]).lowest
     assert float(lowest.min()) >= -c.table_tolerance
-    assert abs(float(lowest[-1]) + c.slide_depth) < 0.002  # riding on the table at the slide depth
+    # Riding on the table at the slide depth (the soft minimum of its parts' heights; the two
+    # linearised steps lift it up to a centimetre higher, the soft minimum being curved), its
+    # lowest part within the soft minimum's bound above that.
+    height = float(sliding.slide_height(slid.q[0])[-1])
+    assert -c.slide_depth - 0.002 < height < -c.slide_depth + 0.01
+    assert height <= float(lowest[-1]) < height + c.slide_softness * math.log(4)
     clamped = arm.clamp(traj[0])
     pressed = stopping.rake_state(clamped).lowest < -c.table_tolerance
     torch.testing.assert_close(slid.q[0, ~pressed], clamped[~pressed], rtol=0, atol=0)  # only the pressed steps give way
-    assert float(slid.rake[0, -1, 0]) < float(stopped.rake[0, -1, 0]) - 0.05
+    assert float(slid.rake[0, -1, 0]) < float(stopped.rake[0, -1, 0]) - 0.04  # 4.6 cm; 5.6 at slide_softness 0
     torch.testing.assert_close(slid.rake, sliding.rake_pose(slid.q)[0], rtol=0, atol=1e-12)
+
+
+def test_the_slide_height_is_a_soft_minimum_of_the_rakes_parts(arm, dmp):
+    """:meth:`Table.slide_height`: at most the lowest part's height and within tau log 4 of it
+    (four parts, tau = slide_softness); at tau = 0, the lowest part's height itself."""
+    q1 = _posture(1)
+    q = dmp.rollout(q1, _pressed(Table(arm), pull=0.12), _still())
+    soft, hard = Table(arm), Table(arm, TableConfig(slide_softness=0.0))
+    lowest = soft.rake_state(q).lowest
+    height = soft.slide_height(q)
+    assert bool((height <= lowest).all())
+    assert bool((height >= lowest - soft.config.slide_softness * math.log(4) - 1e-9).all())
+    assert bool((height < lowest - 1e-4).any())  # softer than the minimum where parts are near
+    assert torch.equal(hard.slide_height(q), lowest)
 
 
 def test_rake_is_driven_kinematically_by_forward_kinematics(table, dmp, pull):
@@ -433,12 +454,10 @@ def test_no_planned_movement_moves_a_joint_faster_than_20_rad_s(shipped_movement
         assert float(_largest_step(planned).max()) <= 0.2, f"{age} months"
 
 
-@pytest.mark.xfail(strict=True, reason="a known defect (docs/choices.md, 'What the slide gets wrong'): each step "
-                   "is slid from its planned configuration alone, so a plan deep in the table can reach the "
-                   "surface by another configuration at the next step")
 def test_a_sliding_arm_never_jumps(shipped_movements):
-    """No joint of the executed arm moves more than 0.2 rad in one 10 ms step either.  Today the
-    16-month infant's DMP 4 from posture 1 jumps 0.98 rad, and the rake sends the toy off at 54 m/s."""
+    """No joint of the executed arm moves more than 0.2 rad in one 10 ms step either.  With the
+    slide's earlier reading (``slide_softness = 0``, the hard minimum of the rake's parts) the
+    16-month infant's DMP 4 from posture 1 jumped 0.98 rad, and the rake sent the toy off at 54 m/s."""
     for age, (dmps, _, executed) in shipped_movements.items():
         jump = _largest_step(executed)
         assert float(jump.max()) <= 0.2, f"{age} months: DMP {int(dmps[jump.argmax()])} jumps {float(jump.max()):.2f} rad in one step"

@@ -71,6 +71,19 @@ class TableConfig:
     #: linearised steps that find the arm's give (:data:`~imagery.world.table.SLIDE_STEPS`)
     #: seldom leave it beyond; where they do, the movement stops there as under "stops".
     slide_depth: float = 0.025
+    #: How softly (m) a sliding rake's lowest point is taken (:meth:`Table.slide_height`): the
+    #: arm's give follows the gradient of a soft minimum of the rake's parts' heights (the head
+    #: bar's ends, the handle at the head and at the hand), which turns smoothly from one part
+    #: to the next.  0, the earlier reading: the lowest part's height, whose gradient switches
+    #: between parts from one step to the next, so that the arm jumped up to 1 rad in a 10 ms
+    #: step and the rake launched the toy at metres per second (docs/choices.md, "What the
+    #: slide gets wrong").  22-month infants (seeds 100-199): at 0, 50 jumps over 0.2 rad in a
+    #: step among 700 play movements, a retrieving pull in 94, an action-S hook in 65, posture
+    #: 4 solved by its hook owners at 0.58 / 0.60; at 0.01, 14 jumps, 96, 54 and 0.70 / 0.68;
+    #: at 0.03, 99, 62 and 0.70 / 0.72 (ablation ingredient "soft-slide").  Where several
+    #: parts are equally low the rake rides up to 0.03 log 4 = 4 cm above its lowest part's
+    #: depth.
+    slide_softness: float = 0.03
     #: The toy is retrieved once it is within this distance of the right shoulder's
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
     #: The toy starts 0.43 m away, one pull event out of reach: a pull event (5 cm within

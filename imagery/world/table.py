@@ -120,29 +120,51 @@ class Table:
         return nullcontext() if self.timer is None else self.timer(name)
 
     # -- kinematics -> planar pose -------------------------------------------------
+    def _parts(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """For joints ``q`` (..., 7): the head centre in table coordinates (..., 3), the handle's
+        table direction (..., 3, from the hand to the head), and the heights (..., 4) of the
+        rake's lowest candidates: the head bar's two ends and the handle at the head and at the hand."""
+        frame = self.arm.forward_kinematics(q, link="rake_head")
+        centre = to_table(frame[..., :3, 3], self.config)
+        handle = table_direction(frame[..., :3, 0])  # head frame x: along the handle, hand -> head
+        across = table_direction(frame[..., :3, 2])  # head frame z: along the head bar
+        half = RAKE.head_width / 2
+        # The handle runs from the head centre up to the hand: centre - s * handle, s in [0, L].
+        hand = centre[..., 2] - RAKE.handle_length * handle[..., 2]
+        parts = torch.stack([centre[..., 2] + half * across[..., 2] - RAKE.head_radius,
+                             centre[..., 2] - half * across[..., 2] - RAKE.head_radius,
+                             centre[..., 2] - RAKE.handle_radius,
+                             hand - RAKE.handle_radius], dim=-1)
+        return centre, handle, parts
+
     def rake_state(self, q: torch.Tensor) -> RakeState:
         """Where the rake is over the table for joints ``q`` (..., 7): pose and heights (:class:`RakeState`)."""
         c = self.config
-        frame = self.arm.forward_kinematics(q, link="rake_head")
-        centre = to_table(frame[..., :3, 3], c)
-        handle = table_direction(frame[..., :3, 0])  # head frame x: along the handle, hand -> head
-        across = table_direction(frame[..., :3, 2])  # head frame z: along the head bar
+        centre, handle, parts = self._parts(q)
         angle = torch.atan2(handle[..., 1], handle[..., 0])
-        half = RAKE.head_width / 2
-        head = torch.minimum(centre[..., 2] + half * across[..., 2], centre[..., 2] - half * across[..., 2]) - RAKE.head_radius
-        # The handle runs from the head centre up to the hand: centre - s * handle, s in [0, L].
-        hand = centre[..., 2] - RAKE.handle_length * handle[..., 2]
-        lowest = torch.minimum(head, torch.minimum(centre[..., 2], hand) - RAKE.handle_radius)
+        head = torch.minimum(parts[..., 0], parts[..., 1])
+        lowest = torch.minimum(head, torch.minimum(parts[..., 2], parts[..., 3]))
         if c.handle_contact:
             # Its stretch from the head that is lower than the toy's top: s < room / rise.
             rise = -handle[..., 2]  # height gained per metre from the head towards the hand
-            room = c.contact_height - (centre[..., 2] - RAKE.handle_radius)
+            room = c.contact_height - parts[..., 2]
             whole = torch.where(room > 0, RAKE.handle_length, 0.0).to(room)
             low = torch.where(rise > 0, (room / rise.clamp_min(1e-12)).clamp(0.0, RAKE.handle_length), whole)
             reach = low * torch.hypot(handle[..., 0], handle[..., 1])
         else:
             reach = torch.zeros_like(head)
         return RakeState(torch.cat([centre[..., :2], angle[..., None]], dim=-1), head, reach, lowest)
+
+    def slide_height(self, q: torch.Tensor) -> torch.Tensor:
+        r"""The height (...,) a sliding rake is kept at :attr:`TableConfig.slide_depth` below the
+        surface, for joints ``q`` (..., 7): the soft minimum of the rake's parts' heights
+        :math:`h_i`, :math:`-\tau \log \sum_i e^{-h_i/\tau}` with :math:`\tau` =
+        :attr:`TableConfig.slide_softness`, at most the lowest part's height and within
+        :math:`\tau \log 4` of it; at :math:`\tau = 0`, the lowest part's height itself."""
+        tau = self.config.slide_softness
+        if tau == 0.0:
+            return self.rake_state(q).lowest
+        return -tau * torch.logsumexp(-self._parts(q)[2] / tau, dim=-1)
 
     def rake_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Planar rake pose (..., 3) and the head's lowest height (...,) for joints ``q`` (..., 7).
@@ -165,7 +187,7 @@ class Table:
     def _slid(self, q: torch.Tensor, state: RakeState) -> tuple[torch.Tensor, RakeState]:
         """``q`` (B, T, 7) where the rake slides on the table (:attr:`TableConfig.table_contact`),
         and its state: each step that would press the rake beyond the tolerance is moved by
-        :data:`SLIDE_STEPS` Gauss-Newton steps along the gradient of the rake's lowest point
+        :data:`SLIDE_STEPS` Gauss-Newton steps along the gradient of :meth:`slide_height`
         (the least joint change, to first order) to :attr:`TableConfig.slide_depth`."""
         c = self.config
         below = state.lowest < -c.table_tolerance
@@ -178,9 +200,9 @@ class Table:
         for _ in range(SLIDE_STEPS):
             with torch.enable_grad():
                 x = pressed.detach().requires_grad_()
-                lowest = self.rake_state(x).lowest
-                (gradient,) = torch.autograd.grad(lowest.sum(), x)
-            lift = (-c.slide_depth - lowest.detach()).clamp_min(0.0)
+                height = self.slide_height(x)
+                (gradient,) = torch.autograd.grad(height.sum(), x)
+            lift = (-c.slide_depth - height.detach()).clamp_min(0.0)
             pressed = self.arm.clamp(x.detach() + (lift / gradient.pow(2).sum(-1).clamp_min(1e-12))[:, None] * gradient)
         q = q.clone()
         q[below] = pressed.to(q.dtype)
