@@ -1,7 +1,8 @@
 """The results the README and docs/results.md show are the docs' run files.
 
 docs/summary.csv, steps.csv and funnel.csv are the default run's files, docs/hundred/ the
-100-infant run's (docs/results.md says which command made each).  The pages' tables are
+100-infant run's, docs/suddenness.csv and infants.csv the longitudinal run's (docs/results.md
+says which command made each).  The pages' tables are
 those files, rounded: a rerun that changes a file and not the page fails here.
 """
 
@@ -84,6 +85,25 @@ def test_the_results_page_shows_the_run_files(run, table):
     expected = table(RUNS[run])
     assert expected
     assert "\n".join(expected) in page, f"docs/results.md does not show {RUNS[run].relative_to(ROOT)}'s {table.__name__}"
+
+
+HYPOTHESIS = {"im": "IM maturation", "planning": "planning maturation"}
+
+
+def test_the_longitudinal_table_is_the_longitudinal_run():
+    """Per hypothesis and child: the infants that rise, suddenness, onsets (suddenness.csv, infants.csv)."""
+    onsets: dict[tuple, list[int]] = defaultdict(list)
+    for r in rows(DOCS, "infants.csv"):
+        if r["onset_months"]:
+            onsets[(r["hypothesis"], r["child"])].append(int(r["onset_months"]))
+    expected = []
+    for r in rows(DOCS, "suddenness.csv"):
+        ages = sorted(onsets[(r["hypothesis"], r["child"])])
+        assert len(ages) == int(r["n_onset"])
+        expected.append(f"| {HYPOTHESIS[r['hypothesis']]} | {r['child']} | {r['n_rising']} of {r['n_infants']} | {f2(r['suddenness'])} [{f2(r['ci_low'])}, {f2(r['ci_high'])}] "
+                        f"| {r['n_onset']} ({', '.join(map(str, ages))} months) | {r['median_onset_months']} |")
+    assert len(expected) == 4
+    assert "\n".join(expected) in (DOCS / "results.md").read_text(), "docs/results.md does not show docs/suddenness.csv and infants.csv"
 
 
 README_HEADER = "| | 14 months | 16 | 18 | 20 | 22 |"

@@ -76,13 +76,13 @@ class TableConfig:
     #: bar's ends, the handle at the head and at the hand), which turns smoothly from one part
     #: to the next.  0, the earlier reading: the lowest part's height, whose gradient switches
     #: between parts from one step to the next, so that the arm jumped up to 1 rad in a 10 ms
-    #: step and the rake launched the toy at metres per second (docs/choices.md, "What the
-    #: slide gets wrong").  22-month infants (seeds 100-199): at 0, 50 jumps over 0.2 rad in a
-    #: step among 700 play movements, a retrieving pull in 94, an action-S hook in 65, posture
-    #: 4 solved by its hook owners at 0.58 / 0.60; at 0.01, 14 jumps, 96, 54 and 0.70 / 0.68;
-    #: at 0.03, 99, 62 and 0.70 / 0.72 (ablation ingredient "soft-slide").  Where several
-    #: parts are equally low the rake rides up to 0.03 log 4 = 4 cm above its lowest part's
-    #: depth.
+    #: step and the rake launched the toy (docs/choices.md, "The slide's give is a soft
+    #: minimum").  22-month infants' skills from the four postures (700 movements): a joint
+    #: step over 0.2 rad in 50 at 0, 14 at 0.01, 15 at 0.03.  22-month infants (seeds 100-199)
+    #: at 0, 0.01 and 0.03: a retrieving pull in 94, 96 and 99, an action-S hook in 65, 54 and
+    #: 62, posture 4 solved by the hook owners (reactive) at 0.58, 0.70 and 0.70 (ablation
+    #: ingredient "soft-slide").  A rake sliding flat rides up to 0.03 log 4 - 0.025 = 1.7 cm
+    #: above the table, still lower than the toy's top.
     slide_softness: float = 0.03
     #: The toy is retrieved once it is within this distance of the right shoulder's
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
