@@ -29,7 +29,7 @@ SWEEPS = {
     "action_s": (0.42, -0.04),  # the toy pushed left into the pocket, within the pull's stroke
     "short": (0.42, 0.04),  # pushed further left, in the pocket (lifted after it: "lifted")
     "beyond": (0.52, -0.02),  # pushed left and away from the body, in the pocket, beyond the pull's stroke
-    "outside": (0.39, -0.16),  # the head bar passes in front of the toy: it ends beyond the bar
+    "outside": (0.39, -0.17),  # the head bar passes in front of the toy: it ends beyond the bar
     "one_move": (0.39, -0.12),  # pushed left and towards the body, into reach
 }
 
@@ -251,7 +251,8 @@ def test_the_state_an_event_causing_skill_leaves(sweep, code):
 
 
 def test_the_event_causing_skill_closest_to_working_is_judged():
-    """Of a sweep left outside the pocket and one whose pull falls short, the nearer miss is named."""
+    """Of a sweep left outside the pocket and one whose pull falls short, the nearer miss is named
+    (the best pulls leave the toy 2.7 and 2.2 cm outside reach)."""
     infant, dmps = constructed("pull", "outside", "beyond", stopping=False)
     assert _why(infant).code == "stroke-short"
 
