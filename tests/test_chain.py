@@ -1,6 +1,6 @@
 """The chain from play to a posture-4 success (imagery.chain): each stage and each break on constructed infants.
 
-Every infant here is the developed reference (seed-128) infant (``_infants.fresh``, its maps) given
+Every infant here is the developed reference (seed-106) infant (``_infants.fresh``, its maps) given
 constructed skills instead of its own: straight reaches solved by inverse kinematics from
 the postures (``place_rake``), so that what each does is the table's real physics and does
 not depend on what stage A happens to learn.  The pull moves the rake head 12 cm towards the

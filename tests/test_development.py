@@ -172,10 +172,10 @@ def test_no_skill_keeps_a_one_move_solution_of_the_tool_far_posture(seed):
 
 @pytest.mark.parametrize("discard", [True, False])
 def test_a_skill_that_never_reaches_its_goal_is_discarded(discard):
-    """``discard_unreached``: seed 135's first pull at 22 months causes its event from no
-    posture.  Discarded, the pull stays wanted and is found again; kept (the earlier reading),
-    it is a skill that never reaches its goal."""
-    infant = Infant(22, 135, InfantConfig(development=DevelopmentConfig(discard_unreached=discard))).develop()
+    """``discard_unreached``: seed 222's push at 22 months causes its event from no posture.
+    Discarded, the push stays wanted (and is not found again in its play); kept (the earlier
+    reading), it is a skill that never reaches its goal."""
+    infant = Infant(22, 222, InfantConfig(development=DevelopmentConfig(discard_unreached=discard))).develop()
     unreached = [s for s in infant.skills if max(s.by_posture[p - 1] for p in s.learnt_at) == 0]
     assert bool(unreached) != discard, skills_text(infant)
     if discard:
@@ -185,16 +185,16 @@ def test_a_skill_that_never_reaches_its_goal_is_discarded(discard):
 @pytest.mark.parametrize("reserve", [True, False])
 def test_extra_dmps_leave_a_dmp_for_each_event_not_yet_acquired(reserve):
     """``reserve_for_new``: the extra DMPs never take the DMPs the events still wanted need, so
-    an infant ends with at least as many free DMPs as missing events.  Seed 114 at 22 months
-    learns a pull; without the reserve (the earlier reading) its interaction events, learnt
-    again posture by posture, took all ten DMPs, and the pull was never learnt."""
-    infant = Infant(22, 114, InfantConfig(development=DevelopmentConfig(reserve_for_new=reserve))).develop()
+    an infant ends with at least as many free DMPs as missing events.  Seed 155 at 22 months
+    learns all six events; without the reserve (the earlier reading) its interaction events,
+    learnt again posture by posture, took all ten DMPs, and the push was never learnt."""
+    infant = Infant(22, 155, InfantConfig(development=DevelopmentConfig(reserve_for_new=reserve))).develop()
     free = int((~infant.taken).sum())
     learnt = {s.event for s in infant.skills}
     if reserve:
-        assert free >= len(infant.missing) and PULL in learnt, skills_text(infant)
+        assert free >= len(infant.missing) and learnt == set(EVENTS), skills_text(infant)
     else:
-        assert free < len(infant.missing) and PULL not in learnt, skills_text(infant)
+        assert free < len(infant.missing) and "push" not in learnt, skills_text(infant)
 
 
 class _GuardDiscardsAll(Development):
