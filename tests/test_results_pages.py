@@ -98,10 +98,11 @@ def test_the_longitudinal_table_is_the_longitudinal_run():
             onsets[(r["hypothesis"], r["child"])].append(int(r["onset_months"]))
     expected = []
     for r in rows(DOCS, "suddenness.csv"):
-        ages = sorted(onsets[(r["hypothesis"], r["child"])])
+        ages = onsets[(r["hypothesis"], r["child"])]
         assert len(ages) == int(r["n_onset"])
+        by_age = ", ".join(f"{age}: {ages.count(age)}" for age in sorted(set(ages)))
         expected.append(f"| {HYPOTHESIS[r['hypothesis']]} | {r['child']} | {r['n_rising']} of {r['n_infants']} | {f2(r['suddenness'])} [{f2(r['ci_low'])}, {f2(r['ci_high'])}] "
-                        f"| {r['n_onset']} ({', '.join(map(str, ages))} months) | {r['median_onset_months']} |")
+                        f"| {r['n_onset']} ({by_age}) | {float(r['median_onset_months']):g} |")
     assert len(expected) == 4
     assert "\n".join(expected) in (DOCS / "results.md").read_text(), "docs/results.md does not show docs/suddenness.csv and infants.csv"
 
