@@ -23,7 +23,9 @@ Solid table
     the rake into the table never sweeps under the toy.  Where a movement would press
     it deeper, the arm gives way upwards and the rake slides on along the table, or, the
     earlier reading (:attr:`TableConfig.table_contact`), the movement stops there (the
-    arm holds the last configuration above it, as at a joint limit).
+    arm holds the last configuration above it, as at a joint limit).  The arm gives way
+    along a soft minimum of the rake's parts' heights (:meth:`Table.slide_height`), whose
+    gradient turns smoothly from one part to the next.
 Threads
     A table can roll out batches in several threads at once: each thread has its own
     :class:`~imagery.world.scene.World`, made once and reused by its scenes.
