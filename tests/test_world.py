@@ -155,6 +155,12 @@ def _pressed(table: Table, pull: float = 0.0) -> torch.Tensor:
     return down.detach()
 
 
+@pytest.fixture(scope="module")
+def pressing_pull(arm, dmp):
+    """A pull from posture 1 (T, 7) whose goal is 10 cm below the surface, 12 cm nearer the body."""
+    return dmp.rollout(_posture(1), _pressed(Table(arm), pull=0.12), _still())
+
+
 def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
     """Pressing the head 10 cm into the table (the earlier reading, ``table_contact = "stops"``):
     the arm holds where the rake meets it."""
@@ -171,15 +177,13 @@ def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
     assert not bool(free.met_table[0]) and float(free.head_height[0, -1]) < -0.05
 
 
-def test_a_sliding_rake_goes_on_along_the_table(arm, dmp):
+def test_a_sliding_rake_goes_on_along_the_table(arm, dmp, pressing_pull):
     """A pull that presses the head 10 cm into the table (``table_contact = "slides"``, the
     default): the arm gives way upwards and the rake slides on at the slide depth, never
     beyond the tolerance, and ends nearer the body than where the stopped movement held."""
     sliding = Table(arm, TableConfig(table_contact="slides"))
     stopping = Table(arm, TableConfig(table_contact="stops"))
-    q1 = _posture(1)
-    down = _pressed(sliding, pull=0.12)
-    traj = dmp.rollout(q1, down, _still())[None]
+    traj = pressing_pull[None]
     slid, stopped = sliding.rollout(traj, dmp.dt), stopping.rollout(traj, dmp.dt)
     c = sliding.config
     assert bool(stopped.met_table[0]) and not bool(slid.met_table[0])
@@ -198,11 +202,10 @@ def test_a_sliding_rake_goes_on_along_the_table(arm, dmp):
     torch.testing.assert_close(slid.rake, sliding.rake_pose(slid.q)[0], rtol=0, atol=1e-12)
 
 
-def test_the_slide_height_is_a_soft_minimum_of_the_rakes_parts(arm, dmp):
+def test_the_slide_height_is_a_soft_minimum_of_the_rakes_parts(arm, pressing_pull):
     """:meth:`Table.slide_height`: at most the lowest part's height and within tau log 4 of it
     (four parts, tau = slide_softness); at tau = 0, the lowest part's height itself."""
-    q1 = _posture(1)
-    q = dmp.rollout(q1, _pressed(Table(arm), pull=0.12), _still())
+    q = pressing_pull
     soft, hard = Table(arm), Table(arm, TableConfig(slide_softness=0.0))
     lowest = soft.rake_state(q).lowest
     height = soft.slide_height(q)
@@ -448,8 +451,7 @@ def _largest_step(q: torch.Tensor) -> torch.Tensor:
 
 
 def test_no_planned_movement_moves_a_joint_faster_than_20_rad_s(shipped_movements):
-    """The DMPs' own movements: their largest step is 0.09 rad in 10 ms (0.16 among the
-    22-month infants of the 100-infant run)."""
+    """The DMPs' own movements: the shipped infants' largest step is 0.11 rad in 10 ms."""
     for age, (_, planned, _) in shipped_movements.items():
         assert float(_largest_step(planned).max()) <= 0.2, f"{age} months"
 
