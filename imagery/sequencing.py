@@ -9,7 +9,8 @@ skills picks one; perform it; see (x1); reward 1 if the toy is retrieved.
 Reward
     An imagined move is judged from what the infant sees in mind:
     :func:`imagery.tasks.seen_retrieved` (the red blob of x1 wholly in the reach zone),
-    as there is no physics behind it.  A real move is rewarded when the toy really
+    as there is no physics behind it
+    (:attr:`~imagery.config.SequencingConfig.imagined_reward`).  A real move is rewarded when the toy really
     comes within reach, the infant grasps it (:func:`imagery.tasks.retrieved`;
     :attr:`~imagery.config.SequencingConfig.real_reward`).  An evaluation trial's
     success is scored on the physics too.
@@ -51,7 +52,7 @@ from . import limits
 from .brain import ForwardModel, softmax_probabilities
 from .events import PULL
 from .limits import ConfigError, NonFiniteError, check_floats, check_positive, show
-from .tasks import retrieved, seen_retrieved
+from .tasks import located_retrieved, retrieved, seen_retrieved
 from .validate import choice, integer
 
 if TYPE_CHECKING:
@@ -60,12 +61,14 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
-    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES", "REAL_REWARDS",
+    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES", "REAL_REWARDS", "IMAGINED_REWARDS",
 ]
 
 TEST_POSTURES = (1, 4)
 #: What may reward a real move of stage B (:attr:`SequencingConfig.real_reward`).
 REAL_REWARDS = ("seen", "in-hand")
+#: What may reward an imagined move (:attr:`SequencingConfig.imagined_reward`).
+IMAGINED_REWARDS = ("seen", "located")
 PATHS = ("one move", "hook then pull", "other sequence")
 
 
@@ -101,8 +104,18 @@ class SequencingConfig:
     #: earlier reading): the camera showing it within reach, which it does only for a toy within
     #: reach by more than :attr:`~imagery.vision.CameraConfig.localisation_error`, so that most
     #: real retrievals of stage B (a pull that retrieves by millimetres) taught C4 nothing.
-    #: Imagined moves are judged by what the infant sees in mind either way.
     real_reward: str = "in-hand"
+    #: What rewards an imagined move (:data:`IMAGINED_REWARDS`), judged on the picture C3
+    #: imagines, as nothing there can be grasped.  "seen": within reach wherever the camera's
+    #: error may put it (:func:`~imagery.tasks.seen_retrieved`), the certainty the camera
+    #: claims of a real end state.  "located" (an alternative reading): the toy's centre where
+    #: the camera locates it within reach (:func:`~imagery.tasks.located_retrieved`), the
+    #: criterion of the toy in hand read off the picture.  Located, 22-month infants of the
+    #: 100-infant run: the planning child imagines the second step in 43 of the 57 action-S
+    #: owners instead of 30, and succeeds as often (10 training trials then 10 tests at the
+    #: posture: posture 1 912 of 1,000 instead of 916, posture 4 548 instead of 543), because
+    #: C3's imagined toy is off by about a centimetre either way (docs/choices.md).
+    imagined_reward: str = "seen"
     #: Reverse replay after a success, an alternative reading (the ablation's ``all+replay``):
     #: a training trial that ends with a reward is learnt again this many times, its attempts
     #: last first, so that the first move of a two-move solution takes its value from the
@@ -119,6 +132,7 @@ class SequencingConfig:
         check_positive("sequencing", "reverse_replay", self.reverse_replay, integer=True, allow_zero=True)
         check_floats(self)
         choice(self.real_reward, REAL_REWARDS, "sequencing.real_reward", ConfigError)
+        choice(self.imagined_reward, IMAGINED_REWARDS, "sequencing.imagined_reward", ConfigError)
 
 
 @dataclass
@@ -269,16 +283,20 @@ class Child:
         self.event_of = {s.dmp: s.event for s in infant.skills}
 
     def rewarding(self, x: torch.Tensor) -> torch.Tensor:
-        """(B,) bool: the toy-related reward of situations ``x`` (B, n_pc), seen or imagined."""
-        return seen_retrieved(x, self.playground.camera, self.playground.table.config)
+        """(B,) bool: the toy-related reward of imagined situations ``x`` (B, n_pc)
+        (:attr:`SequencingConfig.imagined_reward`)."""
+        judge = located_retrieved if self.config.imagined_reward == "located" else seen_retrieved
+        return judge(x, self.playground.camera, self.playground.table.config)
 
     def reward(self, x1: torch.Tensor, in_reach: torch.Tensor | None) -> torch.Tensor:
         """(B,) float: the reward of an attempt that led to ``x1``; ``in_reach`` is the physics'
         (B,) bool (the toy really within reach) for a real move, None for an imagined one
-        (:attr:`SequencingConfig.real_reward`)."""
-        if in_reach is not None and self.config.real_reward == "in-hand":
+        (:attr:`SequencingConfig.real_reward`, :attr:`SequencingConfig.imagined_reward`)."""
+        if in_reach is None:
+            return self.rewarding(x1).float()
+        if self.config.real_reward == "in-hand":
             return in_reach.float()
-        return self.rewarding(x1).float()
+        return seen_retrieved(x1, self.playground.camera, self.playground.table.config).float()
 
     def probabilities(self, x: torch.Tensor) -> torch.Tensor:
         """Softmax over PMC activation (C1 affordance + C4 value), acquired skills only: (B, 10)."""

@@ -35,7 +35,7 @@ from .world import Rollout, TableConfig
 if TYPE_CHECKING:
     from .vision import Camera
 
-__all__ = ["EventTask", "reach_gap", "retrieved", "seen_retrieved"]
+__all__ = ["EventTask", "reach_gap", "retrieved", "seen_retrieved", "located_retrieved"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,15 @@ def seen_retrieved(x: torch.Tensor, camera: Camera, table: TableConfig) -> torch
     corners = torch.stack([torch.stack([u, v], -1) for u in (low[:, 0], high[:, 0]) for v in (low[:, 1], high[:, 1])], 1)
     farthest = _from_reach_centre(corners, table).amax(-1) + camera.config.localisation_error
     return farthest < table.reach_radius  # NaN (no toy seen) compares False
+
+
+def located_retrieved(x: torch.Tensor, camera: Camera, table: TableConfig) -> torch.Tensor:
+    """(B,) bool: the toy's centre where ``camera`` locates it in situations ``x`` (B, n_pc)
+    (:meth:`~imagery.vision.Camera.locate_toy`) is within reach, as :func:`retrieved` reads
+    the real toy; False where no toy is seen.  Unlike :func:`seen_retrieved` it claims no
+    certainty: a toy within reach by less than the camera's error may be located just
+    outside it, and one just outside located within."""
+    return retrieved(camera.locate_toy(x), table)  # NaN (no toy seen) compares False
 
 
 def _from_reach_centre(points: torch.Tensor, table: TableConfig) -> torch.Tensor:

@@ -16,7 +16,7 @@ from imagery import Infant
 from imagery.config import AGES
 from imagery.experiment.designs import train_and_test
 from imagery.sequencing import CHILDREN, TEST_POSTURES
-from imagery.tasks import reach_gap, retrieved, seen_retrieved
+from imagery.tasks import located_retrieved, reach_gap, retrieved, seen_retrieved
 from imagery.vision import Camera, CameraConfig
 from imagery.workers import worker_context
 
@@ -168,6 +168,22 @@ def test_a_toy_cut_by_the_edge_of_the_view_may_be_beyond_it(playground):
     assert seen_retrieved(camera.see(q, off_near), camera, table).tolist() == [True]
     # Out of view altogether: nothing is seen, nothing believed.
     assert seen_retrieved(camera.see(q, torch.tensor([[0.2, 0.3]])), camera, table).tolist() == [False]
+
+
+def test_a_located_toy_is_judged_by_its_centre_without_the_cameras_certainty(playground):
+    """located_retrieved (the alternative reward of an imagined move) reads the located centre:
+    the toy inside reach by 1.05 cm, which the camera does not vouch for, counts; so does a toy cut
+    by the view's edge just out of reach (it claims no certainty); a toy out of reach, or unseen, does not."""
+    camera, table = playground.camera, playground.table.config
+    q = playground.posture(4)[None]
+    seen = camera.see(q.expand(2, 7), CELL_CENTRES)
+    assert located_retrieved(seen, camera, table).tolist() == [True, True]
+    assert seen_retrieved(seen, camera, table).tolist() == [False, True]
+    edge = camera.see(q, torch.tensor([[0.30, 0.14]]))
+    assert located_retrieved(edge, camera, table).tolist() == [True] and seen_retrieved(edge, camera, table).tolist() == [False]
+    out_of_reach = torch.tensor([[0.44, 0.0]])  # a cell centre, 6.6 cm outside reach
+    assert located_retrieved(camera.see(q, out_of_reach), camera, table).tolist() == [False]
+    assert located_retrieved(camera.see(q, torch.tensor([[0.2, 0.3]])), camera, table).tolist() == [False]
 
 
 def test_localisation_error_is_validated():

@@ -21,7 +21,7 @@ from imagery import tasks
 from imagery import sequencing
 from imagery.brain import ImagerySOM
 from imagery.infant import Infant
-from imagery.limits import MAX_BATCH
+from imagery.limits import MAX_BATCH, ConfigError
 from imagery.sequencing import CHILDREN, PlanningChild
 
 ATTEMPTS = 5
@@ -330,6 +330,24 @@ def test_a_real_move_may_be_rewarded_by_what_the_camera_shows():
     infant.config = seen
     trained = sequencing.train(infant, "reactive", 1, 10)
     check_records(infant, trained, "train", "reactive", 1, 10, "real")
+
+
+def test_an_imagined_move_is_rewarded_as_imagined_reward_says():
+    """``imagined_reward``: "seen" (the default) rewards an imagined picture only where the camera
+    would vouch for it; "located" wherever the toy's located centre is within reach.  A real move
+    is rewarded by the toy in hand either way; a misspelt reading is refused."""
+    infant = _infants.fresh()
+    pg = infant.playground
+    near = torch.tensor([[0.36, 0.0]])  # inside reach by 1.05 cm, less than the camera's error
+    x = pg.camera.see(pg.posture(4)[None], near)
+    judged = {}
+    for reading in sequencing.IMAGINED_REWARDS:
+        infant.config = replace(infant.config, sequencing=replace(infant.config.sequencing, imagined_reward=reading))
+        child = PlanningChild(infant)
+        judged[reading] = (child.reward(x, None).tolist(), child.reward(x, torch.tensor([False])).tolist())
+    assert judged == {"seen": ([0.0], [0.0]), "located": ([1.0], [0.0])}
+    with pytest.raises(ConfigError, match="imagined_reward"):
+        sequencing.SequencingConfig(imagined_reward="centre")
 
 
 def _replaying(infant, passes: int):
