@@ -63,6 +63,7 @@ ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
     "replay": ("reverse replay of a rewarded training trial (once; default none)", {"sequencing": {"reverse_replay": 1}}),
     "re-aimed": ("extra DMPs started from the skill, re-aimed", {"development": {"extra_dmp_start": "re-aimed"}}),
+    "tau-duration": ("the DMP's spring-damper timed to span the movement (tau = 2 s)", {"temporal_scaling": "duration"}),
     "imagined-located": ("an imagined move rewarded by the toy's located centre, not the camera's certainty", {"sequencing": {"imagined_reward": "located"}}),
 }
 AGES = (14, 18, 22)

@@ -20,7 +20,7 @@ from .brain import DeltaRuleConfig, QConfig, SOMConfig
 from .development import DevelopmentConfig
 from .events import EventConfig
 from .limits import MAX_TD_STEP, ConfigError
-from .playground import DEFAULT_MOVEMENT_STOPS, DEFAULT_SKILL_GOALS, MOVEMENT_STOPS, SKILL_GOALS
+from .playground import DEFAULT_MOVEMENT_STOPS, DEFAULT_SKILL_GOALS, DEFAULT_TEMPORAL_SCALING, MOVEMENT_STOPS, SKILL_GOALS, TEMPORAL_SCALINGS
 from .sequencing import SequencingConfig
 from .validate import choice, from_dict
 from .vision import CameraConfig
@@ -68,6 +68,10 @@ class InfantConfig:
     #: why): "after-interaction", once it has caused an event other than the pull, or "never"
     #: before its end (the earlier reading).
     movement_stops: str = DEFAULT_MOVEMENT_STOPS
+    #: How a movement is timed (:data:`imagery.playground.TEMPORAL_SCALINGS`, whose docstring
+    #: says why): "none", the seed's Eq. 7.2 in plain seconds, or "duration", the DMP's
+    #: spring-damper scaled to span the movement.
+    temporal_scaling: str = DEFAULT_TEMPORAL_SCALING
     table: TableConfig = field(default_factory=TableConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     events: EventConfig = field(default_factory=EventConfig)
@@ -83,6 +87,7 @@ class InfantConfig:
         choice(self.detector_order, DETECTOR_ORDERS, "detector_order", ConfigError)
         choice(self.skill_goals, SKILL_GOALS, "skill_goals", ConfigError)
         choice(self.movement_stops, MOVEMENT_STOPS, "movement_stops", ConfigError)
+        choice(self.temporal_scaling, TEMPORAL_SCALINGS, "temporal_scaling", ConfigError)
         gain = self.q.lr * self.camera.pc_norm**2  # the share of the TD error one update closes
         if not gain < MAX_TD_STEP:
             raise ConfigError(

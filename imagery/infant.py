@@ -294,7 +294,8 @@ class Infant:
         self.seed = check_seed(seed)
         self.config = config
         classes = _map_classes(maps)
-        self.playground = shared_playground(config.table, config.camera, config.skill_goals, config.movement_stops, config.events)
+        self.playground = shared_playground(config.table, config.camera, config.skill_goals, config.movement_stops, config.events,
+                                            config.temporal_scaling)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
         if config.detectors == "pull-first":  # pull, then the interaction detectors

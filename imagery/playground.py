@@ -46,6 +46,7 @@ from .world import POSTURES, Rollout, Table, TableConfig
 
 __all__ = [
     "Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "DEFAULT_SKILL_GOALS", "MOVEMENT_STOPS", "DEFAULT_MOVEMENT_STOPS",
+    "TEMPORAL_SCALINGS", "DEFAULT_TEMPORAL_SCALING",
     "shared_playground", "check_tensor",
 ]
 
@@ -66,6 +67,17 @@ DEFAULT_SKILL_GOALS = "offset"
 #: interaction closest to working in 1 instead of 12 (docs/choices.md).
 MOVEMENT_STOPS = ("never", "after-interaction")
 DEFAULT_MOVEMENT_STOPS = "after-interaction"
+#: How a skill's movement is timed (:class:`~imagery.motor.DMP`'s ``tau``): "none", tau = 1 s,
+#: the seed's Eq. 7.2 in plain seconds, whose spring-damper (alpha_y = 25 /s) reaches its goal
+#: in about 0.3 s of the 2 s movement: joints peak at up to 13 rad/s some 60 ms in, and a
+#: sweep from posture 4 hits the toy at 3-5 m/s and flings it 18-54 cm, past the rake's
+#: head (22 months, the 100-infant run's outside-pocket infants); or "duration", tau = the
+#: movement's 2 s (Ijspeert et al. 2013's temporal scaling of the whole system), so that the
+#: movement spans its time as the smart move it starts from does.  22-month infants (seeds
+#: 100-199): an action-S hook in 77 instead of 62, posture 4 after 10 training trials
+#: 708 / 657 of 1,000 (reactive / planning) instead of 597 / 598 (docs/choices.md).
+TEMPORAL_SCALINGS = ("none", "duration")
+DEFAULT_TEMPORAL_SCALING = "none"
 #: The movement's make, a constant of the body like :data:`~imagery.body.RAKE`, not a config
 #: option (a checkpoint's DMP parameters mean nothing with another): 7 joints of 4 basis
 #: functions each, timed as :class:`~imagery.motor.DMP`'s defaults (2 s at 0.01 s steps).
@@ -130,18 +142,21 @@ class Playground:
         goals: str = DEFAULT_SKILL_GOALS,
         stops: str = DEFAULT_MOVEMENT_STOPS,
         events: EventConfig = EventConfig(),
+        timing: str = DEFAULT_TEMPORAL_SCALING,
     ):
         if goals not in SKILL_GOALS:
             raise ValueError(f"goals must be one of {', '.join(SKILL_GOALS)}, got {goals!r}")
         if stops not in MOVEMENT_STOPS:
             raise ValueError(f"stops must be one of {', '.join(MOVEMENT_STOPS)}, got {stops!r}")
+        if timing not in TEMPORAL_SCALINGS:
+            raise ValueError(f"timing must be one of {', '.join(TEMPORAL_SCALINGS)}, got {timing!r}")
         self.goals = goals
         self.stops = stops
         self.events = events
         self.arm = arm if arm is not None else Arm()
         self.table = Table(self.arm, table)
         self.camera = Camera(self.arm, camera, table)
-        self.dmp = dmp if dmp is not None else DMP(n_joints=N_JOINTS, n_basis=N_BASIS)
+        self.dmp = dmp if dmp is not None else DMP(n_joints=N_JOINTS, n_basis=N_BASIS, tau=DMP.duration if timing == "duration" else 1.0)
         self.postures = torch.tensor([POSTURES[k] for k in sorted(POSTURES)], dtype=torch.float32)
         self.toy_start = torch.tensor(table.toy_start, dtype=torch.float32)
         self._posture_views = self.camera.see(self.postures, self.toy_start.expand(len(POSTURES), 2))
@@ -273,6 +288,7 @@ def _row_bytes(t: torch.Tensor) -> list[bytes]:
 
 @lru_cache(maxsize=4)
 def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig(), goals: str = DEFAULT_SKILL_GOALS,
-                      stops: str = DEFAULT_MOVEMENT_STOPS, events: EventConfig = EventConfig()) -> Playground:
+                      stops: str = DEFAULT_MOVEMENT_STOPS, events: EventConfig = EventConfig(),
+                      timing: str = DEFAULT_TEMPORAL_SCALING) -> Playground:
     """One playground per configuration and process: building the arm and the posture views costs ~1 s."""
-    return Playground(table, camera, goals=goals, stops=stops, events=events)
+    return Playground(table, camera, goals=goals, stops=stops, events=events, timing=timing)

@@ -75,7 +75,7 @@ def never_stopping(infant: Infant) -> Infant:
     from imagery.playground import shared_playground
 
     infant.config = c = replace(infant.config, movement_stops="never")
-    infant.playground = shared_playground(c.table, c.camera, c.skill_goals, c.movement_stops, c.events)
+    infant.playground = shared_playground(c.table, c.camera, c.skill_goals, c.movement_stops, c.events, c.temporal_scaling)
     return infant
 
 

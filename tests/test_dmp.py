@@ -43,6 +43,44 @@ def test_zero_weights_follow_critically_damped_closed_form(dtype):
     assert error.max() < (1e-5 if dtype == torch.float32 else 1e-10)
 
 
+def test_tau_slows_the_spring_damper_to_its_closed_form_at_alpha_over_tau():
+    """tau^2 y'' = alpha_y (beta_y (g - y) - tau y') + f: with zero weights, the critically
+    damped closed form with gain alpha_y / tau."""
+    dmp = DMP(tau=2.0)
+    gen = torch.Generator().manual_seed(0)
+    y0, goal = _random_ends(gen, (8,), torch.float64)
+    y = dmp.rollout(y0, goal, torch.zeros(8, 7, 4, dtype=torch.float64))
+    exact = critically_damped(y0, goal, dmp.times, dmp.alpha_y / dmp.tau)
+    assert ((y - exact).abs() / (goal - y0).abs()[..., None, :]).max() < 1e-10
+
+
+def test_tau_is_eq_7_2_with_gains_over_tau_and_forcing_over_tau_squared():
+    """A DMP of tau = 2 s moves as the seed's Eq. 7.2 with alpha_y / 2, beta_y / 2 and a quarter of the forcing."""
+    gen = torch.Generator().manual_seed(3)
+    y0, goal = _random_ends(gen, (6,), torch.float64)
+    weights = torch.randn(6, 7, 4, generator=gen, dtype=torch.float64) * 80
+    scaled = DMP(tau=2.0).rollout(y0, goal, weights)
+    assert torch.allclose(scaled, DMP(alpha_y=12.5).rollout(y0, goal, weights / 4), atol=1e-12)
+
+
+def test_a_dmp_timed_by_its_duration_moves_when_its_smart_move_does():
+    """Imitating a minimum-jerk reach (fastest at 1 s of 2 s, the smart move's profile): at tau = 1
+    the stiff spring runs ahead of the demonstration and is fastest within 0.1 s; at tau = the
+    duration it is fastest near the demonstration's middle and imitates it more closely
+    (measured: fastest at 0.05 s and 0.76 s, relative error 0.091 and 0.051)."""
+    gen = torch.Generator().manual_seed(6)
+    y0, goal = _random_ends(gen, (), torch.float32)
+    fastest, error = {}, {}
+    for tau in (1.0, 2.0):
+        dmp = DMP(tau=tau)
+        demo = _min_jerk(y0, goal, dmp.times.float(), dmp.duration)
+        y = dmp.rollout(y0, *fit_dmp(dmp, demo))
+        fastest[tau] = float((y[1:] - y[:-1]).abs().amax(-1).argmax()) * dmp.dt
+        error[tau] = float((((y - demo) ** 2).mean(dim=0).sqrt() / (goal - y0).abs()).max())
+    assert fastest[1.0] < 0.1 and 0.6 < fastest[2.0] < 1.0
+    assert error[2.0] < 0.06 < error[1.0]
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("duration,dt", [(2.0, 0.01), (1.0, 0.005)])
 def test_shape_dtype_and_exact_start(dtype, duration, dt):
@@ -190,6 +228,8 @@ def test_bad_inputs_raise_value_error():
         ({"alpha_y": 0.0}, "alpha_y"),
         ({"beta_y": -1.0}, "beta_y"),
         ({"alpha_x": math.inf}, "alpha_x"),
+        ({"tau": 0.0}, "tau"),
+        ({"tau": math.nan}, "tau"),
         ({"duration": 1.0, "dt": 0.3}, "whole multiple"),
     ],
 )

@@ -98,6 +98,20 @@ def test_a_playground_reads_goals_as_the_infants_do():
     assert other.playground.goals != shared_playground().goals
 
 
+def test_a_playground_times_its_movements_as_the_config_says():
+    """``InfantConfig.temporal_scaling``: "none" is the seed's Eq. 7.2 in plain seconds (tau = 1),
+    "duration" the DMP's spring-damper scaled to the movement's 2 s; the default playground
+    times as a default infant; a misspelt reading is refused."""
+    from imagery.config import ConfigError, InfantConfig, from_dict
+    from imagery.playground import Playground
+
+    tau = {scaling: Playground(timing=scaling).dmp.tau for scaling in ("none", "duration")}
+    assert tau == {"none": 1.0, "duration": 2.0}
+    assert shared_playground().dmp.tau == tau[InfantConfig().temporal_scaling]
+    with pytest.raises(ConfigError, match="temporal_scaling"):
+        from_dict(InfantConfig, {"temporal_scaling": "seconds"}, "infant")
+
+
 # -- tasks: what is rewarded, defined once ---------------------------------------------------
 
 

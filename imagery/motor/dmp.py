@@ -7,9 +7,14 @@ Formulation of Schaal (2006) / Ijspeert et al. (2013), as written in the seed:
     psi_i(x) = exp(-h_i (x - c_i)^2)                                         (Eq. 7.4)
     x' = -alpha_x x,  x(0) = 1                                               (Eq. 7.5)
 
-Time is in seconds with temporal scaling tau = 1: Ijspeert's tau x' = -alpha_x' x with
-tau = duration is the same phase as alpha_x = alpha_x' / duration here, and keeping
-tau = 1 leaves alpha_y, beta_y in plain 1/s units, matching the spec's equations.
+Time is in seconds.  The phase spans the movement (alpha_x = -ln 0.01 / duration, which is
+Ijspeert's tau x' = -alpha_x' x with tau = duration).  The transformation system has its
+own temporal scaling ``tau`` (Ijspeert et al. 2013):
+
+    tau^2 y'' = alpha_y (beta_y (g - y) - tau y') + f(x)
+
+tau = 1 (the default) is the seed's Eq. 7.2 in plain seconds, whose spring-damper at
+alpha_y = 25 /s reaches its goal in about 0.3 s; tau = duration makes it span the movement.
 
 Integration is exact for the linear part: the spring-damper is a constant-coefficient
 ODE, so over one step of length dt its state maps through the matrix exponential, with
@@ -158,6 +163,8 @@ class DMP:
     - beta_y: stiffness ratio; None gives alpha_y / 4 (critical damping).
     - alpha_x: phase decay rate in 1/s; None gives -ln(0.01) / duration, so that the
       phase (and with it the forcing) has decayed to x(duration) = 0.01.
+    - tau: temporal scaling of the spring-damper in seconds (the module docstring):
+      1 is Eq. 7.2 as written; the duration slows it to span the movement.
     """
 
     n_joints: int = 7
@@ -167,6 +174,7 @@ class DMP:
     alpha_y: float = 25.0
     beta_y: float | None = None
     alpha_x: float | None = None
+    tau: float = 1.0
 
     def __post_init__(self) -> None:
         integer(self.n_joints, "n_joints", 1)
@@ -174,6 +182,7 @@ class DMP:
         _check_positive_float("duration", self.duration)
         _check_positive_float("dt", self.dt)
         _check_positive_float("alpha_y", self.alpha_y)
+        _check_positive_float("tau", self.tau)
         if self.n_joints > MAX_DMP_JOINTS or self.n_basis > MAX_DMP_BASIS:
             raise ValueError(
                 f"n_joints must be <= {MAX_DMP_JOINTS} and n_basis <= {MAX_DMP_BASIS}, got {self.n_joints}, {self.n_basis}"
@@ -229,7 +238,9 @@ class DMP:
 
     @cached_property
     def _propagators(self) -> tuple[Tensor, Tensor]:
-        return spring_damper_propagators(self.alpha_y, self.beta_y, self.dt, self.n_steps)  # type: ignore[arg-type]  # a float after __post_init__
+        # tau^2 y'' = alpha_y (beta_y e - tau y') + f is Eq. 7.2 with gains alpha_y / tau,
+        # beta_y / tau and forcing f / tau^2 (rollout divides the forcing).
+        return spring_damper_propagators(self.alpha_y / self.tau, self.beta_y / self.tau, self.dt, self.n_steps)  # type: ignore[operator]  # a float after __post_init__
 
     def rollout(self, y0: Tensor, goal: Tensor, weights: Tensor) -> Tensor:
         """Joint positions of the movement from rest at y0 towards goal (Eqs. 7.2-7.5).
@@ -261,7 +272,7 @@ class DMP:
         goal = goal.expand(*batch, j)
         x_mid, psi_mid = (v.to(**like) for v in self._step_forcing_basis)
         free, impulse = (v.to(**like) for v in self._propagators)
-        f = forcing_term(psi_mid, x_mid, y0, goal, weights)
+        f = forcing_term(psi_mid, x_mid, y0, goal, weights) / self.tau**2
         rest = (
             goal[..., None, :]
             + (y0 - goal)[..., None, :] * free[1:, None]
@@ -274,7 +285,7 @@ def fit_dmp(dmp: DMP, trajectory: Tensor) -> tuple[Tensor, Tensor]:
     """Imitation of a demonstration (the "smart move"): goal and shape weights.
 
     trajectory (..., T, n_joints) sampled at dmp.dt with T = dmp.n_steps + 1. The goal
-    is the last sample. The target forcing, Eq. 7.2 solved for f with velocities and
+    is the last sample. The target forcing, Eq. 7.2 (with ``dmp.tau``) solved for f with velocities and
     accelerations from second-order finite differences, is fitted per joint and basis
     function by locally weighted regression (Schaal 2006):
 
@@ -290,7 +301,8 @@ def fit_dmp(dmp: DMP, trajectory: Tensor) -> tuple[Tensor, Tensor]:
     y0, goal = trajectory[..., 0, :], trajectory[..., -1, :]
     yd = torch.gradient(trajectory, spacing=dmp.dt, dim=-2, edge_order=2)[0]
     ydd = torch.gradient(yd, spacing=dmp.dt, dim=-2, edge_order=2)[0]
-    f_target = ydd - dmp.alpha_y * (dmp.beta_y * (goal[..., None, :] - trajectory) - yd)  # type: ignore[operator]  # a float after __post_init__
+    tau = dmp.tau
+    f_target = tau**2 * ydd - dmp.alpha_y * (dmp.beta_y * (goal[..., None, :] - trajectory) - tau * yd)  # type: ignore[operator]  # a float after __post_init__
     x = phase(dmp.times, dmp.alpha_x)  # type: ignore[arg-type]
     psi = basis_activations(x, dmp.centres, dmp.widths).to(**like)
     x = x.to(**like)
