@@ -54,6 +54,7 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "slide": ("the rake slides on where a movement presses it into the table", {"table": {"table_contact": "stops"}}),
     "c2-fitted": ("C2 holds exactly the best of a goal's skills at each posture", {"development": {"c2_consolidation": "rounds"}}),
     "soft-slide": ("a sliding arm gives way along a soft minimum of the rake's parts", {"table": {"slide_softness": 0.0}}),
+    "tau": ("a movement's spring-damper timed to span its 2 s", {"temporal_scaling": "none"}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {
@@ -63,7 +64,6 @@ ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
     "replay": ("reverse replay of a rewarded training trial (once; default none)", {"sequencing": {"reverse_replay": 1}}),
     "re-aimed": ("extra DMPs started from the skill, re-aimed", {"development": {"extra_dmp_start": "re-aimed"}}),
-    "tau-duration": ("the DMP's spring-damper timed to span the movement (tau = 2 s)", {"temporal_scaling": "duration"}),
     "imagined-located": ("an imagined move rewarded by the toy's located centre, not the camera's certainty", {"sequencing": {"imagined_reward": "located"}}),
 }
 AGES = (14, 18, 22)

@@ -69,8 +69,8 @@ class InfantConfig:
     #: before its end (the earlier reading).
     movement_stops: str = DEFAULT_MOVEMENT_STOPS
     #: How a movement is timed (:data:`imagery.playground.TEMPORAL_SCALINGS`, whose docstring
-    #: says why): "none", the seed's Eq. 7.2 in plain seconds, or "duration", the DMP's
-    #: spring-damper scaled to span the movement.
+    #: says why): "duration", the DMP's spring-damper scaled to span the movement, or "none"
+    #: (the earlier reading), the seed's Eq. 7.2 in plain seconds.
     temporal_scaling: str = DEFAULT_TEMPORAL_SCALING
     table: TableConfig = field(default_factory=TableConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)

@@ -73,7 +73,9 @@ __all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_A
 N_DMPS = 10
 #: 3: the metadata records each map's class (``maps``), so that a user's own map loads
 #: back as its class; the tensors and their names are those of version 2.
-FORMAT_VERSION = 3
+#: 4: movements are timed by ``InfantConfig.temporal_scaling`` (default "duration"), so a
+#: version-3 checkpoint's DMP parameters would move otherwise under today's defaults.
+FORMAT_VERSION = 4
 _MAX_SEED = 2**63 - 1
 #: Largest count a checkpoint may hold (rollouts, epochs, C3's steps): far beyond any
 #: run (a 22-month infant plays about 4,400 rollouts), small enough to stay exact in a float.

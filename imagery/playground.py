@@ -67,17 +67,19 @@ DEFAULT_SKILL_GOALS = "offset"
 #: interaction closest to working in 1 instead of 12 (docs/choices.md).
 MOVEMENT_STOPS = ("never", "after-interaction")
 DEFAULT_MOVEMENT_STOPS = "after-interaction"
-#: How a skill's movement is timed (:class:`~imagery.motor.DMP`'s ``tau``): "none", tau = 1 s,
-#: the seed's Eq. 7.2 in plain seconds, whose spring-damper (alpha_y = 25 /s) reaches its goal
-#: in about 0.3 s of the 2 s movement: joints peak at up to 13 rad/s some 60 ms in, and a
-#: sweep from posture 4 hits the toy at 3-5 m/s and flings it 18-54 cm, past the rake's
-#: head (22 months, the 100-infant run's outside-pocket infants); or "duration", tau = the
-#: movement's 2 s (Ijspeert et al. 2013's temporal scaling of the whole system), so that the
-#: movement spans its time as the smart move it starts from does.  22-month infants (seeds
-#: 100-199): an action-S hook in 77 instead of 62, posture 4 after 10 training trials
-#: 708 / 657 of 1,000 (reactive / planning) instead of 597 / 598 (docs/choices.md).
+#: How a skill's movement is timed (:class:`~imagery.motor.DMP`'s ``tau``): "duration", tau =
+#: the movement's 2 s (Ijspeert et al. 2013's temporal scaling of the whole system), so that
+#: the movement spans its time as the smart move it is fitted to does; or "none" (the earlier
+#: reading), tau = 1 s, the seed's Eq. 7.2 in plain seconds, whose spring-damper (alpha_y =
+#: 25 /s) runs ahead of any 2 s demonstration the 4 basis functions fit (a minimum-jerk reach,
+#: fastest at 1 s, is imitated fastest at 0.05 s) and reaches its goal in about 0.3 s: joints
+#: peak at up to 13 rad/s some 60 ms in, and a sweep from posture 4 hits the toy at 3-5 m/s
+#: and flings it 18-54 cm, past the rake's head (22 months, the 100-infant run's outside-pocket
+#: infants).  22-month infants (seeds 100-199): an action-S hook in 77 instead of 62, posture 4
+#: after 10 training trials 708 / 657 of 1,000 (reactive / planning) instead of 597 / 598
+#: (docs/choices.md).
 TEMPORAL_SCALINGS = ("none", "duration")
-DEFAULT_TEMPORAL_SCALING = "none"
+DEFAULT_TEMPORAL_SCALING = "duration"
 #: The movement's make, a constant of the body like :data:`~imagery.body.RAKE`, not a config
 #: option (a checkpoint's DMP parameters mean nothing with another): 7 joints of 4 basis
 #: functions each, timed as :class:`~imagery.motor.DMP`'s defaults (2 s at 0.01 s steps).

@@ -1,6 +1,6 @@
 """One developed infant per test process, shared by the stage A / B / checkpoint tests.
 
-Developing the default 22-month, seed-106 infant takes seconds, so it is done once per
+Developing the default 22-month, seed-127 infant takes seconds, so it is done once per
 process (:func:`reference`), saved to a temporary checkpoint, and every test that
 needs it gets its own copy with :func:`fresh` (``Infant.load`` of that file), so no
 test sees what another one did to its maps, its generator or its skills.
@@ -25,7 +25,7 @@ from imagery.infant import Infant
 
 #: A 22-month infant whose chain holds (an action-S hook then a pull solves posture 4,
 #: ``imagery.chain.why``), with 9 skills on its 10 DMPs.
-AGE, SEED = 22, 106
+AGE, SEED = 22, 127
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The chain from play to a posture-4 success (imagery.chain): each stage and each break on constructed infants.
 
-Every infant here is the developed reference (seed-106) infant (``_infants.fresh``, its maps) given
+Every infant here is the developed reference (seed-127) infant (``_infants.fresh``, its maps) given
 constructed skills instead of its own: straight reaches solved by inverse kinematics from
 the postures (``place_rake``), so that what each does is the table's real physics and does
 not depend on what stage A happens to learn.  The pull moves the rake head 12 cm towards the
@@ -28,7 +28,7 @@ from imagery.world import POSTURES, place_rake
 SWEEPS = {
     "action_s": (0.42, -0.04),  # the toy pushed left into the pocket, within the pull's stroke
     "short": (0.42, 0.04),  # pushed further left, in the pocket (lifted after it: "lifted")
-    "beyond": (0.52, -0.02),  # pushed left and away from the body, in the pocket, beyond the pull's stroke
+    "beyond": (0.52, 0.0),  # pushed left and away from the body, in the pocket, beyond the pull's stroke
     "outside": (0.39, -0.17),  # the head bar passes in front of the toy: it ends beyond the bar
     "one_move": (0.39, -0.12),  # pushed left and towards the body, into reach
 }
@@ -252,8 +252,8 @@ def test_the_state_an_event_causing_skill_leaves(sweep, code):
 
 def test_the_event_causing_skill_closest_to_working_is_judged():
     """Of a sweep left outside the pocket and one whose pull falls short, the nearer miss is named
-    (the best pulls leave the toy 2.7 and 2.2 cm outside reach)."""
-    infant, dmps = constructed("pull", "outside", "beyond", stopping=False)
+    (the best pulls leave the toy 2.8 and 1.7 cm outside reach)."""
+    infant, dmps = constructed("pull", "outside", "beyond")
     assert _why(infant).code == "stroke-short"
 
 
@@ -266,8 +266,14 @@ def test_the_hook_never_chosen():
 
 
 def test_the_second_step_not_imagined():
+    """C1 affords the hook, not the pull, at posture 4 and where the hook leaves the toy, so the
+    practice never makes the pull after the hook, and C3 never learns what it does there."""
     infant, dmps = constructed("pull", "action_s")
     _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
+    pg = infant.playground
+    left = pg.perform(infant.theta[dmps["action_s"]][None], pg.posture(TOOL_FAR)[None]).seen_after[0]
+    infant.affordance.learn(left, dmps["action_s"], 1.0, repeats=50)
+    infant.affordance.learn(left, dmps["pull"], 0.0, repeats=50)
     found = _why(infant)
     assert found.code == "not-imagined", found
     told = re.search(rf"C3 does not know what a pull does after the hook's first move \(DMP {dmps['action_s']}\) from posture 4: "

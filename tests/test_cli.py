@@ -100,7 +100,7 @@ def test_infant_command_writes_a_checkpoint(made):
 
 
 def test_infant_command_is_the_library_infant(made):
-    """The CLI (its own process, its progress bar) develops exactly the reference ``Infant(22, 106).develop()``."""
+    """The CLI (its own process, its progress bar) develops exactly the reference ``Infant(22, 127).develop()``."""
     path, _ = made
     got, expected = load_file(path), load_file(_infants.reference().path)
     assert set(got) == set(expected)

@@ -172,10 +172,11 @@ def test_no_skill_keeps_a_one_move_solution_of_the_tool_far_posture(seed):
 
 @pytest.mark.parametrize("discard", [True, False])
 def test_a_skill_that_never_reaches_its_goal_is_discarded(discard):
-    """``discard_unreached``: seed 222's push at 22 months causes its event from no posture.
-    Discarded, the push stays wanted (and is not found again in its play); kept (the earlier
-    reading), it is a skill that never reaches its goal."""
-    infant = Infant(22, 222, InfantConfig(development=DevelopmentConfig(discard_unreached=discard))).develop()
+    """``discard_unreached``: the push of seed 3001490181961707902 at 22 months (the 100-infant
+    run's third simulation-2 infant) causes its event from no posture.  Discarded, its DMP is
+    freed and the push stays wanted; kept (the earlier reading), it is a skill that never
+    reaches its goal."""
+    infant = Infant(22, 3001490181961707902, InfantConfig(development=DevelopmentConfig(discard_unreached=discard))).develop()
     unreached = [s for s in infant.skills if max(s.by_posture[p - 1] for p in s.learnt_at) == 0]
     assert bool(unreached) != discard, skills_text(infant)
     if discard:
@@ -185,10 +186,11 @@ def test_a_skill_that_never_reaches_its_goal_is_discarded(discard):
 @pytest.mark.parametrize("reserve", [True, False])
 def test_extra_dmps_leave_a_dmp_for_each_event_not_yet_acquired(reserve):
     """``reserve_for_new``: the extra DMPs never take the DMPs the events still wanted need, so
-    an infant ends with at least as many free DMPs as missing events.  Seed 155 at 22 months
-    learns all six events; without the reserve (the earlier reading) its interaction events,
-    learnt again posture by posture, took all ten DMPs, and the push was never learnt."""
-    infant = Infant(22, 155, InfantConfig(development=DevelopmentConfig(reserve_for_new=reserve))).develop()
+    an infant ends with at least as many free DMPs as missing events.  Seed 239510671588853428 at
+    22 months (the 100-infant run's 18th simulation-1 infant of that age) learns all six events;
+    without the reserve (the earlier reading) its interaction events, learnt again posture by
+    posture, took all ten DMPs, and the push was never learnt."""
+    infant = Infant(22, 239510671588853428, InfantConfig(development=DevelopmentConfig(reserve_for_new=reserve))).develop()
     free = int((~infant.taken).sum())
     learnt = {s.event for s in infant.skills}
     if reserve:

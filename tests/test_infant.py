@@ -278,7 +278,7 @@ def test_an_unregistered_map_is_not_saved(tmp_path):
 
 def test_an_infant_whose_maps_become_nan_fails_by_name_and_keeps_nothing(monkeypatch, tmp_path):
     """The red team's camera.pc_norm = 1e30, let past the limit: C3's squared distances overflow.
-    develop() raises (naming the map) instead of returning an infant with NaN maps."""
+    develop() raises (naming the map) instead of returning an infant with NaN or absurd maps."""
     import imagery.config
     from imagery import limits
     from imagery.experiment import quick_config
@@ -288,7 +288,8 @@ def test_an_infant_whose_maps_become_nan_fails_by_name_and_keeps_nothing(monkeyp
     monkeypatch.setattr(imagery.config, "MAX_TD_STEP", float("inf"))
     config = InfantConfig(development=quick_config().infant.development, camera=CameraConfig(pc_norm=1e30))
     infant = Infant(22, 0, config)
-    with pytest.raises(NonFiniteError, match=r"^22-month infant, seed 0, failed in stage A: tensor c3.prototypes \(C3, imagery\) holds NaN or infinite values$"):
+    with pytest.raises(NonFiniteError, match=r"^22-month infant, seed 0, failed in stage A: tensor c3.prototypes \(C3, imagery\) holds "
+                                             r"(NaN or infinite values|values beyond \+-1e\+09 \(imagery.limits.MAX_ABS_VALUE\))$"):
         infant.develop()
     assert not infant.developed and not infant.skills
     with pytest.raises(NonFiniteError, match="failed in saving"):
