@@ -111,10 +111,10 @@ class SequencingConfig:
     #: claims of a real end state.  "located" (an alternative reading): the toy's centre where
     #: the camera locates it within reach (:func:`~imagery.tasks.located_retrieved`), the
     #: criterion of the toy in hand read off the picture.  Located, 22-month infants of the
-    #: 100-infant run: the planning child imagines the second step in 43 of the 57 action-S
-    #: owners instead of 30, and succeeds as often (10 training trials then 10 tests at the
-    #: posture: posture 1 912 of 1,000 instead of 916, posture 4 548 instead of 543), because
-    #: C3's imagined toy is off by about a centimetre either way (docs/choices.md).
+    #: 100-infant run: the planning child imagines the second step in 49 of the 68 action-S
+    #: owners instead of 38, and succeeds about as often (10 training trials then 10 tests at
+    #: the posture: posture 1 909 of 1,000 instead of 913, posture 4 702 instead of 689),
+    #: because C3's imagined toy is off by about a centimetre either way (docs/choices.md).
     imagined_reward: str = "seen"
     #: Reverse replay after a success, an alternative reading (the ablation's ``all+replay``):
     #: a training trial that ends with a reward is learnt again this many times, its attempts
