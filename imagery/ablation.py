@@ -55,6 +55,8 @@ INGREDIENTS: dict[str, tuple[str, dict]] = {
     "c2-fitted": ("C2 holds exactly the best of a goal's skills at each posture", {"development": {"c2_consolidation": "rounds"}}),
     "soft-slide": ("a sliding arm gives way along a soft minimum of the rake's parts", {"table": {"slide_softness": 0.0}}),
     "tau": ("a movement's spring-damper timed to span its 2 s", {"temporal_scaling": "none"}),
+    "imagined-located": ("an imagined move rewarded by the toy's located centre, not the camera's certainty",
+                         {"sequencing": {"imagined_reward": "seen"}}),
 }
 #: Alternative readings compared against the defaults (not part of the earlier model).
 ALTERNATIVES: dict[str, tuple[str, dict]] = {
@@ -64,7 +66,6 @@ ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "toy-2cm": ("a 2 cm toy (contact height 0.02, default 0.03)", {"table": {"contact_height": 0.02}}),
     "replay": ("reverse replay of a rewarded training trial (once; default none)", {"sequencing": {"reverse_replay": 1}}),
     "re-aimed": ("extra DMPs started from the skill, re-aimed", {"development": {"extra_dmp_start": "re-aimed"}}),
-    "imagined-located": ("an imagined move rewarded by the toy's located centre, not the camera's certainty", {"sequencing": {"imagined_reward": "located"}}),
 }
 AGES = (14, 18, 22)
 LEVELS = (0, 10)

@@ -17,7 +17,8 @@ chain): no pull; no skill reaches the toy from 4; for the event-causing skill cl
 to working, the state it leaves (the rake lifted, the toy outside the pocket, the pull's
 stroke too short from there); then stage B, on a copy: the hook never chosen by the
 reactive child after the default training, or the second step not imagined by the
-planning child's C3 after as much practice.  The infant passed in is never changed.
+planning child's C3 after as much practice: no move of the infant's, a pull or another,
+imagined retrieving the toy after the hook's first move.  The infant passed in is never changed.
 """
 
 from __future__ import annotations
@@ -185,24 +186,31 @@ def _stage_b(infant: Infant, can: dict, pulls: list[int], trials: int, tests: in
     practice = sequencing.train(practised, "planning", TOOL_FAR, trials)
     planner = sequencing.PlanningChild(practised)
     pg = infant.playground
-    pairs = torch.tensor([(a, p) for a in hooks for p in pulls], dtype=torch.long)
+    # The second step may be any skill, as the planning child's look-ahead (PlanningChild.plan) tries
+    # them all; the pulls first, so that the thesis's action-P is named wherever it is imagined.
+    seconds = pulls + [s["dmp"] for s in can["skills"] if s["dmp"] not in pulls]
+    pairs = torch.tensor([(a, b) for a in hooks for b in seconds], dtype=torch.long)
     x4 = pg.posture_view(TOOL_FAR).expand(len(pairs), -1)
     after_hook, hook_known = planner.recall(x4, pairs[:, 0])
-    after_pull, pull_known = planner.recall(after_hook, pairs[:, 1])
-    imagined = planner.rewarding(after_pull)  # an unfamiliar pair is imagined to change nothing
+    after_second, second_known = planner.recall(after_hook, pairs[:, 1])
+    imagined = planner.rewarding(after_second)  # an unfamiliar pair is imagined to change nothing
     hooked = f"chosen first in {chosen} of {tests} test trials"
     if not bool(imagined.any()):
+        pull_known = (second_known & hook_known)[torch.isin(pairs[:, 1], torch.tensor(pulls))]
         return Break("not-imagined", f"the second step not imagined: its hook is {hooked}, but after {trials} training trials as a "
-                     f"planning child {_unimagined(practice, hooks, pulls, hook_known, pull_known & hook_known)}")
-    a, p = (int(x) for x in pairs[int(imagined.float().argmax())])
-    return Break("holds", f"the chain holds: its hook is {hooked}, and the planning child imagines DMP {a} then the pull DMP {p} "
+                     f"planning child {_unimagined(practice, hooks, pulls, hook_known, pull_known)}")
+    a, b = (int(x) for x in pairs[int(imagined.float().argmax())])  # the first imagined pair: a pull's, where one is
+    event = {s["dmp"]: s["event"] for s in can["skills"]}[b]
+    second = f"the pull DMP {b}" if event == PULL else f"DMP {b} ({event}, not a pull)"
+    return Break("holds", f"the chain holds: its hook is {hooked}, and the planning child imagines DMP {a} then {second} "
                  "retrieving the toy from posture 4")
 
 
 def _unimagined(practice: TrialResult, hooks: list[int], pulls: list[int], hook_known: torch.Tensor, pull_known: torch.Tensor) -> str:
-    """Why C3 does not imagine a pull after a hook retrieving, the end of a "not-imagined" sentence:
-    the hook's own outcome unknown; a pull after it known but imagined short of reach; or a pull
-    after it unknown, with how many trials of the practice (``practice``) made a pull right after a hook."""
+    """Why C3 imagines no move after a hook retrieving, told of the pull (the thesis's second step), the
+    end of a "not-imagined" sentence: the hook's own outcome unknown; a pull after it known but imagined
+    short of reach; or a pull after it unknown, with how many trials of the practice (``practice``) made
+    a pull right after a hook."""
     if not bool(hook_known.any()):
         return f"C3 does not know what the hook's first move ({_dmps(hooks)}) does from posture 4"
     if bool(pull_known.any()):

@@ -7,12 +7,12 @@ the toy at its start; the infant then has up to
 skills picks one; perform it; see (x1); reward 1 if the toy is retrieved.
 
 Reward
-    An imagined move is judged from what the infant sees in mind:
-    :func:`imagery.tasks.seen_retrieved` (the red blob of x1 wholly in the reach zone),
-    as there is no physics behind it
-    (:attr:`~imagery.config.SequencingConfig.imagined_reward`).  A real move is rewarded when the toy really
+    One criterion, the toy's centre within reach.  A real move is rewarded when the toy really
     comes within reach, the infant grasps it (:func:`imagery.tasks.retrieved`;
-    :attr:`~imagery.config.SequencingConfig.real_reward`).  An evaluation trial's
+    :attr:`~imagery.config.SequencingConfig.real_reward`).  An imagined move, with no physics
+    behind it, is judged on the picture C3 imagines: the toy's centre where the camera locates it
+    within reach (:func:`imagery.tasks.located_retrieved`;
+    :attr:`~imagery.config.SequencingConfig.imagined_reward`).  An evaluation trial's
     success is scored on the physics too.
 Children (strategies)
     A child is a :class:`Child`: how it picks and performs an attempt in training
@@ -106,16 +106,18 @@ class SequencingConfig:
     #: real retrievals of stage B (a pull that retrieves by millimetres) taught C4 nothing.
     real_reward: str = "in-hand"
     #: What rewards an imagined move (:data:`IMAGINED_REWARDS`), judged on the picture C3
-    #: imagines, as nothing there can be grasped.  "seen": within reach wherever the camera's
-    #: error may put it (:func:`~imagery.tasks.seen_retrieved`), the certainty the camera
-    #: claims of a real end state.  "located" (an alternative reading): the toy's centre where
-    #: the camera locates it within reach (:func:`~imagery.tasks.located_retrieved`), the
-    #: criterion of the toy in hand read off the picture.  Located, 22-month infants of the
-    #: 100-infant run: the planning child imagines the second step in 49 of the 68 action-S
-    #: owners instead of 38, and succeeds about as often (10 training trials then 10 tests at
-    #: the posture: posture 1 909 of 1,000 instead of 913, posture 4 702 instead of 689),
-    #: because C3's imagined toy is off by about a centimetre either way (docs/choices.md).
-    imagined_reward: str = "seen"
+    #: imagines, as nothing there can be grasped.  "located": the toy's centre where the camera
+    #: locates it within reach (:func:`~imagery.tasks.located_retrieved`), the criterion of the
+    #: toy in hand (``real_reward = "in-hand"``) read off the picture.  "seen" (the earlier
+    #: reading): within reach wherever the camera's error may put it
+    #: (:func:`~imagery.tasks.seen_retrieved`), the certainty the camera claims of a real end
+    #: state, so that a hook then pull retrieving by a centimetre or two was never imagined
+    #: rewarding.  Measured on the 22-month infants of the 100-infant run before adoption: the
+    #: planning child imagines a retrieving second step after the hook in 60 of the 77 hook
+    #: owners instead of 45, and succeeds about as often (10 training trials then 10 tests at
+    #: the posture: posture 1 909 of 1,000 instead of 913, posture 4 702 instead of 689)
+    #: (docs/choices.md, "The camera's certainty in mind").
+    imagined_reward: str = "located"
     #: Reverse replay after a success, an alternative reading (the ablation's ``all+replay``):
     #: a training trial that ends with a reward is learnt again this many times, its attempts
     #: last first, so that the first move of a two-move solution takes its value from the

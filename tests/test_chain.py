@@ -22,6 +22,7 @@ from imagery.abilities import TOOL_FAR, abilities
 from imagery.development import Skill
 from imagery.events import EVENTS, PULL, detect, first_event
 from imagery.motor.dmp import fit_dmp, pack_parameters
+from imagery.tasks import retrieved
 from imagery.world import POSTURES, place_rake
 
 #: Where each constructed sweep puts the rake head's centre from posture 4 (table u, v).
@@ -266,14 +267,16 @@ def test_the_hook_never_chosen():
 
 
 def test_the_second_step_not_imagined():
-    """C1 affords the hook, not the pull, at posture 4 and where the hook leaves the toy, so the
-    practice never makes the pull after the hook, and C3 never learns what it does there."""
-    infant, dmps = constructed("pull", "action_s")
-    _teach_c1(infant, dmps["action_s"], [dmps["pull"]])
+    """C1 affords the hook at posture 4, and where the hook leaves the toy a skill that holds still,
+    so the practice never makes the pull (nor the hook again, which retrieves there by 0.8 cm)
+    after the hook, and C3 never learns what a move retrieving from there does."""
+    infant, dmps = constructed("pull", "action_s", "still")
+    _teach_c1(infant, dmps["action_s"], [dmps["pull"], dmps["still"]])
     pg = infant.playground
     left = pg.perform(infant.theta[dmps["action_s"]][None], pg.posture(TOOL_FAR)[None]).seen_after[0]
-    infant.affordance.learn(left, dmps["action_s"], 1.0, repeats=50)
-    infant.affordance.learn(left, dmps["pull"], 0.0, repeats=50)
+    infant.affordance.learn(left, dmps["still"], 1.0, repeats=50)
+    for other in (dmps["action_s"], dmps["pull"]):
+        infant.affordance.learn(left, other, 0.0, repeats=50)
     found = _why(infant)
     assert found.code == "not-imagined", found
     told = re.search(rf"C3 does not know what a pull does after the hook's first move \(DMP {dmps['action_s']}\) from posture 4: "
@@ -300,6 +303,23 @@ def test_the_second_step_imagined_short_of_reach():
     assert found.code == "not-imagined", found
     assert found.sentence.endswith("C3 knows what a pull does after the hook's first move from posture 4, but imagines the toy short "
                                    "of the reach zone"), found
+
+
+def test_the_second_step_may_be_another_move():
+    """The planning child's look-ahead tries every skill after the hook, so does the chain: C3 taught
+    that the pull after the hook changes nothing, and that another skill ("still", labelled
+    towards-left) leaves the toy there as the real pull does, imagines the chain through that skill."""
+    infant, dmps = constructed("pull", "action_s", "still")
+    _teach_c1(infant, dmps["action_s"], [dmps["pull"], dmps["still"]])
+    _teach_c3(infant, dmps["action_s"], dmps["pull"], pull_moves=False)
+    pg = infant.playground
+    first = pg.perform(infant.theta[dmps["action_s"]][None], pg.posture(TOOL_FAR)[None])
+    pulled = pg.perform(infant.theta[dmps["pull"]][None], first.q_end, first.toy_end)
+    assert bool(retrieved(pulled.toy_end, pg.table.config)[0]), "the constructed hook then pull no longer retrieves"
+    infant.imagery.learn(first.seen_after[0], dmps["still"], pulled.seen_after[0], repeats=50)
+    found = _why(infant, trials=0)
+    assert found.code == "holds", found
+    assert f"imagines DMP {dmps['action_s']} then DMP {dmps['still']} (towards-left, not a pull)" in found.sentence, found
 
 
 def test_the_chain_holds_and_why_changes_nothing():

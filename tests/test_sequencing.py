@@ -333,8 +333,8 @@ def test_a_real_move_may_be_rewarded_by_what_the_camera_shows():
 
 
 def test_an_imagined_move_is_rewarded_as_imagined_reward_says():
-    """``imagined_reward``: "seen" (the default) rewards an imagined picture only where the camera
-    would vouch for it; "located" wherever the toy's located centre is within reach.  A real move
+    """``imagined_reward``: "located" (the default) rewards an imagined picture wherever the toy's
+    located centre is within reach; "seen" only where the camera would vouch for it.  A real move
     is rewarded by the toy in hand either way; a misspelt reading is refused."""
     infant = _infants.fresh()
     pg = infant.playground
