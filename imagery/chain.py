@@ -189,7 +189,7 @@ def _stage_b(infant: Infant, can: dict, pulls: list[int], trials: int, tests: in
     # The second step may be any skill, as the planning child's look-ahead (PlanningChild.plan) tries
     # them all; the pulls first, so that the thesis's action-P is named wherever it is imagined.
     seconds = pulls + [s["dmp"] for s in can["skills"] if s["dmp"] not in pulls]
-    pairs = torch.tensor([(a, b) for a in hooks for b in seconds], dtype=torch.long)
+    pairs = torch.tensor([(a, b) for b in seconds for a in hooks], dtype=torch.long)
     x4 = pg.posture_view(TOOL_FAR).expand(len(pairs), -1)
     after_hook, hook_known = planner.recall(x4, pairs[:, 0])
     after_second, second_known = planner.recall(after_hook, pairs[:, 1])
@@ -199,7 +199,7 @@ def _stage_b(infant: Infant, can: dict, pulls: list[int], trials: int, tests: in
         pull_known = (second_known & hook_known)[torch.isin(pairs[:, 1], torch.tensor(pulls))]
         return Break("not-imagined", f"the second step not imagined: its hook is {hooked}, but after {trials} training trials as a "
                      f"planning child {_unimagined(practice, hooks, pulls, hook_known, pull_known)}")
-    a, b = (int(x) for x in pairs[int(imagined.float().argmax())])  # the first imagined pair: a pull's, where one is
+    a, b = (int(x) for x in pairs[int(imagined.float().argmax())])  # the first imagined pair: a pull's where one is
     event = {s["dmp"]: s["event"] for s in can["skills"]}[b]
     second = f"the pull DMP {b}" if event == PULL else f"DMP {b} ({event}, not a pull)"
     return Break("holds", f"the chain holds: its hook is {hooked}, and the planning child imagines DMP {a} then {second} "

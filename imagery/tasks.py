@@ -13,10 +13,15 @@ stage reads it from here:
     It scores a stage-B trial and guards stage A's extra DMPs.
 :func:`seen_retrieved`
     Seen retrieval: the toy *looks* within reach in a PC situation, seen or
-    imagined (an imagined situation has no physics behind it): wherever the
-    camera's view leaves it may be, it is within reach, so a toy seen retrieved
-    is retrieved (tests/test_belief.py).  It is the
-    toy-related reward of stage B (docs/model.md, "Stage B").
+    imagined: wherever the camera's view leaves it may be, it is within reach, so
+    a toy seen retrieved is retrieved (tests/test_belief.py).  The earlier
+    readings of stage B's reward (``SequencingConfig.real_reward`` and
+    ``imagined_reward = "seen"``).
+:func:`located_retrieved`
+    The toy's located centre within reach in a PC situation: the criterion of
+    :func:`retrieved` read off a picture, with no certainty claimed.  It rewards an
+    imagined move of stage B, which has no physics behind it (docs/model.md,
+    "Stage B").
 
 To reward something else (a new event definition, another reach zone), change it
 here: the playground and the stages need not know.
