@@ -60,7 +60,7 @@ from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_di
 from .development import DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS, PULL
 from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
-from .playground import shared_playground
+from .playground import Playground, shared_playground
 from .sequencing import TrialResult
 from .validate import boolean, choice, events_list, integer, number
 from .world import POSTURES
@@ -68,7 +68,8 @@ from .world import POSTURES
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map", "Training", "Stage"]
+__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map", "Training", "Stage",
+           "playground_for"]
 
 N_DMPS = 10
 #: 3: the metadata records each map's class (``maps``), so that a user's own map loads
@@ -142,6 +143,13 @@ class Stage:
 
     def to_dict(self) -> dict:
         return {f.name: list(v) if isinstance(v, tuple) else v for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+
+
+def playground_for(config: InfantConfig) -> Playground:
+    """The (shared, :func:`~imagery.playground.shared_playground`) playground an infant of ``config`` acts in:
+    its table, camera, skill goals, stopping rule, events and timing."""
+    return shared_playground(config.table, config.camera, config.skill_goals, config.movement_stops, config.events,
+                             config.temporal_scaling)
 
 
 def check_config(config: object) -> InfantConfig:
@@ -296,8 +304,7 @@ class Infant:
         self.seed = check_seed(seed)
         self.config = config
         classes = _map_classes(maps)
-        self.playground = shared_playground(config.table, config.camera, config.skill_goals, config.movement_stops, config.events,
-                                            config.temporal_scaling)
+        self.playground = playground_for(config)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
         if config.detectors == "pull-first":  # pull, then the interaction detectors

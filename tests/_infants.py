@@ -72,10 +72,10 @@ def never_stopping(infant: Infant) -> Infant:
     the earlier reading): for constructed movements meant to go on after their event."""
     from dataclasses import replace
 
-    from imagery.playground import shared_playground
+    from imagery.infant import playground_for
 
-    infant.config = c = replace(infant.config, movement_stops="never")
-    infant.playground = shared_playground(c.table, c.camera, c.skill_goals, c.movement_stops, c.events, c.temporal_scaling)
+    infant.config = replace(infant.config, movement_stops="never")
+    infant.playground = playground_for(infant.config)
     return infant
 
 
