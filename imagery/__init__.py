@@ -13,7 +13,7 @@ table's physics) is :func:`rake_path`; the Gymnasium task is :mod:`imagery.envs`
 import importlib
 from typing import Any
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 #: Public name -> the module that defines it.  Imported when first used (PEP 562), so
 #: that ``import imagery`` and ``imagery --help`` do not pay for torch.
