@@ -62,6 +62,7 @@ from .events import EVENTS, PULL
 from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
 from .playground import Playground, shared_playground
 from .sequencing import TrialResult
+from .threads import one_thread
 from .validate import boolean, choice, events_list, integer, number
 from .world import POSTURES
 
@@ -386,8 +387,10 @@ class Infant:
         return f"Infant(age_months={self.age_months}, seed={self.seed}, detectors={self.im_detectors}, skills=[{skills}])"
 
     # -- what it does ----------------------------------------------------------------
+    @one_thread
     def develop(self, progress: Progress | None = None, discovered: Discovered | None = None) -> "Infant":
-        """Stage A: play until every enabled event has a skill (or exploration gives up).
+        """Stage A: play until every enabled event has a skill (or exploration gives up), on one
+        torch thread (:mod:`imagery.threads`: the caller's setting is given back).
 
         ``progress(skill)`` is called as each skill is acquired; ``discovered(dmp, event,
         parameters)`` as each event is found, with the parameters PI^BB starts from.

@@ -233,16 +233,14 @@ class Playground:
 
     def _stopped_after_interaction(self, rollout: Rollout, toy: torch.Tensor) -> Rollout:
         """``rollout`` with each sample whose first event is an interaction (not a pull) performed
-        again holding the arm still from that event's step (:data:`MOVEMENT_STOPS`).  The physics is
-        deterministic, so up to that step the second rollout is the first."""
+        again holding the arm still from that event's step (:data:`MOVEMENT_STOPS`, :meth:`Table.held`:
+        only the physics again).  The physics is deterministic, so up to that step the second
+        rollout is the first."""
         step, event = first_event(rollout, self.events)
         rows = ((event >= 0) & (event != EVENTS.index(PULL))).nonzero().flatten()
         if len(rows) == 0:
             return rollout
-        steps = rollout.q.shape[1]
-        held = torch.arange(steps, device=step.device)[None, :].minimum(step[rows, None])
-        q = torch.gather(rollout.q[rows], 1, held[..., None].expand(-1, -1, rollout.q.shape[2]))
-        return rollout.with_rows(rows, self.table.rollout(q, self.dmp.dt, toy[rows]))
+        return rollout.with_rows(rows, self.table.held(rollout, rows, step[rows], self.dmp.dt, toy[rows]))
 
     def end_states(self, theta: torch.Tensor, start: torch.Tensor, toy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Where skills ``theta`` (B, 35) performed from ``start`` (B, 7) with the toy at ``toy``

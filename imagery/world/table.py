@@ -240,10 +240,33 @@ class Table:
             met_table = first < steps
         else:
             met_table = torch.zeros(n, dtype=torch.bool)
-        pose = state.pose.detach().cpu().double().numpy()
+        return self._simulated(q, state.pose, state.head_height, state.handle_reach, met_table, dt, toy_start)
+
+    def held(self, rollout: Rollout, rows: torch.Tensor, step: torch.Tensor, dt: float, toy_start: torch.Tensor) -> Rollout:
+        """Samples ``rows`` (K,) of ``rollout`` performed again with the arm held still from time
+        steps ``step`` (K,) on, toys starting at ``toy_start`` (K, 2): what :meth:`rollout` of
+        those held trajectories gives, without their kinematics again.  A held configuration is
+        one the rollout executed, so it neither presses into the table nor slides (its movement
+        does not meet the table either), and its rake's state is the one the rollout found there."""
+        steps = rollout.q.shape[1]
+        index = torch.arange(steps, device=step.device)[None, :].minimum(step[:, None])
+        def at(x: torch.Tensor) -> torch.Tensor:
+            x = x[rows]
+            return x.gather(1, index.view(*index.shape, *(1,) * (x.ndim - 2)).expand_as(x))
+        met_table = torch.zeros(len(rows), dtype=torch.bool)
+        return self._simulated(at(rollout.q), at(rollout.rake), at(rollout.head_height), at(rollout.handle_reach), met_table, dt, toy_start)
+
+    def _simulated(self, q: torch.Tensor, pose_t: torch.Tensor, head_height: torch.Tensor, handle_reach: torch.Tensor,
+                   met_table: torch.Tensor, dt: float, toy_start: torch.Tensor | None) -> Rollout:
+        """The physics of executed trajectories ``q`` (B, T, 7) whose rake is at planar poses ``pose_t``
+        (B, T, 3), head bar at ``head_height`` and low handle stretch ``handle_reach`` (B, T): the
+        :class:`Rollout`."""
+        c = self.config
+        n, steps = q.shape[0], q.shape[1]
+        pose = pose_t.detach().cpu().double().numpy()
         pose[..., 2] = np.unwrap(pose[..., 2], axis=1)
-        reach = state.handle_reach.detach().cpu().double().numpy()
-        low = state.head_height.detach().cpu().numpy() < c.contact_height
+        reach = handle_reach.detach().cpu().double().numpy()
+        low = head_height.detach().cpu().numpy() < c.contact_height
         if toy_start is None:
             toy0 = np.tile(np.asarray(c.toy_start, dtype=np.float64), (n, 1))
         else:
@@ -260,9 +283,9 @@ class Table:
                 stepping.simulate(self._world(), c, pose, low, reach, cos, sin, toy0, dt, toy, contact, simulated)
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
-            rake=state.pose.detach().clone(),
-            head_height=state.head_height.detach().clone(),
-            handle_reach=state.handle_reach.detach().clone(),
+            rake=pose_t.detach().clone(),
+            head_height=head_height.detach().clone(),
+            handle_reach=handle_reach.detach().clone(),
             contact=torch.from_numpy(contact),
             met_table=met_table,
             q=q,
