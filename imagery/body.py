@@ -42,7 +42,7 @@ import types
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 from xml.dom import minidom
 
 import numpy as np
@@ -309,6 +309,47 @@ class FoldedChain:
                 frame = parts[8:].addcmul_(parts[:4], cos[j])
             frame = frame.addcmul_(parts[4:8], sin[j])
         return poses
+
+    def pose_row(self, q: torch.Tensor, link: str, row: int) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
+        """Row ``row`` (0-2) of ``link``'s pose for joint angles ``q`` (N, 7): (N, 4), the axes' and
+        the origin's ``row``-th coordinates, with its vector-Jacobian product: given ``v`` (N, 4),
+        the derivative (N, joints) of ``row . v`` with respect to ``q``.
+
+        A pose is the product ``T = K_0(q_0) ... K_6(q_6) O`` of the joints' blocks, so each of its
+        rows is the same row of the root, ``e``, multiplied down the chain by 4x4 matrices:
+        ``r_{j+1} = r_j K_j``, ``K_j = cos q_j X_j + sin q_j Y_j + Z_j``.  The derivative with
+        respect to ``q_j`` of ``r_7 v`` is ``r_j K_j' u_{j+1}``, with ``K_j' = -sin q_j X_j + cos q_j Y_j``
+        and the adjoint ``u_j = K_j u_{j+1}``, ``u_7 = O v``: one pass down the chain and one back,
+        on a 4-vector per configuration, exact to rounding (what autograd computes, in another
+        order of operations).
+        """
+        blocks, offsets, _, _ = self._constants(q.dtype, q.device)
+        depth = self.joints_above[link]
+        # Joint j's parts as row-vector matrices (4, 4): r K_j = cos (r X) + sin (r Y) + r Z.
+        parts = [tuple(b[4 * k : 4 * k + 4].T for k in range(3)) for b in blocks[:depth]]
+        offset = offsets[link].T if link in offsets else None
+        cos, sin = torch.cos(q[:, :depth]), torch.sin(q[:, :depth])
+        r = torch.zeros(q.shape[0], 4, dtype=q.dtype, device=q.device)
+        r[:, row] = 1.0
+        kept = []
+        for j, (x, y, z) in enumerate(parts):
+            rx, ry = r @ x, r @ y
+            kept.append((rx, ry))
+            r = torch.addcmul(torch.addcmul(r @ z, rx, cos[:, j : j + 1]), ry, sin[:, j : j + 1])
+        values = r if offset is None else r @ offset
+
+        def vjp(v: torch.Tensor) -> torch.Tensor:
+            u = v if offset is None else v @ offset.T
+            gradient = torch.empty(q.shape[0], depth, dtype=q.dtype, device=q.device)
+            for j in range(depth - 1, -1, -1):
+                x, y, z = parts[j]
+                rx, ry = kept[j]
+                c, s = cos[:, j], sin[:, j]
+                gradient[:, j] = c * (ry * u).sum(-1) - s * (rx * u).sum(-1)
+                u = torch.addcmul(torch.addcmul(u @ z.T, u @ x.T, c[:, None]), u @ y.T, s[:, None])
+            return gradient
+
+        return values, vjp
 
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k != "_local"}  # the buffers are per thread

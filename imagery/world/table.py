@@ -125,19 +125,33 @@ class Table:
     def _parts(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """For joints ``q`` (..., 7): the head centre in table coordinates (..., 3), the handle's
         table direction (..., 3, from the hand to the head), and the heights (..., 4) of the
-        rake's lowest candidates: the head bar's two ends and the handle at the head and at the hand."""
+        rake's lowest candidates (:meth:`_part_heights`)."""
         frame = self.arm.forward_kinematics(q, link="rake_head")
         centre = to_table(frame[..., :3, 3], self.config)
         handle = table_direction(frame[..., :3, 0])  # head frame x: along the handle, hand -> head
-        across = table_direction(frame[..., :3, 2])  # head frame z: along the head bar
+        return centre, handle, self._part_heights(frame[..., 1, :])
+
+    def _part_heights(self, row: torch.Tensor) -> torch.Tensor:
+        """The heights above the table (..., 4) of the rake's lowest candidates, the head bar's two
+        ends and the handle at the head and at the hand, from the chest-``y`` row (..., 4) of the
+        head's pose: its axes' and origin's heights (chest ``y`` is the table's ``h``)."""
+        centre = row[..., 3] - self.config.surface_height
+        across, handle = row[..., 2], row[..., 0]  # head frame z: along the head bar; x: along the handle
         half = RAKE.head_width / 2
         # The handle runs from the head centre up to the hand: centre - s * handle, s in [0, L].
-        hand = centre[..., 2] - RAKE.handle_length * handle[..., 2]
-        parts = torch.stack([centre[..., 2] + half * across[..., 2] - RAKE.head_radius,
-                             centre[..., 2] - half * across[..., 2] - RAKE.head_radius,
-                             centre[..., 2] - RAKE.handle_radius,
-                             hand - RAKE.handle_radius], dim=-1)
-        return centre, handle, parts
+        hand = centre - RAKE.handle_length * handle
+        return torch.stack([centre + half * across - RAKE.head_radius,
+                            centre - half * across - RAKE.head_radius,
+                            centre - RAKE.handle_radius,
+                            hand - RAKE.handle_radius], dim=-1)
+
+    @staticmethod
+    def _part_heights_transposed(weights: torch.Tensor) -> torch.Tensor:
+        """The transpose of :meth:`_part_heights`' linear part: for weights (..., 4) on the parts'
+        heights, their derivative with respect to the pose row (..., 4) it reads."""
+        half = RAKE.head_width / 2
+        w0, w1, _, w3 = weights.unbind(-1)
+        return torch.stack([-RAKE.handle_length * w3, torch.zeros_like(w0), half * (w0 - w1), weights.sum(-1)], dim=-1)
 
     def rake_state(self, q: torch.Tensor) -> RakeState:
         """Where the rake is over the table for joints ``q`` (..., 7): pose and heights (:class:`RakeState`)."""
@@ -168,6 +182,22 @@ class Table:
             return self.rake_state(q).lowest
         return -tau * torch.logsumexp(-self._parts(q)[2] / tau, dim=-1)
 
+    def _slide_gradient(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`slide_height` (N,) of joints ``q`` (N, 7) and its gradient (N, 7), in closed form:
+        the heights are linear in one row of the head's pose (:meth:`_part_heights`), whose
+        vector-Jacobian product the folded chain gives (:meth:`~imagery.body.FoldedChain.pose_row`),
+        and the soft minimum's derivative with respect to the heights is their softmax."""
+        row, vjp = self.arm.folded.pose_row(q, "rake_head", 1)
+        parts = self._part_heights(row)
+        tau = self.config.slide_softness
+        if tau == 0.0:
+            height = parts.amin(dim=-1)
+            weights = torch.nn.functional.one_hot(parts.argmin(dim=-1), parts.shape[-1]).to(parts)
+        else:
+            height = -tau * torch.logsumexp(-parts / tau, dim=-1)
+            weights = torch.softmax(-parts / tau, dim=-1)
+        return height, vjp(self._part_heights_transposed(weights))
+
     def rake_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Planar rake pose (..., 3) and the head's lowest height (...,) for joints ``q`` (..., 7).
 
@@ -195,17 +225,14 @@ class Table:
         below = state.lowest < -c.table_tolerance
         if not bool(below.any()):
             return q, state
-        # In double precision: the gradient's kernels differ with the batch in the last bits,
-        # which rounding back to the trajectory's precision hides (a sample slides the same in
-        # any batch, tests/test_playground.py).
+        # In double precision: rounding back to the trajectory's precision hides how the
+        # arithmetic's last bits may depend on the batch (a sample slides the same in any
+        # batch, tests/test_playground.py).
         pressed = q[below].double()
         for _ in range(SLIDE_STEPS):
-            with torch.enable_grad():
-                x = pressed.detach().requires_grad_()
-                height = self.slide_height(x)
-                (gradient,) = torch.autograd.grad(height.sum(), x)
-            lift = (-c.slide_depth - height.detach()).clamp_min(0.0)
-            pressed = self.arm.clamp(x.detach() + (lift / gradient.pow(2).sum(-1).clamp_min(1e-12))[:, None] * gradient)
+            height, gradient = self._slide_gradient(pressed)
+            lift = (-c.slide_depth - height).clamp_min(0.0)
+            pressed = self.arm.clamp(pressed + (lift / gradient.pow(2).sum(-1).clamp_min(1e-12))[:, None] * gradient)
         q = q.clone()
         q[below] = pressed.to(q.dtype)
         return q, state.with_rows(below, self.rake_state(q[below]))  # the other steps' state is unchanged
