@@ -258,7 +258,7 @@ class FoldedChain:
             self.joints_above[name] = len(self._blocks)
             if not torch.equal(fixed, eye):
                 self._offsets[name] = fixed.T.contiguous()
-        self._cast: dict[tuple[torch.dtype, torch.device], tuple] = {}
+        self._cast: dict[tuple, Any] = {}
         self._local = threading.local()
 
     def _constants(self, dtype: torch.dtype, device: torch.device) -> tuple:
@@ -311,9 +311,9 @@ class FoldedChain:
         return poses
 
     def pose_row(self, q: torch.Tensor, link: str, row: int) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
-        """Row ``row`` (0-2) of ``link``'s pose for joint angles ``q`` (N, 7): (N, 4), the axes' and
-        the origin's ``row``-th coordinates, with its vector-Jacobian product: given ``v`` (N, 4),
-        the derivative (N, joints) of ``row . v`` with respect to ``q``.
+        """Row ``row`` (0-2) of ``link``'s pose for joint angles ``q`` (N, 7), batch last: (4, N), the
+        axes' and the origin's ``row``-th coordinates, with its vector-Jacobian product: given ``v``
+        (4, N), the derivative (joints, N) of ``row . v`` with respect to ``q``.
 
         A pose is the product ``T = K_0(q_0) ... K_6(q_6) O`` of the joints' blocks, so each of its
         rows is the same row of the root, ``e``, multiplied down the chain by 4x4 matrices:
@@ -325,31 +325,41 @@ class FoldedChain:
         """
         blocks, offsets, _, _ = self._constants(q.dtype, q.device)
         depth = self.joints_above[link]
-        # Joint j's parts as row-vector matrices (4, 4): r K_j = cos (r X) + sin (r Y) + r Z.
-        parts = [tuple(b[4 * k : 4 * k + 4].T for k in range(3)) for b in blocks[:depth]]
-        offset = offsets[link].T if link in offsets else None
-        cos, sin = torch.cos(q[:, :depth]), torch.sin(q[:, :depth])
-        r = torch.zeros(q.shape[0], 4, dtype=q.dtype, device=q.device)
-        r[:, row] = 1.0
+        # As in poses(), the batch is the last dimension: a row is (4, N), and joint j's block
+        # (12, 4) gives its parts r X_j, r Y_j, r Z_j in one product; the adjoint's parts
+        # X_j u, Y_j u, Z_j u come from the block's three (4, 4) parts transposed.
+        up = self._adjoint_blocks(q.dtype, q.device)
+        offset = offsets.get(link)
+        angles = q[:, :depth].T
+        cos, sin = torch.cos(angles), torch.sin(angles)
+        r = torch.zeros(4, q.shape[0], dtype=q.dtype, device=q.device)
+        r[row] = 1.0
         kept = []
-        for j, (x, y, z) in enumerate(parts):
-            rx, ry = r @ x, r @ y
-            kept.append((rx, ry))
-            r = torch.addcmul(torch.addcmul(r @ z, rx, cos[:, j : j + 1]), ry, sin[:, j : j + 1])
-        values = r if offset is None else r @ offset
+        for j in range(depth):
+            parts = blocks[j] @ r
+            kept.append(parts)
+            r = torch.addcmul(parts[8:], parts[:4], cos[j]).addcmul_(parts[4:8], sin[j])
+        values = r if offset is None else offset @ r
 
         def vjp(v: torch.Tensor) -> torch.Tensor:
-            u = v if offset is None else v @ offset.T
-            gradient = torch.empty(q.shape[0], depth, dtype=q.dtype, device=q.device)
+            u = v if offset is None else offset.T @ v
+            gradient = torch.empty(depth, q.shape[0], dtype=q.dtype, device=q.device)
             for j in range(depth - 1, -1, -1):
-                x, y, z = parts[j]
-                rx, ry = kept[j]
-                c, s = cos[:, j], sin[:, j]
-                gradient[:, j] = c * (ry * u).sum(-1) - s * (rx * u).sum(-1)
-                u = torch.addcmul(torch.addcmul(u @ z.T, u @ x.T, c[:, None]), u @ y.T, s[:, None])
+                parts = kept[j]
+                turned = torch.mul(parts[4:8], cos[j]).sub_(parts[:4] * sin[j])  # r_j K_j'
+                gradient[j] = turned.mul_(u).sum(0)
+                back = up[j] @ u
+                u = torch.addcmul(back[8:], back[:4], cos[j]).addcmul_(back[4:8], sin[j])
             return gradient
 
         return values, vjp
+
+    def _adjoint_blocks(self, dtype: torch.dtype, device: torch.device) -> list[torch.Tensor]:
+        """Each joint's block with its three (4, 4) parts transposed (:meth:`pose_row`'s adjoint), made once per dtype and device."""
+        key = ("adjoint", dtype, device)
+        if key not in self._cast:
+            self._cast[key] = [torch.cat([b[4 * k : 4 * k + 4].T for k in range(3)]) for b in self._constants(dtype, device)[0]]
+        return self._cast[key]
 
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k != "_local"}  # the buffers are per thread

@@ -188,15 +188,19 @@ class Table:
         vector-Jacobian product the folded chain gives (:meth:`~imagery.body.FoldedChain.pose_row`),
         and the soft minimum's derivative with respect to the heights is their softmax."""
         row, vjp = self.arm.folded.pose_row(q, "rake_head", 1)
-        parts = self._part_heights(row)
+        parts = self._part_heights(row.T).T  # (4, N): the batch last, as the chain computes it
         tau = self.config.slide_softness
+        lowest = parts.amin(dim=0)
         if tau == 0.0:
-            height = parts.amin(dim=-1)
-            weights = torch.nn.functional.one_hot(parts.argmin(dim=-1), parts.shape[-1]).to(parts)
+            height = lowest
+            weights = (parts == lowest).to(parts)
+            weights = weights / weights.sum(dim=0)
         else:
-            height = -tau * torch.logsumexp(-parts / tau, dim=-1)
-            weights = torch.softmax(-parts / tau, dim=-1)
-        return height, vjp(self._part_heights_transposed(weights))
+            shares = torch.exp((lowest - parts) / tau)
+            total = shares.sum(dim=0)
+            height = lowest - tau * torch.log(total)
+            weights = shares / total
+        return height, vjp(self._part_heights_transposed(weights.T).T).T
 
     def rake_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Planar rake pose (..., 3) and the head's lowest height (...,) for joints ``q`` (..., 7).
