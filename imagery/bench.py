@@ -125,6 +125,24 @@ def _step_cost(config: TableConfig, contact: bool, steps: int = 20000) -> float:
     return (time.perf_counter() - start) / steps
 
 
+def _slide_floor(table: Table, flat: torch.Tensor) -> Callable[[], object]:
+    """The sliding rake's own arithmetic on a batch's configurations ``flat`` (N, 7): for the steps
+    that press the rake into the table, the closed-form height and gradient of each Gauss-Newton
+    step (:data:`~imagery.world.table.SLIDE_STEPS`, in double precision) and the forward kinematics
+    of where they end, without the bookkeeping around them."""
+    from .world.table import SLIDE_STEPS
+
+    pressed = flat[table.rake_state(flat).lowest < -table.config.table_tolerance]
+    wide = pressed.double()
+
+    def slide() -> None:
+        for _ in range(SLIDE_STEPS):
+            table._slide_gradient(wide)
+        table.arm.folded.poses(pressed, ("rake_head",))
+
+    return slide
+
+
 def batch_floor(repeats: int = 5) -> dict:
     """A 40-rollout PI^BB batch end to end and its floor (see the module doc), in seconds."""
     from .events import detect
@@ -139,14 +157,16 @@ def batch_floor(repeats: int = 5) -> dict:
     batch = _timed(lambda: detect(pg.table.rollout(pg.trajectories(samples, starts), pg.dmp.dt)), repeats)
     dmp = _timed(lambda: pg.trajectories(samples, starts), repeats)
     fk = _timed(lambda: chain.poses(flat, ("rake_head",)), repeats)
+    slide = _timed(_slide_floor(pg.table, flat), repeats)
     contact_cost, free_cost = _step_cost(pg.table.config, True), _step_cost(pg.table.config, False)
     physics = contact_steps * contact_cost + free_steps * free_cost
-    floor = dmp["median_s"] + fk["median_s"] + physics
+    floor = dmp["median_s"] + fk["median_s"] + slide["median_s"] + physics
     return {
         "batch": batch,
         "floor_s": floor,
         "floor_dmp": dmp,
         "floor_fk": fk,
+        "floor_slide": slide,
         "floor_physics_s": physics,
         "simulated_substeps": {"with_contact": contact_steps, "without": free_steps,
                                "control_steps_simulated": int((rollout.substeps > 0).sum()), "control_steps": int(rollout.substeps[:, 1:].numel())},
@@ -344,6 +364,7 @@ def measure(quick: bool = False, progress: Callable[[str], object] = print) -> d
     report["infant"] = _spread(seconds, "s") | {"rollouts": infant.rollouts, "skills": len(infant.skills)}
     report["rollouts_per_second"] = statistics.median(rates)
     report["stage_a"] = stage_a_breakdown()
+    report["stage_a_vs_pytorch_kinematics"] = one_thread(stage_a_vs_pytorch_kinematics)(repeats=repeats)
     progress("stage B of the same infant ...")
     report["stage_b_seconds"] = _stage_b(infant)
     progress("experiment throughput with 1 and 2 workers ...")
@@ -357,6 +378,54 @@ def measure(quick: bool = False, progress: Callable[[str], object] = print) -> d
     return report
 
 
+#: The guard's bounds (``imagery bench --guard``, run by CI): ratios measured in one process, so
+#: that the machine's speed and load mostly cancel, each about twice what docs/benchmarks.md
+#: measured, so that noise never trips them and a 2-3x regression always does.  Update them with
+#: the figures in docs/benchmarks.md when a change makes a rollout dearer on purpose.
+GUARD_BOUNDS = {
+    # A 40-rollout PI^BB batch against its floor (DMP, FK, the slide's arithmetic, chipmunk).
+    "overhead_vs_floor": 2.5,
+    # Stage A of the 22-month seed-0 infant against pytorch-kinematics' FK of its rollouts.
+    "stage_a_vs_pytorch_kinematics": 1.5,
+}
+
+
+def stage_a_vs_pytorch_kinematics(age: int = 22, seed: int = 0, repeats: int = 5) -> float:
+    """Stage A's seconds divided by those of pytorch-kinematics' forward kinematics of its rollouts
+    alone (40 rollouts of 201 steps a batch, chest to hand, float32), on one thread."""
+    import icub_models
+    import pytorch_kinematics as pk
+
+    from .infant import Infant
+
+    urdf = Path(icub_models.get_model_file("iCubGazeboV2_7")).read_bytes()
+    chain = pk.build_serial_chain_from_urdf(urdf, "r_hand", "chest").to(dtype=torch.float32)
+    q = torch.rand(8040, len(chain.get_joint_parameter_names()), generator=torch.Generator().manual_seed(0)) - 0.5
+    fk = _timed(lambda: chain.forward_kinematics(q), repeats)["median_s"]
+    start = time.perf_counter()
+    infant = Infant(age, seed).develop()
+    seconds = time.perf_counter() - start
+    return seconds / (infant.rollouts / 40 * fk)
+
+
+def guard_ratios(repeats: int = 5) -> dict[str, float]:
+    """The ratios :data:`GUARD_BOUNDS` bounds, measured now on one thread."""
+    from .threads import one_thread
+
+    return {"overhead_vs_floor": one_thread(batch_floor)(repeats)["overhead_vs_floor"],
+            "stage_a_vs_pytorch_kinematics": one_thread(stage_a_vs_pytorch_kinematics)(repeats=repeats)}
+
+
+def guard(ratios: dict[str, float], bounds: dict[str, float] = GUARD_BOUNDS) -> int:
+    """Print each ratio against its bound; 1 if one exceeds it, else 0."""
+    failed = 0
+    for name, bound in bounds.items():
+        over = ratios[name] > bound
+        failed |= over
+        print(f"{name}: {ratios[name]:.2f} (bound {bound:.2f}){'  exceeds its bound: a rollout became dearer (imagery.bench.GUARD_BOUNDS)' if over else ''}")
+    return int(failed)
+
+
 def rows(report: dict) -> list[tuple[str, str]]:
     """The report as (figure, value) lines, as ``imagery bench`` prints them."""
     batch = report["batch"]
@@ -365,10 +434,12 @@ def rows(report: dict) -> list[tuple[str, str]]:
     ]
     out += [(f"  {name}", f"{seconds:.2f}") for name, seconds in sorted(report["stage_a"]["components_s"].items(), key=lambda kv: -kv[1])]
     out += [
+        ("stage_a_vs_pytorch_kinematics (its rollouts' FK alone)", f"{report['stage_a_vs_pytorch_kinematics']:.2f}"),
         ("stage_b_seconds (4 conditions, 10 + 10 trials)", f"{report['stage_b_seconds']:.2f}"),
         ("overhead_vs_floor (40-rollout PI^BB batch / floor)", f"{report['overhead_vs_floor']:.2f}"),
         ("  batch, median [min, max] ms", f"{batch['median_s'] * 1e3:.1f} [{batch['min_s'] * 1e3:.1f}, {batch['max_s'] * 1e3:.1f}]"),
-        ("  floor: DMP + FK + chipmunk, ms", f"{report['floor_dmp']['median_s'] * 1e3:.1f} + {report['floor_fk']['median_s'] * 1e3:.1f} + {report['floor_physics_s'] * 1e3:.1f}"),
+        ("  floor: DMP + FK + slide + chipmunk, ms", f"{report['floor_dmp']['median_s'] * 1e3:.1f} + {report['floor_fk']['median_s'] * 1e3:.1f} + "
+         f"{report['floor_slide']['median_s'] * 1e3:.1f} + {report['floor_physics_s'] * 1e3:.1f}"),
         ("  sub-steps simulated (with / without contact)", f"{report['simulated_substeps']['with_contact']} / {report['simulated_substeps']['without']}"),
         ("dmp_speedup_vs_movement_primitives", "n/a" if report["dmp_speedup_vs_movement_primitives"] is None else f"{report['dmp_speedup_vs_movement_primitives']:.0f}x"),
         ("rollouts_per_second", f"{report['rollouts_per_second']:.0f}"),
@@ -380,7 +451,9 @@ def rows(report: dict) -> list[tuple[str, str]]:
     return out
 
 
-def main(quick: bool = False, json_path: str | None = None) -> int:
+def main(quick: bool = False, json_path: str | None = None, check: bool = False) -> int:
+    if check:
+        return guard(guard_ratios())
     if json_path is not None:
         target = output_target(json_path)  # a regular file or nothing yet, before minutes of measuring
         if not (target.parent if str(target.parent) else Path(".")).is_dir():

@@ -8,7 +8,7 @@
                      [--seed N] [--out FILE [--force]] [--json] [--import MODULE]
     imagery demo --out DIR
     imagery --version
-    imagery bench [--quick] [--json FILE]
+    imagery bench [--quick] [--json FILE] [--guard]
 
 Every option is checked before any work starts (sizes against
 :mod:`imagery.limits`, ``--scheduler`` by connecting, output paths by writing a
@@ -263,8 +263,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=_path, default="runs/demo", metavar="DIR", help="output folder, created if missing (default: runs/demo)")
 
     p = command("bench", "benchmark the rollout and the infant (speed targets)",
-                "Times the rollout, its floor (forward kinematics, physics), the DMP, an infant and the experiment.")
+                "Times the rollout, its floor (forward kinematics, the slide, physics), the DMP, an infant and the experiment.")
     p.add_argument("--quick", action="store_true", help="fewer repeats (under 5 minutes)")
+    p.add_argument("--guard", action="store_true",
+                   help="measure only the speed ratios CI guards (about 30 s) and exit 1 if one exceeds its committed bound (imagery.bench.GUARD_BOUNDS)")
     p.add_argument("--json", type=_path, metavar="FILE", help="also write the figures as JSON (a file name, not a folder; replaced if it exists)")
     return parser
 
@@ -504,9 +506,11 @@ def _demo(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from .bench import main as bench
 
+    if args.guard and (args.quick or args.json is not None):
+        raise ValueError("--guard measures only the guarded ratios: it takes neither --quick nor --json")
     if args.json is not None:
         _writable_file(args.json, "--json")  # before minutes of measuring
-    return bench(quick=args.quick, json_path=args.json)
+    return bench(quick=args.quick, json_path=args.json, check=args.guard)
 
 
 def _physics_environment() -> str | None:

@@ -170,6 +170,30 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     return value
 
 
+#: The release that reads every retired reading (CHANGELOG): its switches, removed after it.
+LAST_WITH_RETIRED = "0.4.0"
+#: Config fields of earlier versions that are retired, by (class, field): the value the model
+#: has now.  A config (a checkpoint's, a run's) that holds it is migrated (the field dropped);
+#: one that holds another value asked for a retired reading, which only 0.4.0 reads.
+RETIRED: dict[tuple[str, str], object] = {
+    ("TableConfig", "table_contact"): "slides",
+    ("TableConfig", "solid_table"): True,
+    ("TableConfig", "handle_contact"): True,
+}
+
+
+def _migrated(cls: type, data: dict, prefix: str, names: set[str]) -> dict:
+    """``data`` without the :data:`RETIRED` fields of ``cls`` that hold today's value; ConfigError
+    naming the version that reads it where one holds another."""
+    retired = [key for key in data if key not in names and (cls.__name__, key) in RETIRED]
+    for key in retired:
+        kept = RETIRED[cls.__name__, key]
+        if data[key] != kept or type(data[key]) is not type(kept):
+            raise ConfigError(f"{prefix}{key} = {show(data[key])} is a retired reading (now always {show(kept)}): "
+                              f"imagery {LAST_WITH_RETIRED} reads it (pip install icub-imagery=={LAST_WITH_RETIRED})")
+    return {k: v for k, v in data.items() if k not in retired}
+
+
 def from_dict(cls: type[T], data: object, where: str = "", complete: bool = False) -> T:
     """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`
     naming the dotted field.  A config may leave fields out (their defaults); a record (``complete``:
@@ -179,6 +203,7 @@ def from_dict(cls: type[T], data: object, where: str = "", complete: bool = Fals
     prefix = f"{where}." if where else ""
     if not isinstance(data, dict):
         raise ConfigError(f"{where or cls.__name__} must be a table of options, got {show(data)}")
+    data = _migrated(cls, data, prefix, names)
     unknown = sorted(set(data) - names, key=str)
     if unknown:
         name = str(unknown[0])

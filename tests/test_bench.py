@@ -10,10 +10,11 @@ def test_a_batch_never_beats_its_floor():
     subs = report["simulated_substeps"]
     assert subs["with_contact"] > 0 and subs["without"] >= 0  # the batch pushes the toy
     assert 0 < subs["control_steps_simulated"] < subs["control_steps"]  # and skips most steps
-    for part in ("floor_dmp", "floor_fk"):
+    for part in ("floor_dmp", "floor_fk", "floor_slide"):
         assert report[part]["median_s"] > 0
     assert report["floor_physics_s"] > 0
-    assert report["floor_s"] == report["floor_dmp"]["median_s"] + report["floor_fk"]["median_s"] + report["floor_physics_s"]
+    parts = report["floor_dmp"]["median_s"] + report["floor_fk"]["median_s"] + report["floor_slide"]["median_s"]
+    assert report["floor_s"] == parts + report["floor_physics_s"]
     assert report["overhead_vs_floor"] > 1.0, report
 
 
@@ -30,3 +31,13 @@ def test_the_breakdown_of_stage_a_adds_up():
     # Every component was timed, and none twice: "other" (the total less the timed components) is left over.
     assert all(seconds > 0 for seconds in parts.values()), parts
     assert torch.get_num_threads() == threads
+
+
+def test_the_guard_passes_within_its_bounds_and_fails_beyond_them(capsys):
+    """``imagery bench --guard``: the ratios measured against the committed bounds, exit 1 when one
+    exceeds its bound (here: bounds set below anything measurable)."""
+    ratios = bench.guard_ratios(repeats=2)
+    assert set(ratios) == set(bench.GUARD_BOUNDS) and all(r > 0 for r in ratios.values())
+    assert bench.guard(ratios) == 0
+    assert bench.guard(ratios, {name: 1e-6 for name in ratios}) == 1
+    assert "exceeds its bound" in capsys.readouterr().out

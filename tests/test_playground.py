@@ -62,8 +62,7 @@ def test_absurd_but_finite_weights_are_rejected(playground, skills):
 
 
 def test_trajectories_are_clamped_to_the_joint_limits(skills):
-    # Above a floorless table: these reaches would meet a solid one before the limits.
-    playground = shared_playground(TableConfig(solid_table=False))
+    playground = shared_playground()
     theta, start, _ = skills
     far = theta.clone()
     far[0, :7] = 2.5  # goal offsets beyond every limit, both ways (but within pi of them:
@@ -78,9 +77,9 @@ def test_trajectories_are_clamped_to_the_joint_limits(skills):
     assert torch.isfinite(q).all()
     assert ((q >= lower) & (q <= upper)).all()
     assert ((outcome.q_end >= lower) & (outcome.q_end <= upper)).all()
-    # and they do reach the limits (clamped, not rejected)
+    # and they are executed at the limits (clamped, not rejected) until the rake meets the table
     assert not outcome.rejected.any()
-    assert torch.isclose(outcome.q_end[0], upper, atol=1e-5).any() and torch.isclose(outcome.q_end[2], lower, atol=1e-5).any()
+    assert bool((q[0] == upper).any()) and bool((q[2] == lower).any())
 
 
 def test_a_playground_reads_goals_as_the_infants_do():
@@ -145,15 +144,12 @@ def test_seen_retrieval_reads_the_toy_off_the_situation(playground):
 #: Both goal readings. The infants' ("offset") touches the toy more often: it is where a
 #: physics world that carried state from one scene to the next showed it (each scene now
 #: starts as a new world, imagery/world/scene.py).
-#: (skill goals, table contact): both readings of a goal on the stopping table, and the default
-#: sliding table (whose arm gives way through gradient steps, TableConfig.table_contact).
-READINGS = [("absolute", "stops"), ("offset", "stops"), ("offset", "slides")]
+READINGS = ["absolute", "offset"]
 
 
-@pytest.fixture(params=READINGS, ids=["absolute", "offset", "offset-sliding"])
+@pytest.fixture(params=READINGS)
 def each_reading(request):
-    goals, contact = request.param
-    return shared_playground(TableConfig(table_contact=contact), goals=goals)
+    return shared_playground(goals=request.param)
 
 
 def test_a_sample_does_the_same_in_any_batch(each_reading):

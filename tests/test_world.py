@@ -11,6 +11,7 @@ from imagery.body import RAKE
 from imagery.config import AGES
 from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake, sweep
 from imagery.world.frames import part_distances
+from imagery.validate import ConfigError, from_dict
 
 from _geometry import bar_distance
 
@@ -124,18 +125,16 @@ def test_posture_4_interaction_brings_the_rake_behind_the_toy(table, dmp, behind
     assert float((end - torch.tensor(c.reach_centre, dtype=F64)).norm()) < c.reach_radius
 
 
-def test_the_low_handle_pushes_the_toy_only_when_it_collides(arm, dmp):
+def test_the_low_handle_pushes_the_toy(arm, dmp):
     """A lateral sweep from posture 4 that passes the head beyond the toy and ends with
-    the handle on the toy's left: colliding (docs/model.md), the low handle meets the toy and
-    carries it left; as a head-only rake it went through the toy."""
+    the handle on the toy's left: the low handle meets the toy and carries it left (docs/model.md)."""
     q4 = _posture(4)
     end = place_rake(torch.tensor([[0.49, -0.06]], dtype=F64), q4[None, None], arm, anchor=q4[None], iterations=300)[0]
     traj = dmp.rollout(q4, end, _still())[None]
-    with_handle = Table(arm, TableConfig(handle_contact=True)).rollout(traj, dmp.dt)
-    head_only = Table(arm, TableConfig(handle_contact=False)).rollout(traj, dmp.dt)
+    with_handle = Table(arm).rollout(traj, dmp.dt)
     assert float(with_handle.handle_reach[0].min()) > 0.015  # part of the handle is low all the way
-    assert not bool(head_only.touched[0])
-    torch.testing.assert_close(head_only.toy[0, -1], TOY, rtol=0, atol=1e-12)
+    bar, _ = part_distances(with_handle.rake[0].numpy(), with_handle.handle_reach[0].numpy(), with_handle.toy[0].numpy())
+    assert bool((bar > Table(arm).config.toy_radius + RAKE.head_radius).all())  # the head bar never reaches the toy: the handle pushes it
     assert bool(with_handle.touched[0])
     moved = with_handle.toy[0, -1] - TOY
     assert float(moved[1]) > 0.01 and abs(float(moved[0])) < float(moved[1])  # to the left
@@ -161,32 +160,14 @@ def pressing_pull(arm, dmp):
     return dmp.rollout(_posture(1), _pressed(Table(arm), pull=0.12), _still())
 
 
-def test_a_solid_table_stops_a_movement_that_would_go_into_it(arm, dmp):
-    """Pressing the head 10 cm into the table (the earlier reading, ``table_contact = "stops"``):
-    the arm holds where the rake meets it."""
-    solid = Table(arm, TableConfig(solid_table=True, table_contact="stops"))
-    q1 = _posture(1)
-    down = _pressed(solid)
-    assert float(solid.rake_state(down).head_height) < -0.08
-    traj = dmp.rollout(q1, down, _still())[None]
-    r = solid.rollout(traj, dmp.dt)
-    assert bool(r.met_table[0])
-    assert float(solid.rake_state(r.q[0]).lowest.min()) >= -solid.config.table_tolerance
-    assert bool((r.q[0, -1] != traj[0, -1]).any())
-    free = Table(arm, TableConfig(solid_table=False)).rollout(traj, dmp.dt)
-    assert not bool(free.met_table[0]) and float(free.head_height[0, -1]) < -0.05
-
-
 def test_a_sliding_rake_goes_on_along_the_table(arm, dmp, pressing_pull):
-    """A pull that presses the head 10 cm into the table (``table_contact = "slides"``, the
-    default): the arm gives way upwards and the rake slides on at the slide depth, never
-    beyond the tolerance, and ends nearer the body than where the stopped movement held."""
-    sliding = Table(arm, TableConfig(table_contact="slides"))
-    stopping = Table(arm, TableConfig(table_contact="stops"))
+    """A pull that presses the head 10 cm into the table: the arm gives way upwards and the rake
+    slides on at the slide depth, never beyond the tolerance, and goes on nearer the body."""
+    sliding = Table(arm)
     traj = pressing_pull[None]
-    slid, stopped = sliding.rollout(traj, dmp.dt), stopping.rollout(traj, dmp.dt)
+    slid = sliding.rollout(traj, dmp.dt)
     c = sliding.config
-    assert bool(stopped.met_table[0]) and not bool(slid.met_table[0])
+    assert not bool(slid.met_table[0])
     lowest = sliding.rake_state(slid.q[0]).lowest
     assert float(lowest.min()) >= -c.table_tolerance
     # Riding on the table at the slide depth (the soft minimum of its parts' heights; the two
@@ -196,23 +177,43 @@ def test_a_sliding_rake_goes_on_along_the_table(arm, dmp, pressing_pull):
     assert -c.slide_depth - 0.002 < height < -c.slide_depth + 0.01
     assert height <= float(lowest[-1]) < height + c.slide_softness * math.log(4)
     clamped = arm.clamp(traj[0])
-    pressed = stopping.rake_state(clamped).lowest < -c.table_tolerance
+    pressed = sliding.rake_state(clamped).lowest < -c.table_tolerance
+    first = int(pressed.int().argmax())
     torch.testing.assert_close(slid.q[0, ~pressed], clamped[~pressed], rtol=0, atol=0)  # only the pressed steps give way
-    assert float(slid.rake[0, -1, 0]) < float(stopped.rake[0, -1, 0]) - 0.04  # 4.6 cm; 5.6 at slide_softness 0
+    assert float(slid.rake[0, -1, 0]) < float(slid.rake[0, first, 0]) - 0.04  # on towards the body after it met the table
     torch.testing.assert_close(slid.rake, sliding.rake_pose(slid.q)[0], rtol=0, atol=1e-12)
 
 
 def test_the_slide_height_is_a_soft_minimum_of_the_rakes_parts(arm, pressing_pull):
     """:meth:`Table.slide_height`: at most the lowest part's height and within tau log 4 of it
-    (four parts, tau = slide_softness); at tau = 0, the lowest part's height itself."""
+    (four parts, tau = slide_softness)."""
     q = pressing_pull
-    soft, hard = Table(arm), Table(arm, TableConfig(slide_softness=0.0))
+    soft = Table(arm)
     lowest = soft.rake_state(q).lowest
     height = soft.slide_height(q)
     assert bool((height <= lowest).all())
     assert bool((height >= lowest - soft.config.slide_softness * math.log(4) - 1e-9).all())
     assert bool((height < lowest - 1e-4).any())  # softer than the minimum where parts are near
-    assert torch.equal(hard.slide_height(q), lowest)
+
+
+def test_the_slides_closed_form_gradient_is_autograds(arm, pressing_pull):
+    """The Gauss-Newton steps' height and gradient (closed form, FoldedChain.pose_row) equal what
+    autograd computes through the forward kinematics, to double rounding, on pressed and random joints."""
+    table = Table(arm)
+    q = torch.cat([pressing_pull, arm.random_configurations(200, torch.Generator().manual_seed(3))])
+    height, gradient = table._slide_gradient(q)
+    x = q.clone().requires_grad_()
+    (expected,) = torch.autograd.grad(table.slide_height(x).sum(), x)
+    torch.testing.assert_close(height, table.slide_height(q), rtol=0, atol=1e-12)
+    torch.testing.assert_close(gradient, expected, rtol=0, atol=1e-12)
+
+
+def test_a_retired_table_reading_is_refused_naming_the_release_that_reads_it():
+    with pytest.raises(ConfigError, match=r"table_contact = 'stops' is a retired reading.*imagery 0\.4\.0"):
+        from_dict(TableConfig, {"table_contact": "stops"}, "table")
+    with pytest.raises(ValueError, match="slide_softness must be positive.*imagery 0.4.0"):
+        TableConfig(slide_softness=0.0)
+    assert from_dict(TableConfig, {"solid_table": True, "handle_contact": True, "table_contact": "slides"}) == TableConfig()
 
 
 def test_rake_is_driven_kinematically_by_forward_kinematics(table, dmp, pull):
@@ -457,9 +458,8 @@ def test_no_planned_movement_moves_a_joint_faster_than_20_rad_s(shipped_movement
 
 
 def test_a_sliding_arm_never_jumps(shipped_movements):
-    """No joint of the executed arm moves more than 0.2 rad in one 10 ms step either.  With the
-    slide's earlier reading (``slide_softness = 0``, the hard minimum of the rake's parts) the
-    16-month infant's DMP 4 from posture 1 jumped 0.98 rad, and the rake sent the toy off at 54 m/s."""
+    """No joint of the executed arm moves more than 0.2 rad in one 10 ms step either (the slide's
+    soft minimum: aimed at the hard minimum of the rake's parts, the arm jumped)."""
     for age, (dmps, _, executed) in shipped_movements.items():
         jump = _largest_step(executed)
         assert float(jump.max()) <= 0.2, f"{age} months: DMP {int(dmps[jump.argmax()])} jumps {float(jump.max()):.2f} rad in one step"

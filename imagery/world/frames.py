@@ -21,12 +21,8 @@ import torch
 
 from ..body import RAKE
 from ..limits import check_floats, show
-from ..validate import choice
 
-#: What a solid table does to a movement pressing the rake into it (:attr:`TableConfig.table_contact`).
-TABLE_CONTACTS = ("slides", "stops")
-
-__all__ = ["TABLE_CONTACTS", "TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances", "with_rows"]
+__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances", "with_rows"]
 
 @dataclass(frozen=True)
 class TableConfig:
@@ -45,44 +41,21 @@ class TableConfig:
     rake_friction: float = 0.4
     #: The top of the toy above the table: a part of the rake lower than this touches it.
     contact_height: float = 0.03
-    #: The handle collides along its low stretch (docs/model.md); False: the head bar only
-    #: (the earlier reading, in which the handle passed through the toy).
-    handle_contact: bool = True
-    #: The table is solid: a movement stops where the rake would go below the surface
-    #: by more than :attr:`table_tolerance` (docs/model.md); False: no floor (earlier reading).
-    solid_table: bool = True
     #: How far (m) the rake may press into the table before the movement stops: the
     #: compliance of the infant's grip and wrist, within which the rake slides on the
-    #: surface (and touches the toy, never passes under it).  Measured on 22-month
-    #: infants, seeds 0-3: at 0.005 only 2 of 4 found a pull skill, at 0.03 all 4.
+    #: surface (and touches the toy, never passes under it).
     table_tolerance: float = 0.03
-    #: What the solid table does to a movement that would press the rake deeper than
-    #: :attr:`table_tolerance` (:data:`TABLE_CONTACTS`): "slides", the arm gives way upwards
-    #: by the smallest joint change that keeps the rake's lowest point at :attr:`slide_depth`,
-    #: and the movement goes on, the rake sliding on the table as an infant's hand goes on
-    #: pulling; or "stops" (the earlier reading), the arm holds its last configuration above
-    #: the table.  Stopped, pulls met the table in 33 of 44 cases from posture 1 and in 40 of
-    #: 56 after a sweep from posture 4, ending after a median 81 and 90 of their 200 steps, so
-    #: the pull after a sweep fell short.  Sliding, 22-month infants (seeds 100-199) own an
-    #: action-S hook in 58 of 100 instead of 28 and solve posture 4 at 0.49 / 0.48 (reactive /
-    #: planning) instead of 0.26 / 0.25 (docs/choices.md; ablation ingredient "slide").
-    table_contact: str = "slides"
-    #: Where a sliding rake is kept (m below the surface): within the tolerance, so that the
-    #: linearised steps that find the arm's give (:data:`~imagery.world.table.SLIDE_STEPS`)
-    #: seldom leave it beyond; where they do, the movement stops there as under "stops".
+    #: Where a sliding rake is kept (m below the surface): where a movement would press the rake
+    #: deeper than :attr:`table_tolerance`, the arm gives way upwards by the smallest joint change
+    #: that keeps the rake there, and the movement goes on, the rake sliding on the table as an
+    #: infant's hand goes on pulling.  Within the tolerance, so that the linearised steps that
+    #: find the arm's give (:data:`~imagery.world.table.SLIDE_STEPS`) seldom leave it beyond;
+    #: where they do, the movement stops there.
     slide_depth: float = 0.025
-    #: How softly (m) a sliding rake's lowest point is taken (:meth:`Table.slide_height`): the
+    #: How softly (m, > 0) a sliding rake's lowest point is taken (:meth:`Table.slide_height`): the
     #: arm's give follows the gradient of a soft minimum of the rake's parts' heights (the head
-    #: bar's ends, the handle at the head and at the hand), which turns smoothly from one part
-    #: to the next.  0, the earlier reading: the lowest part's height, whose gradient switches
-    #: between parts from one step to the next, so that the arm jumped up to 1 rad in a 10 ms
-    #: step and the rake launched the toy (docs/choices.md, "The slide's give is a soft
-    #: minimum").  22-month infants' skills from the four postures (700 movements): a joint
-    #: step over 0.2 rad in 50 at 0, 14 at 0.01, 15 at 0.03.  22-month infants (seeds 100-199)
-    #: at 0, 0.01 and 0.03: a retrieving pull in 94, 96 and 99, an action-S hook in 65, 54 and
-    #: 62, posture 4 solved by the hook owners (reactive) at 0.58, 0.70 and 0.70 (ablation
-    #: ingredient "soft-slide").  A rake sliding flat rides up to 0.03 log 4 - 0.025 = 1.7 cm
-    #: above the table, still lower than the toy's top.
+    #: bar's ends, the handle at the head and at the hand), which turns smoothly from one part to
+    #: the next, so the arm never jumps between parts (docs/choices.md).
     slide_softness: float = 0.03
     #: The toy is retrieved once it is within this distance of the right shoulder's
     #: point on the table (:attr:`reach_centre`): the infant can grasp it by hand.
@@ -104,7 +77,9 @@ class TableConfig:
             if not isinstance(value, tuple) or len(value) != 2:
                 raise ValueError(f"TableConfig.{name} must be two numbers (u, v), got {show(value)}")
         check_floats(self)
-        choice(self.table_contact, TABLE_CONTACTS, "TableConfig.table_contact")
+        if not self.slide_softness > 0.0:
+            raise ValueError(f"TableConfig.slide_softness must be positive, got {show(self.slide_softness)} "
+                             "(0, the hard minimum, is a retired reading: imagery 0.4.0 reads it)")
         if not 0.0 <= self.slide_depth <= self.table_tolerance:
             raise ValueError(f"TableConfig.slide_depth must be within [0, table_tolerance = {self.table_tolerance}], got {show(self.slide_depth)}")
 

@@ -39,7 +39,7 @@ def _longest_arm(reach: np.ndarray) -> np.ndarray:
 
 def substep_bounds(config: TableConfig, dt: float) -> tuple[float, int]:
     """The most a point of the rake may travel in a sub-step (m), and the fewest sub-steps of a control step of ``dt`` s."""
-    thinnest = min(RAKE.head_radius, RAKE.handle_radius) if config.handle_contact else RAKE.head_radius
+    thinnest = min(RAKE.head_radius, RAKE.handle_radius)
     return config.max_travel_fraction * thinnest, math.ceil(dt / config.max_substep - 1e-9)
 
 

@@ -19,13 +19,13 @@ Rake over the table
     filtered out of collisions: they pass over the toy.
 Solid table
     No part of the rake goes below the surface by more than the grip's compliance
-    (:attr:`TableConfig.solid_table`, :attr:`TableConfig.table_tolerance`), so pressing
-    the rake into the table never sweeps under the toy.  Where a movement would press
-    it deeper, the arm gives way upwards and the rake slides on along the table, or, the
-    earlier reading (:attr:`TableConfig.table_contact`), the movement stops there (the
-    arm holds the last configuration above it, as at a joint limit).  The arm gives way
-    along a soft minimum of the rake's parts' heights (:meth:`Table.slide_height`), whose
-    gradient turns smoothly from one part to the next.
+    (:attr:`TableConfig.table_tolerance`), so pressing the rake into the table never
+    sweeps under the toy.  Where a movement would press it deeper, the arm gives way
+    upwards and the rake slides on along the table, along a soft minimum of the rake's
+    parts' heights (:meth:`Table.slide_height`), whose gradient turns smoothly from one
+    part to the next; its gradient is computed in closed form (:meth:`Table._slide_gradient`).
+    Where the linearised steps leave it deeper still, the movement stops there (the arm
+    holds the last configuration above it, as at a joint limit).
 Threads
     A table can roll out batches in several threads at once: each thread has its own
     :class:`~imagery.world.scene.World`, made once and reused by its scenes.
@@ -54,14 +54,11 @@ from .scene import World
 __all__ = ["Table", "Rollout", "STAGES", "SLIDE_STEPS", "Timer"]
 
 #: The stages of :meth:`Table.rollout` a :attr:`Table.timer` is called around, in order: the
-#: rake's forward kinematics and its projection on the table (:meth:`Table.rake_state`), and
-#: the physics of the batch's scenes (:func:`imagery.world.stepping.simulate`).
-STAGES = ("forward kinematics", "physics")
-#: Gauss-Newton steps that find a sliding rake's arm configuration (TableConfig.table_contact):
-#: a numerical choice, not the model's.  22-month infants (seeds 100-139), slide depth 2.9 cm:
-#: an action-S hook in 19, 22 and 24 of 40 at 1, 2 and 4 steps (the steps still beyond the
-#: tolerance stop the movement); at the default 2.5 cm and 2 steps (in double precision),
-#: 26 of 40, an infant developing in about 2.5 times as long as when movements stop.
+#: rake's forward kinematics, the sliding rake's Gauss-Newton steps and their forward
+#: kinematics, and the physics of the batch's scenes (:func:`imagery.world.stepping.simulate`).
+STAGES = ("forward kinematics", "slide", "physics")
+#: Gauss-Newton steps that find a sliding rake's arm configuration: a numerical choice, not the
+#: model's (docs/choices.md); a step still beyond the tolerance after them stops the movement.
 SLIDE_STEPS = 2
 
 #: A :attr:`Table.timer`: called with the name of a stage (one of :data:`STAGES`), it gives
@@ -122,15 +119,6 @@ class Table:
         return nullcontext() if self.timer is None else self.timer(name)
 
     # -- kinematics -> planar pose -------------------------------------------------
-    def _parts(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """For joints ``q`` (..., 7): the head centre in table coordinates (..., 3), the handle's
-        table direction (..., 3, from the hand to the head), and the heights (..., 4) of the
-        rake's lowest candidates (:meth:`_part_heights`)."""
-        frame = self.arm.forward_kinematics(q, link="rake_head")
-        centre = to_table(frame[..., :3, 3], self.config)
-        handle = table_direction(frame[..., :3, 0])  # head frame x: along the handle, hand -> head
-        return centre, handle, self._part_heights(frame[..., 1, :])
-
     def _part_heights(self, row: torch.Tensor) -> torch.Tensor:
         """The heights above the table (..., 4) of the rake's lowest candidates, the head bar's two
         ends and the handle at the head and at the hand, from the chest-``y`` row (..., 4) of the
@@ -155,20 +143,23 @@ class Table:
 
     def rake_state(self, q: torch.Tensor) -> RakeState:
         """Where the rake is over the table for joints ``q`` (..., 7): pose and heights (:class:`RakeState`)."""
+        return self._state(self.arm.forward_kinematics(q, link="rake_head"))
+
+    def _state(self, frame: torch.Tensor) -> RakeState:
+        """:meth:`rake_state` from the head's poses ``frame`` (..., 4, 4) in the chest frame."""
         c = self.config
-        centre, handle, parts = self._parts(q)
+        centre = to_table(frame[..., :3, 3], c)
+        handle = table_direction(frame[..., :3, 0])  # head frame x: along the handle, hand -> head
+        parts = self._part_heights(frame[..., 1, :])
         angle = torch.atan2(handle[..., 1], handle[..., 0])
         head = torch.minimum(parts[..., 0], parts[..., 1])
         lowest = torch.minimum(head, torch.minimum(parts[..., 2], parts[..., 3]))
-        if c.handle_contact:
-            # Its stretch from the head that is lower than the toy's top: s < room / rise.
-            rise = -handle[..., 2]  # height gained per metre from the head towards the hand
-            room = c.contact_height - parts[..., 2]
-            whole = torch.where(room > 0, RAKE.handle_length, 0.0).to(room)
-            low = torch.where(rise > 0, (room / rise.clamp_min(1e-12)).clamp(0.0, RAKE.handle_length), whole)
-            reach = low * torch.hypot(handle[..., 0], handle[..., 1])
-        else:
-            reach = torch.zeros_like(head)
+        # The handle's stretch from the head that is lower than the toy's top: s < room / rise.
+        rise = -handle[..., 2]  # height gained per metre from the head towards the hand
+        room = c.contact_height - parts[..., 2]
+        whole = torch.where(room > 0, RAKE.handle_length, 0.0).to(room)
+        low = torch.where(rise > 0, (room / rise.clamp_min(1e-12)).clamp(0.0, RAKE.handle_length), whole)
+        reach = low * torch.hypot(handle[..., 0], handle[..., 1])
         return RakeState(torch.cat([centre[..., :2], angle[..., None]], dim=-1), head, reach, lowest)
 
     def slide_height(self, q: torch.Tensor) -> torch.Tensor:
@@ -176,11 +167,9 @@ class Table:
         surface, for joints ``q`` (..., 7): the soft minimum of the rake's parts' heights
         :math:`h_i`, :math:`-\tau \log \sum_i e^{-h_i/\tau}` with :math:`\tau` =
         :attr:`TableConfig.slide_softness`, at most the lowest part's height and within
-        :math:`\tau \log 4` of it; at :math:`\tau = 0`, the lowest part's height itself."""
-        tau = self.config.slide_softness
-        if tau == 0.0:
-            return self.rake_state(q).lowest
-        return -tau * torch.logsumexp(-self._parts(q)[2] / tau, dim=-1)
+        :math:`\tau \log 4` of it."""
+        parts = self._part_heights(self.arm.forward_kinematics(q, link="rake_head")[..., 1, :])
+        return -self.config.slide_softness * torch.logsumexp(-parts / self.config.slide_softness, dim=-1)
 
     def _slide_gradient(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`slide_height` (N,) of joints ``q`` (N, 7) and its gradient (N, 7), in closed form:
@@ -191,15 +180,10 @@ class Table:
         parts = self._part_heights(row.T).T  # (4, N): the batch last, as the chain computes it
         tau = self.config.slide_softness
         lowest = parts.amin(dim=0)
-        if tau == 0.0:
-            height = lowest
-            weights = (parts == lowest).to(parts)
-            weights = weights / weights.sum(dim=0)
-        else:
-            shares = torch.exp((lowest - parts) / tau)
-            total = shares.sum(dim=0)
-            height = lowest - tau * torch.log(total)
-            weights = shares / total
+        shares = torch.exp((lowest - parts) / tau)
+        total = shares.sum(dim=0)
+        height = lowest - tau * torch.log(total)
+        weights = shares / total
         return height, vjp(self._part_heights_transposed(weights.T).T).T
 
     def rake_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -220,15 +204,15 @@ class Table:
             world = self._local.world = World(self.config)
         return world
 
-    def _slid(self, q: torch.Tensor, state: RakeState) -> tuple[torch.Tensor, RakeState]:
-        """``q`` (B, T, 7) where the rake slides on the table (:attr:`TableConfig.table_contact`),
-        and its state: each step that would press the rake beyond the tolerance is moved by
+    def _slid(self, q: torch.Tensor, frame: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q`` (B, T, 7) where the rake slides on the table, and the head's poses ``frame``
+        (B, T, 4, 4) there: each step that would press the rake beyond the tolerance is moved by
         :data:`SLIDE_STEPS` Gauss-Newton steps along the gradient of :meth:`slide_height`
         (the least joint change, to first order) to :attr:`TableConfig.slide_depth`."""
         c = self.config
-        below = state.lowest < -c.table_tolerance
+        below = self._part_heights(frame[..., 1, :]).amin(dim=-1) < -c.table_tolerance
         if not bool(below.any()):
-            return q, state
+            return q, frame
         # In double precision: rounding back to the trajectory's precision hides how the
         # arithmetic's last bits may depend on the batch (a sample slides the same in any
         # batch, tests/test_playground.py).
@@ -237,9 +221,10 @@ class Table:
             height, gradient = self._slide_gradient(pressed)
             lift = (-c.slide_depth - height).clamp_min(0.0)
             pressed = self.arm.clamp(pressed + (lift / gradient.pow(2).sum(-1).clamp_min(1e-12))[:, None] * gradient)
-        q = q.clone()
+        q, frame = q.clone(), frame.clone()
         q[below] = pressed.to(q.dtype)
-        return q, state.with_rows(below, self.rake_state(q[below]))  # the other steps' state is unchanged
+        frame[below] = self.arm.forward_kinematics(q[below], link="rake_head")  # the other steps' poses are unchanged
+        return q, frame
 
     def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
@@ -257,20 +242,19 @@ class Table:
         q = self.arm.clamp(q)
         n, steps = q.shape[0], q.shape[1]
         with self._stage("forward kinematics"):
-            state = self.rake_state(q)
-        if c.solid_table:
-            if c.table_contact == "slides":
-                q, state = self._slid(q, state)
-            # The movement stops at the last step before the rake goes into the table.
-            below = state.lowest < -c.table_tolerance
-            first = torch.where(below.any(dim=1), below.int().argmax(dim=1), steps)
-            time = torch.arange(steps)
-            index = torch.where(time >= first[:, None], (first - 1).clamp(min=0)[:, None], time)
-            q = q.gather(1, index[..., None].expand(-1, -1, 7))
-            state = state.at(index)
-            met_table = first < steps
-        else:
-            met_table = torch.zeros(n, dtype=torch.bool)
+            frame = self.arm.forward_kinematics(q, link="rake_head")
+        with self._stage("slide"):
+            q, frame = self._slid(q, frame)
+        state = self._state(frame)
+        # The movement stops at the last step before the rake goes into the table: where the
+        # slide's linearised steps left it beyond the tolerance.
+        below = state.lowest < -c.table_tolerance
+        first = torch.where(below.any(dim=1), below.int().argmax(dim=1), steps)
+        time = torch.arange(steps)
+        index = torch.where(time >= first[:, None], (first - 1).clamp(min=0)[:, None], time)
+        q = q.gather(1, index[..., None].expand(-1, -1, 7))
+        state = state.at(index)
+        met_table = first < steps
         return self._simulated(q, state.pose, state.head_height, state.handle_reach, met_table, dt, toy_start)
 
     def held(self, rollout: Rollout, rows: torch.Tensor, step: torch.Tensor, dt: float, toy_start: torch.Tensor) -> Rollout:
