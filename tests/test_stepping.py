@@ -224,15 +224,12 @@ def test_a_movement_does_not_depend_on_what_was_simulated_before(play, backend):
             _same_outcome(r, b, alone[j], f"movement {j} in a thread")
 
 
-def test_an_exception_in_a_collision_callback_is_raised_by_the_rollout(play, backend, monkeypatch, capfd):
-    """The contacts are counted by Python callbacks inside chipmunk's step (which the compiled
-    loop runs without the GIL; cffi takes it for them).  cffi would print what one raises and
-    go on; instead the scene stops and the rollout raises it (a KeyboardInterrupt here, as Ctrl+C
-    or a signal handler would raise it there), on both stepping.  The table then rolls out as new."""
-    pg, q, toy = play
+def _failing_begin(monkeypatch) -> tuple[KeyboardInterrupt, list]:
+    """The world's begin callback made to raise a KeyboardInterrupt once (as Ctrl+C or a signal
+    handler would raise it there)."""
     interrupt = KeyboardInterrupt("while the rake pushed the toy")
     count = scene.World._begin.__wrapped__
-    failures = []
+    failures: list = []
 
     def failing_once(world, *args):
         count(world, *args)
@@ -241,6 +238,16 @@ def test_an_exception_in_a_collision_callback_is_raised_by_the_rollout(play, bac
             raise interrupt
 
     monkeypatch.setattr(scene.World, "_begin", scene._guarded(failing_once))
+    return interrupt, failures
+
+
+def test_an_exception_in_a_collision_callback_is_raised_by_the_rollout(play, monkeypatch, capfd):
+    """The reference loop counts the contacts by Python callbacks inside chipmunk's step.  cffi
+    would print what one raises and go on; instead the scene stops and the rollout raises it.
+    The table then rolls out as new."""
+    monkeypatch.setattr(stepping, "_LOOP", None)
+    pg, q, toy = play
+    interrupt, failures = _failing_begin(monkeypatch)
     table = Table(pg.arm, pg.table.config)
     with pytest.raises(KeyboardInterrupt) as raised:
         table.rollout(q, pg.dmp.dt, toy_start=toy)
@@ -253,6 +260,26 @@ def test_an_exception_in_a_collision_callback_is_raised_by_the_rollout(play, bac
     assert bool(expected.touched.any())
     for name in ("toy", "contact", "substeps"):
         assert torch.equal(getattr(again, name), getattr(expected, name)), name
+
+
+def test_the_compiled_loop_counts_contacts_itself_and_gives_the_callbacks_back(play, monkeypatch):
+    """The compiled loop counts the contacts with C functions in the handler's place (the Python
+    callbacks cost more than the physics): a failing Python callback is never called by it, and
+    the same world's reference loop after it calls it again."""
+    if not stepping.COMPILED:
+        pytest.skip("the compiled physics was not built or IMAGERY_PHYSICS=reference")
+    pg, q, toy = play
+    expected = Table(pg.arm, pg.table.config).rollout(q, pg.dmp.dt, toy_start=toy)
+    interrupt, failures = _failing_begin(monkeypatch)
+    table = Table(pg.arm, pg.table.config)
+    compiled = table.rollout(q, pg.dmp.dt, toy_start=toy)
+    assert failures == [] and bool(compiled.touched.any())
+    for name in ("toy", "contact", "substeps"):
+        assert torch.equal(getattr(compiled, name), getattr(expected, name)), name
+    monkeypatch.setattr(stepping, "_LOOP", None)
+    with pytest.raises(KeyboardInterrupt):
+        table.rollout(q, pg.dmp.dt, toy_start=toy)
+    assert failures == [interrupt]
 
 
 def _in_space(world) -> list[bool]:
@@ -300,7 +327,7 @@ def test_bad_arguments_are_refused(exploration):
         stepping._stepping.simulate(*good.values())
     with pytest.raises(TypeError, match="'dt'"):  # a misspelt name
         stepping._stepping.simulate(**{k: v for k, v in good.items() if k != "dt"}, time_step=good["dt"])
-    with pytest.raises(TypeError, match="at most 25 keyword arguments"):
+    with pytest.raises(TypeError, match="at most 26 keyword arguments"):
         call(speed=1.0)  # no such argument
     with pytest.raises(TypeError, match="simulated_out"):
         stepping._stepping.simulate(**{k: v for k, v in good.items() if k != "simulated_out"})
@@ -313,6 +340,8 @@ def test_bad_arguments_are_refused(exploration):
         call(toy0=good["pose"], pose=good["toy0"])
     with pytest.raises(ValueError, match="swapped"):
         call(collides=good["passes_over"], passes_over=good["collides"])
+    with pytest.raises(ValueError, match="collision_types"):
+        call(collision_types=(-1, 2))
     with pytest.raises(TypeError):
         call(dt=good["by_time"], by_time=good["dt"])  # a float where an int is expected
     # Other bad values.

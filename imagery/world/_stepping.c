@@ -16,9 +16,10 @@
  * Built with -ffp-contract=off: a fused multiply-add rounds differently from the separate
  * products and sums of Python and numpy.
  *
- * Collision callbacks: chipmunk calls pymunk's (cffi's) while this loop runs without the GIL;
- * cffi takes the GIL for them.  scene.World's callbacks catch what they raise and set
- * contacts[2]; this loop then stops after that control step, and the rollout raises it.
+ * Collision callbacks: while this loop runs, the rake-toy handler's begin and separate are
+ * its own C functions, which count the contacts in the world's array as scene.World's Python
+ * callbacks do (those are pymunk's, and cost more than the physics: cffi takes the GIL for
+ * each); the handler's functions and data are given back when the batch ends.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -49,6 +50,14 @@ typedef void *(*body_init_f)(void *, double, double);
 typedef void (*set_type_f)(void *, cpBodyType);
 typedef void *(*get_data_f)(void *);
 typedef void (*set_data_f)(void *, void *);
+typedef void (*collision_f)(void *, void *, void *);
+/* chipmunk's collision handler (the part of it this loop sets; checked against pymunk's cffi). */
+typedef struct {
+    uintptr_t type_a, type_b;
+    collision_f begin, pre_solve, post_solve, separate;
+    void *user_data;
+} cpCollisionHandler;
+typedef cpCollisionHandler *(*add_handler_f)(void *, uintptr_t, uintptr_t);
 
 /* The chipmunk functions and objects of one thread's world (scene.World), in the order
  * of FUNCTIONS and OBJECTS below, which stepping._loop_arguments reads to give their addresses. */
@@ -58,7 +67,7 @@ static const char *FUNCTIONS[] = {
     "cpSpaceAddBody", "cpSpaceAddShape", "cpSpaceAddConstraint", "cpSpaceRemoveBody", "cpSpaceRemoveShape",
     "cpSpaceRemoveConstraint", "cpSpaceSetShapeIDCounter", "cpPivotJointAlloc", "cpPivotJointInit", "cpGearJointAlloc",
     "cpGearJointInit", "cpConstraintSetMaxBias", "cpConstraintSetMaxForce", "cpConstraintFree", "cpBodyInit", "cpBodySetType",
-    "cpBodyGetUserData", "cpBodySetUserData", "cpSpaceSetCurrentTimeStep",
+    "cpBodyGetUserData", "cpBodySetUserData", "cpSpaceSetCurrentTimeStep", "cpSpaceAddCollisionHandler",
 };
 /* Their C types as cffi names them: stepping._compiled_loop checks them against pymunk's. */
 static const char *SIGNATURES[] = {
@@ -74,6 +83,7 @@ static const char *SIGNATURES[] = {
     "void(*)(struct cpConstraint *, double)", "void(*)(struct cpConstraint *, double)", "void(*)(struct cpConstraint *)",
     "struct cpBody *(*)(struct cpBody *, double, double)", "void(*)(struct cpBody *, enum cpBodyType)", "void *(*)(struct cpBody *)",
     "void(*)(struct cpBody *, void *)", "void(*)(struct cpSpace *, double)",
+    "struct cpCollisionHandler *(*)(struct cpSpace *, uintptr_t, uintptr_t)",
 };
 static const char *OBJECTS[] = {"space", "table", "toy", "disc", "rake", "head", "handle"};
 #define N_FUNCTIONS ((int)(sizeof(FUNCTIONS) / sizeof(FUNCTIONS[0])))
@@ -105,14 +115,30 @@ typedef struct {
     get_data_f get_user_data;
     set_data_f set_user_data;
     set_double_f set_time_step;
+    add_handler_f add_handler;
     void *space, *table, *toy, *disc, *rake, *head, *handle;
     cpShapeFilter collides, passes_over;
     double slide_force, spin_force; /* the toy's friction joints' bounded forces */
     double toy_mass, toy_moment;
-    /* [open rake-toy contacts, a contact began, a callback failed], kept by the callbacks */
+    /* [open rake-toy contacts, a contact began, a callback failed], kept by the callbacks
+     * (count_begin and count_separate here; scene.World's in the reference) */
     volatile int64_t *contacts;
     void *slide, *spin; /* the current scene's friction joints, made here; NULL: none */
 } World;
+
+/* The rake-toy handler's begin and separate while this loop runs: what scene.World's do. */
+static void count_begin(void *arbiter, void *space, void *data) {
+    (void)arbiter, (void)space;
+    volatile int64_t *contacts = data;
+    contacts[0] += 1;
+    contacts[1] = 1;
+}
+
+static void count_separate(void *arbiter, void *space, void *data) {
+    (void)arbiter, (void)space;
+    volatile int64_t *contacts = data;
+    contacts[0] -= 1;
+}
 
 /* Take the current scene out of the space and free its joints: the space is empty. */
 static void clear(World *w) {
@@ -410,13 +436,14 @@ static int to_addresses(PyObject *addresses, void **slots) {
 }
 
 PyDoc_STRVAR(simulate_doc,
-             "simulate(*, addresses, collides, passes_over, contacts, slide_force, spin_force, toy_mass, toy_moment,\n"
+             "simulate(*, addresses, collision_types, collides, passes_over, contacts, slide_force, spin_force, toy_mass, toy_moment,\n"
              "         half_width, toy_radius, head_radius, handle_radius, slack, travel_unit, by_time, dt,\n"
              "         toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out)\n\n"
              "The physics of a batch of B scenes of T time points (stepping.simulate_reference); keyword\n"
              "arguments only.  addresses: a dict of the addresses of FUNCTIONS in pymunk's cffi layer and of\n"
              "the world's OBJECTS, by name; its space must be empty (scene.World.clear) and is empty again\n"
-             "on return.  collides, passes_over: shape filters as (group, categories, mask), the second\n"
+             "on return.  collision_types: the toy's and the rake's (their handler counts the contacts\n"
+             "here, and is given its own functions back on return).  collides, passes_over: shape filters as (group, categories, mask), the second\n"
              "with no mask; contacts: the world's int64 [open contacts, a contact began, a callback failed];\n"
              "slide_force, spin_force: the toy's friction joints' maximum force and torque; toy_mass,\n"
              "toy_moment: its body's; half_width (of the head bar), toy_radius, head_radius, handle_radius,\n"
@@ -429,17 +456,18 @@ PyDoc_STRVAR(simulate_doc,
 
 static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject *kwargs) {
     static char *keywords[] = {
-        "addresses", "collides", "passes_over", "contacts", "slide_force", "spin_force", "toy_mass", "toy_moment",
+        "addresses", "collision_types", "collides", "passes_over", "contacts", "slide_force", "spin_force", "toy_mass", "toy_moment",
         "half_width", "toy_radius", "head_radius", "handle_radius", "slack", "travel_unit", "by_time", "dt",
         "toy0", "pose", "low", "reach", "cos", "sin", "toy_out", "contact_out", "simulated_out", NULL,
     };
     PyObject *addresses, *collides, *passes_over, *contacts_obj, *arrays[N_ARRAYS];
     World w;
     Geometry g;
+    Py_ssize_t toy_type, rake_type;
     long long by_time;
     double dt;
     if (PyTuple_GET_SIZE(args) != 0) return PyErr_Format(PyExc_TypeError, "simulate takes keyword arguments only (got %zd positional)", PyTuple_GET_SIZE(args));
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOddddddddddLdOOOOOOOOO:simulate", keywords, &addresses, &collides, &passes_over,
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O(nn)OOOddddddddddLdOOOOOOOOO:simulate", keywords, &addresses, &toy_type, &rake_type, &collides, &passes_over,
                                      &contacts_obj, &w.slide_force, &w.spin_force, &w.toy_mass, &w.toy_moment, &g.half_width,
                                      &g.toy_radius, &g.head_radius, &g.handle_radius, &g.slack, &g.travel_unit, &by_time, &dt,
                                      &arrays[0], &arrays[1], &arrays[2], &arrays[3], &arrays[4], &arrays[5], &arrays[6], &arrays[7],
@@ -488,7 +516,8 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     w.get_user_data = (get_data_f)slots[i++];
     w.set_user_data = (set_data_f)slots[i++];
     w.set_time_step = (set_double_f)slots[i++];
-    _Static_assert(N_FUNCTIONS == 29, "a slot per function, in the order of FUNCTIONS");
+    w.add_handler = (add_handler_f)slots[i++];
+    _Static_assert(N_FUNCTIONS == 30, "a slot per function, in the order of FUNCTIONS");
     w.space = slots[i++];
     w.table = slots[i++];
     w.toy = slots[i++];
@@ -525,6 +554,15 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     have_contacts = 1;
     w.contacts = contacts.buf;
     const double *toy0 = views[0].buf;
+    if (toy_type < 0 || rake_type < 0) {
+        PyErr_SetString(PyExc_ValueError, "collision_types must be two non-negative integers");
+        goto done;
+    }
+    cpCollisionHandler *handler = w.add_handler(w.space, (uintptr_t)toy_type, (uintptr_t)rake_type);
+    cpCollisionHandler given = *handler;
+    handler->begin = count_begin;
+    handler->separate = count_separate;
+    handler->user_data = (void *)w.contacts;
     /* Without the GIL: another thread may run meanwhile (each thread has its own world,
      * scene.World); pymunk's collision callbacks take the GIL themselves, as they do
      * when its cffi layer calls chipmunk (cffi releases the GIL around a C call). */
@@ -551,6 +589,9 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     }
     clear(&w);
     Py_END_ALLOW_THREADS
+    handler->begin = given.begin;
+    handler->separate = given.separate;
+    handler->user_data = given.user_data;
     if (failed) {
         PyErr_SetString(PyExc_MemoryError, "chipmunk could not allocate a scene's friction joints");
         goto done;
@@ -564,10 +605,13 @@ done:
 
 /* The sizes and offsets the struct declarations above give: checked against pymunk's cffi. */
 static PyObject *py_layout(PyObject *Py_UNUSED(self), PyObject *Py_UNUSED(unused)) {
-    return Py_BuildValue("{s:n,s:n,s:n,s:n,s:n,s:i,s:i}", "cpVect", (Py_ssize_t)sizeof(cpVect), "cpShapeFilter", (Py_ssize_t)sizeof(cpShapeFilter),
+    return Py_BuildValue("{s:n,s:n,s:n,s:n,s:n,s:i,s:i,s:n,s:n,s:n}", "cpVect", (Py_ssize_t)sizeof(cpVect), "cpShapeFilter", (Py_ssize_t)sizeof(cpShapeFilter),
                          "cpShapeFilter.categories", (Py_ssize_t)offsetof(cpShapeFilter, categories), "cpShapeFilter.mask",
                          (Py_ssize_t)offsetof(cpShapeFilter, mask), "cpBodyType", (Py_ssize_t)sizeof(cpBodyType), "CP_BODY_TYPE_DYNAMIC",
-                         (int)CP_BODY_TYPE_DYNAMIC, "CP_BODY_TYPE_KINEMATIC", (int)CP_BODY_TYPE_KINEMATIC);
+                         (int)CP_BODY_TYPE_DYNAMIC, "CP_BODY_TYPE_KINEMATIC", (int)CP_BODY_TYPE_KINEMATIC,
+                         "cpCollisionHandler.beginFunc", (Py_ssize_t)offsetof(cpCollisionHandler, begin),
+                         "cpCollisionHandler.separateFunc", (Py_ssize_t)offsetof(cpCollisionHandler, separate),
+                         "cpCollisionHandler.userData", (Py_ssize_t)offsetof(cpCollisionHandler, user_data));
 }
 
 static PyObject *names(const char **list, Py_ssize_t n) {

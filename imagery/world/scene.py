@@ -14,10 +14,11 @@ A new world per scene
     most scenes' physics.
 Collision callbacks
     The rake-toy contacts are counted by two Python callbacks (pymunk's, called by
-    chipmunk during a step; the compiled loop lets go of the GIL and cffi takes it
-    again for them).  cffi would print an exception raised in one and carry on, so
-    they catch it (a KeyboardInterrupt, a signal handler's exception): the scene
-    stops after that control step, and the rollout raises it (:meth:`World.failed`).
+    chipmunk during a step of the reference loop; the compiled loop counts them with C
+    functions of its own in their place, given back when its batch ends).  cffi would
+    print an exception raised in one and carry on, so they catch it (a KeyboardInterrupt,
+    a signal handler's exception): the scene stops after that control step, and the
+    rollout raises it (:meth:`World.failed`).
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ import pymunk._chipmunk_cffi as _chipmunk
 from ..body import RAKE
 from .frames import TableConfig
 
-__all__ = ["World", "COLLIDES", "PASSES_OVER"]
+__all__ = ["World", "COLLIDES", "COLLISION_TYPES", "PASSES_OVER"]
 
 _TOY, _RAKE = 1, 2  # pymunk collision types
+#: The toy's and the rake's collision types, whose handler counts their contacts.
+COLLISION_TYPES = (_TOY, _RAKE)
 #: The rake's shape filters: a part that collides with the toy, and a part raised above it.
 COLLIDES, PASSES_OVER = pymunk.ShapeFilter(), pymunk.ShapeFilter(mask=0)
 _GRAVITY = 9.81

@@ -33,7 +33,7 @@ import pymunk._chipmunk_cffi as _chipmunk
 from ..body import RAKE
 from ..environment import NOT_BUILT, physics_choice
 from .frames import TableConfig
-from .scene import COLLIDES, PASSES_OVER, World
+from .scene import COLLIDES, COLLISION_TYPES, PASSES_OVER, World
 from .sweep import CONTACT_SLACK, near, near_steps, substep_bounds, substeps, touch_margins, touches
 
 try:
@@ -73,6 +73,7 @@ def _compiled_loop() -> ModuleType | None:
             "cpBodyType": ffi.sizeof("cpBodyType"),
             "CP_BODY_TYPE_DYNAMIC": lib.CP_BODY_TYPE_DYNAMIC,
             "CP_BODY_TYPE_KINEMATIC": lib.CP_BODY_TYPE_KINEMATIC,
+            **{f"cpCollisionHandler.{f}": ffi.offsetof("cpCollisionHandler", f) for f in ("beginFunc", "separateFunc", "userData")},
         }
         signatures = tuple(ffi.typeof(getattr(lib, name, None) or ffi.NULL).cname for name in _stepping.FUNCTIONS)
         if _stepping.layout() == expected and signatures == _stepping.SIGNATURES:
@@ -152,7 +153,7 @@ def _loop_arguments(world: World) -> dict[str, Any]:
     assert _LOOP is not None
     objects = {name: int(_chipmunk.ffi.cast("uintptr_t", world.objects[name])) for name in _LOOP.OBJECTS}
     return {
-        "addresses": _FUNCTIONS | objects,
+        "addresses": _FUNCTIONS | objects, "collision_types": COLLISION_TYPES,
         "collides": tuple(COLLIDES), "passes_over": tuple(PASSES_OVER), "contacts": world.contacts,
         "slide_force": world.friction_forces[0], "spin_force": world.friction_forces[1],
         "toy_mass": world.toy_inertia[0], "toy_moment": world.toy_inertia[1],
