@@ -1,13 +1,14 @@
-"""Which ingredient makes the onset: the model with each change of docs/model.md switched on and off.
+"""What each departure from the seed does: the model with each kept choice switched back, and its alternatives.
 
-Each :data:`INGREDIENTS` entry is one config switch that separates the earlier
-reading of the model from the current one (docs/model.md's sections on the study of the
-model).  :func:`variants` gives the rows of the ablation: the earlier readings,
-each change alone on top of them, all together (the defaults), all but one, and
-the seed's absolute goals as an alternative reading.  Each row is a small
-experiment (:func:`ablation_config`: simulation 1 at 14, 18 and 22 months,
-simulation 2 at 0 and 10 training trials) run with :func:`imagery.experiment.run`;
-:func:`table` reads their summaries into one Markdown table.
+Each :data:`INGREDIENTS` entry is one config switch where the model departs from the seed's
+own reading (docs/choices.md, "Choices that stay switches"), with the seed's reading as an
+infant-config override; each :data:`ALTERNATIVES` entry is another reading a researcher may
+prefer where the seed is silent.  :func:`variants` gives the rows of the ablation: every
+choice as the model makes it (the defaults), all but one ingredient, and each alternative.
+The earlier readings that were defects, no-ops or superseded are retired (reproduced by
+imagery 0.4.0, docs/choices.md).  Each row is a small experiment (:func:`ablation_config`:
+simulation 1 at 14, 18 and 22 months, simulation 2 at 0 and 10 training trials) run with
+:func:`imagery.experiment.run`; :func:`table` reads their summaries into one Markdown table.
 
     imagery ablation --out runs/ablation [--infants 12] [--workers 2]
 """
@@ -28,37 +29,14 @@ if TYPE_CHECKING:
 
 __all__ = ["INGREDIENTS", "ALTERNATIVES", "variants", "ablation_config", "run", "table"]
 
-#: name -> (what the change is, the earlier reading as an infant-config override).
+#: name -> (the model's departure from the seed, the seed's reading as an infant-config override).
 INGREDIENTS: dict[str, tuple[str, dict]] = {
-    "handle": ("the handle collides where it is lower than the toy", {"table": {"handle_contact": False}}),
-    "floor": ("the table is solid (3 cm of compliance)", {"table": {"solid_table": False}}),
-    "quasi-static": ("quasi-static pushing (table friction 3)", {"table": {"table_friction": 0.6}}),
-    "pull-first": ("pull always enabled, interaction detectors mature", {"detectors": "random"}),
-    "extra-dmps": ("HIP-gated extra DMPs, guarded", {"development": {"extra_dmps": False}}),
     "c3-all": ("C3 learns every competence rollout", {"development": {"c3_learns": "successes"}}),
-    "reach": ("toy one pull event out of reach (0.39 m)", {"table": {"reach_radius": 0.32}}),
-    "familiarity": ("C3 trusts only close likeness (0.3)", {"sequencing": {"familiarity": 0.6}}),
     "keep-best": ("PI^BB keeps the best-tested mean", {"development": {"keep_best": False}}),
-    "extra-pulls": ("the guard judges tool-far postures only; pulls relearnt", {"development": {"extra_pulls": False}}),
-    "guard-all": ("the guard applies to every skill", {"development": {"guard_every_skill": False}}),
     "c2-outcomes": ("C2 learns every competence outcome", {"development": {"c2_learns": "successes"}}),
-    "camera-bound": ("believed retrieved only beyond the camera's 2.2 cm error", {"camera": {"localisation_error": 0.0}}),
     "redrawn": ("exploration varies a freshly drawn DMP each batch", {"development": {"exploration_dmp": "kept"}}),
-    "play-on": ("play goes on while an event is unknown somewhere", {"development": {"play_until": "acquired"}}),
-    "forget": ("a discarded skill's learning is undone in C1-C3", {"development": {"forget_discarded": False}}),
-    "stop": ("a movement stops once it has caused an interaction event", {"movement_stops": "never"}),
-    "c3-practice": ("stage B's practice teaches C3; the planning child acts where it cannot imagine", {"sequencing": {"imagery_from_practice": False}}),
-    "in-hand": ("a real move is rewarded when the toy is within reach, not when it looks so", {"sequencing": {"real_reward": "seen"}}),
-    "reserve": ("extra DMPs leave a DMP for each event not yet acquired", {"development": {"reserve_for_new": False}}),
-    "unreached": ("a skill that never reaches its goal is discarded, a new event's too", {"development": {"discard_unreached": False}}),
-    "slide": ("the rake slides on where a movement presses it into the table", {"table": {"table_contact": "stops"}}),
-    "c2-fitted": ("C2 holds exactly the best of a goal's skills at each posture", {"development": {"c2_consolidation": "rounds"}}),
-    "soft-slide": ("a sliding arm gives way along a soft minimum of the rake's parts", {"table": {"slide_softness": 0.0}}),
-    "tau": ("a movement's spring-damper timed to span its 2 s", {"temporal_scaling": "none"}),
-    "imagined-located": ("an imagined move rewarded by the toy's located centre, not the camera's certainty",
-                         {"sequencing": {"imagined_reward": "seen"}}),
 }
-#: Alternative readings compared against the defaults (not part of the earlier model).
+#: Alternative readings compared against the defaults.
 ALTERNATIVES: dict[str, tuple[str, dict]] = {
     "absolute-goals": ("the seed's absolute joint goals", {"skill_goals": "absolute"}),
     "temperature-0.3": ("a softmax temperature of 0.3 (default 0.1)", {"sequencing": {"temperature": 0.3}}),
@@ -81,11 +59,7 @@ def _merge(*overrides: dict) -> dict:
 
 def variants() -> dict[str, tuple[str, dict]]:
     """Row name -> (description, infant-config override), in the table's order."""
-    earlier = {name: o for name, (_, o) in INGREDIENTS.items()}
-    rows = {"earlier": ("all earlier readings", _merge(*earlier.values()))}
-    for name, (what, _) in INGREDIENTS.items():
-        rows[f"earlier+{name}"] = (f"earlier + {what}", _merge(*(o for n, o in earlier.items() if n != name)))
-    rows["all"] = ("every change (the defaults)", {})
+    rows: dict[str, tuple[str, dict]] = {"all": ("every choice as the model makes it (the defaults)", {})}
     for name, (what, override) in INGREDIENTS.items():
         rows[f"all-{name}"] = (f"all but: {what}", override)
     for name, (what, override) in ALTERNATIVES.items():
@@ -135,7 +109,7 @@ def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = Fal
 
 
 def _folder(name: str) -> str:
-    """A row's run folder: "earlier+handle" -> "earlier-with-handle"."""
+    """A row's run folder: "all+replay" -> "all-with-replay"."""
     return name.replace("+", "-with-")
 
 

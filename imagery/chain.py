@@ -112,8 +112,7 @@ def why(infant: Infant, can: dict | None = None, trials: int | None = None, test
     judged on copies: trained for ``trials`` (default: the experiment's
     ``im_training_trials``) as a reactive child on posture 4, then tested ``tests`` times
     (default: the experiment's ``tests``); and trained as long as a planning child, whose
-    practice may teach C3 (:attr:`~imagery.sequencing.SequencingConfig.imagery_from_practice`),
-    then asked what it imagines.
+    practice teaches C3, then asked what it imagines.
     """
     can = abilities(infant) if can is None else can
     owns = stages(can)

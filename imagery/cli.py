@@ -222,7 +222,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--infants", type=_int(1), default=12, metavar="N", help="infants per condition (default 12)")
     p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores)")
     p.add_argument("--resume", action="store_true", help="keep the rows and infants already finished in DIR")
-    p.add_argument("--rows", nargs="+", metavar="ROW", help="only these rows (earlier, earlier+handle, ..., all, all-handle, ..., all+absolute-goals; default: every row)")
+    p.add_argument("--rows", nargs="+", metavar="ROW", help="only these rows (all, all-c3-all, ..., all+absolute-goals, ...; default: every row)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = command("infant", "develop one infant (stage A) and save it",

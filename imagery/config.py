@@ -22,15 +22,13 @@ from .events import EventConfig
 from .limits import MAX_TD_STEP, ConfigError
 from .playground import DEFAULT_MOVEMENT_STOPS, DEFAULT_SKILL_GOALS, DEFAULT_TEMPORAL_SCALING, MOVEMENT_STOPS, SKILL_GOALS, TEMPORAL_SCALINGS
 from .sequencing import SequencingConfig
-from .validate import choice, from_dict
+from .validate import check_choices, choice, choice_field, from_dict
 from .vision import CameraConfig
 from .world import TableConfig
 
 __all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError", "AGES", "check_age", "from_dict", "to_dict"]
 
 AGES = {14: 2, 16: 3, 18: 4, 20: 5, 22: 6}  # months -> number of IM detectors (docs/model.md)
-DETECTOR_CHOICES = ("pull-first", "random")
-DETECTOR_ORDERS = ("drawn", "fixed")
 
 
 def check_age(age_months: object) -> int:
@@ -42,15 +40,13 @@ def check_age(age_months: object) -> int:
 class InfantConfig:
     """Everything an infant is made of, saved in its checkpoint."""
 
-    #: Which IM detectors an age enables: "pull-first" (docs/model.md: pull develops first,
-    #: so it is always enabled, plus a random subset of the 5 interaction detectors) or
-    #: "random" (a random subset of all 6, the earlier reading).
-    detectors: str = "pull-first"
     #: The order in which the detectors mature (an age has the first 2..6 of it;
     #: :meth:`~imagery.infant.Infant.mature` enables the next ones): "drawn" once per infant
-    #: from its seed (the seed says nothing of an order; infants differ), or "fixed", the
-    #: order of :data:`imagery.events.EVENTS` for every infant (a species-typical order).
-    detector_order: str = "drawn"
+    #: from its seed, pull first (the seed: pulling develops before the interaction actions)
+    #: and the other five in a random order (the seed says nothing of their order; infants
+    #: differ), or "fixed", the order of :data:`imagery.events.EVENTS` for every infant (a
+    #: species-typical order).
+    detector_order: str = choice_field("drawn", ("drawn", "fixed"))
     #: Longitudinal design, IM maturation: whether what stage B taught C4 at one age is
     #: kept at the next.  False (default): every age is trained afresh for
     #: ``im_training_trials``, as in the cross-sectional design, so that under IM maturation
@@ -60,10 +56,8 @@ class InfantConfig:
     #: How a skill's 7 goal parameters are read (:data:`imagery.playground.SKILL_GOALS`):
     #: "absolute" joint angles (the seed's words) or "offset"s from the start posture.
     #: Offsets by default: a pull repeated from where the last one ended pulls further
-    #: (an absolute goal is already reached), and with the handle colliding, the solid
-    #: table and the extra DMPs the two readings gave hooks in 0 and 1 of 4 22-month
-    #: infants (seeds 0-3), too few to prefer the seed's; the ablation compares them.
-    skill_goals: str = DEFAULT_SKILL_GOALS
+    #: (an absolute goal is already reached); the ablation compares them.
+    skill_goals: str = choice_field(DEFAULT_SKILL_GOALS, SKILL_GOALS)
     #: When a movement stops (:data:`imagery.playground.MOVEMENT_STOPS`, whose docstring says
     #: why): "after-interaction", once it has caused an event other than the pull, or "never"
     #: before its end (the earlier reading).
@@ -83,9 +77,7 @@ class InfantConfig:
     q: QConfig = field(default_factory=QConfig)
 
     def __post_init__(self) -> None:
-        choice(self.detectors, DETECTOR_CHOICES, "detectors", ConfigError)
-        choice(self.detector_order, DETECTOR_ORDERS, "detector_order", ConfigError)
-        choice(self.skill_goals, SKILL_GOALS, "skill_goals", ConfigError)
+        check_choices(self, "")
         choice(self.movement_stops, MOVEMENT_STOPS, "movement_stops", ConfigError)
         choice(self.temporal_scaling, TEMPORAL_SCALINGS, "temporal_scaling", ConfigError)
         gain = self.q.lr * self.camera.pc_norm**2  # the share of the TD error one update closes

@@ -35,8 +35,9 @@ from typing import Callable
 import torch
 
 from .brain import AffordanceModel, GoalModel, ImageryModel
-from .events import EVENTS, PULL, EventConfig, detect
+from .events import EVENTS, EventConfig, detect
 from .limits import ConfigError, check_floats, check_positive
+from .validate import check_choices, choice_field
 from .motor import DMP, PIBB, PIBBConfig, fit_dmp, pack_parameters
 from .playground import N_JOINTS, N_PARAMS, Outcome, Playground
 from .tasks import EventTask, retrieved
@@ -63,18 +64,9 @@ class DevelopmentConfig:
     #: Exploration gives up after this many batches in all and reports the skills not found.
     max_exploration_batches: int = 40
     #: Which free DMP an exploration batch varies: "redrawn", one drawn afresh for every batch,
-    #: or "kept", the same one until it finds an event (the seed's pseudocode, the earlier
-    #: reading).  A kept DMP whose smart move never reaches the toy spends the whole budget:
-    #: seed 121 at 14 months found nothing in 160 batches.  22-month infants (seeds 100-139):
-    #: a pull retrieving from posture 1 in 37 of 40 instead of 31; 14 months: 38 instead of 33.
-    exploration_dmp: str = "redrawn"
-    #: How long play goes on (within the budget): "known", while some enabled event is new
-    #: from some posture (:meth:`Development.novel`: not acquired, or acquired and unknown
-    #: there by HIP, where an extra DMP may learn it); "acquired", only while an enabled event
-    #: has no skill (the earlier reading: a young infant whose two events are acquired stops
-    #: playing, and its extra DMPs never open).  14 months (seeds 100-139): a pull retrieving
-    #: from posture 1 in 39 of 40 instead of 38.
-    play_until: str = "known"
+    #: or "kept", the same one until it finds an event (the seed's pseudocode): a kept DMP
+    #: whose smart move never reaches the toy spends the whole budget (docs/choices.md).
+    exploration_dmp: str = choice_field("redrawn", ("redrawn", "kept"))
     #: The "smart move" a free DMP starts from: a minimum-jerk reach of random joint
     #: offsets (std, rad) with a random per-joint over/undershoot (fraction of the offset).
     smart_move_std: float = 0.4
@@ -99,99 +91,46 @@ class DevelopmentConfig:
     #: HIP reads "this goal is reachable from here" above this activation (C2 learns a
     #: target of 1 on each success, so 0.5 is half-way to "known").
     hip_threshold: float = 0.5
-    #: The seed's 4 extra DMPs: an enabled event already acquired whose HIP stays low
-    #: at a posture may be learnt again, by a free DMP, from the postures where it is
-    #: low.  False: an acquired event is never learnt again (the earlier reading).
-    extra_dmps: bool = True
-    #: The seed's DMPs are one for each event and 4 extra.  True: an extra DMP never takes
-    #: the DMP an enabled event not yet acquired would need (while the free DMPs are no more
-    #: than those events, only they are novel).  False (the earlier reading): the first novel
-    #: event found takes any free DMP, and a 22-month infant's interaction events, learnt
-    #: again posture by posture, took all ten before a pull was found (seed 114).
-    #: Measured with :attr:`discard_unreached` below (22 months, seeds 100-199): a pull
-    #: retrieving from posture 1 in 95 % of infants instead of 92 %.
-    reserve_for_new: bool = True
-    #: docs/model.md's guard (named for the extra DMPs, which it first served): no skill keeps
-    #: a movement that would be a one-move solution of a tool-far situation; it is discarded
-    #: and recorded (Infant.discarded), its DMP stays free and play goes on.  False: no guard.
+    #: docs/model.md's guard (named for the extra DMPs, which it first served; it applies to
+    #: every skill): no skill keeps a movement that brings the toy within reach from a posture
+    #: where the toy is not in the rake's pocket (:meth:`~imagery.world.RakeState.holds`), a
+    #: one-move solution of a tool-far situation; it is discarded and recorded
+    #: (Infant.discarded), what C1-C3 learnt from it is undone, its DMP stays free and play
+    #: goes on.  False: no guard (the seed has none).  A skill that never reaches its goal
+    #: from the postures it was learnt at is discarded either way.
     guard_extra_dmps: bool = True
-    #: Whom the guard applies to: True, every skill (a new event's too: a skill learnt from all
-    #: four postures that solves a tool-far one alone is discarded, and play goes on looking
-    #: for the event); False, the extra DMPs only (the earlier reading).
-    guard_every_skill: bool = True
-    #: A skill that never reaches its goal from the postures it was learnt at is discarded:
-    #: True for every skill (a new event's too: its DMP stays free and the event stays wanted);
-    #: False, for an extra DMP only (the earlier reading: a new event's skill that never causes
-    #: it, such as seed 135's first pull at 22 months, disabled the event's detector all the same).
-    discard_unreached: bool = True
-    #: A discarded skill teaches nothing: what C1, C2 and C3 learnt while PI^BB refined it is
-    #: undone with it, as its DMP is freed.  False (the earlier reading): the maps keep it, so a
-    #: discarded pull that retrieved from posture 1 leaves C2 believing the pull reachable
-    #: there (HIP 0.96 in a 22-month infant, seed 100), and no pull is learnt there again.
-    forget_discarded: bool = True
-    #: What the guard calls a one-move solution.  True: a movement that brings the toy within
-    #: reach from a posture where the toy is not in the rake's pocket
-    #: (:meth:`~imagery.world.RakeState.holds`); pulling the composite of rake and toy is what
-    #: a pull is, so a pull may be learnt again where the first one fails.  False (the
-    #: earlier reading): any movement that brings the toy within reach from where it was
-    #: learnt, and never a pull.
-    extra_pulls: bool = True
     #: PI^BB's mean hops between postures' solutions (binary costs average the successes of
     #: every posture): True keeps the epoch's mean whose competence test was best (the
-    #: movement that worked best), False the last one (the earlier reading).
+    #: movement that worked best), False the last one (the seed's PI^BB).
     keep_best: bool = True
     #: How an extra DMP starts (docs/model.md, "Extra DMPs"): "free", a free DMP's own random
     #: parameters; or "re-aimed", the infant's skill for the event with its goal offsets
     #: moved by the joint offset from the posture where it is unknown to the posture where
     #: it works best (the same movement, started by bringing the tool to where it is known
     #: to work; offset goals only: an absolute goal already ends in the same place from every
-    #: posture).  Re-aimed, 22-month infants (seeds 100-119) own an interaction skill causing
-    #: its own event from posture 4 in 17 of 20 instead of 13, a hook in 5 instead of 4, an
-    #: action-S hook in 2 instead of 3 and a one-move solution in 5 instead of 2: an
-    #: alternative in the ablation, not the default.
-    extra_dmp_start: str = "free"
+    #: posture): an alternative in the ablation, not the default (docs/choices.md).
+    extra_dmp_start: str = choice_field("free", ("free", "re-aimed"))
     #: Share of an exploration batch's candidates, at a posture where an acquired event is
     #: unknown, that start re-aimed (the rest explore the free DMP, for new events).
     reaimed_share: float = 0.5
     #: What C3 learns from a competence test: "all" its rollouts (what the skill really
     #: does from each posture, docs/model.md, "C3 learns what really happened"), or only the
-    #: "successes" (the seed's pseudocode, the earlier reading).
-    c3_learns: str = "all"
+    #: "successes" (the seed's pseudocode).
+    c3_learns: str = choice_field("all", ("all", "successes"))
     #: What C2 (HIP) learns from a competence test, per posture: "outcomes", every rollout's
     #: (a target of 1 for a success, 0 for a failure, so HIP estimates how reachable the goal
     #: is from there, and is low where the skill fails: the extra DMPs' gate), or only the
-    #: "successes" (target 1, the seed's pseudocode, the earlier reading: trained on
-    #: positives alone, the linear read-out generalises to every similar situation, and HIP
-    #: of a pull learnt from posture 3 alone read 1.2 at postures 1 and 2).
-    c2_learns: str = "outcomes"
-    #: How C2 ends a skill's learning (with ``c2_learns = "outcomes"``), made to hold at each
-    #: posture the best that the goal's skills reach there: "fitted", exactly (the limit of the
-    #: delta rule repeated over the four postures in turn, :meth:`~imagery.brain.DeltaRuleMap.fit`;
-    #: HIP is read at the four postures only); "rounds", 100 such rounds (the earlier reading),
-    #: which leave postures 1 and 2, whose views are alike (cosine 0.98), about 40 % of the
-    #: difference of their errors: a pull that works from posture 2 alone read 0.42 at posture 1,
-    #: and an extra pull there made it 0.53 ("known", so no pull was learnt there; seed 140 at
-    #: 22 months).  22 months, seeds 100-199: an action-S hook in 65 instead of 59 (none lost),
-    #: a pull retrieving from posture 1 in 94 instead of 95; in the 100-infant run 50 % instead
-    #: of 53 %: within the noise (docs/choices.md).
-    c2_consolidation: str = "fitted"
+    #: "successes" (target 1, the seed's pseudocode: trained on positives alone, the linear
+    #: read-out generalises to every similar situation).  With "outcomes", a skill's learning
+    #: ends with C2 made to hold exactly, at each posture, the best that the goal's skills
+    #: reach there (:meth:`~imagery.brain.DeltaRuleMap.fit`; HIP is read at the four postures only).
+    c2_learns: str = choice_field("outcomes", ("outcomes", "successes"))
 
     def __post_init__(self) -> None:
         for name in ("exploration_batch", "max_exploration_batches", "epochs", "min_epochs", "competence_rollouts", "c1_repeats", "c2_repeats", "som_repeats"):
             check_positive("development", name, getattr(self, name), integer=True)
         check_floats(self)
-        if self.exploration_dmp not in ("redrawn", "kept"):
-            raise ConfigError(f"development.exploration_dmp must be 'redrawn' or 'kept', got {self.exploration_dmp!r}")
-        if self.play_until not in ("known", "acquired"):
-            raise ConfigError(f"development.play_until must be 'known' or 'acquired', got {self.play_until!r}")
-        if self.extra_dmp_start not in ("re-aimed", "free"):
-            raise ConfigError(f"development.extra_dmp_start must be 're-aimed' or 'free', got {self.extra_dmp_start!r}")
-        if self.c2_learns not in ("outcomes", "successes"):
-            raise ConfigError(f"development.c2_learns must be 'outcomes' or 'successes', got {self.c2_learns!r}")
-        if self.c2_consolidation not in ("fitted", "rounds"):
-            raise ConfigError(f"development.c2_consolidation must be 'fitted' or 'rounds', got {self.c2_consolidation!r}")
-        if self.c3_learns not in ("all", "successes"):
-            raise ConfigError(f"development.c3_learns must be 'all' or 'successes', got {self.c3_learns!r}")
+        check_choices(self, "development")
         if self.min_epochs > self.epochs:
             raise ConfigError(f"development.min_epochs ({self.min_epochs}) must be <= development.epochs ({self.epochs})")
 
@@ -251,7 +190,7 @@ class DevelopmentReport:
     rollouts: int
     #: Movements rejected because their trajectory was not finite (see Playground.perform).
     rejected: int
-    #: Extra-DMP skills learnt and then discarded, with the reason (:attr:`DevelopmentConfig.guard_extra_dmps`).
+    #: Skills learnt and then discarded, with the reason (:attr:`DevelopmentConfig.guard_extra_dmps`).
     discarded: list[dict]
 
 
@@ -309,19 +248,14 @@ class Development:
 
         An enabled event not yet acquired is new from everywhere.  An acquired one
         (its detector disabled) is new only where HIP says it is not known to be
-        reachable (C2 below :attr:`DevelopmentConfig.hip_threshold`), when the extra
-        DMPs are in use for it: the seed's "the case whereby only 1 DMP cannot meet
-        the constraint of initial postures".
+        reachable (C2 below :attr:`DevelopmentConfig.hip_threshold`), where an extra
+        DMP may learn it: the seed's "the case whereby only 1 DMP cannot meet the
+        constraint of initial postures".
         """
-        c = self.config
         table = wanted[:, None].expand(-1, N_POSTURES).clone()
-        if c.extra_dmps:
-            with torch.no_grad():
-                unknown = (self.goals(self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))) < c.hip_threshold - HIP_TOLERANCE).T
-            again = enabled & ~wanted
-            if c.guard_extra_dmps and not c.extra_pulls:
-                again[EVENTS.index(PULL)] = False
-            table |= again[:, None] & unknown
+        with torch.no_grad():
+            unknown = (self.goals(self.playground.posture_view(torch.tensor(POSTURE_NUMBERS))) < self.config.hip_threshold - HIP_TOLERANCE).T
+        table |= (enabled & ~wanted)[:, None] & unknown
         return table
 
     def reaimed(self, skills: list[Skill], theta: torch.Tensor, novel: torch.Tensor, wanted: torch.Tensor) -> dict[int, torch.Tensor]:
@@ -384,13 +318,22 @@ class Development:
         """The guard's one-move solution: from a posture of ``where`` the guard calls tool-far,
         the skill brings the toy within reach, as learnt (``mean``, no motor noise) or in half
         its competence rollouts (``test``)."""
-        far = [p for p in where if not (self.config.extra_pulls and self.pocketed[p - 1])]
+        far = [p for p in where if not self.pocketed[p - 1]]
         if not far:
             return False
         if max(test.retrieving[p - 1] for p in far) >= 0.5:
             return True
         outcome = self.perform(mean.expand(len(far), -1), torch.tensor(far))
         return bool(retrieved(outcome.toy_end, self.playground.table.config).any())
+
+    def discard_reason(self, mean: torch.Tensor, test: Competence, where: tuple[int, ...]) -> str | None:
+        """Why a skill just learnt (its ``mean`` and competence ``test``, learnt at postures
+        ``where``) is discarded, or None where it is kept."""
+        if max(test.by_posture[p - 1] for p in where) == 0:
+            return "never reaches its goal"  # is no skill, or adds nothing to the earlier one
+        if self.config.guard_extra_dmps and self.solves_alone(mean, test, where):
+            return "retrieves the toy from a tool-far posture"
+        return None
 
     def learn_from(self, dmp: int, task: EventTask, test: Competence, known: torch.Tensor) -> None:
         """C2 and C3 learn from a competence test of DMP ``dmp``: C2 the goal, C3 the outcomes.
@@ -456,12 +399,7 @@ class Development:
                 self.affordance.learn(self.playground.posture_view(p), dmp, test.by_posture[p - 1])
         if c.c2_learns == "outcomes":  # and HIP what the kept skill (or an earlier one) reaches from each posture
             reached = torch.maximum(torch.tensor(test.by_posture, dtype=known.dtype), known)
-            if c.c2_consolidation == "fitted":
-                self.goals.fit(views, task.event, reached)
-            else:
-                for _ in range(c.c2_repeats * c.competence_rollouts):
-                    for p in POSTURE_NUMBERS:
-                        self.goals.learn(views[p - 1], task.event, float(reached[p - 1]))
+            self.goals.fit(views, task.event, reached)
         return mean, test, epoch
 
     def run(self, theta: torch.Tensor, enabled: torch.Tensor, progress: Callable[[Skill], object] | None = None,
@@ -489,9 +427,9 @@ class Development:
         while batches < c.max_exploration_batches:
             novel = self.novel(wanted, enabled)
             free = (~taken).nonzero().flatten()
-            if c.reserve_for_new and len(free) <= int(wanted.sum()):
-                novel &= wanted[:, None]  # the last free DMPs are the new events'
-            if not bool((novel if c.play_until == "known" else wanted).any()) or len(free) == 0:
+            if len(free) <= int(wanted.sum()):
+                novel &= wanted[:, None]  # the last free DMPs are the new events' (none taken by an extra DMP)
+            if not bool(novel.any()) or len(free) == 0:  # play goes on while some event is new from some posture
                 break
             if current is None:
                 current = int(free[torch.randint(len(free), (1,), generator=self.generator)])
@@ -510,25 +448,18 @@ class Development:
             if discovered is not None:
                 discovered(current, event, parameters)
             start = self.rollouts
-            extra = not wanted[event]
-            guarded = extra or c.guard_every_skill or c.discard_unreached
             maps = (self.affordance, self.goals, self.imagery)
-            # What the maps were, for the guard to restore (only where it may discard the skill).
-            kept = [copy.deepcopy(m.state_dict()) for m in maps] if guarded and c.forget_discarded else []
+            # What the maps were, for a discarded skill to teach nothing.
+            kept = [copy.deepcopy(m.state_dict()) for m in maps]
             mean, test, epochs = self.learn(current, EventTask(event, self.events), parameters, where)
-            if guarded:
-                reason = None
-                if (extra or c.discard_unreached) and max(test.by_posture[p - 1] for p in where) == 0:
-                    reason = "never reaches its goal"  # is no skill, or adds nothing to the earlier one
-                elif c.guard_extra_dmps and (extra or c.guard_every_skill) and self.solves_alone(mean, test, where):
-                    reason = "retrieves the toy from a tool-far posture"
-                if reason is not None:
-                    # Discarded: the DMP stays free and play goes on.
-                    discarded.append({"event": EVENTS[event], "dmp": current, "learnt_at": list(where), "reason": reason})
-                    for m, state in zip(maps, kept):
-                        m.load_state_dict(state)
-                    current, spent_exploring = None, 0
-                    continue
+            reason = self.discard_reason(mean, test, where)
+            if reason is not None:
+                # Discarded: the DMP stays free, the event stays wanted and play goes on.
+                discarded.append({"event": EVENTS[event], "dmp": current, "learnt_at": list(where), "reason": reason})
+                for m, state in zip(maps, kept):
+                    m.load_state_dict(state)
+                current, spent_exploring = None, 0
+                continue
             theta[current] = mean
             taken[current] = True
             wanted[event] = False  # the detector of an acquired event is disabled

@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 __all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index", "first_event"]
 
 #: The event that brings the toy towards the body: the one that retrieves it, the one that
-#: develops first (``InfantConfig.detectors = "pull-first"``), the second step of "hook then pull".
+#: develops first (always enabled, :class:`~imagery.infant.Infant`), the second step of "hook then pull".
 PULL = "pull"
 EVENTS = (PULL, "towards-left", "away-left", "push", "away-right", "towards-right")
 #: Centre of each event's sector, radians counter-clockwise from "away" (+u).

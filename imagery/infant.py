@@ -307,12 +307,9 @@ class Infant:
         self.playground = playground_for(config)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
-        if config.detectors == "pull-first":  # pull, then the interaction detectors
-            pull = EVENTS.index(PULL)
-            others = [i for i in range(len(EVENTS)) if i != pull]
-            order = [pull] + [others[i] for i in torch.randperm(len(others), generator=self.generator).tolist()]
-        else:
-            order = torch.randperm(len(EVENTS), generator=self.generator).tolist()
+        pull = EVENTS.index(PULL)  # pull, then the interaction detectors
+        others = [i for i in range(len(EVENTS)) if i != pull]
+        order = [pull] + [others[i] for i in torch.randperm(len(others), generator=self.generator).tolist()]
         #: The order in which its detectors mature (event indices): an age has the first
         #: :data:`~imagery.config.AGES` of them (InfantConfig.detector_order; drawn even when
         #: fixed, so that the rest of the infant is the same either way).
@@ -337,7 +334,7 @@ class Infant:
         self.rollouts = 0
         #: Movements rejected because their trajectory was not finite (see Playground.perform).
         self.rejected = 0
-        #: Extra-DMP skills learnt and then discarded in stage A, with the reason
+        #: Skills learnt and then discarded in stage A, with the reason
         #: (:attr:`~imagery.development.DevelopmentConfig.guard_extra_dmps`).
         self.discarded: list[dict] = []
         self.developed = False

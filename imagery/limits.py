@@ -248,9 +248,6 @@ FLOAT_RANGES: dict[str, dict[str, Range]] = {
         # outside [0.15, 0.55] the table is seen as toy, or the rake not at all.
         "colour_margin": Range(0.15, 0.55),
         "arm_radius": Range(0.0, 0.2),  # metres; drawn only (grey, never detected)
-        # Metres: 0 trusts the located toy blindly; beyond half a metre the default reach zone
-        # (0.39 m) holds no place where the toy could be believed retrieved.
-        "localisation_error": Range(0.0, 0.5),
     },
     "EventConfig": {
         # 1 mm (about what a sub-step may move the toy) to 1 m (more than the view is wide).

@@ -8,12 +8,11 @@ skills picks one; perform it; see (x1); reward 1 if the toy is retrieved.
 
 Reward
     One criterion, the toy's centre within reach.  A real move is rewarded when the toy really
-    comes within reach, the infant grasps it (:func:`imagery.tasks.retrieved`;
-    :attr:`~imagery.config.SequencingConfig.real_reward`).  An imagined move, with no physics
-    behind it, is judged on the picture C3 imagines: the toy's centre where the camera locates it
-    within reach (:func:`imagery.tasks.located_retrieved`;
-    :attr:`~imagery.config.SequencingConfig.imagined_reward`).  An evaluation trial's
-    success is scored on the physics too.
+    comes within reach, the infant grasps it (:func:`imagery.tasks.retrieved`, the toy-related
+    reward of the seed's Figure 7.6).  An imagined move, with no physics behind it, is judged on
+    the picture C3 imagines: the toy's centre where the camera locates it within reach
+    (:func:`imagery.tasks.located_retrieved`).  An evaluation trial's success is scored on the
+    physics too.
 Children (strategies)
     A child is a :class:`Child`: how it picks and performs an attempt in training
     (:meth:`Child.practise`) and in evaluation (:meth:`Child.attempt`).
@@ -23,8 +22,7 @@ Children (strategies)
     In training it practises on imagined transitions: x1 is its forward model's
     (C3's, :class:`~imagery.brain.ForwardModel`) prediction of (x0, action) and
     nothing moves, except a move it cannot imagine, which it makes for real (after the
-    trial's imagined moves) and C3 learns
-    (:attr:`~imagery.config.SequencingConfig.imagery_from_practice`).  In evaluation, before each real attempt it
+    trial's imagined moves) and C3 learns.  In evaluation, before each real attempt it
     imagines the outcome of its best softmax candidates
     (:attr:`~imagery.config.SequencingConfig.planning_candidates`, most probable
     first) and acts on the first whose imagined outcome is rewarding, or leads to
@@ -36,7 +34,8 @@ Children (strategies)
 Training
     C4 learns by Q-learning on every attempt (seed Eq. 7.1, TD form; a rewarded
     attempt and the trial's last attempt are terminal: no future value after them),
-    and C3 learns every real movement (``imagery_from_practice``).
+    and C3 learns every real movement of training (the seed allows reading "train the SOM"
+    for every real movement, not stage A's alone), ``DevelopmentConfig.som_repeats`` times.
 Evaluation
     Every attempt is real, and evaluation never changes the infant's maps.
 """
@@ -52,7 +51,7 @@ from . import limits
 from .brain import ForwardModel, softmax_probabilities
 from .events import PULL
 from .limits import ConfigError, NonFiniteError, check_floats, check_positive, show
-from .tasks import located_retrieved, retrieved, seen_retrieved
+from .tasks import located_retrieved, retrieved
 from .validate import choice, integer
 
 if TYPE_CHECKING:
@@ -61,14 +60,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
-    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES", "REAL_REWARDS", "IMAGINED_REWARDS",
+    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES",
 ]
 
 TEST_POSTURES = (1, 4)
-#: What may reward a real move of stage B (:attr:`SequencingConfig.real_reward`).
-REAL_REWARDS = ("seen", "in-hand")
-#: What may reward an imagined move (:attr:`SequencingConfig.imagined_reward`).
-IMAGINED_REWARDS = ("seen", "located")
 PATHS = ("one move", "hook then pull", "other sequence")
 
 
@@ -90,42 +85,11 @@ class SequencingConfig:
     #: imagined to change nothing, rather than to do what the action did in some other
     #: situation.  Chosen by measurement (docs/choices.md, "Measurements behind the defaults").
     familiarity: float = 0.3
-    #: Whether stage B's practice teaches C3 (the seed allows reading "train the SOM" for every
-    #: real movement, not stage A's alone).  True: every real movement of training teaches C3
-    #: what it did (``DevelopmentConfig.som_repeats`` times), and the planning child, which
-    #: practises in mind, performs for real a move it cannot imagine (an unfamiliar cue),
-    #: after the moves it imagined earlier in the trial, so that the table is where it
-    #: believes; what it learns there it imagines next time.  False (the earlier reading):
-    #: stage B never teaches C3, and the planning child imagines an unfamiliar move to change
-    #: nothing.  Evaluation never teaches either way.
-    imagery_from_practice: bool = True
-    #: What rewards a real move (:data:`REAL_REWARDS`).  "in-hand": the toy really within reach,
-    #: which the infant grasps (the toy-related reward of the seed's Figure 7.6).  "seen" (the
-    #: earlier reading): the camera showing it within reach, which it does only for a toy within
-    #: reach by more than :attr:`~imagery.vision.CameraConfig.localisation_error`, so that most
-    #: real retrievals of stage B (a pull that retrieves by millimetres) taught C4 nothing.
-    real_reward: str = "in-hand"
-    #: What rewards an imagined move (:data:`IMAGINED_REWARDS`), judged on the picture C3
-    #: imagines, as nothing there can be grasped.  "located": the toy's centre where the camera
-    #: locates it within reach (:func:`~imagery.tasks.located_retrieved`), the criterion of the
-    #: toy in hand (``real_reward = "in-hand"``) read off the picture.  "seen" (the earlier
-    #: reading): within reach wherever the camera's error may put it
-    #: (:func:`~imagery.tasks.seen_retrieved`), the certainty the camera claims of a real end
-    #: state, so that a hook then pull retrieving by a centimetre or two was never imagined
-    #: rewarding.  Measured on the 22-month infants of the 100-infant run before adoption: the
-    #: planning child imagines a retrieving second step after the hook in 60 of the 77 hook
-    #: owners instead of 45, and succeeds about as often (10 training trials then 10 tests at
-    #: the posture: posture 1 909 of 1,000 instead of 913, posture 4 702 instead of 689)
-    #: (docs/choices.md, "The camera's certainty in mind").
-    imagined_reward: str = "located"
     #: Reverse replay after a success, an alternative reading (the ablation's ``all+replay``):
     #: a training trial that ends with a reward is learnt again this many times, its attempts
     #: last first, so that the first move of a two-move solution takes its value from the
     #: second's reward within the trial (as rats replay a rewarded path backwards, Foster &
-    #: Wilson 2006).  0: Eq. 7.1 once per attempt, as the seed.  At 1, 22-month infants (seeds
-    #: 100-139), posture 4 after 10 training trials: reactive child 0.33 instead of 0.29,
-    #: planning child 0.35 instead of 0.31; hook owners' reactive success 112 of 190 tests
-    #: instead of 102 (docs/choices.md).
+    #: Wilson 2006).  0: Eq. 7.1 once per attempt, as the seed (docs/choices.md).
     reverse_replay: int = 0
 
     def __post_init__(self) -> None:
@@ -133,8 +97,6 @@ class SequencingConfig:
             check_positive("sequencing", name, getattr(self, name), integer=True)
         check_positive("sequencing", "reverse_replay", self.reverse_replay, integer=True, allow_zero=True)
         check_floats(self)
-        choice(self.real_reward, REAL_REWARDS, "sequencing.real_reward", ConfigError)
-        choice(self.imagined_reward, IMAGINED_REWARDS, "sequencing.imagined_reward", ConfigError)
 
 
 @dataclass
@@ -228,8 +190,7 @@ class _Scene:
     """The physical state of a batch of trials: arm configurations, toy positions and what is seen.
 
     ``theta``: the DMPs' parameters of the infant acting.  ``teach``: an infant whose C3 learns
-    every real movement made here (stage B's practice,
-    :attr:`SequencingConfig.imagery_from_practice`), ``repeats`` times each; None: nothing learns.
+    every real movement made here (stage B's practice), ``repeats`` times each; None: nothing learns.
     ``pending`` holds, per trial, the moves imagined since the table last moved, for
     :meth:`replay`."""
 
@@ -285,20 +246,16 @@ class Child:
         self.event_of = {s.dmp: s.event for s in infant.skills}
 
     def rewarding(self, x: torch.Tensor) -> torch.Tensor:
-        """(B,) bool: the toy-related reward of imagined situations ``x`` (B, n_pc)
-        (:attr:`SequencingConfig.imagined_reward`)."""
-        judge = located_retrieved if self.config.imagined_reward == "located" else seen_retrieved
-        return judge(x, self.playground.camera, self.playground.table.config)
+        """(B,) bool: the toy-related reward of imagined situations ``x`` (B, n_pc): the toy's
+        centre located within reach in the picture (:func:`~imagery.tasks.located_retrieved`)."""
+        return located_retrieved(x, self.playground.camera, self.playground.table.config)
 
     def reward(self, x1: torch.Tensor, in_reach: torch.Tensor | None) -> torch.Tensor:
         """(B,) float: the reward of an attempt that led to ``x1``; ``in_reach`` is the physics'
-        (B,) bool (the toy really within reach) for a real move, None for an imagined one
-        (:attr:`SequencingConfig.real_reward`, :attr:`SequencingConfig.imagined_reward`)."""
+        (B,) bool (the toy really within reach, in hand) for a real move, None for an imagined one."""
         if in_reach is None:
             return self.rewarding(x1).float()
-        if self.config.real_reward == "in-hand":
-            return in_reach.float()
-        return seen_retrieved(x1, self.playground.camera, self.playground.table.config).float()
+        return in_reach.float()
 
     def probabilities(self, x: torch.Tensor) -> torch.Tensor:
         """Softmax over PMC activation (C1 affordance + C4 value), acquired skills only: (B, 10)."""
@@ -358,12 +315,12 @@ class PlanningChild(Child):
         return self.recall(x, action)[0]
 
     def practise(self, x: torch.Tensor, scene: _Scene, live: torch.Tensor) -> Step:
-        """In training the planning child practises on imagined transitions: nothing moves.  With
-        :attr:`SequencingConfig.imagery_from_practice`, a move it cannot imagine (in any live trial:
-        training runs one trial at a time) is performed for real, after the trial's imagined moves."""
+        """In training the planning child practises on imagined transitions: nothing moves, except
+        a move it cannot imagine (in any live trial: training runs one trial at a time), performed
+        for real after the trial's imagined moves, so that the table is where it believes."""
         action = self.choose(x)
         after, familiar = self.recall(x, action)
-        if self.config.imagery_from_practice and not bool(familiar.all()):
+        if not bool(familiar.all()):
             scene.replay(live)
             return self.act(x, action, scene, live)
         scene.imagined(live, action)
@@ -453,7 +410,7 @@ def _trials(child: Child, mode: str, posture: int, trials: int, batch: int, step
     pg, c = child.playground, child.config
     records: list[Attempt] = []
     successes = 0
-    teach = child.infant if mode == "train" and c.imagery_from_practice else None  # a test never teaches
+    teach = child.infant if mode == "train" else None  # a test never teaches
     for first in range(0, trials, batch):
         n = min(batch, trials - first)
         scene = _Scene(pg, posture, n, child.infant.theta, teach, child.infant.config.development.som_repeats)

@@ -14,9 +14,8 @@ stage reads it from here:
 :func:`seen_retrieved`
     Seen retrieval: the toy *looks* within reach in a PC situation, seen or
     imagined: wherever the camera's view leaves it may be, it is within reach, so
-    a toy seen retrieved is retrieved (tests/test_belief.py).  The earlier
-    readings of stage B's reward (``SequencingConfig.real_reward`` and
-    ``imagined_reward = "seen"``).
+    a toy seen retrieved is retrieved (tests/test_belief.py).  No reward of the
+    model reads it (imagery 0.4.0's ``real_reward`` and ``imagined_reward = "seen"`` did).
 :func:`located_retrieved`
     The toy's located centre within reach in a PC situation: the criterion of
     :func:`retrieved` read off a picture, with no certainty claimed.  It rewards an
@@ -69,16 +68,19 @@ def retrieved(toy: torch.Tensor, table: TableConfig) -> torch.Tensor:
     return reach_gap(toy, table) < 0
 
 
-def seen_retrieved(x: torch.Tensor, camera: Camera, table: TableConfig) -> torch.Tensor:
+def seen_retrieved(x: torch.Tensor, camera: Camera, table: TableConfig, error: float | None = None) -> torch.Tensor:
     """(B,) bool: the toy looks within reach in situations ``x`` (B, n_pc), seen or imagined
     (``camera`` is the :class:`~imagery.vision.Camera` that made them): every place where the
     toy may be, given what the camera shows (:meth:`~imagery.vision.Camera.toy_region`, within
-    :attr:`~imagery.vision.CameraConfig.localisation_error` of the rectangle it returns), is
-    within reach.  False where no toy is seen."""
-    low, high = camera.toy_region(x)
+    ``error`` m, default :data:`~imagery.vision.LOCALISATION_ERROR`, of the rectangle it
+    returns), is within reach.  False where no toy is seen."""
+    from .vision import LOCALISATION_ERROR
+
+    error = LOCALISATION_ERROR if error is None else error
+    low, high = camera.toy_region(x, error)
     # The farthest point of the rectangle from the reach centre is one of its corners.
     corners = torch.stack([torch.stack([u, v], -1) for u in (low[:, 0], high[:, 0]) for v in (low[:, 1], high[:, 1])], 1)
-    farthest = _from_reach_centre(corners, table).amax(-1) + camera.config.localisation_error
+    farthest = _from_reach_centre(corners, table).amax(-1) + error
     return farthest < table.reach_radius  # NaN (no toy seen) compares False
 
 

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
 __all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "is_number", "same", "integer", "number", "boolean", "choice", "events_list",
-           "from_dict"]
+           "choice_field", "check_choices", "from_dict"]
 
 T = TypeVar("T", bound="DataclassInstance")
 V = TypeVar("V")
@@ -113,6 +113,22 @@ def choice(value: object, choices: Collection[V], where: str, error: Error = Val
     if not any(same(value, c) for c in choices):
         raise error(f"{where} must be one of {', '.join(map(str, choices))}{unit}, got {show(value)}")
     return typing.cast(V, value)  # one of the choices, of its type
+
+
+def choice_field(default: V, choices: tuple[V, ...]) -> V:
+    """A config field that takes one of ``choices`` (a named reading): its default and its choices,
+    defined once, beside the field's meaning (its ``#:`` comment); :func:`check_choices` reads them."""
+    if not any(same(default, c) for c in choices):
+        raise TypeError(f"the default {default!r} is not one of {choices}")
+    return dataclasses.field(default=default, metadata={"choices": choices})
+
+
+def check_choices(config: Any, owner: str) -> None:
+    """Every :func:`choice_field` of dataclass ``config`` holds one of its choices, or
+    :class:`ConfigError` naming ``owner.field``."""
+    for f in dataclasses.fields(config):
+        if "choices" in f.metadata:
+            choice(getattr(config, f.name), f.metadata["choices"], f"{owner}.{f.name}" if owner else f.name, ConfigError)
 
 
 def events_list(value: object, where: str, error: Error = ValueError) -> list[str]:

@@ -45,7 +45,7 @@ from .threads import one_thread
 from .validate import integer
 from .world import TableConfig, to_table
 
-__all__ = ["CameraConfig", "Camera", "ARM_LINKS", "TABLE_RGB", "TOY_RGB"]
+__all__ = ["CameraConfig", "Camera", "ARM_LINKS", "TABLE_RGB", "TOY_RGB", "LOCALISATION_ERROR"]
 
 #: Arm links drawn from above (joint origins joined by grey capsules).
 ARM_LINKS = ("r_shoulder_1", "r_upper_arm", "r_elbow_1", "r_forearm", "r_wrist_1", "r_hand")
@@ -54,6 +54,12 @@ ARM_LINKS = ("r_shoulder_1", "r_upper_arm", "r_elbow_1", "r_forearm", "r_wrist_1
 TABLE_RGB = (0.80, 0.68, 0.50)
 _ARM_RGB = (0.72, 0.72, 0.76)
 TOY_RGB = (0.86, 0.10, 0.12)
+#: How far (m) the toy :meth:`Camera.locate_toy` finds may be from the real one at the default
+#: grid and view (tests/test_belief.py sweeps every place wholly in view): the PC's cells are 8 cm
+#: and the toy 6 cm wide, so a toy wholly inside one cell looks the same anywhere within 1 cm of
+#: its centre, and the 1 cm pixels add their edges.  :func:`imagery.tasks.seen_retrieved` reads it;
+#: the model's rewards do not (they judge the located centre).
+LOCALISATION_ERROR = 0.022
 
 
 @dataclass(frozen=True)
@@ -69,18 +75,6 @@ class CameraConfig:
     #: A pixel is red (green) when its red (green) channel exceeds both others by this much.
     colour_margin: float = 0.3
     arm_radius: float = 0.025
-    #: How far (m) the toy :meth:`Camera.locate_toy` finds may be from the real one: the infant
-    #: believes the toy within reach only when every place this close to where it sees it is
-    #: (:func:`imagery.tasks.seen_retrieved`), so the camera never reports a retrieval the table
-    #: does not have.  The PC's cells are 8 cm and the toy 6 cm wide: a toy wholly inside one cell
-    #: looks the same anywhere within 1 cm of its centre, and the 1 cm pixels add their edges.
-    #: Measured at the defaults: at most 2.13 cm over a 2 mm sweep of every place wholly in view
-    #: (tests/test_belief.py sweeps every 5 mm), 1.98 cm over the 50,421 end states of stages A and
-    #: B of 20 infants.  With 0 those end states held 525 false retrievals (4 in stage B); with
-    #: 2.2 cm none, and a toy retrieved by less than it is not seen retrieved: 1,281 of their 3,878
-    #: retrievals (12 of stage B's 35, a pull that retrieves by 3 mm), and the planning child's
-    #: posture-1 successes fell from 130 to 114 of 200.  Remeasure it with another grid or view.
-    localisation_error: float = 0.022
 
     def __post_init__(self) -> None:
         if not isinstance(self.view, tuple) or len(self.view) != 4:
@@ -241,9 +235,9 @@ class Camera:
         centroid = mass @ self._cell_centres.to(red) / total.clamp_min(1e-12)
         return torch.where(seen, centroid, torch.full_like(red[:, :2], float("nan")))
 
-    def toy_region(self, pc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def toy_region(self, pc: torch.Tensor, error: float = LOCALISATION_ERROR) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the toy's centre may be, given PC vectors (B, n_pc): within
-        :attr:`CameraConfig.localisation_error` of the rectangle from ``low`` to ``high`` (each
+        ``error`` (m, default :data:`LOCALISATION_ERROR`) of the rectangle from ``low`` to ``high`` (each
         (B, 2), NaN where no toy is seen).  It is the located toy, except beside the view's edge:
         a toy the edge cuts puts all its red into the border cells (it is narrower than a cell),
         so it is located at their centre whether it is wholly in view or mostly beyond the edge.
@@ -253,7 +247,7 @@ class Camera:
         toy = self.locate_toy(pc)
         u0, u1, v0, v1 = self.config.view
         first, last = torch.tensor([u0, v0]).to(toy), torch.tensor([u1, v1]).to(toy)
-        zone = self._cell_size.to(toy) / 2 + self.config.localisation_error
+        zone = self._cell_size.to(toy) / 2 + error
         beyond = self.table.toy_radius
         low = torch.where(toy - first < zone, first - beyond, toy)
         high = torch.where(last - toy < zone, last + beyond, toy)

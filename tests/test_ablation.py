@@ -12,15 +12,13 @@ def test_rows_switch_exactly_their_ingredients():
     rows = ablation.variants()
     default = InfantConfig()
     assert ablation.ablation_config(rows["all"][1]).infant == default
-    earlier = ablation.ablation_config(rows["earlier"][1]).infant
-    assert (earlier.table.handle_contact, earlier.table.solid_table, earlier.detectors) == (False, False, "random")
-    assert (earlier.development.extra_dmps, earlier.development.c3_learns, earlier.table.reach_radius) == (False, "successes", 0.32)
-    for name in ablation.INGREDIENTS:
-        alone = ablation.ablation_config(rows[f"earlier+{name}"][1]).infant
-        without = ablation.ablation_config(rows[f"all-{name}"][1]).infant
-        # "+x" differs from the earlier model, and "-x" from the defaults, in x only: the same fields.
-        assert _diff(alone, earlier) == _diff(without, default) != set(), name
+    assert len(ablation.INGREDIENTS) + len(ablation.ALTERNATIVES) <= 12
+    assert list(rows) == ["all"] + [f"all-{n}" for n in ablation.INGREDIENTS] + [f"all+{n}" for n in ablation.ALTERNATIVES]
+    for name in [*(f"all-{n}" for n in ablation.INGREDIENTS), *(f"all+{n}" for n in ablation.ALTERNATIVES)]:
+        # each row differs from the defaults in its own field only
+        assert len(_diff(ablation.ablation_config(rows[name][1]).infant, default)) == 1, name
     assert ablation.ablation_config(rows["all+absolute-goals"][1]).infant.skill_goals == "absolute"
+    assert ablation.ablation_config(rows["all-c3-all"][1]).infant.development.c3_learns == "successes"
     config = ablation.ablation_config({}, infants=3)
     assert (config.infants, config.ages, config.training_levels) == (3, ablation.AGES, ablation.LEVELS)
 

@@ -7,6 +7,7 @@ Most tests read the default 22-month, seed-0 infant developed once per process
 
 from __future__ import annotations
 
+import dataclasses
 
 import pytest
 import torch
@@ -131,16 +132,13 @@ def test_pibb_raises_the_success_of_the_skill_it_trains_longest(infant):
 
 def test_extra_dmps_learn_an_event_again_only_where_hip_says_it_is_unknown():
     """The seed's 4 extra DMPs: a 22-month infant (seed 101, which owns some) learnt an acquired
-    event again from the postures where C2 (HIP) did not know it reachable; switched off, none does."""
+    event again from the postures where C2 (HIP) did not know it reachable."""
     infant = Infant(22, 101).develop()
     extras = [s for s in infant.skills if s.learnt_at != (1, 2, 3, 4)]
     assert extras, skills_text(infant)
     for extra in extras:
         assert extra.found_at in extra.learnt_at
         assert max(extra.by_posture[p - 1] for p in extra.learnt_at) > 0
-    off = Infant(22, 0, InfantConfig(development=DevelopmentConfig(extra_dmps=False))).develop()
-    assert all(s.learnt_at == (1, 2, 3, 4) for s in off.skills)
-    assert len({s.event for s in off.skills}) == len(off.skills)
 
 
 def test_a_goal_reached_half_the_time_is_known_there():
@@ -159,44 +157,17 @@ def test_a_goal_reached_half_the_time_is_known_there():
 
 @pytest.mark.parametrize("seed", [100, 101, 102])
 def test_no_skill_keeps_a_one_move_solution_of_the_tool_far_posture(seed):
-    """The guard (``guard_every_skill``): no skill of a 22-month infant retrieves the toy alone
-    from posture 4, where the toy is not in the rake's pocket; without it, some do (measured:
-    2-4 of 20 infants), and what the guard discarded is recorded."""
+    """The guard (``guard_extra_dmps``, every skill): no skill of a 22-month infant retrieves the
+    toy alone from posture 4, where the toy is not in the rake's pocket, and what the guard
+    discarded is recorded.  The extra DMPs leave a DMP for each event not yet acquired: the
+    infant ends with at least as many free DMPs as missing events."""
     infant = Infant(22, seed).develop()
     pg = infant.playground
     q4 = pg.posture(4).expand(len(infant.skills), -1)
     outcome = pg.perform(infant.theta[[s.dmp for s in infant.skills]], q4)
     assert not bool(retrieved(outcome.toy_end, pg.table.config).any()), skills_text(infant)
     assert all(d["reason"] in ("never reaches its goal", "retrieves the toy from a tool-far posture") for d in infant.discarded)
-
-
-@pytest.mark.parametrize("discard", [True, False])
-def test_a_skill_that_never_reaches_its_goal_is_discarded(discard):
-    """``discard_unreached``: the push of seed 3001490181961707902 at 22 months (the 100-infant
-    run's third simulation-2 infant) causes its event from no posture.  Discarded, its DMP is
-    freed and the push stays wanted; kept (the earlier reading), it is a skill that never
-    reaches its goal."""
-    infant = Infant(22, 3001490181961707902, InfantConfig(development=DevelopmentConfig(discard_unreached=discard))).develop()
-    unreached = [s for s in infant.skills if max(s.by_posture[p - 1] for p in s.learnt_at) == 0]
-    assert bool(unreached) != discard, skills_text(infant)
-    if discard:
-        assert any(d["reason"] == "never reaches its goal" and d["learnt_at"] == [1, 2, 3, 4] for d in infant.discarded)
-
-
-@pytest.mark.parametrize("reserve", [True, False])
-def test_extra_dmps_leave_a_dmp_for_each_event_not_yet_acquired(reserve):
-    """``reserve_for_new``: the extra DMPs never take the DMPs the events still wanted need, so
-    an infant ends with at least as many free DMPs as missing events.  Seed 239510671588853428 at
-    22 months (the 100-infant run's 18th simulation-1 infant of that age) learns all six events;
-    without the reserve (the earlier reading) its interaction events, learnt again posture by
-    posture, took all ten DMPs, and the push was never learnt."""
-    infant = Infant(22, 239510671588853428, InfantConfig(development=DevelopmentConfig(reserve_for_new=reserve))).develop()
-    free = int((~infant.taken).sum())
-    learnt = {s.event for s in infant.skills}
-    if reserve:
-        assert free >= len(infant.missing) and learnt == set(EVENTS), skills_text(infant)
-    else:
-        assert free < len(infant.missing) and "push" not in learnt, skills_text(infant)
+    assert int((~infant.taken).sum()) >= len(infant.missing), skills_text(infant)
 
 
 class _GuardDiscardsAll(Development):
@@ -206,19 +177,31 @@ class _GuardDiscardsAll(Development):
         return True
 
 
-@pytest.mark.parametrize("forget", [True, False])
-def test_a_discarded_skill_teaches_the_maps_nothing(forget):
-    """``forget_discarded``: what C1-C3 learnt while PI^BB refined a skill the guard then
-    discards is undone with it; switched off (the earlier reading), the maps keep it."""
-    config = InfantConfig(development=DevelopmentConfig(max_exploration_batches=3, forget_discarded=forget))
+class _NeverReaches(Development):
+    """A stage A whose every skill's competence test succeeds from no posture."""
+
+    def learn(self, dmp, task, theta, where):
+        mean, test, epochs = super().learn(dmp, task, theta, where)
+        return mean, dataclasses.replace(test, by_posture=(0.0,) * len(test.by_posture)), epochs
+
+
+@pytest.mark.parametrize("stage", [_GuardDiscardsAll, _NeverReaches])
+def test_a_discarded_skill_teaches_the_maps_nothing(stage):
+    """A skill the guard discards (a one-move solution of a tool-far posture), or one that never
+    reaches its goal, is recorded with its reason; its DMP stays free, its event stays wanted, and
+    what C1-C3 learnt while PI^BB refined it is undone with it."""
+    config = InfantConfig(development=DevelopmentConfig(max_exploration_batches=3))
     infant = Infant(22, 0, config)
     maps = {"c1": infant.affordance, "c2": infant.goals, "c3": infant.imagery}
     before = {name: {k: v.clone() for k, v in m.state_dict().items()} for name, m in maps.items()}
-    report = _GuardDiscardsAll(infant.playground, config.development, config.events, infant.generator,
-                               infant.affordance, infant.goals, infant.imagery).run(infant.theta, infant.enabled)
-    assert report.discarded and not report.skills
+    report = stage(infant.playground, config.development, config.events, infant.generator,
+                   infant.affordance, infant.goals, infant.imagery).run(infant.theta, infant.enabled)
+    assert report.discarded and not report.skills and not bool(report.taken.any())
+    reason = "retrieves the toy from a tool-far posture" if stage is _GuardDiscardsAll else "never reaches its goal"
+    assert all(d["reason"] == reason for d in report.discarded)
+    assert set(report.missing) == {EVENTS[e] for e in infant.enabled.nonzero().flatten().tolist()}
     unchanged = {name: all(torch.equal(v, before[name][k]) for k, v in m.state_dict().items()) for name, m in maps.items()}
-    assert unchanged == {name: forget for name in maps}, unchanged
+    assert unchanged == {name: True for name in maps}, unchanged
 
 
 # -- the maps ---------------------------------------------------------------------------
@@ -243,12 +226,10 @@ def test_c1_ranks_skills_that_work_at_a_posture_above_those_that_do_not(infant):
 
 
 def test_hip_knows_which_goals_are_reachable_where(infant, bounded):
-    """C2 (``c2_learns = "outcomes"``, ``c2_consolidation = "fitted"``): a goal's HIP at a posture is
-    how well the best of its skills reaches it from there, so it is above the extra DMPs' gate
-    (``hip_threshold``) where one works reliably and below it where all fail; goals never
-    acquired stay 0.  Exactly, although the views of postures 1 and 2 differ only by a 6 cm
-    shift of the rake (with 100 rounds of the delta rule a goal reached from one and not the
-    other read in between)."""
+    """C2 (``c2_learns = "outcomes"``): a goal's HIP at a posture is how well the best of its
+    skills reaches it from there, so it is above the extra DMPs' gate (``hip_threshold``) where
+    one works reliably and below it where all fail; goals never acquired stay 0.  Exactly,
+    although the views of postures 1 and 2 differ only by a 6 cm shift of the rake."""
     views = infant.playground.posture_view(POSTURES)
     with torch.no_grad():
         hip = infant.goals(views)

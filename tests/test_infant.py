@@ -31,15 +31,12 @@ def test_age_sets_the_number_of_enabled_detectors(age, n):
 
 
 def test_pull_develops_first_and_the_interaction_detectors_mature():
-    """docs/model.md: pull is always enabled; an age adds a random subset of the 5 others.
-    The earlier reading (a random subset of all 6) stays a switch."""
+    """docs/model.md: pull is always enabled; an age adds a random subset of the 5 others."""
     for age, n in AGES.items():
         for seed in range(6):
             assert "pull" in Infant(age, seed).im_detectors
-    random = InfantConfig(detectors="random")
-    assert any("pull" not in Infant(14, seed, random).im_detectors for seed in range(12))
-    with pytest.raises(ValueError, match="detectors must be one of"):
-        InfantConfig(detectors="pull-last")
+    with pytest.raises(ValueError, match="detector_order must be one of"):
+        InfantConfig(detector_order="pull-last")
 
 
 def test_which_detectors_depends_on_the_seed():

@@ -172,7 +172,7 @@ def test_maps_written_against_the_protocols_develop_train_save_and_load(tmp_path
     assert infant.skills, "stage A learnt nothing with the maps of one's own"
     assert bool(infant.imagery.after.any()) and bool(infant.affordance.w.any()) and bool(infant.goals.w.any())
     # Imagined transitions (C3's recall, C4's learn), and real ones where C3 cannot imagine, which
-    # teach C3 through its learn_outcomes (SequencingConfig.imagery_from_practice).
+    # teach C3 through its learn_outcomes (stage B's practice teaches C3).
     practised = sequencing.train(infant, "planning", 4, 2)
     acted = sequencing.train(infant, "reactive", 4, 2)
     assert {a.performed for a in practised.attempts} <= {"imagined", "real"}

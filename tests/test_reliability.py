@@ -417,14 +417,18 @@ def test_values_that_make_the_model_non_finite_are_refused_before_anything_runs(
 def looser_limit(monkeypatch, tmp_path):
     """development.weight_std = 1e12 let past its limit (as a value the bounds missed would be): the
     learnt DMP weights reach 8e11, beyond what any checkpoint may hold (MAX_ABS_VALUE).  Such
-    skills never reach their goal, so the default discards them (``discard_unreached``; the
-    14-month infant of seed 0 then keeps no skill, its largest parameter 5.5e3): the earlier
-    reading keeps them, and its infant is what these tests need."""
+    skills never reach their goal, so stage A discards them; here stage A keeps every skill
+    (``tests/_unguarded.py``, in this process and in the workers), as a defect the guard missed would."""
     from imagery import limits
+    from imagery.development import Development
+
+    import _unguarded
 
     monkeypatch.setitem(limits.FLOAT_RANGES["DevelopmentConfig"], "weight_std", limits.Range(0.0, 1e13, open_low=True))
+    monkeypatch.setattr(Development, "discard_reason", _unguarded.keep_every_skill)
+    monkeypatch.setattr(experiment.runner, "run_job", _unguarded.run_job)
     path = tmp_path / "loose.toml"
-    path.write_text(_red_team_config("weight_std", {"discard_unreached": False}))
+    path.write_text(_red_team_config("weight_std"))
     return path
 
 

@@ -236,17 +236,10 @@ def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
     infant.imagery = ImagerySOM(infant.playground.n_pc, 10, infant.config.imagery, torch.Generator().manual_seed(0))
     _, thoughts = PlanningChild(infant).plan(x1)
     assert thoughts[0] and not any(e["rewarding"] for e in thoughts[0])
-    # With nothing known in mind and practice teaching C3 nothing (the earlier reading),
-    # training in mind teaches C4 nothing: every move is imagined to change nothing.
-    blank = infant.copy()
-    blank.config = replace(blank.config, sequencing=replace(blank.config.sequencing, imagery_from_practice=False))
-    q = blank.q.weight.clone()
-    result = sequencing.train(blank, "planning", 1, 5)
-    assert torch.equal(blank.q.weight, q) and {a.performed for a in result.attempts} == {"imagined"}
 
 
 def test_practice_teaches_c3_what_the_planning_child_could_not_imagine():
-    """``imagery_from_practice``: with a blank C3 the planning child cannot imagine its moves, so it
+    """Stage B's practice teaches C3: with a blank C3 the planning child cannot imagine its moves, so it
     makes them for real in training; C3 learns them, and then it imagines the pull retrieving
     the toy from posture 1.  A test never teaches."""
     infant = _infants.fresh()
@@ -286,12 +279,8 @@ def check_records(infant, result, mode, child, posture, trials, performed):
             else:
                 assert isinstance(a.retrieved, bool) and len(a.toy) == 2
                 assert a.retrieved == bool(tasks.retrieved(torch.tensor([a.toy]), infant.playground.table.config)[0])
-                # A real move is rewarded by the toy in hand ("in-hand"), or by what the camera
-                # shows ("seen"), which never reports a retrieval the table does not have.
-                if infant.config.sequencing.real_reward == "in-hand":
-                    assert a.reward == float(a.retrieved)
-                else:
-                    assert a.reward <= float(a.retrieved)
+                # A real move is rewarded by the toy in hand.
+                assert a.reward == float(a.retrieved)
                 finished = a.reward > 0 or a.retrieved
             # A trial stops at its first success, else after 5 attempts.
             if i < len(attempts) - 1:
@@ -322,32 +311,15 @@ def test_training_and_test_records_of_the_reactive_child():
     assert infant.training == [{"child": "reactive", "posture": 1, "trials": 10}]
 
 
-def test_a_real_move_may_be_rewarded_by_what_the_camera_shows():
-    """``real_reward = "seen"`` (the earlier reading): the camera judges real moves too, and the
-    records hold its reward, never a retrieval the table does not have."""
-    infant = _infants.fresh()
-    seen = replace(infant.config, sequencing=replace(infant.config.sequencing, real_reward="seen"))
-    infant.config = seen
-    trained = sequencing.train(infant, "reactive", 1, 10)
-    check_records(infant, trained, "train", "reactive", 1, 10, "real")
-
-
-def test_an_imagined_move_is_rewarded_as_imagined_reward_says():
-    """``imagined_reward``: "located" (the default) rewards an imagined picture wherever the toy's
-    located centre is within reach; "seen" only where the camera would vouch for it.  A real move
-    is rewarded by the toy in hand either way; a misspelt reading is refused."""
+def test_an_imagined_move_is_rewarded_where_the_toys_located_centre_is_within_reach():
+    """An imagined picture is rewarded wherever the toy's located centre is within reach, even by
+    less than the camera's error; a real move is rewarded by the toy in hand."""
     infant = _infants.fresh()
     pg = infant.playground
     near = torch.tensor([[0.36, 0.0]])  # inside reach by 1.05 cm, less than the camera's error
     x = pg.camera.see(pg.posture(4)[None], near)
-    judged = {}
-    for reading in sequencing.IMAGINED_REWARDS:
-        infant.config = replace(infant.config, sequencing=replace(infant.config.sequencing, imagined_reward=reading))
-        child = PlanningChild(infant)
-        judged[reading] = (child.reward(x, None).tolist(), child.reward(x, torch.tensor([False])).tolist())
-    assert judged == {"seen": ([0.0], [0.0]), "located": ([1.0], [0.0])}
-    with pytest.raises(ConfigError, match="imagined_reward"):
-        sequencing.SequencingConfig(imagined_reward="centre")
+    child = PlanningChild(infant)
+    assert (child.reward(x, None).tolist(), child.reward(x, torch.tensor([False])).tolist()) == ([1.0], [0.0])
 
 
 def _replaying(infant, passes: int):

@@ -84,7 +84,7 @@ class GoalModel(DeltaRuleModel, Protocol):
 
     def fit(self, x: torch.Tensor, unit: int, target: torch.Tensor) -> None:
         """Make output ``unit`` hold ``target`` (K,) on the situations ``x`` (K, n_pc): how a
-        skill's learning ends (``DevelopmentConfig.c2_consolidation = "fitted"``, the four
+        skill's learning ends (with ``DevelopmentConfig.c2_learns = "outcomes"``, the four
         postures' views and the best rate its goal's skills reach from each)."""
 
 
