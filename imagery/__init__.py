@@ -33,7 +33,7 @@ _EXPORTS = {
 MODULES = (
     "abilities", "ablation", "bench", "body", "brain", "chain", "checkpoint", "config", "demo", "development",
     "environment", "envs", "events", "experiment", "files", "infant", "limits", "motor", "pictures", "playground",
-    "provenance", "rollout", "sequencing", "shipped", "tasks", "threads", "validate", "vision", "workers", "world",
+    "provenance", "retired", "rollout", "sequencing", "shipped", "tasks", "threads", "validate", "vision", "workers", "world",
 )
 
 __all__ = list(_EXPORTS)

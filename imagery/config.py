@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .brain import DeltaRuleConfig, QConfig, SOMConfig
+from . import retired
 from .development import DevelopmentConfig
 from .events import EventConfig
 from .limits import MAX_TD_STEP, ConfigError
@@ -75,6 +76,12 @@ class InfantConfig:
     goals: DeltaRuleConfig = field(default_factory=DeltaRuleConfig)
     imagery: SOMConfig = field(default_factory=SOMConfig)
     q: QConfig = field(default_factory=QConfig)
+
+    @staticmethod
+    def migrate(data: dict, where: str = "") -> dict:
+        """An infant config mapping written by an earlier version, read as this one's (the retired
+        readings, :mod:`imagery.retired`); :func:`from_dict` calls it."""
+        return retired.migrate(data, where)
 
     def __post_init__(self) -> None:
         check_choices(self, "")

@@ -17,7 +17,9 @@ checkpoint is that state_dict plus the generator's state, saved with safetensors
 :class:`~imagery.config.InfantConfig`, the seed, the class of each map, the skills
 with their event and competence, its history (the ages it developed at, :meth:`Infant.mature`,
 and what it acquired at each), and a content hash.  Loading is strict: the
-tensors must be exactly the brain's.
+tensors must be exactly the brain's.  A config written by an earlier version is read through
+:mod:`imagery.retired`: a retired field at the value this version has is dropped, one that asks
+for a retired reading is refused, naming the version that reads it.
 
 A map can be replaced by the user's own module (a C4 subclass, an MLP with the
 same methods): ``Infant(22, 0, maps={"c4": MyQ})``.  It is built like the map it

@@ -189,12 +189,17 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
 def from_dict(cls: type[T], data: object, where: str = "", complete: bool = False) -> T:
     """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`
     naming the dotted field.  A config may leave fields out (their defaults); a record (``complete``:
-    a checkpoint's entry, written whole) must hold every field."""
+    a checkpoint's entry, written whole) must hold every field.  A class with a static ``migrate(data,
+    where)`` (:class:`~imagery.config.InfantConfig`: :func:`imagery.retired.migrate`) reads ``data``
+    through it first."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     prefix = f"{where}." if where else ""
     if not isinstance(data, dict):
         raise ConfigError(f"{where or cls.__name__} must be a table of options, got {show(data)}")
+    migrate = getattr(cls, "migrate", None)  # a config class that had fields earlier versions wrote
+    if migrate is not None:
+        data = migrate(data, where)
     unknown = sorted(set(data) - names, key=str)
     if unknown:
         name = str(unknown[0])
