@@ -102,8 +102,9 @@ MAX_CONFIG_BYTES = 1 << 20
 #: Nesting of any JSON we read (ours is at most 5 deep): refused before Python's
 #: recursion limit is anywhere near.
 MAX_JSON_DEPTH = 32
-class LimitError(ValueError):
-    """A size is past its documented maximum (the message names the field and the bound)."""
+class LimitError(ConfigError):
+    """A size is past its documented maximum (the message names the field and the bound); a
+    :class:`ConfigError`, as is every bad value of a config."""
 
 
 def check_count(where: str, value: object, maximum: int, minimum: int = 0) -> int:

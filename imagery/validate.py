@@ -211,10 +211,11 @@ def from_dict(cls: type[T], data: object, where: str = "", complete: bool = Fals
     values = {name: _convert(hints[name], value, prefix + name) for name, value in data.items()}
     try:
         return cls(**values)
-    except ConfigError:
-        raise
     except (TypeError, ValueError, ArithmeticError) as error:
         text = str(error)
-        if text.split(" ", 1)[0] in names:  # the class's own check, naming its field
+        first = text.split(" ", 1)[0]
+        if first in names:  # the class's own check, naming its field
             raise ConfigError(f"{prefix}{text}" if prefix else f"{cls.__name__}.{text}") from None
+        if isinstance(error, ConfigError) and not first.startswith(f"{cls.__name__}."):
+            raise  # named in full by the class (``development.epochs``)
         raise ConfigError(f"{where or cls.__name__}: {text}") from None

@@ -25,7 +25,7 @@ the same in postures 1 to 4 and only the rake tells them apart; C1 and C4 are
 linear in PC, and what they learn about one posture carries over to another in
 proportion to the overlap of the two PC vectors.  A small toy share keeps the
 postures apart, so that a pull's value, learnt behind the toy, does not carry over
-to posture 4, where pulling fails (the measurements: docs/choices.md, "Measurements behind
+to posture 4, where pulling fails (the measurements: docs/notes/0.4.0.md, "Measurements behind
 the defaults").  The toy's position is still read back from the red half alone
 (:meth:`Camera.locate_toy`), whatever its share.
 """
@@ -42,7 +42,7 @@ import torch.nn.functional as F
 from .body import RAKE, Arm
 from .limits import MAX_GRID, MAX_RESOLUTION, check_floats, show
 from .threads import one_thread
-from .validate import integer
+from .validate import ConfigError, integer
 from .world import TableConfig, to_table
 
 __all__ = ["CameraConfig", "Camera", "ARM_LINKS", "TABLE_RGB", "TOY_RGB", "LOCALISATION_ERROR"]
@@ -78,16 +78,16 @@ class CameraConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.view, tuple) or len(self.view) != 4:
-            raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max), got {show(self.view)}")
+            raise ConfigError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max), got {show(self.view)}")
         check_floats(self)
         u0, u1, v0, v1 = self.view
         if not (u1 > u0 and v1 > v0):
-            raise ValueError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max) with max > min, got {self.view}")
+            raise ConfigError(f"CameraConfig.view must be (u_min, u_max, v_min, v_max) with max > min, got {self.view}")
         # Sizes first (before the modulo below): an image is resolution**2 pixels per sample.
         for name, low, high in (("resolution", 8, MAX_RESOLUTION), ("grid", 1, MAX_GRID)):
-            integer(getattr(self, name), f"CameraConfig.{name}", low, high, note=" (imagery.limits)")
+            integer(getattr(self, name), f"CameraConfig.{name}", low, high, ConfigError, note=" (imagery.limits)")
         if self.resolution % self.grid:
-            raise ValueError(f"CameraConfig.resolution ({self.resolution}) must be >= 8 and a multiple of grid ({self.grid})")
+            raise ConfigError(f"CameraConfig.resolution ({self.resolution}) must be >= 8 and a multiple of grid ({self.grid})")
 
     @property
     def n_pc(self) -> int:

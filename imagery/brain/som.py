@@ -55,7 +55,7 @@ from torch import nn
 
 from imagery.brain.hebbian import N_AFFORDANCES
 from imagery.limits import check_floats
-from imagery.validate import integer
+from imagery.validate import ConfigError, integer
 
 # A situation with a smaller norm is "nothing seen": its cue has a zero situation part.
 _MIN_NORM = 1e-12
@@ -76,8 +76,8 @@ class SOMConfig:
       that keeps the outcomes of different postures and skills apart (a
       neighbour one cell away still gets exp(-2) = 13.5 % of the update, so
       neighbours become blends that the next new situation recruits instead of
-      overwriting a unit in use). The measurements behind them are in the
-      docs/choices.md ("Measurements behind the defaults").
+      overwriting a unit in use). The measurements behind them are in
+      docs/notes/0.4.0.md ("Measurements behind the defaults").
     - action_weight: length of the action code in the cue, relative to the
       unit-normalised situation; default 2 (see the module doc: >= 1 keeps
       actions apart).
@@ -97,7 +97,7 @@ class SOMConfig:
     def __post_init__(self) -> None:
         for name in ("rows", "cols", "decay_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         check_floats(self)
 
 

@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 from imagery.limits import check_floats
-from imagery.validate import integer, number
+from imagery.validate import ConfigError, integer, number
 
 
 @dataclass(frozen=True)
@@ -49,10 +49,10 @@ class PIBBConfig:
     min_std: float = 0.0
 
     def __post_init__(self) -> None:
-        integer(self.n_samples, "n_samples", 1)
+        integer(self.n_samples, "n_samples", 1, error=ConfigError)
         check_floats(self)
         if not self.min_std <= self.initial_std:
-            raise ValueError(
+            raise ConfigError(
                 f"min_std must be in [0, initial_std = {self.initial_std}], got {self.min_std}"
             )
 
