@@ -83,7 +83,7 @@ class SequencingConfig:
     #: C3 imagines only what it knows: a (situation, action) cue farther than this from
     #: its best-matching unit (:meth:`~imagery.brain.ForwardModel.match_distance`) is
     #: imagined to change nothing, rather than to do what the action did in some other
-    #: situation.  Chosen by measurement (docs/choices.md, "Measurements behind the defaults").
+    #: situation.  Chosen by measurement (docs/notes/0.4.0.md, "Measurements behind the defaults").
     familiarity: float = 0.3
     #: Reverse replay after a success, an alternative reading (the ablation's ``all+replay``):
     #: a training trial that ends with a reward is learnt again this many times, its attempts
