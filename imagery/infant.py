@@ -17,7 +17,9 @@ checkpoint is that state_dict plus the generator's state, saved with safetensors
 :class:`~imagery.config.InfantConfig`, the seed, the class of each map, the skills
 with their event and competence, its history (the ages it developed at, :meth:`Infant.mature`,
 and what it acquired at each), and a content hash.  Loading is strict: the
-tensors must be exactly the brain's.
+tensors must be exactly the brain's.  A config written by an earlier version is read through
+:mod:`imagery.retired`: a retired field at the value this version has is dropped, one that asks
+for a retired reading is refused, naming the version that reads it.
 
 A map can be replaced by the user's own module (a C4 subclass, an MLP with the
 same methods): ``Infant(22, 0, maps={"c4": MyQ})``.  It is built like the map it
@@ -308,12 +310,9 @@ class Infant:
         self.playground = playground_for(config)
         self.generator = torch.Generator().manual_seed(seed)
         n_pc = self.playground.n_pc
-        if config.detectors == "pull-first":  # pull, then the interaction detectors
-            pull = EVENTS.index(PULL)
-            others = [i for i in range(len(EVENTS)) if i != pull]
-            order = [pull] + [others[i] for i in torch.randperm(len(others), generator=self.generator).tolist()]
-        else:
-            order = torch.randperm(len(EVENTS), generator=self.generator).tolist()
+        pull = EVENTS.index(PULL)  # pull, then the interaction detectors
+        others = [i for i in range(len(EVENTS)) if i != pull]
+        order = [pull] + [others[i] for i in torch.randperm(len(others), generator=self.generator).tolist()]
         #: The order in which its detectors mature (event indices): an age has the first
         #: :data:`~imagery.config.AGES` of them (InfantConfig.detector_order; drawn even when
         #: fixed, so that the rest of the infant is the same either way).
@@ -338,7 +337,7 @@ class Infant:
         self.rollouts = 0
         #: Movements rejected because their trajectory was not finite (see Playground.perform).
         self.rejected = 0
-        #: Extra-DMP skills learnt and then discarded in stage A, with the reason
+        #: Skills learnt and then discarded in stage A, with the reason
         #: (:attr:`~imagery.development.DevelopmentConfig.guard_extra_dmps`).
         self.discarded: list[dict] = []
         self.developed = False

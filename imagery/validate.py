@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
 __all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "is_number", "same", "integer", "number", "boolean", "choice", "events_list",
-           "from_dict"]
+           "choice_field", "check_choices", "from_dict"]
 
 T = TypeVar("T", bound="DataclassInstance")
 V = TypeVar("V")
@@ -115,6 +115,22 @@ def choice(value: object, choices: Collection[V], where: str, error: Error = Val
     return typing.cast(V, value)  # one of the choices, of its type
 
 
+def choice_field(default: V, choices: tuple[V, ...]) -> V:
+    """A config field that takes one of ``choices`` (a named reading): its default and its choices,
+    defined once, beside the field's meaning (its ``#:`` comment); :func:`check_choices` reads them."""
+    if not any(same(default, c) for c in choices):
+        raise TypeError(f"the default {default!r} is not one of {choices}")
+    return dataclasses.field(default=default, metadata={"choices": choices})
+
+
+def check_choices(config: Any, owner: str) -> None:
+    """Every :func:`choice_field` of dataclass ``config`` holds one of its choices, or
+    :class:`ConfigError` naming ``owner.field``."""
+    for f in dataclasses.fields(config):
+        if "choices" in f.metadata:
+            choice(getattr(config, f.name), f.metadata["choices"], f"{owner}.{f.name}" if owner else f.name, ConfigError)
+
+
 def events_list(value: object, where: str, error: Error = ValueError) -> list[str]:
     """A list of distinct event names (:data:`imagery.events.EVENTS`), as a new list."""
     from .events import EVENTS  # events imports the limits, which import this module
@@ -170,40 +186,20 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     return value
 
 
-#: The release that reads every retired reading (CHANGELOG): its switches, removed after it.
-LAST_WITH_RETIRED = "0.4.0"
-#: Config fields of earlier versions that are retired, by (class, field): the value the model
-#: has now.  A config (a checkpoint's, a run's) that holds it is migrated (the field dropped);
-#: one that holds another value asked for a retired reading, which only 0.4.0 reads.
-RETIRED: dict[tuple[str, str], object] = {
-    ("TableConfig", "table_contact"): "slides",
-    ("TableConfig", "solid_table"): True,
-    ("TableConfig", "handle_contact"): True,
-}
-
-
-def _migrated(cls: type, data: dict, prefix: str, names: set[str]) -> dict:
-    """``data`` without the :data:`RETIRED` fields of ``cls`` that hold today's value; ConfigError
-    naming the version that reads it where one holds another."""
-    retired = [key for key in data if key not in names and (cls.__name__, key) in RETIRED]
-    for key in retired:
-        kept = RETIRED[cls.__name__, key]
-        if data[key] != kept or type(data[key]) is not type(kept):
-            raise ConfigError(f"{prefix}{key} = {show(data[key])} is a retired reading (now always {show(kept)}): "
-                              f"imagery {LAST_WITH_RETIRED} reads it (pip install icub-imagery=={LAST_WITH_RETIRED})")
-    return {k: v for k, v in data.items() if k not in retired}
-
-
 def from_dict(cls: type[T], data: object, where: str = "", complete: bool = False) -> T:
     """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`
     naming the dotted field.  A config may leave fields out (their defaults); a record (``complete``:
-    a checkpoint's entry, written whole) must hold every field."""
+    a checkpoint's entry, written whole) must hold every field.  A class with a static ``migrate(data,
+    where)`` (:class:`~imagery.config.InfantConfig`: :func:`imagery.retired.migrate`) reads ``data``
+    through it first."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     prefix = f"{where}." if where else ""
     if not isinstance(data, dict):
         raise ConfigError(f"{where or cls.__name__} must be a table of options, got {show(data)}")
-    data = _migrated(cls, data, prefix, names)
+    migrate = getattr(cls, "migrate", None)  # a config class that had fields earlier versions wrote
+    if migrate is not None:
+        data = migrate(data, where)
     unknown = sorted(set(data) - names, key=str)
     if unknown:
         name = str(unknown[0])
@@ -215,10 +211,11 @@ def from_dict(cls: type[T], data: object, where: str = "", complete: bool = Fals
     values = {name: _convert(hints[name], value, prefix + name) for name, value in data.items()}
     try:
         return cls(**values)
-    except ConfigError:
-        raise
     except (TypeError, ValueError, ArithmeticError) as error:
         text = str(error)
-        if text.split(" ", 1)[0] in names:  # the class's own check, naming its field
+        first = text.split(" ", 1)[0]
+        if first in names:  # the class's own check, naming its field
             raise ConfigError(f"{prefix}{text}" if prefix else f"{cls.__name__}.{text}") from None
+        if isinstance(error, ConfigError) and not first.startswith(f"{cls.__name__}."):
+            raise  # named in full by the class (``development.epochs``)
         raise ConfigError(f"{where or cls.__name__}: {text}") from None

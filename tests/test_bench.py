@@ -35,9 +35,9 @@ def test_the_breakdown_of_stage_a_adds_up():
 
 def test_the_guard_passes_within_its_bounds_and_fails_beyond_them(capsys):
     """``imagery bench --guard``: the ratios measured against the committed bounds, exit 1 when one
-    exceeds its bound (here: bounds set below anything measurable)."""
+    exceeds its bound (bounds set above and below anything measurable: no timing is asserted here)."""
     ratios = bench.guard_ratios(repeats=2)
     assert set(ratios) == set(bench.GUARD_BOUNDS) and all(r > 0 for r in ratios.values())
-    assert bench.guard(ratios) == 0
+    assert bench.guard(ratios, {name: 1e6 for name in ratios}) == 0
     assert bench.guard(ratios, {name: 1e-6 for name in ratios}) == 1
     assert "exceeds its bound" in capsys.readouterr().out

@@ -11,6 +11,7 @@ from imagery.body import RAKE
 from imagery.config import AGES
 from imagery.world import POSTURE_TARGETS, POSTURES, Table, TableConfig, place_rake, sweep
 from imagery.world.frames import part_distances
+from imagery.config import InfantConfig
 from imagery.validate import ConfigError, from_dict
 
 from _geometry import bar_distance
@@ -210,10 +211,11 @@ def test_the_slides_closed_form_gradient_is_autograds(arm, pressing_pull):
 
 def test_a_retired_table_reading_is_refused_naming_the_release_that_reads_it():
     with pytest.raises(ConfigError, match=r"table_contact = 'stops' is a retired reading.*imagery 0\.4\.0"):
-        from_dict(TableConfig, {"table_contact": "stops"}, "table")
+        from_dict(InfantConfig, {"table": {"table_contact": "stops"}}, "infant")
     with pytest.raises(ValueError, match="slide_softness must be positive.*imagery 0.4.0"):
         TableConfig(slide_softness=0.0)
-    assert from_dict(TableConfig, {"solid_table": True, "handle_contact": True, "table_contact": "slides"}) == TableConfig()
+    kept = {"table": {"solid_table": True, "handle_contact": True, "table_contact": "slides"}}
+    assert from_dict(InfantConfig, kept, "infant") == InfantConfig()
 
 
 def test_rake_is_driven_kinematically_by_forward_kinematics(table, dmp, pull):
