@@ -21,7 +21,7 @@ from . import retired
 from .development import DevelopmentConfig
 from .events import EventConfig
 from .limits import MAX_TD_STEP, ConfigError
-from .playground import DEFAULT_MOVEMENT_STOPS, DEFAULT_SKILL_GOALS, DEFAULT_TEMPORAL_SCALING, MOVEMENT_STOPS, SKILL_GOALS, TEMPORAL_SCALINGS
+from .playground import DEFAULT_SKILL_GOALS, SKILL_GOALS
 from .sequencing import SequencingConfig
 from .validate import check_choices, choice, choice_field, from_dict
 from .vision import CameraConfig
@@ -59,14 +59,6 @@ class InfantConfig:
     #: Offsets by default: a pull repeated from where the last one ended pulls further
     #: (an absolute goal is already reached); the ablation compares them.
     skill_goals: str = choice_field(DEFAULT_SKILL_GOALS, SKILL_GOALS)
-    #: When a movement stops (:data:`imagery.playground.MOVEMENT_STOPS`, whose docstring says
-    #: why): "after-interaction", once it has caused an event other than the pull, or "never"
-    #: before its end (the earlier reading).
-    movement_stops: str = DEFAULT_MOVEMENT_STOPS
-    #: How a movement is timed (:data:`imagery.playground.TEMPORAL_SCALINGS`, whose docstring
-    #: says why): "duration", the DMP's spring-damper scaled to span the movement, or "none"
-    #: (the earlier reading), the seed's Eq. 7.2 in plain seconds.
-    temporal_scaling: str = DEFAULT_TEMPORAL_SCALING
     table: TableConfig = field(default_factory=TableConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     events: EventConfig = field(default_factory=EventConfig)
@@ -85,8 +77,6 @@ class InfantConfig:
 
     def __post_init__(self) -> None:
         check_choices(self, "")
-        choice(self.movement_stops, MOVEMENT_STOPS, "movement_stops", ConfigError)
-        choice(self.temporal_scaling, TEMPORAL_SCALINGS, "temporal_scaling", ConfigError)
         gain = self.q.lr * self.camera.pc_norm**2  # the share of the TD error one update closes
         if not gain < MAX_TD_STEP:
             raise ConfigError(

@@ -77,8 +77,8 @@ __all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_A
 N_DMPS = 10
 #: 3: the metadata records each map's class (``maps``), so that a user's own map loads
 #: back as its class; the tensors and their names are those of version 2.
-#: 4: movements are timed by ``InfantConfig.temporal_scaling`` (default "duration"), so a
-#: version-3 checkpoint's DMP parameters would move otherwise under today's defaults.
+#: 4: movements are timed to span their 2 s (0.4.0), so a version-3 checkpoint's DMP
+#: parameters would move otherwise.
 FORMAT_VERSION = 4
 _MAX_SEED = 2**63 - 1
 #: Largest count a checkpoint may hold (rollouts, epochs, C3's steps): far beyond any
@@ -150,9 +150,8 @@ class Stage:
 
 def playground_for(config: InfantConfig) -> Playground:
     """The (shared, :func:`~imagery.playground.shared_playground`) playground an infant of ``config`` acts in:
-    its table, camera, skill goals, stopping rule, events and timing."""
-    return shared_playground(config.table, config.camera, config.skill_goals, config.movement_stops, config.events,
-                             config.temporal_scaling)
+    its table, camera, skill goals and events."""
+    return shared_playground(config.table, config.camera, config.skill_goals, config.events)
 
 
 def check_config(config: object) -> InfantConfig:

@@ -12,10 +12,11 @@ weights (28).  The goal is read one of two ways (:data:`SKILL_GOALS`):
     and the skill has the same joint-space shape from every posture.
 
 A playground reads goals as the infants do unless told otherwise, so a skill taken
-from an infant does here what it does in ``infant.playground``.  So it does for when a
-movement stops (:data:`MOVEMENT_STOPS`): by default a movement stops once it has caused
-an interaction event (the seed's "stop moving" when an event happens; a pull goes on
-bringing the toy in).
+from an infant does here what it does in ``infant.playground``.  A movement stops once it
+has caused an interaction event (the seed's "stop moving" when an event happens, read for
+every movement; a pull goes on bringing the toy in), and its spring-damper is timed to span
+the movement's 2 s (Ijspeert et al. 2013's temporal scaling, :class:`~imagery.motor.DMP`'s
+``tau``; the seed's Eq. 7.2 in plain seconds reached its goal in about 0.3 s).
 
 :meth:`Playground.perform` executes a batch of skills from a batch of start
 states (arm configuration and toy position) in one rollout and returns what
@@ -45,8 +46,7 @@ from .vision import Camera, CameraConfig
 from .world import POSTURES, Rollout, Table, TableConfig
 
 __all__ = [
-    "Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "DEFAULT_SKILL_GOALS", "MOVEMENT_STOPS", "DEFAULT_MOVEMENT_STOPS",
-    "TEMPORAL_SCALINGS", "DEFAULT_TEMPORAL_SCALING",
+    "Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "DEFAULT_SKILL_GOALS",
     "shared_playground", "check_tensor",
 ]
 
@@ -55,31 +55,6 @@ SKILL_GOALS = ("absolute", "offset")
 #: whose docstring says why), and so how a playground reads them by default.
 DEFAULT_SKILL_GOALS = "offset"
 
-#: When a movement stops: ``"never"`` early (it runs its whole 2 s, the earlier reading), or
-#: ``"after-interaction"``: as soon as it has caused an event other than the pull
-#: (:func:`imagery.events.first_event`), the arm holding still from that step.  The seed's
-#: exploration says "if a new interesting event happened: stop moving"; read for every
-#: movement, an interaction skill no longer carries the toy on or lifts the rake after its
-#: event, so from posture 4 it leaves a situation a pull can work from.  The pull is carried
-#: through: its event is 5 cm, and the toy is seen retrieved only some 6 cm nearer
-#: (:attr:`~imagery.vision.CameraConfig.localisation_error`).  22-month infants (seeds
-#: 100-139): an action-S hook in 13 of 40 instead of 7, the rake left lifted after the
-#: interaction closest to working in 1 instead of 12 (docs/choices.md).
-MOVEMENT_STOPS = ("never", "after-interaction")
-DEFAULT_MOVEMENT_STOPS = "after-interaction"
-#: How a skill's movement is timed (:class:`~imagery.motor.DMP`'s ``tau``): "duration", tau =
-#: the movement's 2 s (Ijspeert et al. 2013's temporal scaling of the whole system), so that
-#: the movement spans its time as the smart move it is fitted to does; or "none" (the earlier
-#: reading), tau = 1 s, the seed's Eq. 7.2 in plain seconds, whose spring-damper (alpha_y =
-#: 25 /s) runs ahead of any 2 s demonstration the 4 basis functions fit (a minimum-jerk reach,
-#: fastest at 1 s, is imitated fastest at 0.05 s) and reaches its goal in about 0.3 s: joints
-#: peak at up to 13 rad/s some 60 ms in, and a sweep from posture 4 hits the toy at 3-5 m/s
-#: and flings it 18-54 cm, past the rake's head (22 months, the 100-infant run's outside-pocket
-#: infants).  22-month infants (seeds 100-199): an action-S hook in 77 instead of 62, posture 4
-#: after 10 training trials 708 / 657 of 1,000 (reactive / planning) instead of 597 / 598
-#: (docs/choices.md).
-TEMPORAL_SCALINGS = ("none", "duration")
-DEFAULT_TEMPORAL_SCALING = "duration"
 #: The movement's make, a constant of the body like :data:`~imagery.body.RAKE`, not a config
 #: option (a checkpoint's DMP parameters mean nothing with another): 7 joints of 4 basis
 #: functions each, timed as :class:`~imagery.motor.DMP`'s defaults (2 s at 0.01 s steps).
@@ -142,23 +117,16 @@ class Playground:
         dmp: DMP | None = None,
         arm: Arm | None = None,
         goals: str = DEFAULT_SKILL_GOALS,
-        stops: str = DEFAULT_MOVEMENT_STOPS,
         events: EventConfig = EventConfig(),
-        timing: str = DEFAULT_TEMPORAL_SCALING,
     ):
         if goals not in SKILL_GOALS:
             raise ValueError(f"goals must be one of {', '.join(SKILL_GOALS)}, got {goals!r}")
-        if stops not in MOVEMENT_STOPS:
-            raise ValueError(f"stops must be one of {', '.join(MOVEMENT_STOPS)}, got {stops!r}")
-        if timing not in TEMPORAL_SCALINGS:
-            raise ValueError(f"timing must be one of {', '.join(TEMPORAL_SCALINGS)}, got {timing!r}")
         self.goals = goals
-        self.stops = stops
         self.events = events
         self.arm = arm if arm is not None else Arm()
         self.table = Table(self.arm, table)
         self.camera = Camera(self.arm, camera, table)
-        self.dmp = dmp if dmp is not None else DMP(n_joints=N_JOINTS, n_basis=N_BASIS, tau=DMP.duration if timing == "duration" else 1.0)
+        self.dmp = dmp if dmp is not None else DMP(n_joints=N_JOINTS, n_basis=N_BASIS, tau=DMP.duration)
         self.postures = torch.tensor([POSTURES[k] for k in sorted(POSTURES)], dtype=torch.float32)
         self.toy_start = torch.tensor(table.toy_start, dtype=torch.float32)
         self._posture_views = self.camera.see(self.postures, self.toy_start.expand(len(POSTURES), 2))
@@ -225,15 +193,14 @@ class Playground:
         if bool(rejected.any()):
             q = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), q)
         rollout = self.table.rollout(q, self.dmp.dt, toy)  # the arm stops at its joint limits
-        if self.stops == "after-interaction":
-            rollout = self._stopped_after_interaction(rollout, toy)
+        rollout = self._stopped_after_interaction(rollout, toy)
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
         return Outcome(rollout, q_end, toy_end, rejected, self.camera)
 
     def _stopped_after_interaction(self, rollout: Rollout, toy: torch.Tensor) -> Rollout:
         """``rollout`` with each sample whose first event is an interaction (not a pull) performed
-        again holding the arm still from that event's step (:data:`MOVEMENT_STOPS`, :meth:`Table.held`:
+        again holding the arm still from that event's step (:meth:`Table.held`:
         only the physics again).  The physics is deterministic, so up to that step the second
         rollout is the first."""
         step, event = first_event(rollout, self.events)
@@ -288,7 +255,6 @@ def _row_bytes(t: torch.Tensor) -> list[bytes]:
 
 @lru_cache(maxsize=4)
 def shared_playground(table: TableConfig = TableConfig(), camera: CameraConfig = CameraConfig(), goals: str = DEFAULT_SKILL_GOALS,
-                      stops: str = DEFAULT_MOVEMENT_STOPS, events: EventConfig = EventConfig(),
-                      timing: str = DEFAULT_TEMPORAL_SCALING) -> Playground:
+                      events: EventConfig = EventConfig()) -> Playground:
     """One playground per configuration and process: building the arm and the posture views costs ~1 s."""
-    return Playground(table, camera, goals=goals, stops=stops, events=events, timing=timing)
+    return Playground(table, camera, goals=goals, events=events)

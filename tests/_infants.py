@@ -68,14 +68,14 @@ def fresh() -> Infant:
 
 
 def never_stopping(infant: Infant) -> Infant:
-    """``infant`` with movements that run their whole 2 s (``InfantConfig.movement_stops = "never"``,
-    the earlier reading): for constructed movements meant to go on after their event."""
-    from dataclasses import replace
+    """``infant`` acting in a playground whose movements run their whole 2 s: the stop after an
+    interaction event taken out (what the model's movements no longer do, since 0.4.0 a
+    retired reading), to construct movements that go on after their event."""
+    import copy
 
-    from imagery.infant import playground_for
-
-    infant.config = replace(infant.config, movement_stops="never")
-    infant.playground = playground_for(infant.config)
+    playground = copy.copy(infant.playground)  # its own end states; the shared one untouched
+    playground._stopped_after_interaction = lambda rollout, toy: rollout  # type: ignore[method-assign]
+    infant.playground = playground
     return infant
 
 

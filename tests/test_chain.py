@@ -85,7 +85,7 @@ def constructed(*names: str, own_pull: bool = False, stopping: bool = True):
     """The reference infant with the constructed skills ``names`` (on DMPs made unused): "pull",
     "still" (holds still, labelled towards-left) and the sweeps, each labelled with the event it
     causes from posture 4; ``own_pull``: with its own pull skill (learnt in stage A) too.
-    ``stopping=False``: movements run their whole 2 s (``movement_stops = "never"``), for the
+    ``stopping=False``: movements run their whole 2 s (:func:`_infants.never_stopping`), for the
     sweeps that carry the toy on or lift the rake after their event, which the default
     stop after an interaction event forbids (tests/test_playground.py)."""
     infant = _infants.fresh() if stopping else _infants.never_stopping(_infants.fresh())
@@ -151,7 +151,7 @@ def test_the_pocket_is_the_hand_side_of_the_head_bar():
 def test_a_movement_stops_once_it_has_caused_an_interaction_event():
     """The lifted sweep (its event, then the head raised to 7 cm) stops where its event happens:
     the same movement up to that step, then the arm held, the rake low by the toy and the toy some
-    5 cm from its start.  Run to its end (``movement_stops = "never"``) it lifts the rake."""
+    5 cm from its start.  Run to its end (:func:`_infants.never_stopping`) it lifts the rake."""
     stopping = _infants.fresh().playground
     never = _infants.never_stopping(_infants.fresh()).playground
     theta, q4 = moves()["lifted"][None], stopping.posture(TOOL_FAR)[None]

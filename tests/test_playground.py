@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -97,18 +99,18 @@ def test_a_playground_reads_goals_as_the_infants_do():
     assert other.playground.goals != shared_playground().goals
 
 
-def test_a_playground_times_its_movements_as_the_config_says():
-    """``InfantConfig.temporal_scaling``: "none" is the seed's Eq. 7.2 in plain seconds (tau = 1),
-    "duration" the DMP's spring-damper scaled to the movement's 2 s; the default playground
-    times as a default infant; a misspelt reading is refused."""
-    from imagery.config import ConfigError, InfantConfig, from_dict
-    from imagery.playground import Playground
-
-    tau = {scaling: Playground(timing=scaling).dmp.tau for scaling in ("none", "duration")}
-    assert tau == {"none": 1.0, "duration": 2.0}
-    assert shared_playground().dmp.tau == tau[InfantConfig().temporal_scaling]
-    with pytest.raises(ConfigError, match="temporal_scaling"):
-        from_dict(InfantConfig, {"temporal_scaling": "seconds"}, "infant")
+def test_a_playground_times_its_movements_to_span_their_duration():
+    """The DMP's spring-damper is scaled to the movement's 2 s (Ijspeert et al. 2013): tau is the
+    movement's duration, so without forcing it is the critically damped response at
+    omega = alpha_y / (2 tau), 1 - (1 + omega t) exp(-omega t) of the way at time t."""
+    dmp = shared_playground().dmp
+    assert dmp.tau == dmp.duration == 2.0
+    y0, goal = torch.zeros(1, 7, dtype=torch.float64), torch.full((1, 7), 0.5, dtype=torch.float64)
+    y = dmp.rollout(y0, goal, torch.zeros(1, 7, 4, dtype=torch.float64))
+    omega = dmp.alpha_y / (2 * dmp.tau)
+    for t in (0.1, 0.3, 1.0):
+        share = (y[0, round(t / dmp.dt), 0] - y0[0, 0]) / (goal[0, 0] - y0[0, 0])
+        assert abs(float(share) - (1 - (1 + omega * t) * math.exp(-omega * t))) < 0.02, t
 
 
 # -- tasks: what is rewarded, defined once ---------------------------------------------------
