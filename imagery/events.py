@@ -35,7 +35,7 @@ from .limits import check_floats
 if TYPE_CHECKING:
     from .world import Rollout
 
-__all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "EventConfig", "classify", "detect", "event_index", "first_event"]
+__all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "SECTOR_HALF_WIDTH", "EventConfig", "classify", "detect", "event_index", "first_event"]
 
 #: The event that brings the toy towards the body: the one that retrieves it, the one that
 #: develops first (always enabled, :class:`~imagery.infant.Infant`), the second step of "hook then pull".
@@ -43,6 +43,8 @@ PULL = "pull"
 EVENTS = (PULL, "towards-left", "away-left", "push", "away-right", "towards-right")
 #: Centre of each event's sector, radians counter-clockwise from "away" (+u).
 SECTOR_CENTRES = tuple(math.radians(d) for d in (180.0, 120.0, 60.0, 0.0, -60.0, -120.0))
+#: Half a sector's width (rad): six sectors share the circle.
+SECTOR_HALF_WIDTH = math.pi / len(SECTOR_CENTRES)
 NO_EVENT = -1
 
 

@@ -39,11 +39,11 @@ import torch
 
 from . import limits
 from .body import JOINT_NAMES, Arm
-from .events import EVENTS, PULL, EventConfig, first_event
+from .events import EVENTS, PULL, SECTOR_CENTRES, SECTOR_HALF_WIDTH, EventConfig, first_event
 from .motor import DMP, unpack_parameters
 from .threads import one_thread
 from .vision import Camera, CameraConfig
-from .world import POSTURES, Rollout, Table, TableConfig
+from .world import POSTURES, Hold, Rollout, Table, TableConfig
 
 __all__ = [
     "Playground", "Outcome", "N_PARAMS", "SKILL_GOALS", "DEFAULT_SKILL_GOALS",
@@ -127,6 +127,8 @@ class Playground:
         self.table = Table(self.arm, table)
         self.camera = Camera(self.arm, camera, table)
         self.dmp = dmp if dmp is not None else DMP(n_joints=N_JOINTS, n_basis=N_BASIS, tau=DMP.duration)
+        #: When the physics holds a movement still: its first interaction event (a pull is carried through).
+        self._hold = Hold(events.min_displacement, SECTOR_CENTRES[EVENTS.index(PULL)], SECTOR_HALF_WIDTH)
         self.postures = torch.tensor([POSTURES[k] for k in sorted(POSTURES)], dtype=torch.float32)
         self.toy_start = torch.tensor(table.toy_start, dtype=torch.float32)
         self._posture_views = self.camera.see(self.postures, self.toy_start.expand(len(POSTURES), 2))
@@ -192,19 +194,21 @@ class Playground:
         rejected = ~(beyond <= _MAX_BEYOND_LIMITS)  # NaN compares False: rejected too
         if bool(rejected.any()):
             q = torch.where(rejected[:, None, None], start[:, None, :].expand_as(q), q)
-        rollout = self.table.rollout(q, self.dmp.dt, toy)  # the arm stops at its joint limits
-        rollout = self._stopped_after_interaction(rollout, toy)
+        # The arm stops at its joint limits, and is held once the movement has caused an interaction event.
+        rollout = self._stopped_after_interaction(self.table.rollout(q, self.dmp.dt, toy, hold=self._hold), toy)
         q_end = rollout.q[:, -1].float()
         toy_end = rollout.toy[:, -1].float()
         return Outcome(rollout, q_end, toy_end, rejected, self.camera)
 
     def _stopped_after_interaction(self, rollout: Rollout, toy: torch.Tensor) -> Rollout:
-        """``rollout`` with each sample whose first event is an interaction (not a pull) performed
-        again holding the arm still from that event's step (:meth:`Table.held`:
-        only the physics again).  The physics is deterministic, so up to that step the second
-        rollout is the first."""
+        """``rollout``, in which the physics held the arm still from the step of each sample's first
+        interaction event (not a pull), with the samples it left undecided (their displacement or
+        direction within a rounding's slack of the event's thresholds, :class:`~imagery.world.Hold`)
+        performed again holding the arm from that step if :func:`~imagery.events.first_event` says
+        so (:meth:`Table.held`: only the physics again).  The physics is deterministic, so up to
+        that step the second rollout is the first, and either way the outcome is the same."""
         step, event = first_event(rollout, self.events)
-        rows = ((event >= 0) & (event != EVENTS.index(PULL))).nonzero().flatten()
+        rows = ((event >= 0) & (event != EVENTS.index(PULL)) & (rollout.held_from < 0)).nonzero().flatten()
         if len(rows) == 0:
             return rollout
         return rollout.with_rows(rows, self.table.held(rollout, rows, step[rows], self.dmp.dt, toy[rows]))

@@ -74,6 +74,7 @@ def never_stopping(infant: Infant) -> Infant:
     import copy
 
     playground = copy.copy(infant.playground)  # its own end states; the shared one untouched
+    playground._hold = None  # the physics holds nothing
     playground._stopped_after_interaction = lambda rollout, toy: rollout  # type: ignore[method-assign]
     infant.playground = playground
     return infant

@@ -236,3 +236,30 @@ def test_a_batch_beyond_the_limit_is_refused_before_it_is_simulated(playground):
         theta, start = torch.zeros(n, 35), playground.posture(1).expand(n, 7)
         with pytest.raises(LimitError, match=rf"Playground.perform: {n} movements in one batch, at most {MAX_BATCH} \(imagery.limits.MAX_BATCH\)"):
             playground.perform(theta, start)
+
+
+@pytest.mark.parametrize("physics", ["compiled", "reference"])
+def test_the_physics_holds_the_arm_as_performing_it_again_would(physics, monkeypatch):
+    """A movement stops after its first interaction event within its one rollout (the physics
+    holds the arm, :class:`~imagery.world.Hold`), bit for bit what rolling it out whole and then
+    performing each such sample again with the arm held from that step gives (the two passes of
+    0.4.0); samples near a threshold are left to that second pass."""
+    from imagery import bench
+    from imagery.events import PULL, first_event
+    from imagery.world import stepping
+
+    if physics == "reference":
+        monkeypatch.setattr(stepping, "_LOOP", None)
+    elif not stepping.COMPILED:
+        pytest.skip("the compiled physics was not built or IMAGERY_PHYSICS=reference")
+    pg, samples, starts = bench._pibb_batch()
+    toy = pg.toy_start.expand(len(samples), 2)
+    one = pg.perform(samples, starts).rollout
+    whole = pg.table.rollout(pg.arm.clamp(pg.trajectories(samples, starts)), pg.dmp.dt, toy)
+    step, event = first_event(whole, pg.events)
+    rows = ((event >= 0) & (event != EVENTS.index(PULL))).nonzero().flatten()
+    assert len(rows) > 0
+    two = whole.with_rows(rows, pg.table.held(whole, rows, step[rows], pg.dmp.dt, toy[rows]))
+    for name in ("toy", "rake", "head_height", "handle_reach", "contact", "met_table", "q", "substeps", "held_from"):
+        assert torch.equal(getattr(one, name), getattr(two, name)), name
+    assert bool((one.held_from[rows] >= 0).all())

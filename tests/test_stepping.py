@@ -131,9 +131,10 @@ def _batch(table, q, toy, dt) -> dict:
     world = table._world()
     return stepping._loop_arguments(world) | dict(
         half_width=RAKE.head_width / 2, toy_radius=table.config.toy_radius, head_radius=RAKE.head_radius, handle_radius=RAKE.handle_radius,
-        slack=sweep.CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt, toy0=toy0, pose=pose, low=low, reach=reach,
+        slack=sweep.CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt, hold=(0.0,) * 5, toy0=toy0, pose=pose, low=low, reach=reach,
         cos=np.cos(pose[..., 2]), sin=np.sin(pose[..., 2]), toy_out=np.repeat(toy0[:, None], steps, axis=1),
         contact_out=np.zeros((n, steps), dtype=bool), simulated_out=np.zeros((n, steps), dtype=np.int64),
+        held_out=np.full(n, -1, dtype=np.int64),
     )
 
 
@@ -327,7 +328,7 @@ def test_bad_arguments_are_refused(exploration):
         stepping._stepping.simulate(*good.values())
     with pytest.raises(TypeError, match="'dt'"):  # a misspelt name
         stepping._stepping.simulate(**{k: v for k, v in good.items() if k != "dt"}, time_step=good["dt"])
-    with pytest.raises(TypeError, match="at most 26 keyword arguments"):
+    with pytest.raises(TypeError, match="at most 28 keyword arguments"):
         call(speed=1.0)  # no such argument
     with pytest.raises(TypeError, match="simulated_out"):
         stepping._stepping.simulate(**{k: v for k, v in good.items() if k != "simulated_out"})
@@ -342,6 +343,10 @@ def test_bad_arguments_are_refused(exploration):
         call(collides=good["passes_over"], passes_over=good["collides"])
     with pytest.raises(ValueError, match="collision_types"):
         call(collision_types=(-1, 2))
+    with pytest.raises(ValueError, match="hold"):
+        call(hold=(0.05, 3.14, -0.5, 1e-6, 1e-5))
+    with pytest.raises(ValueError, match="held_out"):
+        call(held_out=np.full(len(good["toy0"]) + 1, -1, dtype=np.int64))
     with pytest.raises(TypeError):
         call(dt=good["by_time"], by_time=good["dt"])  # a float where an int is expected
     # Other bad values.

@@ -18,13 +18,13 @@ the postures, and :data:`COMPILED`; the scene, the sweep and the stepping loop a
 the physics' own rooms, for whoever works on it (docs/extending.md).
 """
 
-from .frames import RakeState, TableConfig, head_bar, head_frame, table_direction, to_table, to_table_frame
+from .frames import Hold, RakeState, TableConfig, head_bar, head_frame, table_direction, to_table, to_table_frame
 from .postures import POSTURE_HEAD_HEIGHT, POSTURE_TARGETS, POSTURES, place_rake, solve_postures
 from .stepping import COMPILED
 from .table import Rollout, Table
 
 __all__ = [
-    "TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame",
+    "TableConfig", "Hold", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame",
     "Table", "Rollout", "COMPILED",
     "POSTURES", "POSTURE_TARGETS", "POSTURE_HEAD_HEIGHT", "place_rake", "solve_postures",
 ]

@@ -16,6 +16,9 @@
  * Built with -ffp-contract=off: a fused multiply-add rounds differently from the separate
  * products and sums of Python and numpy.
  *
+ * Holding (frames.Hold): a scene's rake held still from the step the rule decides on, its later
+ * steps rewritten as that step's, as the reference does.
+ *
  * Collision callbacks: while this loop runs, the rake-toy handler's begin and separate are
  * its own C functions, which count the contacts in the world's array as scene.World's Python
  * callbacks do (those are pymunk's, and cost more than the physics: cffi takes the GIL for
@@ -223,17 +226,23 @@ typedef struct {
     double travel_unit;   /* the most a point of the rake travels in a sub-step */
     int64_t by_time;      /* the fewest sub-steps of a control step */
     double dt;
+    /* frames.Hold (hold_distance 0: none): the rake held from the first step at which, touched,
+     * the toy has moved hold_distance from its start in a direction more than hold_half_angle
+     * from hold_carry_on; decided at the first touched step within HOLD_SLACK of the distance. */
+    double hold_distance, hold_carry_on, hold_half_angle, hold_slack, hold_angle_slack;
 } Geometry;
 
-/* One scene: a row of the batch's arrays. */
+/* One scene: a row of the batch's arrays (its pose, low, reach, cos and sin rewritten from the
+ * step it is held at on). */
 typedef struct {
-    const double *pose;      /* (T, 3) angle unwrapped */
-    const uint8_t *low;      /* (T,) the head bar collides */
-    const double *reach;     /* (T,) the handle's low stretch */
-    const double *cos, *sin; /* (T,) of the pose's angle (numpy's, as the reference) */
+    double *pose;            /* (T, 3) angle unwrapped */
+    uint8_t *low;            /* (T,) the head bar collides */
+    double *reach;           /* (T,) the handle's low stretch */
+    double *cos, *sin;       /* (T,) of the pose's angle (numpy's, as the reference) */
     double *toy_out;         /* (T, 2) */
     uint8_t *contact_out;    /* (T,) */
     int64_t *simulated_out;  /* (T,) */
+    int64_t *held_out;       /* the step the rake is held from, -1: none */
     Py_ssize_t steps;
 } Scene;
 
@@ -299,6 +308,27 @@ static int touched(const Scene *s, const Geometry *g, double u, double v) {
     return 0;
 }
 
+/* frames.Hold.decides and .holds for the toy displaced by (du, dv): 0 not yet, 1 decided: not
+ * held, 2 decided: held. */
+static int hold_decision(const Geometry *g, double du, double dv) {
+    double d = hypot(du, dv);
+    if (!(d >= g->hold_distance - g->hold_slack)) return 0;
+    double off = fabs(remainder(atan2(dv, du) - g->hold_carry_on, 2.0 * M_PI));
+    return d >= g->hold_distance + g->hold_slack && off > g->hold_half_angle + g->hold_angle_slack ? 2 : 1;
+}
+
+/* The rake held from step t on: the scene's later steps are step t's. */
+static void hold_from(const Scene *s, Py_ssize_t t) {
+    for (Py_ssize_t r = t + 1; r < s->steps; r++) {
+        memcpy(s->pose + 3 * r, s->pose + 3 * t, 3 * sizeof(double));
+        s->low[r] = s->low[t];
+        s->reach[r] = s->reach[t];
+        s->cos[r] = s->cos[t];
+        s->sin[r] = s->sin[t];
+    }
+    *s->held_out = t;
+}
+
 /* stepping._simulate_scene: step the scene where something can happen, in a space reset
  * to its start.  The toy rests at (u, v) until the rake first comes near. */
 static void simulate(const World *w, const Scene *s, const Geometry *g, double u, double v) {
@@ -307,6 +337,7 @@ static void simulate(const World *w, const Scene *s, const Geometry *g, double u
     double handle_reach = 0.0;          /* the handle is built with no length */
     double here_u = u, here_v = v;
     Py_ssize_t first = t;
+    int undecided = g->hold_distance > 0, touched_yet = 0; /* the hold */
     while (t < last) {
         if (t > first) { /* after a simulated stretch: where can the rake touch the toy next? */
             Py_ssize_t next = next_near(s, g, t, here_u, here_v);
@@ -356,6 +387,12 @@ static void simulate(const World *w, const Scene *s, const Geometry *g, double u
             here_v = p.y;
             s->toy_out[2 * t] = here_u;
             s->toy_out[2 * t + 1] = here_v;
+            touched_yet |= s->contact_out[t];
+            if (undecided && touched_yet) {
+                int decision = hold_decision(g, here_u - u, here_v - v);
+                if (decision) undecided = 0;
+                if (decision == 2) hold_from(s, t);
+            }
             if (w->contacts[0] == 0 && fabs(w->get_spin(w->toy)) < 1e-4) {
                 cpVect speed = w->get_velocity(w->toy);
                 /* pow as Python's ``**`` computes it */
@@ -403,9 +440,9 @@ static int to_filter(PyObject *t, cpShapeFilter *f) {
  * ``short_by_one``: one fewer), format, written. */
 typedef struct { const char *name; Py_ssize_t per_step; char kind; int short_by_one, writable; } Slot;
 static const Slot SLOTS[] = {
-    {"toy0", 2, 'd', -1, 0},     {"pose", 3, 'd', 0, 0},          {"low", 1, '?', 0, 0},  {"reach", 1, 'd', 0, 0},
-    {"cos", 1, 'd', 0, 0},       {"sin", 1, 'd', 0, 0},           {"toy_out", 2, 'd', 0, 1},
-    {"contact_out", 1, '?', 0, 1}, {"simulated_out", 1, 'q', 0, 1},
+    {"toy0", 2, 'd', -1, 0},     {"pose", 3, 'd', 0, 1},          {"low", 1, '?', 0, 1},  {"reach", 1, 'd', 0, 1},
+    {"cos", 1, 'd', 0, 1},       {"sin", 1, 'd', 0, 1},           {"toy_out", 2, 'd', 0, 1},
+    {"contact_out", 1, '?', 0, 1}, {"simulated_out", 1, 'q', 0, 1}, {"held_out", 1, 'q', -1, 1},
 };
 #define N_ARRAYS ((int)(sizeof(SLOTS) / sizeof(SLOTS[0])))
 /* The length of the world's contacts array: [open contacts, a contact began, a callback failed]. */
@@ -438,7 +475,7 @@ static int to_addresses(PyObject *addresses, void **slots) {
 PyDoc_STRVAR(simulate_doc,
              "simulate(*, addresses, collision_types, collides, passes_over, contacts, slide_force, spin_force, toy_mass, toy_moment,\n"
              "         half_width, toy_radius, head_radius, handle_radius, slack, travel_unit, by_time, dt,\n"
-             "         toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out)\n\n"
+             "         hold, toy0, pose, low, reach, cos, sin, toy_out, contact_out, simulated_out, held_out)\n\n"
              "The physics of a batch of B scenes of T time points (stepping.simulate_reference); keyword\n"
              "arguments only.  addresses: a dict of the addresses of FUNCTIONS in pymunk's cffi layer and of\n"
              "the world's OBJECTS, by name; its space must be empty (scene.World.clear) and is empty again\n"
@@ -448,9 +485,11 @@ PyDoc_STRVAR(simulate_doc,
              "slide_force, spin_force: the toy's friction joints' maximum force and torque; toy_mass,\n"
              "toy_moment: its body's; half_width (of the head bar), toy_radius, head_radius, handle_radius,\n"
              "slack, travel_unit (the most a point of the rake travels in a sub-step): metres; by_time: the\n"
-             "fewest sub-steps of a control step.  Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T)\n"
-             "bool, reach (B, T), cos and sin (B, T); written: toy_out (B, T, 2) holding the resting toy,\n"
-             "contact_out (B, T) bool and simulated_out (B, T) int64 holding zeros.  A callback that fails\n"
+             "fewest sub-steps of a control step.  hold: (distance, carry_on, half_angle, slack, angle_slack)\n"
+             "of frames.Hold, distance 0 for none.  Arrays C-contiguous: toy0 (B, 2), pose (B, T, 3), low (B, T)\n"
+             "bool, reach (B, T), cos and sin (B, T), rewritten from a held scene's hold on; written: toy_out\n"
+             "(B, T, 2) holding the resting toy, contact_out (B, T) bool and simulated_out (B, T) int64 holding\n"
+             "zeros, held_out (B,) int64 holding -1.  A callback that fails\n"
              "(contacts[2] set) stops the batch after that control step.  MemoryError where chipmunk could\n"
              "not allocate a scene's joints.");
 
@@ -458,7 +497,7 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     static char *keywords[] = {
         "addresses", "collision_types", "collides", "passes_over", "contacts", "slide_force", "spin_force", "toy_mass", "toy_moment",
         "half_width", "toy_radius", "head_radius", "handle_radius", "slack", "travel_unit", "by_time", "dt",
-        "toy0", "pose", "low", "reach", "cos", "sin", "toy_out", "contact_out", "simulated_out", NULL,
+        "hold", "toy0", "pose", "low", "reach", "cos", "sin", "toy_out", "contact_out", "simulated_out", "held_out", NULL,
     };
     PyObject *addresses, *collides, *passes_over, *contacts_obj, *arrays[N_ARRAYS];
     World w;
@@ -467,14 +506,18 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     long long by_time;
     double dt;
     if (PyTuple_GET_SIZE(args) != 0) return PyErr_Format(PyExc_TypeError, "simulate takes keyword arguments only (got %zd positional)", PyTuple_GET_SIZE(args));
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O(nn)OOOddddddddddLdOOOOOOOOO:simulate", keywords, &addresses, &toy_type, &rake_type, &collides, &passes_over,
-                                     &contacts_obj, &w.slide_force, &w.spin_force, &w.toy_mass, &w.toy_moment, &g.half_width,
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "O(nn)OOOddddddddddLd(ddddd)OOOOOOOOOO:simulate", keywords, &addresses, &toy_type, &rake_type, &collides,
+                                     &passes_over, &contacts_obj, &w.slide_force, &w.spin_force, &w.toy_mass, &w.toy_moment, &g.half_width,
                                      &g.toy_radius, &g.head_radius, &g.handle_radius, &g.slack, &g.travel_unit, &by_time, &dt,
+                                     &g.hold_distance, &g.hold_carry_on, &g.hold_half_angle, &g.hold_slack, &g.hold_angle_slack,
                                      &arrays[0], &arrays[1], &arrays[2], &arrays[3], &arrays[4], &arrays[5], &arrays[6], &arrays[7],
-                                     &arrays[8]))
+                                     &arrays[8], &arrays[9]))
         return NULL;
     if (!(isfinite(dt) && dt > 0)) return PyErr_Format(PyExc_ValueError, "dt must be a positive number");
     if (by_time < 1) return PyErr_Format(PyExc_ValueError, "by_time must be at least 1 sub-step, got %lld", by_time);
+    const double holding[] = {g.hold_distance, g.hold_carry_on, g.hold_half_angle, g.hold_slack, g.hold_angle_slack};
+    for (int i = 0; i < 5; i++)
+        if (!isfinite(holding[i]) || (i != 1 && holding[i] < 0)) return PyErr_Format(PyExc_ValueError, "hold must be five finite numbers, all but carry_on non-negative");
     const char *positive[] = {"slide_force", "spin_force", "toy_mass", "toy_moment", "half_width", "toy_radius", "head_radius", "handle_radius", "slack", "travel_unit"};
     const double values[] = {w.slide_force, w.spin_force, w.toy_mass, w.toy_moment, g.half_width, g.toy_radius, g.head_radius, g.handle_radius, g.slack, g.travel_unit};
     for (int i = 0; i < (int)(sizeof(values) / sizeof(values[0])); i++)
@@ -569,14 +612,15 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t b = 0; b < batch && !w.contacts[2]; b++) {
         Scene s = {
-            .pose = (const double *)views[1].buf + 3 * steps * b,
-            .low = (const uint8_t *)views[2].buf + steps * b,
-            .reach = (const double *)views[3].buf + steps * b,
-            .cos = (const double *)views[4].buf + steps * b,
-            .sin = (const double *)views[5].buf + steps * b,
+            .pose = (double *)views[1].buf + 3 * steps * b,
+            .low = (uint8_t *)views[2].buf + steps * b,
+            .reach = (double *)views[3].buf + steps * b,
+            .cos = (double *)views[4].buf + steps * b,
+            .sin = (double *)views[5].buf + steps * b,
             .toy_out = (double *)views[6].buf + 2 * steps * b,
             .contact_out = (uint8_t *)views[7].buf + steps * b,
             .simulated_out = (int64_t *)views[8].buf + steps * b,
+            .held_out = (int64_t *)views[9].buf + b,
             .steps = steps,
         };
         double u = toy0[2 * b], v = toy0[2 * b + 1];

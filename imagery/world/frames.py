@@ -13,6 +13,7 @@ Rake over the table
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, TypeVar
 
@@ -22,7 +23,7 @@ import torch
 from ..body import RAKE
 from ..limits import check_floats, show
 
-__all__ = ["TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances", "with_rows"]
+__all__ = ["Hold", "HOLD_SLACK", "HOLD_ANGLE_SLACK", "TableConfig", "RakeState", "to_table", "table_direction", "to_table_frame", "head_bar", "head_frame", "part_distances", "with_rows"]
 
 @dataclass(frozen=True)
 class TableConfig:
@@ -82,6 +83,37 @@ class TableConfig:
                              "(0, the hard minimum, is a retired reading: imagery 0.4.0 reads it)")
         if not 0.0 <= self.slide_depth <= self.table_tolerance:
             raise ValueError(f"TableConfig.slide_depth must be within [0, table_tolerance = {self.table_tolerance}], got {show(self.slide_depth)}")
+
+
+#: How near (m) a toy's displacement may come to a :class:`Hold`'s distance, and its direction
+#: (rad) to the edge of the carried-through directions, before the physics leaves the decision to
+#: the rollout's own test in float32 (:func:`imagery.events.first_event`; the playground then
+#: holds the arm by performing it again).  Far above either's rounding, far below any effect.
+HOLD_SLACK = 1e-6
+HOLD_ANGLE_SLACK = 1e-5
+
+
+@dataclass(frozen=True)
+class Hold:
+    """When the physics holds the rake still: from the first step at which, having touched the toy,
+    it has moved it at least :attr:`distance` (m) from its start in a direction more than
+    :attr:`half_angle` (rad) from :attr:`carry_on` (a move that way is carried through).  Decided
+    once per scene, at the first touched step whose displacement comes within :data:`HOLD_SLACK`
+    of the distance: a scene near either threshold there is not held."""
+
+    distance: float
+    carry_on: float
+    half_angle: float
+
+    def decides(self, du: float, dv: float) -> bool:
+        """Whether a displacement (m) of a touched toy is where the rule decides."""
+        return math.hypot(du, dv) >= self.distance - HOLD_SLACK
+
+    def holds(self, du: float, dv: float) -> bool:
+        """Whether the rake is held after a deciding displacement: beyond the distance and outside
+        the carried-through directions, each by more than its slack."""
+        off = abs(math.remainder(math.atan2(dv, du) - self.carry_on, 2 * math.pi))
+        return math.hypot(du, dv) >= self.distance + HOLD_SLACK and off > self.half_angle + HOLD_ANGLE_SLACK
 
 
 if TYPE_CHECKING:

@@ -9,6 +9,10 @@ Stepping
     steps in which the rake cannot reach the resting toy change nothing and are not
     simulated, and a scene in which it never touches the toy is not built at all
     (:mod:`~imagery.world.sweep`).
+Holding
+    Where a rollout asks for it (:class:`~imagery.world.frames.Hold`: the playground's stop
+    after an interaction event), a scene's rake is held still from the step the rule decides
+    on, within the one pass: the scene's later steps become that step's.
 Compiled
     Around chipmunk, the tests of which steps and scenes can touch the toy, setting
     up each scene and the stepping loop are compiled (``_stepping.c``, built by
@@ -32,7 +36,7 @@ import pymunk._chipmunk_cffi as _chipmunk
 
 from ..body import RAKE
 from ..environment import NOT_BUILT, physics_choice
-from .frames import TableConfig
+from .frames import HOLD_ANGLE_SLACK, HOLD_SLACK, Hold, TableConfig
 from .scene import COLLIDES, COLLISION_TYPES, PASSES_OVER, World
 from .sweep import CONTACT_SLACK, near, near_steps, substep_bounds, substeps, touch_margins, touches
 
@@ -103,16 +107,20 @@ COMPILED = _LOOP is not None
 def simulate(
     world: World, config: TableConfig, pose: np.ndarray, low: np.ndarray, reach: np.ndarray, cos: np.ndarray, sin: np.ndarray,
     toy0: np.ndarray, dt: float, toy_out: np.ndarray, contact_out: np.ndarray, simulated_out: np.ndarray,
+    hold: Hold | None = None, held_out: np.ndarray | None = None,
 ) -> None:
     """The physics of a batch in the thread's ``world``: by the compiled loop where it runs
     (:data:`COMPILED`), else by :func:`simulate_reference`, which says what the arguments are."""
     stepper = simulate_reference if _LOOP is None else _simulate_compiled
-    stepper(world, config, pose, low, reach, cos, sin, toy0, dt, toy_out, contact_out, simulated_out)
+    if held_out is None:
+        held_out = np.full(len(pose), -1, dtype=np.int64)
+    stepper(world, config, pose, low, reach, cos, sin, toy0, dt, toy_out, contact_out, simulated_out, hold, held_out)
 
 
 def simulate_reference(
     world: World, config: TableConfig, pose: np.ndarray, low: np.ndarray, reach: np.ndarray, cos: np.ndarray, sin: np.ndarray,
     toy0: np.ndarray, dt: float, toy_out: np.ndarray, contact_out: np.ndarray, simulated_out: np.ndarray,
+    hold: Hold | None = None, held_out: np.ndarray | None = None,
 ) -> None:
     """The physics of a batch: its scenes' toy paths, contacts and sub-steps into the outputs
     (B, T, ...), which hold the resting toy, no contact and no sub-steps.
@@ -121,6 +129,9 @@ def simulate_reference(
     those of :meth:`imagery.world.Table.rollout`: the rake's planar pose (B, T, 3), angle
     unwrapped, and its cosine and sine (B, T), where the head bar collides (B, T), the
     handle's low stretch (B, T), the toys' starts ``toy0`` (B, 2); ``dt``: the control step (s).
+    ``hold``: where given, a scene's rake is held still from the step :class:`Hold` decides; its
+    rows of ``pose``, ``low``, ``reach``, ``cos`` and ``sin`` are overwritten from there on with
+    that step's, and ``held_out`` (B,) gets the step (-1 where none).
     """
     counts = substeps(config, pose, reach, dt)
     margins = touch_margins(pose, reach, config.toy_radius)
@@ -139,7 +150,10 @@ def simulate_reference(
     for b in np.flatnonzero(touched):
         row = scene.row(b)
         world.reset(row.pose[0], toy0[b])
-        _simulate_scene(world, row, close[b], toy0[b], dt, toy_out[b], contact_out[b], simulated_out[b])
+        rule = None if hold is None else _RowHold(hold, config, dt, row)
+        _simulate_scene(world, row, close[b], toy0[b], dt, toy_out[b], contact_out[b], simulated_out[b], rule)
+        if rule is not None and rule.step >= 0 and held_out is not None:
+            held_out[b] = rule.step
 
 
 #: The addresses of chipmunk's functions the compiled loop calls, by name (pymunk's cffi layer).
@@ -163,6 +177,7 @@ def _loop_arguments(world: World) -> dict[str, Any]:
 def _simulate_compiled(
     world: World, config: TableConfig, pose: np.ndarray, low: np.ndarray, reach: np.ndarray, cos: np.ndarray, sin: np.ndarray,
     toy0: np.ndarray, dt: float, toy_out: np.ndarray, contact_out: np.ndarray, simulated_out: np.ndarray,
+    hold: Hold | None = None, held_out: np.ndarray | None = None,
 ) -> None:
     """:func:`simulate_reference` by the compiled loop (``_stepping.c``; :data:`COMPILED`
     says how the two compare), which calls chipmunk through pymunk's private cffi layer
@@ -170,10 +185,12 @@ def _simulate_compiled(
     assert _LOOP is not None
     world.clear()  # the compiled loop builds its scenes in an empty space, and leaves it empty
     unit, by_time = substep_bounds(config, dt)
+    rule = (0.0, 0.0, 0.0, 0.0, 0.0) if hold is None else (hold.distance, hold.carry_on, hold.half_angle, HOLD_SLACK, HOLD_ANGLE_SLACK)
     _LOOP.simulate(
         **_loop_arguments(world), half_width=RAKE.head_width / 2, toy_radius=config.toy_radius, head_radius=RAKE.head_radius,
-        handle_radius=RAKE.handle_radius, slack=CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt,
+        handle_radius=RAKE.handle_radius, slack=CONTACT_SLACK, travel_unit=unit, by_time=by_time, dt=dt, hold=rule,
         toy0=toy0, pose=pose, low=low, reach=reach, cos=cos, sin=sin, toy_out=toy_out, contact_out=contact_out, simulated_out=simulated_out,
+        held_out=np.full(len(pose), -1, dtype=np.int64) if held_out is None else held_out,
     )
     world.raise_failure()
 
@@ -197,9 +214,52 @@ class _SceneData:
         return _SceneData(*(getattr(self, f.name)[b] for f in fields(self)))
 
 
+def _numbers(scene: _SceneData, t: int) -> tuple[list, ...]:
+    """What the stepping loop reads of steps ``t`` to ``t + _WINDOW`` of a scene, as plain Python
+    numbers (numpy scalars cost more than the physics): poses, lows, reaches, sub-steps, the
+    two touch margins, places, angles, velocities, spins, cosines and sines."""
+    end = t + _WINDOW + 1
+    return (scene.pose[t:end].tolist(), scene.low[t:end].tolist(), scene.reach[t:end].tolist(), scene.substeps[t:end].tolist(),
+            scene.bar_margin[t:end].tolist(), scene.handle_margin[t:end].tolist(), scene.pose[t:end, :2].tolist(),
+            scene.pose[t:end, 2].tolist(), scene.velocity[t:end, :2].tolist(), scene.velocity[t:end, 2].tolist(),
+            scene.cos[t:end].tolist(), scene.sin[t:end].tolist())
+
+
+class _RowHold:
+    """A scene's :class:`Hold` as the reference loop applies it: decided once, at the first
+    touched step whose displacement comes within :data:`HOLD_SLACK` of the distance."""
+
+    def __init__(self, hold: Hold, config: TableConfig, dt: float, scene: _SceneData) -> None:
+        self.hold, self.config, self.dt, self.scene = hold, config, dt, scene
+        self.open, self.touched, self.step = True, False, -1
+
+    def after(self, t: int, contact: bool, u: float, v: float, u0: float, v0: float) -> bool:
+        """After the control step ending at ``t`` (the toy at ``(u, v)``, from ``(u0, v0)``): whether
+        the rake is held from ``t`` on (the scene's arrays then say so from ``t + 1`` on)."""
+        self.touched = self.touched or contact
+        if not (self.open and self.touched):
+            return False
+        if not self.hold.decides(u - u0, v - v0):
+            return False
+        self.open = False
+        if not self.hold.holds(u - u0, v - v0):
+            return False
+        self.step = t
+        sc = self.scene
+        for array in (sc.pose, sc.low, sc.reach, sc.cos, sc.sin):
+            array[t + 1 :] = array[t]
+        # What the loop reads of each step, anew from the held poses on.
+        counts = substeps(self.config, sc.pose[None], sc.reach[None], self.dt)[0]
+        margins = touch_margins(sc.pose[None], sc.reach[None], self.config.toy_radius)
+        sc.substeps[t:] = counts[t:]
+        sc.bar_margin[t:], sc.handle_margin[t:] = margins[0][0, t:], margins[1][0, t:]
+        sc.velocity[t:] = 0.0
+        return True
+
+
 def _simulate_scene(
     world: World, scene: _SceneData, near_now: np.ndarray, toy0: np.ndarray, dt: float,
-    toy_out: np.ndarray, contact_out: np.ndarray, simulated_out: np.ndarray,
+    toy_out: np.ndarray, contact_out: np.ndarray, simulated_out: np.ndarray, hold: _RowHold | None = None,
 ) -> None:
     """One scene in ``world``, reset to its start, stepped only where something can happen
     (``near_now`` (T-1,): the steps in which the rake can touch the toy resting at ``toy0``).
@@ -214,6 +274,7 @@ def _simulate_scene(
     pairs, so of simultaneous contacts, depends on when that was.)  Every scene
     is integrated on its own, from a new world's state (:meth:`World.reset`), so a
     sample's outcome does not depend on its batch, nor on what the thread simulated before.
+    ``hold``: where the rake is held still from (the scene's arrays are rewritten from there).
     """
     pose, low, reach, substeps = scene.pose, scene.low, scene.reach, scene.substeps
     steps = pose.shape[0]
@@ -232,6 +293,7 @@ def _simulate_scene(
     head_low = handle_low = None
     handle_reach = 0.0  # the handle is built with no length
     here = near_for = np.asarray(toy0, dtype=np.float64)
+    here_start = (float(here[0]), float(here[1]))
     # ``near_now`` holds from step ``since`` on for the toy resting at ``near_for``; toy_out already
     # holds the resting toy up to the first step simulated.
     t = first = int(near_now.argmax())
@@ -257,12 +319,7 @@ def _simulate_scene(
             if i >= _WINDOW:
                 window, i = t, 0
             if i == 0:
-                end = t + _WINDOW + 1
-                poses, lows, reaches, counts = (x[t:end].tolist() for x in (pose, low, reach, substeps))
-                bars, handles = scene.bar_margin[t:end].tolist(), scene.handle_margin[t:end].tolist()
-                places, angles = scene.pose[t:end, :2].tolist(), scene.pose[t:end, 2].tolist()
-                moves, spins = scene.velocity[t:end, :2].tolist(), scene.velocity[t:end, 2].tolist()
-                cos, sin = scene.cos[t:end].tolist(), scene.sin[t:end].tolist()
+                poses, lows, reaches, counts, bars, handles, places, angles, moves, spins, cos, sin = _numbers(scene, t)
             if lows[i] != head_low:
                 head_low = lows[i]
                 cp.cpShapeSetFilter(head_p, COLLIDES if head_low else PASSES_OVER)
@@ -290,6 +347,10 @@ def _simulate_scene(
             u, v = p.x, p.y
             path.append((u, v))
             t += 1
+            if hold is not None and hold.after(t, touched[-1], u, v, here_start[0], here_start[1]):
+                # Held from step t on: the window read anew from the step before (i + 1 is step t).
+                window, i = t - 1, 0
+                poses, lows, reaches, counts, bars, handles, places, angles, moves, spins, cos, sin = _numbers(scene, window)
             if contacts[0] == 0 and abs(toy_spin(toy_p)) < 1e-4:
                 speed = cp.cpBodyGetVelocity(toy_p)
                 if math.sqrt(speed.x**2 + speed.y**2) < 1e-6 and (

@@ -48,7 +48,7 @@ import torch
 
 from ..body import RAKE, Arm
 from . import stepping
-from .frames import RakeState, TableConfig, table_direction, to_table, with_rows
+from .frames import Hold, RakeState, TableConfig, table_direction, to_table, with_rows
 from .scene import World
 
 __all__ = ["Table", "Rollout", "STAGES", "SLIDE_STEPS", "Timer"]
@@ -80,6 +80,9 @@ class Rollout:
     #: (B, T) int: physics sub-steps simulated during the step ending at t (0: skipped,
     #: nothing could touch the resting toy); what the physics cost (:mod:`imagery.bench`).
     substeps: torch.Tensor = field(repr=False)
+    #: (B,) int: the step from which the arm was held still (:class:`~imagery.world.frames.Hold`,
+    #: :meth:`Table.held`), -1 where it was not.
+    held_from: torch.Tensor = field(repr=False)
 
     @property
     def touched(self) -> torch.Tensor:
@@ -226,10 +229,12 @@ class Table:
         frame[below] = self.arm.forward_kinematics(q[below], link="rake_head")  # the other steps' poses are unchanged
         return q, frame
 
-    def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None) -> Rollout:
+    def rollout(self, q: torch.Tensor, dt: float, toy_start: torch.Tensor | None = None, hold: Hold | None = None) -> Rollout:
         """Execute joint trajectories ``q`` (B, T, 7) sampled every ``dt`` seconds.
 
         ``toy_start`` (B, 2) places each scene's toy (default: :attr:`TableConfig.toy_start`).
+        ``hold``: where given, the arm is held still from the step it decides (the rest of the
+        trajectory is not executed; :attr:`Rollout.held_from`).
         The executed trajectory (:attr:`Rollout.q`) is ``q`` within the joint limits,
         slid or stopped where the rake meets a solid table.  Deterministic: the same input
         gives the same output.
@@ -255,7 +260,7 @@ class Table:
         q = q.gather(1, index[..., None].expand(-1, -1, 7))
         state = state.at(index)
         met_table = first < steps
-        return self._simulated(q, state.pose, state.head_height, state.handle_reach, met_table, dt, toy_start)
+        return self._simulated(q, state.pose, state.head_height, state.handle_reach, met_table, dt, toy_start, hold)
 
     def held(self, rollout: Rollout, rows: torch.Tensor, step: torch.Tensor, dt: float, toy_start: torch.Tensor) -> Rollout:
         """Samples ``rows`` (K,) of ``rollout`` performed again with the arm held still from time
@@ -263,19 +268,19 @@ class Table:
         those held trajectories gives, without their kinematics again.  A held configuration is
         one the rollout executed, so it neither presses into the table nor slides (its movement
         does not meet the table either), and its rake's state is the one the rollout found there."""
-        steps = rollout.q.shape[1]
-        index = torch.arange(steps, device=step.device)[None, :].minimum(step[:, None])
         def at(x: torch.Tensor) -> torch.Tensor:
-            x = x[rows]
-            return x.gather(1, index.view(*index.shape, *(1,) * (x.ndim - 2)).expand_as(x))
+            return _held(x[rows], step)
+
         met_table = torch.zeros(len(rows), dtype=torch.bool)
-        return self._simulated(at(rollout.q), at(rollout.rake), at(rollout.head_height), at(rollout.handle_reach), met_table, dt, toy_start)
+        held = self._simulated(at(rollout.q), at(rollout.rake), at(rollout.head_height), at(rollout.handle_reach), met_table, dt, toy_start)
+        held.held_from = step.clone()
+        return held
 
     def _simulated(self, q: torch.Tensor, pose_t: torch.Tensor, head_height: torch.Tensor, handle_reach: torch.Tensor,
-                   met_table: torch.Tensor, dt: float, toy_start: torch.Tensor | None) -> Rollout:
+                   met_table: torch.Tensor, dt: float, toy_start: torch.Tensor | None, hold: Hold | None = None) -> Rollout:
         """The physics of executed trajectories ``q`` (B, T, 7) whose rake is at planar poses ``pose_t``
         (B, T, 3), head bar at ``head_height`` and low handle stretch ``handle_reach`` (B, T): the
-        :class:`Rollout`."""
+        :class:`Rollout`, held by ``hold`` where given."""
         c = self.config
         n, steps = q.shape[0], q.shape[1]
         pose = pose_t.detach().cpu().double().numpy()
@@ -292,10 +297,24 @@ class Table:
         toy[:] = toy0[:, None]
         contact = np.zeros((n, steps), dtype=bool)
         simulated = np.zeros((n, steps), dtype=np.int64)
+        held_from = np.full(n, -1, dtype=np.int64)
         if steps > 1 and n > 0:
             cos, sin = np.cos(pose[..., 2]), np.sin(pose[..., 2])
             with self._stage("physics"):
-                stepping.simulate(self._world(), c, pose, low, reach, cos, sin, toy0, dt, toy, contact, simulated)
+                stepping.simulate(self._world(), c, pose, low, reach, cos, sin, toy0, dt, toy, contact, simulated, hold, held_from)
+        held = torch.from_numpy(held_from)
+        if bool((held >= 0).any()):
+            # What was executed: the arm held from those steps (the movement did not meet the table after them).
+            rows = (held >= 0).nonzero().flatten()
+
+            def executed(x: torch.Tensor) -> torch.Tensor:
+                out = x.clone()
+                out[rows] = _held(x[rows], held[rows])
+                return out
+
+            q, pose_t, head_height, handle_reach = (executed(x) for x in (q, pose_t, head_height, handle_reach))
+            met_table = met_table.clone()
+            met_table[rows] = False
         return Rollout(
             toy=torch.from_numpy(toy).to(q.dtype),
             rake=pose_t.detach().clone(),
@@ -305,4 +324,11 @@ class Table:
             met_table=met_table,
             q=q,
             substeps=torch.from_numpy(simulated),
+            held_from=held,
         )
+
+
+def _held(x: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """Per-step tensors ``x`` (K, T, ...) held at their value of time step ``step`` (K,) from there on."""
+    index = torch.arange(x.shape[1], device=step.device)[None, :].minimum(step[:, None])
+    return x.gather(1, index.view(*index.shape, *(1,) * (x.ndim - 2)).expand_as(x))
