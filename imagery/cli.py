@@ -14,7 +14,7 @@ Every option is checked before any work starts (sizes against
 :mod:`imagery.limits`, ``--scheduler`` by connecting, output paths by writing a
 probe); a bad one gets a one-line ``imagery: error: ...`` and exit status 2, never
 a traceback.  ``--import MODULE`` (repeatable) imports a module of one's own before an
-infant is loaded, so that a checkpoint holding a map of its (``imagery.infant.register_map``)
+infant is loaded, so that a checkpoint holding a map of its (``imagery.brain.register_map``)
 opens: by name, as ``import MODULE`` would, the current folder first on the path; a module
 that fails to import is one line, exit status 2.  ``experiment`` exits 1 when infants failed (the others are kept);
 ``experiment`` and ``ablation`` exit 130 / 143 on Ctrl-C / SIGTERM after stopping
@@ -195,7 +195,7 @@ def _parser() -> argparse.ArgumentParser:
         """``--import``, on the commands that load an infant."""
         p.add_argument("--import", dest="imports", action="append", default=[], type=_module, metavar="MODULE",
                        help="import this module first (repeatable), e.g. the one defining the infant's own maps "
-                            "(imagery.infant.register_map); found as import would, the current folder first")
+                            "(imagery.brain.register_map); found as import would, the current folder first")
 
     p = command("experiment", "run simulations 1 and 2 at population scale (the main job)",
                 "Simulation 1 develops infants of 14-22 months (2-6 IM detectors) and trains each for 10 trials; "

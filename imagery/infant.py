@@ -57,7 +57,8 @@ import torch
 from torch import nn
 
 from . import checkpoint, limits, provenance
-from .brain import AffordanceMap, AffordanceModel, GoalMap, GoalModel, ImageryModel, ImagerySOM, QMap, QModel
+from .brain import AffordanceModel, GoalModel, ImageryModel, QModel
+from .brain.registry import MAPS, Brain, _built, _map_classes, may_be, register_map, resolve_class, why_not
 from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
 from .development import DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS, PULL
@@ -87,16 +88,6 @@ MAX_COUNT = 2**53
 #: Stage B calls one infant may record (``training``).
 MAX_TRAINING_ENTRIES = 10_000
 _RATES = ("competence", "by_posture")  # Skill fields that are success rates, in [0, 1]
-#: The maps of the brain, by their state_dict name: (docs/model.md's role, default class,
-#: the protocol a map of one's own follows).
-MAPS = {
-    "c1": ("affordance", AffordanceMap, AffordanceModel),
-    "c2": ("goals", GoalMap, GoalModel),
-    "c3": ("imagery", ImagerySOM, ImageryModel),
-    "c4": ("q", QMap, QModel),
-}
-
-
 def check_seed(seed: object) -> int:
     """A seed of torch's generator: an integer in [0, 2**63 - 1]."""
     return integer(seed, "seed", 0, _MAX_SEED, note=" (2**63 - 1)")
@@ -166,119 +157,10 @@ def check_config(config: object) -> InfantConfig:
 
 
 M = TypeVar("M")
-C = TypeVar("C", bound=type)
 R = TypeVar("R", bound="DataclassInstance")  # a record of the metadata (:func:`_record`)
 #: ``progress(skill)`` and ``discovered(dmp, event, parameters)`` of :meth:`Infant.develop`.
 Progress = Callable[[Skill], object]
 Discovered = Callable[[int, int, torch.Tensor], object]
-
-#: Classes :func:`register_map` declared as maps, by role: a checkpoint may name them
-#: although they are not subclasses of the role's own map.
-_REGISTERED: dict[str, set[type]] = {name: set() for name in MAPS}
-
-
-def register_map(role: str) -> Callable[[C], C]:
-    """Declare a class of one's own (not a subclass of the role's map, e.g. an MLP with C4's
-    methods) as a map for ``role`` ("c1" to "c4"), so that a checkpoint naming it may load::
-
-        @register_map("c4")
-        class MLPQ(nn.Module): ...
-
-    Loading lets a file choose only among the role's map and its subclasses and the classes
-    registered for the role: any other class is refused before its ``__init__`` runs.
-    """
-    if role not in MAPS:
-        raise ValueError(f"register_map: role must be one of {', '.join(MAPS)}, got {show(role)}")
-
-    def register(cls: C) -> C:
-        if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
-            raise TypeError(f"register_map({role!r}): a map must be an nn.Module subclass, got {show(cls)}")
-        _REGISTERED[role].add(cls)
-        return cls
-
-    return register
-
-
-def may_be(role: str, cls: type) -> bool:
-    """Whether a checkpoint may name ``cls`` as map ``role``: a subclass of the role's map, or registered for it."""
-    return issubclass(cls, MAPS[role][1]) or cls in _REGISTERED[role]
-
-
-def _why_not(role: str, cls: type) -> str:
-    return (f"{cls.__module__}.{cls.__qualname__} is neither a subclass of {MAPS[role][1].__name__} nor registered "
-            f"as a {role} map (imagery.infant.register_map)")
-
-
-def class_path(cls: type, role: str) -> str:
-    """``module:qualname`` of map ``role``'s class, or ValueError where loading could not find or accept it again."""
-    path = f"{cls.__module__}:{cls.__qualname__}"
-    if cls.__module__ == "__main__":
-        where = "is defined in __main__ (a script or a notebook), which loading in another process cannot import"
-    elif "<locals>" in cls.__qualname__:
-        where = "is defined inside a function"
-    elif resolve_class(path) is not cls:
-        where = f"is not what {path} names (a module not imported by that name, or a class redefined since)"
-    else:
-        where = None
-    if where is not None:
-        raise ValueError(f"{role} cannot be saved: its class {cls.__qualname__} {where}; a map's class must be defined at the top "
-                         f"level of an importable module (a .py file on the Python path), imported before saving and loading")
-    if not may_be(role, cls):
-        raise ValueError(f"{role} cannot be saved, loading would refuse its class: {_why_not(role, cls)}")
-    return path
-
-
-def resolve_class(path: str) -> type | None:
-    """The ``nn.Module`` subclass named ``module:qualname`` in an already imported module, else None (nothing is imported)."""
-    module, _, name = path.partition(":")
-    found = sys.modules.get(module)
-    for part in name.split(".") if name else ():
-        found = getattr(found, part, None) if found is not None and part.isidentifier() else None
-    return found if isinstance(found, type) and issubclass(found, nn.Module) else None
-
-
-def _map_classes(maps: Mapping[str, type] | None) -> dict[str, type]:
-    maps = {} if maps is None else dict(maps)
-    unknown = sorted(map(str, set(maps) - set(MAPS)))
-    if unknown:
-        raise ValueError(f"maps may replace {', '.join(MAPS)}, got {', '.join(unknown)}")
-    for name, cls in maps.items():
-        if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
-            raise TypeError(f"maps[{name!r}] must be an nn.Module subclass, got {show(cls)}")
-    return {name: maps.get(name, default) for name, (_, default, _) in MAPS.items()}
-
-
-def _built(name: str, module: nn.Module) -> nn.Module:
-    """Map ``name`` as built, refused (TypeError) if it lacks a method of its role's protocol
-    (``nn.Module``'s own ``forward``, which only raises, does not count)."""
-    protocol = MAPS[name][2]
-    missing = [m for m in dir(protocol) if not m.startswith("_") and not callable(getattr(module, m, None))]
-    if "forward" in dir(protocol) and type(module).forward is nn.Module.forward:
-        missing.append("forward")
-    if missing:
-        raise TypeError(f"maps[{name!r}]: {type(module).__qualname__} lacks {', '.join(missing)} of imagery.brain.{protocol.__name__}")
-    return module
-
-
-class Brain(nn.Module):
-    """An infant's learnt state: the DMPs' parameters (``theta``), which DMPs carry a
-    skill (``taken``), the enabled IM detectors (``enabled``) and the maps C1-C4 (``c1``-``c4``)."""
-
-    theta: torch.Tensor
-    taken: torch.Tensor
-    enabled: torch.Tensor
-
-    def __init__(self, theta: torch.Tensor, enabled: torch.Tensor, c1: nn.Module, c2: nn.Module, c3: nn.Module, c4: nn.Module) -> None:
-        super().__init__()
-        self.register_buffer("theta", theta)
-        self.register_buffer("taken", torch.zeros(theta.shape[0], dtype=torch.bool, device=theta.device))
-        self.register_buffer("enabled", enabled)
-        self.c1, self.c2, self.c3, self.c4 = c1, c2, c3, c4
-
-    def map_classes(self) -> dict[str, str]:
-        """Each map's class by import path (:func:`class_path`; ValueError for one that cannot be saved)."""
-        return {name: class_path(type(getattr(self, name)), name) for name in MAPS}
-
 
 class _Map(Generic[M]):
     """An infant's map by its docs/model.md role (``infant.imagery`` is ``infant.brain.c3``); assigning replaces it."""
@@ -619,7 +501,7 @@ def _maps(path: str | Path, value: object) -> dict[str, type]:
         cls = resolve_class(where)
         assert cls is not None  # resolved just above
         if not may_be(name, cls):
-            raise _invalid(path, f"maps.{name}", f"names a class that is not a map: {_why_not(name, cls)}")
+            raise _invalid(path, f"maps.{name}", f"names a class that is not a map: {why_not(name, cls)}")
         classes[name] = cls
     return classes
 

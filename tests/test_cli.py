@@ -837,7 +837,7 @@ def test_infant_that_can_be_saved_nowhere_says_it_is_lost(cheap_toml, tmp_path):
 OWN_MAPS = '''\
 """A user's module: a C4 of one's own, registered for its role."""
 from imagery.brain import QMap
-from imagery.infant import register_map
+from imagery.brain import register_map
 
 
 @register_map("c4")

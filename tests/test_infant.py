@@ -15,7 +15,8 @@ import _infants
 from imagery.config import AGES, DevelopmentConfig, InfantConfig, from_dict, to_dict
 from imagery.events import EVENTS
 from imagery.brain import QMap
-from imagery.infant import Infant, NonFiniteError, register_map
+from imagery.brain import register_map
+from imagery.infant import Infant, NonFiniteError
 
 
 @pytest.mark.parametrize("age, n", [(14, 2), (16, 3), (18, 4), (20, 5), (22, 6)])
@@ -257,7 +258,7 @@ def test_a_checkpoint_naming_a_class_that_is_not_a_map_is_refused_before_it_is_b
         Infant.load(_with_map(tmp_path, role, path))
     message = str(error.value)
     assert f"maps.{role} names a class that is not a map" in message and f"neither a subclass of {base}" in message
-    assert "imagery.infant.register_map" in message and "\n" not in message
+    assert "imagery.brain.register_map" in message and "\n" not in message
     assert BUILT == []
 
 

@@ -16,7 +16,8 @@ from imagery.brain import (
     AffordanceMap, AffordanceModel, DeltaRuleConfig, ForwardModel, GoalMap, GoalModel, ImageryModel, ImagerySOM, QConfig,
     QMap, QModel, SOMConfig,
 )
-from imagery.infant import MAPS, Infant, register_map
+from imagery.brain import MAPS, register_map
+from imagery.infant import Infant
 
 SHIPPED = [("c1", AffordanceMap, AffordanceModel), ("c2", GoalMap, GoalModel), ("c3", ImagerySOM, ImageryModel), ("c4", QMap, QModel)]
 

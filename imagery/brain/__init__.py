@@ -9,11 +9,14 @@ from imagery.brain.forward import ForwardModel
 from imagery.brain.hebbian import N_AFFORDANCES, N_GOALS, AffordanceMap, DeltaRuleConfig, DeltaRuleMap, GoalMap
 from imagery.brain.protocols import AffordanceModel, DeltaRuleModel, GoalModel, ImageryModel, MapModule, QModel
 from imagery.brain.qlearning import QConfig, QMap
+from imagery.brain.registry import MAPS, Brain, register_map
 from imagery.brain.selection import softmax_probabilities, softmax_select
 from imagery.brain.som import ImagerySOM, SOMConfig
 
 __all__ = [
+    "MAPS",
     "N_AFFORDANCES",
+    "Brain",
     "N_GOALS",
     "AffordanceMap",
     "AffordanceModel",
@@ -31,5 +34,6 @@ __all__ = [
     "QModel",
     "SOMConfig",
     "softmax_probabilities",
+    "register_map",
     "softmax_select",
 ]
