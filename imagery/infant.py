@@ -38,9 +38,14 @@ An infant whose state becomes non-finite (or beyond :data:`MAX_ABS_VALUE`) has f
 :meth:`Infant.develop`, stage B training and :meth:`Infant.save` raise
 :class:`NonFiniteError` naming the tensor and its map, and nothing of it is stored.
 
-The stages never write into an infant: stage A and stage B training return
-reports (:class:`~imagery.development.DevelopmentReport`,
-:class:`~imagery.sequencing.TrialResult`) that the infant applies (:meth:`Infant.apply`).
+Stage A never writes into an infant: it returns a report
+(:class:`~imagery.development.DevelopmentReport`) that the infant applies (:meth:`Infant.apply`).
+Stage B training does write into it, and only there: C4 learns by Q-learning and C3 from the
+practice's real moves in the infant's own maps, in place, trial after trial (each trial acts
+on what the last one learnt, so a report would have to carry every update of both maps), and
+the infant then records the training (:class:`~imagery.sequencing.TrialResult`, :meth:`Infant.apply`).
+Evaluation learns nothing; both draw from the infant's generator.  Train a copy
+(:meth:`Infant.copy`) to keep the developed infant as it is.
 """
 
 from __future__ import annotations
