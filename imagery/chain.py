@@ -32,6 +32,7 @@ from .abilities import TOOL_FAR, abilities, after_pulls, perform
 from .body import RAKE
 from .events import PULL
 from .playground import N_JOINTS
+from .sequencing import TESTS, TRAINING_TRIALS
 from .tasks import reach_gap
 from .world import head_frame
 
@@ -98,11 +99,8 @@ def stages(can: dict) -> dict[str, bool]:
 
 
 def _defaults(trials: int | None, tests: int | None) -> tuple[int, int]:
-    """Stage B's default training and tests: the experiment's (:class:`~imagery.experiment.ExperimentConfig`)."""
-    from .experiment.design import ExperimentConfig
-
-    config = ExperimentConfig()
-    return (config.im_training_trials if trials is None else trials), (config.tests if tests is None else tests)
+    """Stage B's default training and tests (:data:`imagery.sequencing.TRAINING_TRIALS`, ``TESTS``: the experiment's)."""
+    return (TRAINING_TRIALS if trials is None else trials), (TESTS if tests is None else tests)
 
 
 def why(infant: Infant, can: dict | None = None, trials: int | None = None, tests: int | None = None) -> Break:

@@ -27,9 +27,17 @@ from .validate import check_choices, choice, choice_field, from_dict
 from .vision import CameraConfig
 from .world import TableConfig
 
-__all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError", "AGES", "check_age", "from_dict", "to_dict"]
+__all__ = ["DevelopmentConfig", "SequencingConfig", "InfantConfig", "ConfigError", "AGES", "SIMULATIONS", "TRIALS_AGE",
+           "INFANT_ONSET_MONTHS", "check_age", "from_dict", "to_dict"]
 
 AGES = {14: 2, 16: 3, 18: 4, 20: 5, 22: 6}  # months -> number of IM detectors (docs/model.md)
+#: The two hypotheses' simulations: IM maturation (1) and planning maturation (2).
+SIMULATIONS = ("im", "planning")
+#: Simulation 2: training trials standing for age (months).
+TRIALS_AGE = {0: 12, 2: 14, 4: 16, 6: 18, 8: 20, 10: 22}
+#: Rat-Fischer, O'Regan & Fagard (2012): with a spatial gap between toy and rake,
+#: the first spontaneous successes appear at 18 months.
+INFANT_ONSET_MONTHS = 18
 
 
 def check_age(age_months: object) -> int:

@@ -42,10 +42,9 @@ from matplotlib.patches import Circle, Rectangle
 
 from . import tasks
 from .body import JOINT_NAMES, RAKE, arm_meshes
-from .config import AGES
+from .config import AGES, INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
 from .events import EVENTS
-from .experiment.design import CHILDREN, INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE
-from .sequencing import TEST_POSTURES
+from .sequencing import CHILDREN, TEST_POSTURES
 from .files import atomic_path, output_target
 from .vision import ARM_LINKS, TABLE_RGB, TOY_RGB
 from .world import POSTURES, head_bar, to_table, to_table_frame

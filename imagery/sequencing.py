@@ -60,10 +60,13 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SequencingConfig", "Attempt", "TrialResult", "Child", "ReactiveChild", "PlanningChild", "Step",
-    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES",
+    "train", "evaluate", "CHILDREN", "PATHS", "TEST_POSTURES", "TRAINING_TRIALS", "TESTS",
 ]
 
 TEST_POSTURES = (1, 4)
+#: Training and test trials of a condition unless said otherwise (the seed: 10 of each);
+#: the experiment's defaults (:class:`~imagery.experiment.ExperimentConfig`).
+TRAINING_TRIALS, TESTS = 10, 10
 PATHS = ("one move", "hook then pull", "other sequence")
 
 

@@ -18,20 +18,14 @@ else:  # the same parser, before it joined the standard library
     import tomli as tomllib
 
 from .. import limits, sequencing
-from ..config import AGES, ConfigError, InfantConfig, from_dict, to_dict
+from ..config import AGES, INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE, ConfigError, InfantConfig, from_dict, to_dict
 from ..limits import show
 from ..validate import integer
 
 __all__ = ["ExperimentConfig", "Job", "SIMULATIONS", "TRIALS_AGE", "INFANT_ONSET_MONTHS", "conditions", "dump_toml", "infant_seed", "jobs", "load_config", "quick_config"]
 
-SIMULATIONS = ("im", "planning")
 CHILDREN = sequencing.CHILDREN
 POSTURES = sequencing.TEST_POSTURES
-#: Simulation 2: training trials standing for age (months).
-TRIALS_AGE = {0: 12, 2: 14, 4: 16, 6: 18, 8: 20, 10: 22}
-#: Rat-Fischer, O'Regan & Fagard (2012): with a spatial gap between toy and rake,
-#: the first spontaneous successes appear at 18 months.
-INFANT_ONSET_MONTHS = 18
 
 
 @dataclass(frozen=True)
@@ -42,10 +36,10 @@ class ExperimentConfig:
     #: Infants per condition (simulation 1: per age; simulation 2: the population).
     infants: int = 20
     ages: tuple[int, ...] = (14, 16, 18, 20, 22)
-    im_training_trials: int = 10
+    im_training_trials: int = sequencing.TRAINING_TRIALS
     training_levels: tuple[int, ...] = (0, 2, 4, 6, 8, 10)
     #: Test trials per infant and condition.
-    tests: int = 10
+    tests: int = sequencing.TESTS
     infant: InfantConfig = field(default_factory=InfantConfig)
     #: How infants are followed over the ages (:mod:`imagery.experiment.designs`):
     #: "cross-sectional", a fresh infant per age, or "longitudinal", one infant through them.
