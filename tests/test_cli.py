@@ -870,6 +870,7 @@ def _with_path(*folders) -> dict[str, str]:
     return dict(ENV, PYTHONPATH=os.pathsep.join([*map(str, folders), *filter(None, [ENV.get("PYTHONPATH")])]))
 
 
+@pytest.mark.slow
 def test_import_opens_an_infant_with_a_map_of_ones_own(own, tmp_path):
     folder, path = own
     run = lambda argv, env, cwd=tmp_path: subprocess.run(COMMAND + [str(a) for a in argv], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)  # noqa: E731

@@ -31,6 +31,7 @@ def shown(tmp_path_factory):
     return demo_module.docs_pictures(folder)
 
 
+@pytest.mark.slow
 def test_the_demo_animates_the_shipped_infants_pull_and_it_retrieves_the_toy(shown):
     """The GIF shows the 22-month infant's pull from posture 1 through the infant's own
     playground: the toy ends in reach, as when the infant itself pulls (it once showed
@@ -48,6 +49,7 @@ def test_the_demo_animates_the_shipped_infants_pull_and_it_retrieves_the_toy(sho
         assert gif.format == "GIF" and gif.n_frames == len(range(0, infant.playground.dmp.n_steps + 1, 5))
 
 
+@pytest.mark.slow
 def test_each_picture_is_titled_with_what_it_shows(shown):
     from imagery.config import DevelopmentConfig, InfantConfig
 
@@ -75,6 +77,7 @@ def test_postures_are_also_shown_from_above(playground):
         assert tuple(toy.center) == pytest.approx(tuple(playground.toy_start.tolist()[::-1]))
 
 
+@pytest.mark.slow
 def test_the_docs_pictures_are_made_by_one_command(shown, tmp_path):
     """``python -m imagery.demo FOLDER`` (:func:`docs_pictures`) draws every picture of the
     docs, figure.png from FOLDER/summary.csv; without a summary it says so and writes nothing."""

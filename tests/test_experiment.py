@@ -67,6 +67,7 @@ def quick(tmp_path_factory):
     return out, code
 
 
+@pytest.mark.slow
 def test_quick_run_succeeds_and_writes_its_files(quick):
     out, code = quick
     assert code == 0
@@ -77,6 +78,7 @@ def test_quick_run_succeeds_and_writes_its_files(quick):
     assert leftovers == [], f"temporary files left behind: {leftovers}"
 
 
+@pytest.mark.slow
 def test_quick_summary_has_exactly_the_columns_and_every_condition(quick):
     out, _ = quick
     config = quick_config()
@@ -91,6 +93,7 @@ def test_quick_summary_has_exactly_the_columns_and_every_condition(quick):
     assert planning == {(t, 12 + t) for t in range(0, 11, 2)}
 
 
+@pytest.mark.slow
 def test_quick_summary_rates_and_intervals(quick):
     """Each row pools its condition's results as stored (results/*.json): the successes of its
     infants out of n_infants x tests, and the Wilson interval of those."""
@@ -113,6 +116,7 @@ def test_quick_summary_rates_and_intervals(quick):
         assert (float(row["ci_low"]), float(row["ci_high"])) == pytest.approx(wilson(successes, n), abs=1e-4), row
 
 
+@pytest.mark.slow
 def test_quick_funnel_agrees_with_the_records(quick):
     """funnel.csv: one row per simulation, age (level) and child, its shares recounted from the results files."""
     from imagery import chain
@@ -163,6 +167,7 @@ def test_quick_funnel_agrees_with_the_records(quick):
     assert first["abilities"]["stages"] == chain.stages(can) and first["abilities"]["hooks"] == can["hooks"]
 
 
+@pytest.mark.slow
 def test_quick_figure_is_a_png(quick):
     out, _ = quick
     data = (out / "figure.png").read_bytes()
@@ -177,6 +182,7 @@ def test_quick_figure_is_a_png(quick):
     assert width > 300 and height > 200
 
 
+@pytest.mark.slow
 def test_quick_checkpoints_one_loadable_infant_each(quick):
     out, _ = quick
     config = quick_config()
@@ -203,6 +209,7 @@ def test_quick_checkpoints_one_loadable_infant_each(quick):
         assert all(r["tests"] == config.tests and 0 <= r["successes"] <= r["tests"] for r in record["results"])
 
 
+@pytest.mark.slow
 def test_quick_config_is_written_and_reads_back(quick):
     out, _ = quick
     assert load_config(out / "config.toml") == quick_config()
@@ -234,6 +241,7 @@ def other_run(request):
     return request.getfixturevalue({"workers=2": "two_workers", "dask": "on_dask"}[request.param])
 
 
+@pytest.mark.slow
 def test_reduced_run_completes(other_run):
     out, outcome = other_run
     jobs = experiment.jobs(_runs.REDUCED)
@@ -242,6 +250,7 @@ def test_reduced_run_completes(other_run):
     assert {_condition({k: str(v) for k, v in r.items()}) for r in outcome["table"]} == _expected_conditions(_runs.REDUCED)
 
 
+@pytest.mark.slow
 def test_same_summary_and_results_whatever_the_workers(other_run):
     out, _ = other_run
     reference = _runs.reference()
@@ -253,6 +262,7 @@ def test_same_summary_and_results_whatever_the_workers(other_run):
         assert (out / "results" / name).read_bytes() == (reference / "results" / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_same_checkpoint_tensors_whatever_the_workers(other_run):
     out, _ = other_run
     reference = _runs.reference()

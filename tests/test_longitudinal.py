@@ -156,6 +156,7 @@ def _json(folder, name):
     return json.loads((folder / "results" / f"{name}.json").read_text())
 
 
+@pytest.mark.slow
 def test_the_longitudinal_run_writes_the_curves_and_agrees_with_the_cross_sectional_one(runs):
     folder, code, cross = runs
     out = folder / "long"
@@ -186,6 +187,7 @@ def test_the_longitudinal_run_writes_the_curves_and_agrees_with_the_cross_sectio
     assert [h["age_months"] for h in grown.history] == [14, 18] and grown.skills and [s.event for s in grown.skills] == im["skills"]
 
 
+@pytest.mark.slow
 def test_a_longitudinal_run_resumes_keeping_every_infant(runs, capsys):
     folder, _, _ = runs
     out = folder / "long"
@@ -195,6 +197,7 @@ def test_a_longitudinal_run_resumes_keeping_every_infant(runs, capsys):
     assert (out / "curves.csv").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_a_longitudinal_resume_refuses_corrupt_first_moves(runs, tmp_path, capsys):
     import shutil
 

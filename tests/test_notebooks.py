@@ -90,6 +90,7 @@ def test_notebooks_are_committed_executed():
         assert any("image/png" in out.get("data", {}) for out in outputs(nb)), f"{name}: no figure in the committed outputs"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_runs(name, kernel_manager_class):
     nb = execute(name, kernel_manager_class)

@@ -82,6 +82,7 @@ def config_file(tmp_path):
 # -- SIGKILL, then --resume -------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_sigkill_loses_nothing_finished_and_resume_completes(tmp_path, config_file, capsys):
     reference = _runs.reference()
     out = tmp_path / "run"

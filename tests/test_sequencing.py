@@ -128,6 +128,7 @@ def chain_batch(infant, sequences, q, toy):
         yield outcome
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("child", ["reactive", "planning"])
 def test_an_infant_without_interaction_skills_never_solves_posture_4(child):
     infant = _infants.fresh()

@@ -75,6 +75,7 @@ def test_regenerate_reproduces_the_14_month_infant(tmp_path):
     _assert_reproduces(written, shipped.path(14, FOLDER))
 
 
+@pytest.mark.slow
 def test_another_cpu_kernel_reproduces_within_the_tolerance(tmp_path):
     """torch's portable kernels (``ATEN_CPU_CAPABILITY=default``) stand for another CPU: the same
     infant, within the stated tolerance, and not taken for the same build."""
@@ -87,6 +88,7 @@ def test_another_cpu_kernel_reproduces_within_the_tolerance(tmp_path):
     assert exact == (Infant.load(shipped.path(14, FOLDER)).machine["cpu_capability"] == "DEFAULT")
 
 
+@pytest.mark.slow
 def test_development_is_bit_for_bit_on_one_machine():
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
