@@ -106,7 +106,8 @@ def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = Fal
     """Run every row (or the named ``rows``) into ``out/<row>`` and write ``out/ablation.md``; returns its path.
 
     ``out`` is locked for the whole ablation (each row's folder also for its row), so a second
-    ablation of it is refused.  SIGINT and SIGTERM raise
+    ablation of it is refused, and so is another run in one of its row folders (before any row
+    starts if that run came first).  SIGINT and SIGTERM raise
     :class:`~imagery.experiment.ExperimentInterrupted` as in :func:`imagery.experiment.run`,
     ``kept`` counting the finished infants of every row run so far.
     """
@@ -119,6 +120,11 @@ def run(out: str | Path, infants: int = 12, workers: int = 1, resume: bool = Fal
     if unknown:
         raise ValueError(f"unknown ablation row {unknown[0]!r}; rows are {', '.join(every)}")
     with experiment.locked(out):
+        from .experiment.lock import check_free
+
+        for name in every:  # a row folder another run uses is refused now, not when its row comes
+            if rows is None or name in rows:
+                check_free(out / _folder(name))
         kept = 0  # finished infants of the rows before this one
         for name, (_, override) in every.items():
             if rows is not None and name not in rows:

@@ -1,0 +1,144 @@
+"""Issue 42: the red team's mishandled cases, one regression test each.
+
+* The run-folder lock never follows, truncates or deletes what is not its own regular file,
+  and a lock file deleted or replaced under a live run lets no second run in; an ablation
+  holds its row folders.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import _runs
+from imagery import experiment
+from imagery.cli import main
+from imagery.config import ConfigError
+from imagery.experiment.lock import FolderInUse
+
+ENV = dict(os.environ, PYTHONWARNINGS="ignore")
+
+
+@pytest.fixture
+def cheap_file(tmp_path):
+    path = tmp_path / "cheap.toml"
+    path.write_text(experiment.dump_toml(_runs.CHEAP))
+    return path
+
+
+def _holder(out: Path) -> subprocess.Popen:
+    """Another process holding ``out``'s lock until its stdin closes."""
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from imagery import experiment\n"
+                               "with experiment.locked(sys.argv[1]):\n print('locked', flush=True); sys.stdin.read()", str(out)],
+                              env=ENV, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline() == "locked\n"
+    return holder
+
+
+# -- the lock -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("held", [False, True])
+def test_a_planted_link_as_lock_file_is_refused_and_its_target_untouched(tmp_path, cheap_file, capsys, held):
+    """lock._acquire opened the link, truncated its target and wrote a pid into it, even when the
+    run was then refused as in use."""
+    out = tmp_path / "run"
+    out.mkdir()
+    victim = tmp_path / "victim"
+    victim.write_text("precious")
+    holder = _holder(out) if held else None
+    try:
+        if held:
+            (out / experiment.LOCK_NAME).unlink()  # (the holder's own file, replaced by the link)
+        (out / experiment.LOCK_NAME).symlink_to(victim)
+        capsys.readouterr()
+        assert main(["experiment", "--config", str(cheap_file), "--out", str(out), "--workers", "1", "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err, err
+        assert (("in use by another imagery run" in err) if held else ("is a symbolic link" in err)), err
+    finally:
+        if holder:
+            holder.communicate("")
+    assert victim.read_text() == "precious"
+    assert (out / experiment.LOCK_NAME).is_symlink()  # not removed either: it is not imagery's
+
+
+def test_a_dangling_link_creates_nothing_where_it_points(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / experiment.LOCK_NAME).symlink_to(tmp_path / "created")
+    with pytest.raises(ConfigError, match="is a symbolic link; remove it"):
+        with experiment.locked(out):
+            pass
+    assert not (tmp_path / "created").exists()
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX")
+def test_a_fifo_or_a_hard_link_as_lock_file_is_refused_untouched(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    os.mkfifo(out / experiment.LOCK_NAME)
+    with pytest.raises(ConfigError, match="is not a regular file"):
+        with experiment.locked(out):
+            pass
+    (out / experiment.LOCK_NAME).unlink()
+    victim = tmp_path / "victim"
+    victim.write_text("precious")
+    os.link(victim, out / experiment.LOCK_NAME)
+    with pytest.raises(ConfigError, match="hard link"):
+        with experiment.locked(out):
+            pass
+    assert victim.read_text() == "precious"
+
+
+@pytest.mark.skipif(os.name == "nt", reason="POSIX: the folder itself is locked")
+@pytest.mark.parametrize("how", ["deleted", "replaced"])
+def test_a_lock_file_deleted_or_replaced_under_a_live_run_lets_no_second_run_in(tmp_path, how):
+    """Deleting the lock file under a live run let a second --resume redo infants alongside it."""
+    out = tmp_path / "run"
+    holder = _holder(out)
+    try:
+        (out / experiment.LOCK_NAME).unlink()
+        if how == "replaced":
+            (out / experiment.LOCK_NAME).write_text("mine")
+        with pytest.raises(FolderInUse, match="in use by another imagery run"):
+            with experiment.locked(out):
+                pass
+    finally:
+        holder.communicate("")
+    assert holder.returncode == 0
+    if how == "replaced":  # the holder removes only the file it locked
+        assert (out / experiment.LOCK_NAME).read_text() == "mine"
+    else:
+        assert not (out / experiment.LOCK_NAME).exists()
+
+
+@pytest.mark.skipif(os.name == "nt", reason="POSIX: the folder itself is locked")
+def test_an_ablations_row_folders_are_held_by_the_ablation(tmp_path, capsys):
+    """An experiment could start in a row folder not yet started; the ablation then died late on it."""
+    out = tmp_path / "ablation"
+    holder = _holder(out)  # as the ablation holds its folder
+    try:
+        with pytest.raises(FolderInUse, match="inside .*which is in use by another imagery run"):
+            with experiment.locked(out / "all"):
+                pass
+        assert not (out / "all").exists()
+    finally:
+        holder.communicate("")
+    with experiment.locked(out):  # the ablation's own rows are its own
+        with experiment.locked(out / "all"):
+            pass
+    # A run already in a row folder: the ablation is refused before any row starts.
+    holder = _holder(out / "all")
+    try:
+        capsys.readouterr()
+        assert main(["ablation", "--out", str(out), "--rows", "earlier", "all", "--infants", "1", "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "in use by another imagery run" in err and err.count("\n") == 1, err
+        assert not (out / "earlier").exists()
+    finally:
+        holder.communicate("")
