@@ -142,3 +142,24 @@ def test_an_ablations_row_folders_are_held_by_the_ablation(tmp_path, capsys):
         assert not (out / "earlier").exists()
     finally:
         holder.communicate("")
+
+
+# -- every backend exits 0 ------------------------------------------------------------------------
+
+
+def _cli(*argv: str, env: dict | None = None, timeout: float = 300, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "imagery.cli", *argv], env=env or ENV, capture_output=True, text=True,
+                          timeout=timeout, **kwargs)
+
+
+@pytest.mark.parametrize("physics", ["reference", ""])
+def test_every_backend_exits_0(tmp_path, physics):
+    """With IMAGERY_PHYSICS=reference (an install without a C compiler) infant, inspect and sequence
+    wrote their work and then crashed at exit (139): a pymunk space freed after cffi's callbacks."""
+    env = dict(ENV, IMAGERY_PHYSICS=physics)
+    path = tmp_path / "x.safetensors"
+    for argv in (["infant", "--age", "14", "--seed", "0", "--out", str(path)], ["inspect", str(path)],
+                 ["sequence", str(path), "--child", "planning", "--posture", "1", "--trials", "2", "--tests", "2"]):
+        done = _cli(*argv, env=env)
+        assert done.returncode == 0, (argv, done.stderr[-2000:])
+        assert "extern" not in done.stderr and "Traceback" not in done.stderr, done.stderr[-2000:]

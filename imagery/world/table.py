@@ -36,8 +36,11 @@ Timing
 
 from __future__ import annotations
 
+import atexit
+import gc
 import math
 import threading
+import weakref
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from collections.abc import Callable
@@ -96,6 +99,18 @@ class Rollout:
         return with_rows(self, rows, other)
 
 
+def _release_worlds() -> None:
+    """Free every thread's :class:`World` at exit, while pymunk's cffi callbacks still exist: freed
+    at interpreter shutdown, after them, a space's finalizer crashed the process (exit 139)."""
+    for table in list(_TABLES):
+        table._local = threading.local()
+    gc.collect()
+
+
+_TABLES: weakref.WeakSet[Table] = weakref.WeakSet()
+atexit.register(_release_worlds)
+
+
 class Table:
     """Batched rollouts of joint trajectories on the table."""
 
@@ -107,12 +122,14 @@ class Table:
         self.arm = arm if arm is not None else Arm()
         self.config = config
         self._local = threading.local()
+        _TABLES.add(self)
 
     def __getstate__(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if k != "_local"}  # the parts are per thread
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state, _local=threading.local())
+        _TABLES.add(self)
 
     def _stage(self, name: str) -> AbstractContextManager[object]:
         """The context stage ``name`` of a rollout runs in: :attr:`timer`'s, where set."""
