@@ -11,11 +11,18 @@ behind the user's back.  Processes, not threads, run infants in parallel
 
 ``torch.set_num_threads`` is process-wide: a call made from another Python thread
 while one of these runs sees one thread too.
+
+A process forked from one that has used torch's OpenMP pool (``gymnasium.vector.AsyncVectorEnv``
+with its default ``fork`` context, ``multiprocessing`` on Linux) cannot use that pool: its
+threads were not copied, and the first parallel region waits for them forever (libgomp does not
+support fork).  Importing this module registers a fork handler that gives the child one torch
+thread, so nothing in it enters the pool (:func:`_after_fork`).
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import threading
 from typing import Any, Callable, TypeVar, cast
 
@@ -44,3 +51,12 @@ def one_thread(function: F) -> F:
             _depth.inside = False
 
     return cast(F, wrapper)
+
+
+def _after_fork() -> None:
+    """In a forked child: one torch thread (the parent's OpenMP pool is not in the child)."""
+    torch.set_num_threads(1)
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork)

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +21,23 @@ from imagery.cli import main
 from imagery.config import ConfigError
 from imagery.experiment.lock import FolderInUse
 
-ENV = dict(os.environ, PYTHONWARNINGS="ignore")
+ROOT = Path(__file__).resolve().parent.parent
+# The tree under test first, whatever the working directory of a subprocess.
+ENV = dict(os.environ, PYTHONWARNINGS="ignore", PYTHONPATH=os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
+
+
+def _run(argv: list[str], timeout: float, **kwargs) -> subprocess.CompletedProcess:
+    """``argv`` in a session of its own, its whole group killed if it outlives ``timeout`` (a hang
+    fails the test and leaves nothing behind)."""
+    kwargs.setdefault("env", ENV)
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True, **kwargs)
+    try:
+        stdout, stderr = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        stdout, stderr = process.communicate()
+        pytest.fail(f"{argv[:4]} still running after {timeout} s: {stderr[-2000:]}")
+    return subprocess.CompletedProcess(argv, process.returncode, stdout, stderr)
 
 
 @pytest.fixture
@@ -148,8 +165,7 @@ def test_an_ablations_row_folders_are_held_by_the_ablation(tmp_path, capsys):
 
 
 def _cli(*argv: str, env: dict | None = None, timeout: float = 300, **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "imagery.cli", *argv], env=env or ENV, capture_output=True, text=True,
-                          timeout=timeout, **kwargs)
+    return _run([sys.executable, "-m", "imagery.cli", *argv], timeout, env=env or ENV, **kwargs)
 
 
 @pytest.mark.parametrize("physics", ["reference", ""])
@@ -163,3 +179,27 @@ def test_every_backend_exits_0(tmp_path, physics):
         done = _cli(*argv, env=env)
         assert done.returncode == 0, (argv, done.stderr[-2000:])
         assert "extern" not in done.stderr and "Traceback" not in done.stderr, done.stderr[-2000:]
+
+
+# -- vector environments --------------------------------------------------------------------------
+
+VECTOR = """
+import gymnasium as gym, torch, imagery.envs
+torch.set_num_threads(2)
+torch.sin(torch.rand(2_000_000))  # the parent's OpenMP pool is used before the fork
+for name in ("imagery/RakeToy-v0", "imagery/RakeToyDMP-v0"):
+    envs = gym.vector.AsyncVectorEnv([lambda: gym.make(name, posture=4)] * 2)  # the default context: fork
+    obs, info = envs.reset(seed=0)
+    obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
+    envs.close()
+    print(name, obs.shape, flush=True)
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="fork is the default context on Linux")
+def test_both_environments_run_under_async_vector_env_with_the_default_context(tmp_path):
+    """The env processes deadlocked in libgomp (gomp_team_barrier_wait_end <- vmsSin): the
+    parent had used its pool, then forked."""
+    done = _run([sys.executable, "-c", VECTOR], 180, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split("\n")[:2] == ["imagery/RakeToy-v0 (2, 128)", "imagery/RakeToyDMP-v0 (2, 128)"], done.stdout
