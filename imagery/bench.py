@@ -295,16 +295,13 @@ def _warm_worker(_: int) -> int:
 
 def _experiment_throughput(workers: int, infants: int) -> dict:
     """Infants per second on the quick experiment with ``workers`` local workers, and what starting them cost."""
-    from concurrent.futures import ProcessPoolExecutor
-
     from .experiment import jobs, quick_config, run_job
-    from .workers import worker_context
+    from .workers import tied_pool
 
     config = quick_config()
     todo = jobs(replace(config, infants=max(1, infants // len(config.ages) + 1)))[:infants]
-    context = worker_context()
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    with tied_pool(workers) as pool:  # its workers exit with this process, even killed
         list(pool.map(_warm_worker, range(workers)))
         warm = time.perf_counter()
         list(pool.map(run_job, [config] * len(todo), todo))
@@ -315,15 +312,12 @@ def _experiment_throughput(workers: int, infants: int) -> dict:
 
 def _worker_starts() -> tuple[float, float]:
     """(seconds to start the fork server, seconds to start one worker from it)."""
-    from concurrent.futures import ProcessPoolExecutor
+    from .workers import tied_pool
 
-    from .workers import worker_context
-
-    context = worker_context()
     times = []
     for _ in range(3):  # the first pays for the server (if this process has not started one yet)
         start = time.perf_counter()
-        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        with tied_pool(1) as pool:
             pool.submit(os.getpid).result()
         times.append(time.perf_counter() - start)
     return times[0], min(times[1:])

@@ -80,17 +80,17 @@ def _digest(tensors: dict[str, torch.Tensor], metadata: dict) -> str:
     return h.hexdigest()
 
 
-def write(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict, version: int) -> Path:
+def write(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict, version: int, replace: bool = True) -> Path:
     """Atomically write ``tensors`` and JSON-able ``metadata`` to ``path``.
 
     Serialised in memory first, so that a write that fails (disk full, ``ulimit -f``) is a
     :class:`~imagery.files.WriteFailed` naming ``path`` with nothing left there, and the
     caller's objects are untouched; a target that is not a regular file is
-    :class:`~imagery.files.FileRefused`.
+    :class:`~imagery.files.FileRefused` (so is, with ``replace`` False, anything there at the rename).
     """
     tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     header = {"format": FORMAT, "version": version, "metadata": metadata, "sha256": _digest(tensors, metadata)}
-    return atomic_bytes(path, to_bytes(tensors, metadata={"imagery": json.dumps(header, sort_keys=True, allow_nan=False)}))
+    return atomic_bytes(path, to_bytes(tensors, metadata={"imagery": json.dumps(header, sort_keys=True, allow_nan=False)}), replace)
 
 
 _STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')

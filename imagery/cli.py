@@ -17,9 +17,11 @@ a traceback.  ``--import MODULE`` (repeatable) imports a module of one's own bef
 infant is loaded, so that a checkpoint holding a map of its (``imagery.infant.register_map``)
 opens: by name, as ``import MODULE`` would, the current folder first on the path; a module
 that fails to import is one line, exit status 2.  ``experiment`` exits 1 when infants failed (the others are kept);
-``experiment`` and ``ablation`` exit 130 / 143 on Ctrl-C / SIGTERM after stopping
+``experiment`` and ``ablation`` exit 130 / 143 / 129 on Ctrl-C / SIGTERM / SIGHUP after stopping
 their workers and keeping what finished, and refuse (status 2) a folder that
-another run is using.
+another run is using; every other command stopped by SIGTERM or SIGHUP says so in one
+line and exits 143 / 129, leaving no temporary file.  Ctrl-C once a command has
+finished (while the interpreter shuts down) ends it quietly with its own status.
 
 Outputs: an option named ``DIR`` is a folder (created if missing; ``DIR/`` is the
 same folder); an option named ``FILE`` is a file, and ``FILE/`` (a name ending in
@@ -38,6 +40,7 @@ resumes the run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shlex
@@ -330,7 +333,7 @@ def _experiment(args: argparse.Namespace) -> int:
 
 
 def _stopped(stop: ExperimentInterrupted, out: Path, again: list[str]) -> int:
-    """A run stopped by SIGINT / SIGTERM: one line (what was kept, the command that continues), 130 / 143."""
+    """A run stopped by SIGINT / SIGTERM / SIGHUP: one line (what was kept, the command that continues), 130 / 143 / 129."""
     name = signal.Signals(stop.signum).name
     kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
     print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
@@ -373,25 +376,26 @@ def _infant(args: argparse.Namespace) -> int:
     infant = Infant(args.age, args.seed, config)
     with tqdm(total=AGES[args.age], unit="skill", desc=f"infant {args.age} months, seed {args.seed}") as bar:
         infant.develop(progress=lambda skill: (bar.set_postfix_str(f"{skill.event} {skill.competence:.2f}"), bar.update(1)))
-    if not _save(infant, out):
+    if not _save(infant, out, args.force):
         return 1
     print(f"wrote {out}: {len(infant.skills)} skills ({', '.join(s.event for s in infant.skills) or 'none'}), {infant.rollouts} rollouts")
     return 0
 
 
-def _save(infant: Infant, out: Path) -> bool:
+def _save(infant: Infant, out: Path, force: bool) -> bool:
     """Save ``infant`` to ``out``; True if it was.  When the write fails (disk full, ``ulimit -f``)
     the infant exists only in this process's memory, and would be lost with it: it is saved to
     the temporary folder instead (often another file system) and the one-line error says where
-    it is and how to put it in place; False."""
+    it is and how to put it in place; False.  Without ``force`` a file or link that appeared at
+    ``out`` since it was checked is not replaced (:class:`~imagery.files.FileRefused`)."""
     import tempfile
 
-    from .files import WriteFailed
+    from .files import FileRefused, WriteFailed
 
     try:
-        infant.save(out)
+        infant.save(out, replace=force)
         return True
-    except WriteFailed as error:
+    except (WriteFailed, FileRefused) as error:
         failed = error
     spare = None
     try:
@@ -404,7 +408,8 @@ def _save(infant: Infant, out: Path) -> bool:
         print(f"imagery: error: {_cut(str(failed), 200)}, nor in the temporary folder ({error.strerror or error}): the infant "
               f"is lost; free some space and run this again", file=sys.stderr)
         return False
-    print(f"imagery: error: {_cut(str(failed), 200)}; the infant was saved to {spare} instead: once there is space, "
+    when = "to replace it" if isinstance(failed, FileRefused) else "once there is space"
+    print(f"imagery: error: {_cut(str(failed), 200)}; the infant was saved to {spare} instead: {when}, "
           f"mv {shlex.quote(spare)} {shlex.quote(str(out))}", file=sys.stderr)
     return False
 
@@ -482,7 +487,7 @@ def _sequence(args: argparse.Namespace) -> int:
         infant.generator.manual_seed(args.seed)
     training = sequencing.train(infant, args.child, args.posture, args.trials)
     result = sequencing.evaluate(infant, args.child, args.posture, args.tests)
-    if out is not None and not _save(infant, out):
+    if out is not None and not _save(infant, out, args.force):
         return 1
     if args.json:
         print(json.dumps({"success_rate": result.success_rate, "training": training.to_dict(), "test": result.to_dict()}, indent=2))
@@ -529,6 +534,52 @@ def _physics_environment() -> str | None:
     return NOT_BUILT if wanted == "compiled" and not built else None
 
 
+class _Terminated(BaseException):
+    """SIGTERM or SIGHUP, raised where the command is, so that what it was writing is removed on the
+    way out (:func:`imagery.files.atomic_path`); a BaseException, as KeyboardInterrupt is."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _stopping_signals() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`_Terminated` in the main thread while the block runs
+    (``experiment`` and ``ablation`` put their own in place while their workers run)."""
+    import threading
+
+    names = ("SIGTERM", "SIGHUP")
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, _frame: object) -> None:
+        raise _Terminated(signum)
+
+    previous = {sig: signal.signal(sig, stop) for sig in (getattr(signal, n) for n in names if hasattr(signal, n))}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _quiet_shutdown(code: int) -> None:
+    """Once the work is done: a Ctrl-C while the interpreter shuts down (torch's finalizers can take
+    a second) ends the process with ``code``, without a KeyboardInterrupt traceback."""
+
+    def leave(_signum: int, _frame: object) -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+
+    signal.signal(signal.SIGINT, leave)
+
+
 def main(argv: list[str] | None = None) -> int:
     problem = _physics_environment()
     if problem is not None:
@@ -547,7 +598,14 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # tiny tensors: threads only contend; parallelism is by processes
     commands = {"experiment": _experiment, "ablation": _ablation, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
     try:
-        return commands[args.command](args)
+        with _stopping_signals():
+            code = commands[args.command](args)
+        if argv is None:  # the program itself, not a caller's main([...]): its work is done
+            _quiet_shutdown(code)
+        return code
+    except _Terminated as stop:
+        print(f"imagery: stopped by {signal.Signals(stop.signum).name}; nothing was left half-written", file=sys.stderr)
+        return 128 + stop.signum
     except BrokenPipeError:
         # The reader went away (``imagery inspect | head``): not an error of ours. Point stdout
         # at /dev/null so that the interpreter's final flush does not complain either.

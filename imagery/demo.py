@@ -54,12 +54,26 @@ class Demo:
     outcome: Outcome | None = field(default=None, repr=False)
 
 
+#: The pictures :func:`demo` writes (and ``rollout.gif`` for an infant with skills).
+PICTURES = ("postures.png", "camera.png", "skills.png", "affordances.png")
+
+
+def check_targets(out: Path, names: tuple[str, ...]) -> None:
+    """Each of ``out/<name>`` is something a picture may replace (:func:`imagery.files.output_target`):
+    :class:`~imagery.files.FileRefused` for the first that is not, before anything is written."""
+    from .files import output_target
+
+    for name in names:
+        output_target(out / name)
+
+
 def demo(out: str | Path, infant: Infant | None = None) -> Demo:
     """Write the demo pictures of ``infant`` (default: the shipped 22-month infant) into ``out``."""
     from . import shipped
 
     out = Path(out)
     infant = Infant.load(shipped.path(22)) if infant is None else infant
+    check_targets(out, PICTURES + (("rollout.gif",) if infant.skills else ()))  # every one before any is written
     pg = infant.playground
     postures = pg.postures
     toys = pg.toy_start.expand(len(postures), 2)
@@ -103,6 +117,7 @@ def docs_pictures(folder: str | Path, tests: int | None = None) -> Demo:
         raise FileNotFoundError(f"{summary}: no experiment summary to draw figure.png from (imagery experiment writes one)")
     with summary.open(newline="") as f:
         table = [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    check_targets(folder, ("figure.png",))
     shown = demo(folder)
     tests = ExperimentConfig().tests if tests is None else tests
     shown.paths.append(pictures.save(pictures.experiment_figure(table, tests=tests), folder / "figure.png"))

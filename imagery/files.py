@@ -19,13 +19,14 @@ swapped in between), then at most ``cap + 1`` bytes are read.
 from __future__ import annotations
 
 import os
+import re
 import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
-__all__ = ["FileRefused", "WriteFailed", "atomic_bytes", "atomic_path", "kind", "open_regular", "output_target", "probe_writable", "read_file"]
+__all__ = ["FileRefused", "WriteFailed", "atomic_bytes", "atomic_path", "is_temporary", "kind", "open_regular", "output_target", "probe_writable", "read_file"]
 
 
 class FileRefused(OSError):
@@ -99,15 +100,55 @@ def probe_writable(folder: str | Path) -> None:
     os.unlink(probe)
 
 
+#: The name of :func:`atomic_path`'s temporary file for a target named ``name``: ``.<name>.`` and
+#: mkstemp's eight characters, ``.tmp`` (what ``--resume`` removes: :func:`is_temporary`).
+TEMPORARY = re.compile(r"\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp")
+#: :func:`probe_writable`'s file.
+PROBE = re.compile(r"\.imagery-probe-[a-z0-9_]{8}")
+
+
+def is_temporary(path: str | Path, names: re.Pattern[str] | None = None) -> bool:
+    """Whether ``path`` is a regular file named as :func:`atomic_path`'s temporary file for a
+    target whose name matches ``names`` (any name if None), or as :func:`probe_writable`'s file."""
+    name = Path(path).name
+    found = TEMPORARY.fullmatch(name)
+    if not (PROBE.fullmatch(name) or found and (names is None or names.fullmatch(found["name"]))):
+        return False
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
+def _no_replace(tmp: str, target: Path, path: str | Path) -> None:
+    """Rename ``tmp`` to ``target`` unless something (a file, a link) is there: atomically, by a
+    hard link where the file system has them."""
+    appeared = FileRefused(path, "appeared while it was written; add --force to replace it")
+    try:
+        os.link(tmp, target, follow_symlinks=False)
+    except FileExistsError:
+        raise appeared from None
+    except OSError:  # no hard links here (FAT, some network file systems): look, then rename
+        if os.path.lexists(target):
+            raise appeared from None
+        os.replace(tmp, target)
+        return
+    os.unlink(tmp)
+
+
 @contextmanager
-def atomic_path(path: str | Path) -> Iterator[str]:
+def atomic_path(path: str | Path, replace: bool = True) -> Iterator[str]:
     """A temporary path next to ``path`` to write into; on success it is flushed to disk, given
     the usual mode (0666 less the umask) and renamed over ``path`` (readers never see half a
     file); on any failure it is removed and the old ``path`` is untouched, and an OSError of the
-    writer or of the flush (disk full, ``ulimit -f``) is raised as :class:`WriteFailed`.
+    writer or of the flush (disk full, ``ulimit -f``) is raised as :class:`WriteFailed`.  A
+    signal that stops the process (SIGTERM, SIGHUP) removes it too where the command line
+    handles it (:mod:`imagery.cli` raises it as an exception).
 
     The target is checked by :func:`output_target` before the temporary file is made and again
-    just before the rename (it may have been replaced meanwhile).
+    just before the rename (it may have been replaced meanwhile).  ``replace`` False: nothing
+    that is there at the rename is replaced (a file or link that appeared while this wrote is
+    :class:`FileRefused`, "add --force").
     """
     target = output_target(path)
     try:
@@ -123,9 +164,12 @@ def atomic_path(path: str | Path) -> Iterator[str]:
         os.chmod(tmp, 0o666 & ~mask)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        if output_target(path) != target:
-            raise FileRefused(path, "was replaced by a symbolic link while it was written")
-        os.replace(tmp, target)
+        if not replace:
+            _no_replace(tmp, target, path)
+        else:
+            if output_target(path) != target:
+                raise FileRefused(path, "was replaced by a symbolic link while it was written")
+            os.replace(tmp, target)
     except BaseException as error:
         Path(tmp).unlink(missing_ok=True)
         if isinstance(error, OSError) and not isinstance(error, (FileRefused, WriteFailed)):
@@ -133,9 +177,9 @@ def atomic_path(path: str | Path) -> Iterator[str]:
         raise
 
 
-def atomic_bytes(path: str | Path, data: bytes) -> Path:
+def atomic_bytes(path: str | Path, data: bytes, replace: bool = True) -> Path:
     """Write ``data`` to ``path`` through :func:`atomic_path`: never half a file; returns ``path``."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+    with atomic_path(path, replace) as tmp, open(tmp, "wb") as f:
         f.write(data)
     return Path(path)
 

@@ -510,16 +510,17 @@ class Infant:
             "history": list(self.history),
         }
 
-    def save(self, path: str | Path) -> Path:
+    def save(self, path: str | Path, replace: bool = True) -> Path:
         """Write the infant to ``path`` (safetensors, atomically); ValueError for a map class that cannot be
         saved, :class:`NonFiniteError` (nothing written) for a state that :meth:`load` would refuse.
 
         A write that fails (disk full) raises :class:`~imagery.files.WriteFailed` (an OSError naming
         ``path``): nothing is left there and this infant is unchanged, so it can be saved elsewhere.
         A ``path`` that is (or links to) a folder, device, FIFO or socket is
-        :class:`~imagery.files.FileRefused`."""
+        :class:`~imagery.files.FileRefused`, and so, with ``replace`` False, is anything at ``path``
+        when the file is put in place (``imagery infant`` without ``--force``)."""
         self.check_state("saving (nothing written)")
-        return checkpoint.write(path, self._tensors(), self._metadata(), FORMAT_VERSION)
+        return checkpoint.write(path, self._tensors(), self._metadata(), FORMAT_VERSION, replace)
 
     @classmethod
     def load(cls, path: str | Path) -> "Infant":

@@ -687,8 +687,10 @@ def test_resume_keeps_extra_keys_and_cleans_stale_temporaries(existing, capsys):
         record["results"][0]["note"] = 1
 
     _edit_record(out, "im-14m-000", annotate)
-    stale = [out / "results" / ".im-14m-000.json.abc123.tmp", out / "checkpoints" / ".im-22m-000.safetensors.x.tmp", out / ".summary.csv.y.tmp"]
-    for path in stale:
+    stale = [out / "results" / ".im-14m-000.json.abc1_3de.tmp", out / "checkpoints" / ".im-22m-000.safetensors.x8k2m0qz.tmp",
+             out / ".summary.csv.y0y0y0y0.tmp", out / ".imagery-probe-a1b2c3d4"]  # atomic_path's and the probe's names
+    theirs = [out / ".my-notes.tmp", out / ".notes.abcdefgh.tmp", out / "results" / ".draft.txt.abcdefgh.tmp"]  # a user's
+    for path in stale + theirs:
         path.write_bytes(b"half a file")
     kept = (out / "results" / "im-14m-000.json").read_bytes()
     code, stdout, err = _resume(out, config, capsys)
@@ -696,7 +698,7 @@ def test_resume_keeps_extra_keys_and_cleans_stale_temporaries(existing, capsys):
     assert "0 infants developed and tested in this run, 3 reused from an earlier run (--resume)" in stdout
     assert (out / "results" / "im-14m-000.json").read_bytes() == kept
     assert not any(path.exists() for path in stale)
-    assert [str(p.relative_to(out)) for p in out.rglob(".*")] == []
+    assert sorted(out.rglob(".*")) == sorted(theirs)  # only imagery's own temporaries are removed
 
 
 def test_results_record_their_config_version_and_checkpoint():

@@ -203,3 +203,195 @@ def test_both_environments_run_under_async_vector_env_with_the_default_context(t
     done = _run([sys.executable, "-c", VECTOR], 180, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split("\n")[:2] == ["imagery/RakeToy-v0 (2, 128)", "imagery/RakeToyDMP-v0 (2, 128)"], done.stdout
+
+
+# -- no orphan process ----------------------------------------------------------------------------
+
+
+def _group(group: int) -> list[int]:
+    """Live (not zombie) processes of a process group."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == group and fields[0] != "Z":
+                found.append(int(entry))
+    return found
+
+
+def _kill_and_count(process: subprocess.Popen, sig: int, ready, timeout: float = 240) -> list[int]:
+    """Once ``ready(processes of its group)``, ``sig`` to ``process`` alone; the processes of its
+    group still alive 30 s later (killed then, so that nothing outlives the test)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    try:
+        while not ready(_group(process.pid)):
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "never ready"
+            time.sleep(0.2)
+        os.kill(process.pid, sig)
+        process.communicate(timeout=30)
+        end = time.monotonic() + 30
+        while _group(process.pid) and time.monotonic() < end:
+            time.sleep(0.2)
+        return _group(process.pid)
+    finally:
+        try:
+            os.killpg(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        process.communicate()
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="Linux: counts a group's processes in /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+def test_bench_pools_leave_no_process_when_bench_is_killed(sig):
+    """bench's process pools had no run-alive pipe: its fork server, resource tracker and a worker
+    lived on for minutes after kill -9 or SIGTERM (timeout's)."""
+    code = "from imagery import bench; bench._experiment_throughput(1, 4)"
+    process = subprocess.Popen([sys.executable, "-c", code], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True)
+    # bench, its fork server, the resource tracker and a worker
+    assert _kill_and_count(process, sig, lambda group: len(group) >= 4) == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="Linux: counts a group's processes in /proc")
+def test_imagery_bench_leaves_no_process_after_sigterm():
+    """The command itself, as `timeout` stops it: SIGTERM while its experiment workers run."""
+    process = subprocess.Popen([sys.executable, "-m", "imagery.cli", "bench", "--quick"], env=ENV, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    seen = {"throughput": 0}
+
+    def ready(group: list[int]) -> bool:  # past the worker start-up: a worker that lasts
+        seen["throughput"] = seen["throughput"] + 1 if len(group) >= 4 else 0
+        return seen["throughput"] >= 15  # 3 s
+    assert _kill_and_count(process, signal.SIGTERM, ready, timeout=480) == []
+
+
+# -- files ----------------------------------------------------------------------------------------
+
+
+def test_a_link_that_appears_at_the_rename_is_not_replaced_without_force(tmp_path):
+    from imagery.files import FileRefused, atomic_path
+
+    victim, out = tmp_path / "victim", tmp_path / "x.safetensors"
+    victim.write_text("precious")
+    with pytest.raises(FileRefused, match="appeared while it was written; add --force"):
+        with atomic_path(out, replace=False) as tmp:
+            Path(tmp).write_bytes(b"new")
+            out.symlink_to(victim)  # meanwhile
+    assert victim.read_text() == "precious" and out.is_symlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["victim", "x.safetensors"]  # no temporary left
+    out.unlink()
+    out.write_text("theirs")  # a regular file appeared: not replaced either
+    with pytest.raises(FileRefused, match="appeared"):
+        with atomic_path(out, replace=False) as tmp:
+            Path(tmp).write_bytes(b"new")
+    assert out.read_text() == "theirs"
+
+
+def test_infant_out_that_appears_during_development_is_not_replaced(tmp_path, monkeypatch, capsys):
+    """--out was checked once at the start: a link planted during development had its target overwritten."""
+    from imagery.infant import Infant
+
+    victim, out = tmp_path / "victim", tmp_path / "x.safetensors"
+    victim.write_text("precious")
+    develop = Infant.develop
+
+    def planted(self, *args, **kwargs):
+        out.symlink_to(victim)
+        return develop(self, *args, **kwargs)
+
+    monkeypatch.setattr(Infant, "develop", planted)
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path / "spare"))
+    (tmp_path / "spare").mkdir()
+    capsys.readouterr()
+    assert main(["infant", "--age", "14", "--seed", "0", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "appeared while it was written; add --force to replace it; the infant was saved to" in err, err
+    assert victim.read_text() == "precious"
+    assert len(list((tmp_path / "spare").glob("imagery-x-*.safetensors"))) == 1  # the infant is not lost
+
+
+SLOW_SAVE = """
+import os, sys, time
+import imagery.files
+def fsync(fd):
+    print("saving", flush=True)
+    time.sleep(60)
+imagery.files.os = type(sys)("os_with_slow_fsync")
+imagery.files.os.__dict__.update(os.__dict__, fsync=fsync)
+from imagery.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.skipif(os.name == "nt", reason="POSIX signals")
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_a_signal_during_a_save_removes_its_temporary_file(tmp_path, name):
+    """SIGTERM during a save left .x.safetensors.XXXX.tmp that nothing removed; SIGHUP killed silently."""
+    out = tmp_path / "x.safetensors"
+    process = subprocess.Popen([sys.executable, "-c", SLOW_SAVE, "infant", "--age", "14", "--seed", "0", "--out", str(out)],
+                               env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert process.stdout.readline() == "saving\n", process.communicate()
+        assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # the temporary file is there
+        os.kill(process.pid, getattr(signal, name))
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.communicate()
+    assert process.returncode == 128 + getattr(signal, name), stderr
+    lines = [line for line in stderr.splitlines() if line.strip() and "skill" not in line]
+    assert lines == [f"imagery: stopped by {name}; nothing was left half-written"], stderr
+    assert list(tmp_path.iterdir()) == []  # no temporary, no checkpoint
+
+
+def test_demo_checks_every_target_before_writing_any(tmp_path, capsys):
+    """demo --out DIR with one bad target failed only after writing the other pictures."""
+    out = tmp_path / "demo"
+    (out / "skills.png").mkdir(parents=True)  # the third picture's name is a folder
+    capsys.readouterr()
+    assert main(["demo", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("imagery: error: ") and "skills.png" in err and "a folder" in err and err.count("\n") == 1, err
+    assert sorted(p.name for p in out.iterdir()) == ["skills.png"]  # nothing written
+
+
+# -- signals and messages -------------------------------------------------------------------------
+
+SLOW_SHUTDOWN = """
+import atexit, sys, time
+def slow():  # registered first, so run last: as torch's finalizers are slow
+    print("shutting down", flush=True)
+    time.sleep(30)
+atexit.register(slow)
+from imagery import shipped
+from imagery.cli import main
+sys.argv = ["imagery", "inspect", str(shipped.path(14))]
+sys.exit(main())
+"""
+
+
+@pytest.mark.skipif(os.name == "nt", reason="POSIX signals")
+def test_ctrl_c_during_the_shutdown_of_a_finished_command_prints_nothing_alarming():
+    """Ctrl-C within 1.5 s after a completed run gave a KeyboardInterrupt traceback (torch's _del_library)."""
+    process = subprocess.Popen([sys.executable, "-c", SLOW_SHUTDOWN], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True)
+    try:
+        for line in process.stdout:
+            if line == "shutting down\n":
+                break
+        os.killpg(process.pid, signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=20)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.communicate()
+    assert process.returncode == 0 and stderr == "", stderr

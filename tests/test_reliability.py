@@ -181,7 +181,7 @@ def _interrupt(tmp_path, config_file, how: str):
 def _signal(process: subprocess.Popen, how: str) -> tuple[int, str, str]:
     """Interrupt ``process`` (started in a session of its own) ``how``; once it exits, check that
     nothing it started is left: (status, stdout, stderr)."""
-    sig = signal.SIGTERM if how == "sigterm" else signal.SIGINT
+    sig = {"sigterm": signal.SIGTERM, "sighup": signal.SIGHUP}.get(how, signal.SIGINT)
     if how == "ctrl-c":
         os.killpg(process.pid, sig)  # what a terminal's Ctrl-C does: the whole foreground group
     else:
@@ -201,14 +201,16 @@ def _signal(process: subprocess.Popen, how: str) -> tuple[int, str, str]:
     return process.returncode, stdout, stderr
 
 
-@pytest.mark.parametrize("how", ["ctrl-c", "sigint-to-main", "sigterm"])
+@pytest.mark.parametrize("how", ["ctrl-c", "sigint-to-main", "sigterm", "sighup"])
 def test_an_interrupt_stops_at_once_and_keeps_what_finished(tmp_path, cheap_file, how):
+    """SIGHUP (a closed terminal) used to kill the run silently, leaving a .tmp, the lock file and
+    a leaked semaphore; it is handled as SIGTERM is (issue 42)."""
     code, stdout, stderr, out = _interrupt(tmp_path, cheap_file, how)
-    assert code == (143 if how == "sigterm" else 130), (stdout, stderr)
+    assert code == {"sigterm": 143, "sighup": 129}.get(how, 130), (stdout, stderr)
     assert "Traceback" not in stderr + stdout and "leaked" not in stderr, stderr
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1, stderr
-    assert f"stopped by {'SIGTERM' if how == 'sigterm' else 'SIGINT'}" in lines[0]
+    assert f"stopped by {how.upper() if how.startswith('sig') and how != 'sigint-to-main' else 'SIGINT'}" in lines[0]
     assert "1 finished infant kept" in lines[0]
     # The resume command is printed quoted: the shell gives back the very folder.
     command = shlex.split(lines[0].split("Continue with: ", 1)[1])

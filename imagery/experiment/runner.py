@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator
 from .. import limits
 from ..config import ConfigError
 from ..limits import show
-from ..workers import worker_context
+from ..workers import exit_with_run, worker_context
 from .design import ExperimentConfig, Job
 from .designs import design_of
 from .lock import locked
@@ -44,9 +44,9 @@ def run_job(config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
 
 
 class ExperimentInterrupted(Exception):
-    """Ctrl-C or SIGTERM: the run stopped its workers; every finished infant is kept.
+    """Ctrl-C, SIGTERM or SIGHUP: the run stopped its workers; every finished infant is kept.
 
-    ``signum`` is the signal (``signal.SIGINT`` or ``signal.SIGTERM``), ``kept`` the
+    ``signum`` is the signal (``signal.SIGINT``, ``signal.SIGTERM`` or ``signal.SIGHUP``), ``kept`` the
     number of finished infants in the output folder.
     """
 
@@ -57,6 +57,8 @@ class ExperimentInterrupted(Exception):
 
 #: How long ``--scheduler`` may take to answer before the run is refused (seconds).
 SCHEDULER_TIMEOUT = 10.0
+#: The signals that stop a run (SIGHUP: its terminal was closed), each like Ctrl-C.
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 #: How long stopped workers get to exit on SIGTERM before they are killed (seconds).
 STOP_GRACE = 1.0
 
@@ -74,7 +76,8 @@ class _Stop(BaseException):
 
 
 class _Signals:
-    """SIGINT and SIGTERM stop the run; while finished work is being written they wait until it is whole."""
+    """SIGINT, SIGTERM and SIGHUP (a closed terminal) stop the run; while finished work is being
+    written they wait until it is whole."""
 
     def __init__(self) -> None:
         self.deferring = 0
@@ -92,7 +95,7 @@ class _Signals:
         if threading.current_thread() is not threading.main_thread():
             yield self  # signals can only be handled in the main thread: leave them alone
             return
-        for signum in (signal.SIGINT, signal.SIGTERM):
+        for signum in STOP_SIGNALS:
             self.previous[signum] = signal.signal(signum, self.handle)
         try:
             yield self
@@ -120,26 +123,17 @@ def _worker_init(environment: dict[str, str], run_alive: Connection, report: Con
     its infant and go on to the next one.
 
     And: end this worker when the run dies (SIGKILL, the OOM killer), which cannot shut its pool
-    down.  ``run_alive`` is the read end of a pipe whose write end only the run holds: it reads
-    end-of-file once the run is gone, zombie or not.  (The worker's parent is the fork server,
-    not the run; and the fork server and multiprocessing's resource tracker exit only once
-    every worker has closed its end of their pipes, so this takes them along too.)
+    down (:func:`~imagery.workers.exit_with_run`, ``run_alive``).
 
     ``report``: the write end of a pipe on which the worker tells the run its process id, so
     that the run can stop it at once (:func:`_stop_workers`)."""
     report.send_bytes(str(os.getpid()).encode())  # one short write: atomic among the workers
     os.environ.clear()
     os.environ.update(environment)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    def watch() -> None:
-        try:
-            run_alive.recv_bytes()  # nothing is ever sent: this returns at the run's death
-        except (EOFError, OSError):
-            pass
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True, name="imagery-exit-with-run").start()
+    for signum in STOP_SIGNALS:  # the run stops its workers itself (SIGTERM from it still ends one)
+        if signum != signal.SIGTERM:
+            signal.signal(signum, signal.SIG_IGN)
+    exit_with_run(run_alive)
 
 
 def _stop_workers(reports: Connection) -> None:

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .. import limits
-from ..files import FileRefused, atomic_bytes, probe_writable, read_file
+from ..files import FileRefused, atomic_bytes, is_temporary, probe_writable, read_file
 from ..config import AGES, ConfigError, to_dict
 from ..limits import show
 from ..validate import integer, is_integer, same
@@ -279,12 +279,20 @@ def write_steps(out: Path, rows: list[dict]) -> Path:
     return write_csv(out / "steps.csv", STEP_COLUMNS, rows)
 
 
+#: The names a run writes in each of its folders (their temporaries are its own to remove).
+_WRITTEN = {"": re.compile(r"[\w.-]+\.(csv|toml|png)"), "checkpoints": re.compile(r"[\w.-]+\.safetensors"),
+            "results": re.compile(r"[\w.-]+\.json")}
+
+
 def _stale_temporaries(out: Path) -> list[Path]:
-    """Temporaries a killed run left (``atomic_path``'s ``.<name>.<random>.tmp`` and the write probe)."""
+    """Temporaries a killed run left: exactly ``atomic_path``'s ``.<name>.<8 characters>.tmp`` for a
+    name the run writes in that folder, and the write probe (:func:`imagery.files.is_temporary`);
+    nothing else, whatever it is called (a user's ``.notes.tmp`` stays)."""
     found = []
-    for folder in (out, out / "checkpoints", out / "results"):
+    for sub, names in _WRITTEN.items():
+        folder = out / sub
         if folder.is_dir():
-            found += [p for p in folder.iterdir() if p.name.startswith(".") and (p.name.endswith(".tmp") or p.name.startswith(".imagery-probe-"))]
+            found += [p for p in folder.iterdir() if is_temporary(p, names)]
     return found
 
 
