@@ -80,6 +80,10 @@ def _digest(tensors: dict[str, torch.Tensor], metadata: dict) -> str:
     return h.hexdigest()
 
 
+#: Format version -> the last release that wrote it (what a refusal of such a file says to install).
+RELEASES = {3: "0.3.0"}
+
+
 def write(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict, version: int, replace: bool = True) -> Path:
     """Atomically write ``tensors`` and JSON-able ``metadata`` to ``path``.
 
@@ -221,7 +225,11 @@ def _read_header(f: BinaryIO, path: Path, version: int) -> tuple[dict[str, tuple
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an imagery checkpoint (format {show(meta.get('format')) if isinstance(meta, dict) else None})")
     if not same(meta.get("version"), version):
-        raise CheckpointError(f"{path}: checkpoint format version {show(meta.get('version'))}, this imagery reads version {version}")
+        older = RELEASES.get(meta.get("version")) if is_integer(meta.get("version")) else None
+        hint = (f": it was written by imagery {older} or earlier, whose skills would move differently here; open it with "
+                f"that version (pip install icub-imagery=={older}), or develop a new infant (imagery infant --age AGE --seed N --out FILE)"
+                if older else "")
+        raise CheckpointError(f"{path}: checkpoint format version {show(meta.get('version'))}, this imagery reads version {version}{hint}")
     metadata = meta.get("metadata")
     if not isinstance(metadata, dict):
         raise CheckpointError(f"{path}: checkpoint metadata is missing")

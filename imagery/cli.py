@@ -78,7 +78,8 @@ def _int(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
         if maximum is not None and value > maximum:
-            raise argparse.ArgumentTypeError(f"must be <= {maximum} (imagery.limits), got {value}")
+            bound = "2**63 - 1" if maximum == 2**63 - 1 else "imagery.limits"
+            raise argparse.ArgumentTypeError(f"must be <= {maximum} ({bound}), got {value}")
         return value
 
     return parse
@@ -177,6 +178,9 @@ def _import_modules(names: list[str]) -> None:
         for name in names:
             try:
                 importlib.import_module(name)
+            except SystemExit as error:  # it would end imagery, having done nothing, with its own status
+                raise UsageError(f"--import {name}: the module called sys.exit({_cut(repr(error.code), 40)}) while it was imported; "
+                                 "nothing was done (a module for --import must not exit)") from None
             except Exception as error:  # whatever the module raises while it runs: one line
                 raise UsageError(f"--import {name}: {type(error).__name__}: {error}") from None
     finally:
@@ -210,7 +214,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--design", metavar="NAME", help="cross-sectional (default: a fresh infant per age) or longitudinal "
                    "(one infant followed through the ages; writes curves.csv, infants.csv, suddenness.csv, means.csv); overrides the config")
     p.add_argument("--infants", type=_int(1, limits.MAX_INFANTS), metavar="N", help=f"infants per condition (longitudinal: per hypothesis; overrides the config; at most {limits.MAX_INFANTS})")
-    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores; at most 4 per core, and what memory holds)")
+    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores; at most 4 per core, and what memory holds; not with --scheduler)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port); connected to before any work")
     p.add_argument("--out", type=_path, default="runs/experiment", metavar="DIR", help="output folder, created if missing (default: runs/experiment)")
     p.add_argument("--resume", action="store_true", help="keep the finished infants in DIR and do the rest")
@@ -254,7 +258,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--posture", type=int, choices=_Choices("TEST_POSTURES"), metavar="POSTURE", required=True, help="1 tool behind toy, 4 tool far from toy")
     p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")
     p.add_argument("--tests", type=_int(1, limits.MAX_TESTS), default=10, help=f"test trials (default 10, at most {limits.MAX_TESTS})")
-    p.add_argument("--seed", type=_int(0), metavar="N", help="seed of the choices in training and testing (default: the checkpoint's own generator state)")
+    p.add_argument("--seed", type=_int(0, 2**63 - 1), metavar="N", help="seed of the choices in training and testing (default: the checkpoint's own generator state)")
     p.add_argument("--out", type=_path, metavar="FILE", help="save the trained infant (.safetensors; a file name, not a folder)")
     p.add_argument("--force", action="store_true", help="replace --out if it exists (refused otherwise)")
     p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
@@ -280,6 +284,9 @@ def _experiment(args: argparse.Namespace) -> int:
 
     if args.quick and args.config:
         raise UsageError("--quick and --config are exclusive")
+    if args.scheduler is not None and args.workers is not None:
+        raise UsageError(f"--workers {args.workers}: not used with --scheduler, whose cluster's workers run the infants "
+                         "(start as many there, e.g. dask worker --nworkers K); leave --workers out")
     config = quick_config() if args.quick else (load_config(args.config) if args.config else None)
     if config is None:
         from .experiment import ExperimentConfig
@@ -513,9 +520,15 @@ def _bench(args: argparse.Namespace) -> int:
 
     if args.guard and (args.quick or args.json is not None):
         raise ValueError("--guard measures only the guarded ratios: it takes neither --quick nor --json")
+    from .files import WriteFailed
+
     if args.json is not None:
         _writable_file(args.json, "--json")  # before minutes of measuring
-    return bench(quick=args.quick, json_path=args.json, check=args.guard)
+    try:
+        return bench(quick=args.quick, json_path=args.json, check=args.guard)
+    except WriteFailed as error:  # a write that fails is status 1, as the module's docstring says
+        print(f"imagery: error: --json {_cut(str(error), 200)}; the figures are printed above", file=sys.stderr)
+        return 1
 
 
 def _physics_environment() -> str | None:

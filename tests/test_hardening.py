@@ -395,3 +395,69 @@ def test_ctrl_c_during_the_shutdown_of_a_finished_command_prints_nothing_alarmin
             os.killpg(process.pid, signal.SIGKILL)
             process.communicate()
     assert process.returncode == 0 and stderr == "", stderr
+
+
+def test_the_seed_overflow_of_sequence_is_one_line(capsys):
+    """seed 2**64 for imagery sequence printed "Overflow when unpacking long long"."""
+    from imagery import shipped
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:  # argparse's refusal
+        main(["sequence", str(shipped.path(14)), "--child", "planning", "--posture", "1", "--seed", str(2**64)])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--seed: must be <= 9223372036854775807 (2**63 - 1), got 18446744073709551616" in err, err
+
+
+def test_an_import_that_exits_is_reported(tmp_path, monkeypatch, capsys):
+    """--import of a module that calls sys.exit(0) made inspect exit 0 having done nothing."""
+    from imagery import shipped
+
+    (tmp_path / "leaves.py").write_text("import sys\nsys.exit(0)\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delitem(sys.modules, "leaves", raising=False)
+    capsys.readouterr()
+    assert main(["inspect", str(shipped.path(14)), "--import", "leaves"]) == 2
+    err = capsys.readouterr().err
+    assert err == "imagery: error: --import leaves: the module called sys.exit(0) while it was imported; nothing was done " \
+                  "(a module for --import must not exit)\n", err
+
+
+def test_workers_beside_scheduler_is_refused(tmp_path, capsys):
+    """--workers was silently ignored beside --scheduler."""
+    capsys.readouterr()
+    assert main(["experiment", "--quick", "--scheduler", "tcp://127.0.0.1:1", "--workers", "3", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("imagery: error: --workers 3: not used with --scheduler") and err.count("\n") == 1, err
+    assert not (tmp_path / "run").exists()
+
+
+def test_bench_exits_1_when_its_json_cannot_be_written(tmp_path, monkeypatch, capsys):
+    """A failed --json write exited 2 where docs/reliability.md says a failed write exits 1."""
+    from imagery import bench
+    from imagery.files import WriteFailed
+
+    def full(path, data, *args):
+        raise WriteFailed(path, OSError(28, "No space left on device"))
+
+    monkeypatch.setattr(bench, "measure", lambda quick: {"figure": 1})
+    monkeypatch.setattr(bench, "rows", lambda report: [("figure", "1")])
+    monkeypatch.setattr(bench, "atomic_bytes", full)
+    capsys.readouterr()
+    assert main(["bench", "--quick", "--json", str(tmp_path / "bench.json")]) == 1
+    out, err = capsys.readouterr()
+    assert out.startswith("figure  1") and err.count("\n") == 1
+    assert "No space left on device" in err and "the figures are printed above" in err, err
+
+
+def test_a_format_3_checkpoint_is_refused_with_what_to_do(tmp_path, capsys):
+    from imagery import checkpoint, shipped
+    from imagery.infant import Infant
+
+    infant = Infant.load(shipped.path(14))
+    path = checkpoint.write(tmp_path / "old.safetensors", infant._tensors(), infant._metadata(), 3)
+    capsys.readouterr()
+    assert main(["inspect", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "format version 3, this imagery reads version 4" in err, err
+    assert "pip install icub-imagery==0.3.0" in err and "imagery infant --age" in err, err
