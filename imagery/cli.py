@@ -17,9 +17,11 @@ a traceback.  ``--import MODULE`` (repeatable) imports a module of one's own bef
 infant is loaded, so that a checkpoint holding a map of its (``imagery.brain.register_map``)
 opens: by name, as ``import MODULE`` would, the current folder first on the path; a module
 that fails to import is one line, exit status 2.  ``experiment`` exits 1 when infants failed (the others are kept);
-``experiment`` and ``ablation`` exit 130 / 143 on Ctrl-C / SIGTERM after stopping
+``experiment`` and ``ablation`` exit 130 / 143 / 129 on Ctrl-C / SIGTERM / SIGHUP after stopping
 their workers and keeping what finished, and refuse (status 2) a folder that
-another run is using.
+another run is using; every other command stopped by SIGTERM or SIGHUP says so in one
+line and exits 143 / 129, leaving no temporary file.  Ctrl-C once a command has
+finished (while the interpreter shuts down) ends it quietly with its own status.
 
 Outputs: an option named ``DIR`` is a folder (created if missing; ``DIR/`` is the
 same folder); an option named ``FILE`` is a file, and ``FILE/`` (a name ending in
@@ -38,6 +40,7 @@ resumes the run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shlex
@@ -75,7 +78,8 @@ def _int(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
         if maximum is not None and value > maximum:
-            raise argparse.ArgumentTypeError(f"must be <= {maximum} (imagery.limits), got {value}")
+            bound = "2**63 - 1" if maximum == 2**63 - 1 else "imagery.limits"
+            raise argparse.ArgumentTypeError(f"must be <= {maximum} ({bound}), got {value}")
         return value
 
     return parse
@@ -174,6 +178,9 @@ def _import_modules(names: list[str]) -> None:
         for name in names:
             try:
                 importlib.import_module(name)
+            except SystemExit as error:  # it would end imagery, having done nothing, with its own status
+                raise UsageError(f"--import {name}: the module called sys.exit({_cut(repr(error.code), 40)}) while it was imported; "
+                                 "nothing was done (a module for --import must not exit)") from None
             except Exception as error:  # whatever the module raises while it runs: one line
                 raise UsageError(f"--import {name}: {type(error).__name__}: {error}") from None
     finally:
@@ -207,7 +214,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--design", metavar="NAME", help="cross-sectional (default: a fresh infant per age) or longitudinal "
                    "(one infant followed through the ages; writes curves.csv, infants.csv, suddenness.csv, means.csv); overrides the config")
     p.add_argument("--infants", type=_int(1, limits.MAX_INFANTS), metavar="N", help=f"infants per condition (longitudinal: per hypothesis; overrides the config; at most {limits.MAX_INFANTS})")
-    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores; at most 4 per core, and what memory holds)")
+    p.add_argument("--workers", type=_int(1), metavar="K", help="local worker processes (default: the machine's cores; at most 4 per core, and what memory holds; not with --scheduler)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port); connected to before any work")
     p.add_argument("--out", type=_path, default="runs/experiment", metavar="DIR", help="output folder, created if missing (default: runs/experiment)")
     p.add_argument("--resume", action="store_true", help="keep the finished infants in DIR and do the rest")
@@ -251,7 +258,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--posture", type=int, choices=_Choices("TEST_POSTURES"), metavar="POSTURE", required=True, help="1 tool behind toy, 4 tool far from toy")
     p.add_argument("--trials", type=_int(0, limits.MAX_TRIALS), default=10, help=f"training trials (default 10, at most {limits.MAX_TRIALS})")
     p.add_argument("--tests", type=_int(1, limits.MAX_TESTS), default=10, help=f"test trials (default 10, at most {limits.MAX_TESTS})")
-    p.add_argument("--seed", type=_int(0), metavar="N", help="seed of the choices in training and testing (default: the checkpoint's own generator state)")
+    p.add_argument("--seed", type=_int(0, 2**63 - 1), metavar="N", help="seed of the choices in training and testing (default: the checkpoint's own generator state)")
     p.add_argument("--out", type=_path, metavar="FILE", help="save the trained infant (.safetensors; a file name, not a folder)")
     p.add_argument("--force", action="store_true", help="replace --out if it exists (refused otherwise)")
     p.add_argument("--json", action="store_true", help="print the success rate and every attempt as JSON")
@@ -277,6 +284,9 @@ def _experiment(args: argparse.Namespace) -> int:
 
     if args.quick and args.config:
         raise UsageError("--quick and --config are exclusive")
+    if args.scheduler is not None and args.workers is not None:
+        raise UsageError(f"--workers {args.workers}: not used with --scheduler, whose cluster's workers run the infants "
+                         "(start as many there, e.g. dask worker --nworkers K); leave --workers out")
     config = quick_config() if args.quick else (load_config(args.config) if args.config else None)
     if config is None:
         from .experiment import ExperimentConfig
@@ -330,7 +340,7 @@ def _experiment(args: argparse.Namespace) -> int:
 
 
 def _stopped(stop: ExperimentInterrupted, out: Path, again: list[str]) -> int:
-    """A run stopped by SIGINT / SIGTERM: one line (what was kept, the command that continues), 130 / 143."""
+    """A run stopped by SIGINT / SIGTERM / SIGHUP: one line (what was kept, the command that continues), 130 / 143 / 129."""
     name = signal.Signals(stop.signum).name
     kept = f"{stop.kept} finished infant{'s' if stop.kept != 1 else ''} kept in {shlex.quote(str(out))}"
     print(f"imagery: stopped by {name}; {kept}. Continue with: {shlex.join(again)}", file=sys.stderr)
@@ -373,25 +383,26 @@ def _infant(args: argparse.Namespace) -> int:
     infant = Infant(args.age, args.seed, config)
     with tqdm(total=AGES[args.age], unit="skill", desc=f"infant {args.age} months, seed {args.seed}") as bar:
         infant.develop(progress=lambda skill: (bar.set_postfix_str(f"{skill.event} {skill.competence:.2f}"), bar.update(1)))
-    if not _save(infant, out):
+    if not _save(infant, out, args.force):
         return 1
     print(f"wrote {out}: {len(infant.skills)} skills ({', '.join(s.event for s in infant.skills) or 'none'}), {infant.rollouts} rollouts")
     return 0
 
 
-def _save(infant: Infant, out: Path) -> bool:
+def _save(infant: Infant, out: Path, force: bool) -> bool:
     """Save ``infant`` to ``out``; True if it was.  When the write fails (disk full, ``ulimit -f``)
     the infant exists only in this process's memory, and would be lost with it: it is saved to
     the temporary folder instead (often another file system) and the one-line error says where
-    it is and how to put it in place; False."""
+    it is and how to put it in place; False.  Without ``force`` a file or link that appeared at
+    ``out`` since it was checked is not replaced (:class:`~imagery.files.FileRefused`)."""
     import tempfile
 
-    from .files import WriteFailed
+    from .files import FileRefused, WriteFailed
 
     try:
-        infant.save(out)
+        infant.save(out, replace=force)
         return True
-    except WriteFailed as error:
+    except (WriteFailed, FileRefused) as error:
         failed = error
     spare = None
     try:
@@ -404,7 +415,8 @@ def _save(infant: Infant, out: Path) -> bool:
         print(f"imagery: error: {_cut(str(failed), 200)}, nor in the temporary folder ({error.strerror or error}): the infant "
               f"is lost; free some space and run this again", file=sys.stderr)
         return False
-    print(f"imagery: error: {_cut(str(failed), 200)}; the infant was saved to {spare} instead: once there is space, "
+    when = "to replace it" if isinstance(failed, FileRefused) else "once there is space"
+    print(f"imagery: error: {_cut(str(failed), 200)}; the infant was saved to {spare} instead: {when}, "
           f"mv {shlex.quote(spare)} {shlex.quote(str(out))}", file=sys.stderr)
     return False
 
@@ -482,7 +494,7 @@ def _sequence(args: argparse.Namespace) -> int:
         infant.generator.manual_seed(args.seed)
     training = sequencing.train(infant, args.child, args.posture, args.trials)
     result = sequencing.evaluate(infant, args.child, args.posture, args.tests)
-    if out is not None and not _save(infant, out):
+    if out is not None and not _save(infant, out, args.force):
         return 1
     if args.json:
         print(json.dumps({"success_rate": result.success_rate, "training": training.to_dict(), "test": result.to_dict()}, indent=2))
@@ -508,9 +520,15 @@ def _bench(args: argparse.Namespace) -> int:
 
     if args.guard and (args.quick or args.json is not None):
         raise ValueError("--guard measures only the guarded ratios: it takes neither --quick nor --json")
+    from .files import WriteFailed
+
     if args.json is not None:
         _writable_file(args.json, "--json")  # before minutes of measuring
-    return bench(quick=args.quick, json_path=args.json, check=args.guard)
+    try:
+        return bench(quick=args.quick, json_path=args.json, check=args.guard)
+    except WriteFailed as error:  # a write that fails is status 1, as the module's docstring says
+        print(f"imagery: error: --json {_cut(str(error), 200)}; the figures are printed above", file=sys.stderr)
+        return 1
 
 
 def _physics_environment() -> str | None:
@@ -527,6 +545,52 @@ def _physics_environment() -> str | None:
     # Looked for as a file: finding the module's spec would import imagery.world, and torch.
     built = any((Path(__file__).parent / "world" / f"_stepping{suffix}").is_file() for suffix in EXTENSION_SUFFIXES)
     return NOT_BUILT if wanted == "compiled" and not built else None
+
+
+class _Terminated(BaseException):
+    """SIGTERM or SIGHUP, raised where the command is, so that what it was writing is removed on the
+    way out (:func:`imagery.files.atomic_path`); a BaseException, as KeyboardInterrupt is."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _stopping_signals() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`_Terminated` in the main thread while the block runs
+    (``experiment`` and ``ablation`` put their own in place while their workers run)."""
+    import threading
+
+    names = ("SIGTERM", "SIGHUP")
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, _frame: object) -> None:
+        raise _Terminated(signum)
+
+    previous = {sig: signal.signal(sig, stop) for sig in (getattr(signal, n) for n in names if hasattr(signal, n))}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _quiet_shutdown(code: int) -> None:
+    """Once the work is done: a Ctrl-C while the interpreter shuts down (torch's finalizers can take
+    a second) ends the process with ``code``, without a KeyboardInterrupt traceback."""
+
+    def leave(_signum: int, _frame: object) -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+
+    signal.signal(signal.SIGINT, leave)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -547,7 +611,14 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # tiny tensors: threads only contend; parallelism is by processes
     commands = {"experiment": _experiment, "ablation": _ablation, "infant": _infant, "inspect": _inspect, "sequence": _sequence, "demo": _demo, "bench": _bench}
     try:
-        return commands[args.command](args)
+        with _stopping_signals():
+            code = commands[args.command](args)
+        if argv is None:  # the program itself, not a caller's main([...]): its work is done
+            _quiet_shutdown(code)
+        return code
+    except _Terminated as stop:
+        print(f"imagery: stopped by {signal.Signals(stop.signum).name}; nothing was left half-written", file=sys.stderr)
+        return 128 + stop.signum
     except BrokenPipeError:
         # The reader went away (``imagery inspect | head``): not an error of ours. Point stdout
         # at /dev/null so that the interpreter's final flush does not complain either.
