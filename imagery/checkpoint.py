@@ -225,7 +225,8 @@ def _read_header(f: BinaryIO, path: Path, version: int) -> tuple[dict[str, tuple
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an imagery checkpoint (format {show(meta.get('format')) if isinstance(meta, dict) else None})")
     if not same(meta.get("version"), version):
-        older = RELEASES.get(meta.get("version")) if is_integer(meta.get("version")) else None
+        found = meta.get("version")
+        older = RELEASES.get(found) if isinstance(found, int) else None
         hint = (f": it was written by imagery {older} or earlier, whose skills would move differently here; open it with "
                 f"that version (pip install icub-imagery=={older}), or develop a new infant (imagery infant --age AGE --seed N --out FILE)"
                 if older else "")

@@ -262,6 +262,7 @@ TOML = {
     "deep.toml": "infants = " + "[" * 5000 + "]" * 5000 + "\n",
 }
 EXP = ["experiment", "--out", "{tmp}/exp", "--workers", "1", "--no-progress"]
+CLUSTER = ["experiment", "--out", "{tmp}/exp", "--no-progress"]  # --workers is refused beside --scheduler
 INF = ["infant", "--age", "22", "--seed", "0"]
 CASES = {
     # argparse
@@ -313,8 +314,8 @@ CASES = {
     "infant-out-empty": (INF + ["--out", ""], ["--out", "empty"], True),
     "demo-out-empty": (["demo", "--out", ""], ["--out", "empty"], True),
     "bench-json-empty": (["bench", "--json", ""], ["--json", "empty"], True),
-    "scheduler-malformed": (EXP + ["--quick", "--scheduler", "not-an-address"], ["--scheduler", "not-an-address"], False),
-    "scheduler-bad-scheme": (EXP + ["--quick", "--scheduler", "xyz://host:1"], ["--scheduler", "xyz"], False),
+    "scheduler-malformed": (CLUSTER + ["--quick", "--scheduler", "not-an-address"], ["--scheduler", "not-an-address"], False),
+    "scheduler-bad-scheme": (CLUSTER + ["--quick", "--scheduler", "xyz://host:1"], ["--scheduler", "xyz"], False),
     "only-unknown": (EXP + ["--quick", "--only", "im-99m-000"], ["--only", "im-99m-000"], False),
     "config-huge-infants": (EXP + ["--config", "{tmp}/huge-infants.toml"], ["infants", "10000"], False),
     "config-huge-tests": (EXP + ["--config", "{tmp}/huge-tests.toml"], ["tests", "1000"], False),

@@ -153,10 +153,10 @@ def test_an_ablations_row_folders_are_held_by_the_ablation(tmp_path, capsys):
     holder = _holder(out / "all")
     try:
         capsys.readouterr()
-        assert main(["ablation", "--out", str(out), "--rows", "earlier", "all", "--infants", "1", "--no-progress"]) == 2
+        assert main(["ablation", "--out", str(out), "--rows", "all-c3-all", "all", "--infants", "1", "--no-progress"]) == 2
         err = capsys.readouterr().err
         assert "in use by another imagery run" in err and err.count("\n") == 1, err
-        assert not (out / "earlier").exists()
+        assert not (out / "all-c3-all").exists()
     finally:
         holder.communicate("")
 
