@@ -31,11 +31,12 @@ from typing import TYPE_CHECKING
 import torch
 
 from .limits import check_floats
+from .validate import Error, show
 
 if TYPE_CHECKING:
     from .world import Rollout
 
-__all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "SECTOR_HALF_WIDTH", "EventConfig", "classify", "detect", "event_index", "first_event"]
+__all__ = ["EVENTS", "PULL", "SECTOR_CENTRES", "SECTOR_HALF_WIDTH", "EventConfig", "classify", "detect", "event_index", "events_list", "first_event"]
 
 #: The event that brings the toy towards the body: the one that retrieves it, the one that
 #: develops first (always enabled, :class:`~imagery.infant.Infant`), the second step of "hook then pull".
@@ -63,6 +64,18 @@ def event_index(name: str) -> int:
         return EVENTS.index(name)
     except ValueError:
         raise ValueError(f"unknown event {name!r}; events are {', '.join(EVENTS)}") from None
+
+
+def events_list(value: object, where: str, error: Error = ValueError) -> list[str]:
+    """A list of distinct event names (:data:`EVENTS`), as a new list, or ``error(message)`` naming ``where``."""
+    if not isinstance(value, list) or len(value) > len(EVENTS):
+        raise error(f"{where} must be a list of events, got {show(value)}")
+    for i, event in enumerate(value):
+        if not isinstance(event, str) or event not in EVENTS:
+            raise error(f"{where}[{i}] must be one of {', '.join(EVENTS)}, got {show(event)}")
+    if len(set(value)) != len(value):
+        raise error(f"{where} lists an event twice: {show(value)}")
+    return list(value)
 
 
 def classify(displacement: torch.Tensor, touched: torch.Tensor, config: EventConfig = EventConfig()) -> torch.Tensor:

@@ -66,12 +66,12 @@ from .brain import AffordanceModel, GoalModel, ImageryModel, QModel
 from .brain.registry import MAPS, Brain, _built, _map_classes, may_be, register_map, resolve_class, why_not
 from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
 from .development import DevelopmentReport, Skill, develop, smart_moves
-from .events import EVENTS, PULL
+from .events import EVENTS, PULL, events_list
 from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
 from .playground import Playground, shared_playground
 from .sequencing import TrialResult
 from .threads import one_thread
-from .validate import boolean, choice, events_list, integer, number
+from .validate import boolean, choice, integer, number
 from .world import POSTURES
 
 if TYPE_CHECKING:
@@ -155,7 +155,7 @@ def check_config(config: object) -> InfantConfig:
     if not isinstance(config, InfantConfig):
         raise TypeError(f"config must be an imagery.config.InfantConfig, got {type(config).__name__} {show(config)}")
     try:
-        limits.check_infant(config, "config")
+        limits.check_infant(config, len(POSTURES), "config")
     except limits.LimitError as error:
         raise ConfigError(str(error)) from None
     return config

@@ -133,8 +133,9 @@ def check_batch(where: str, samples: int, resolution: int) -> None:
             f"in one batch, at most {MAX_BATCH_BYTES / 2**30:.1f} GB (imagery.limits.MAX_BATCH_BYTES)")
 
 
-def check_infant(config: Any, where: str = "infant") -> None:
-    """The sizes of an :class:`~imagery.config.InfantConfig`, before anything is allocated from them.
+def check_infant(config: Any, postures: int, where: str = "infant") -> None:
+    """The sizes of an :class:`~imagery.config.InfantConfig`, before anything is allocated from them;
+    ``postures``: how many starting postures (:data:`imagery.world.POSTURES`) a batch draws for at once.
 
     Raises :class:`LimitError` (a ValueError) naming the dotted field.  Fields this
     function does not name are left to their dataclasses' own validation.
@@ -157,10 +158,7 @@ def check_infant(config: Any, where: str = "infant") -> None:
     check_count(f"{p}sequencing.attempts", seq.attempts, MAX_ATTEMPTS, 1)
     check_count(f"{p}sequencing.reverse_replay", seq.reverse_replay, MAX_REPEATS, 0)
     check_count(f"{p}sequencing.planning_depth", seq.planning_depth, MAX_PLANNING_DEPTH, 1)
-    # Read when checked: this module imports nothing of the model.
-    from .world.postures import POSTURES
-
-    postures = len(POSTURES)  # PI^BB samples and competence rollouts are drawn for each posture at once
+    # PI^BB samples and competence rollouts are drawn for each posture at once.
     for name, samples in (("development.exploration_batch", dev.exploration_batch),
                           (f"development.pibb.n_samples x {postures} postures", postures * dev.pibb.n_samples),
                           (f"development.competence_rollouts x {postures} postures", postures * dev.competence_rollouts)):

@@ -3,7 +3,8 @@ a results file, an argument of the API.
 
 A value is checked once, where it enters, and refused in one line that names the field
 (``where``, a dotted name such as ``skills[0].epochs``).  The checks of one value
-(:func:`integer`, :func:`number`, :func:`boolean`, :func:`choice`, :func:`events_list`)
+(:func:`integer`, :func:`number`, :func:`boolean`, :func:`choice`; a list of events:
+:func:`imagery.events.events_list`)
 raise ``error(message)`` (ValueError unless the caller names its own: :class:`ConfigError`,
 :class:`~imagery.limits.LimitError`, a function that prefixes the file, ...); :func:`is_integer` and
 :func:`is_number` and :func:`same` are the predicates they are made of.  :func:`from_dict` checks a JSON object against a
@@ -26,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Callable, Collection, TypeGuard, TypeVar
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-__all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "is_number", "same", "integer", "number", "boolean", "choice", "events_list",
+__all__ = ["ConfigError", "MAX_SHOWN", "show", "is_integer", "is_number", "same", "integer", "number", "boolean", "choice",
            "choice_field", "check_choices", "from_dict"]
 
 T = TypeVar("T", bound="DataclassInstance")
@@ -129,20 +130,6 @@ def check_choices(config: Any, owner: str) -> None:
     for f in dataclasses.fields(config):
         if "choices" in f.metadata:
             choice(getattr(config, f.name), f.metadata["choices"], f"{owner}.{f.name}" if owner else f.name, ConfigError)
-
-
-def events_list(value: object, where: str, error: Error = ValueError) -> list[str]:
-    """A list of distinct event names (:data:`imagery.events.EVENTS`), as a new list."""
-    from .events import EVENTS  # events imports the limits, which import this module
-
-    if not isinstance(value, list) or len(value) > len(EVENTS):
-        raise error(f"{where} must be a list of events, got {show(value)}")
-    for i, event in enumerate(value):
-        if not isinstance(event, str) or event not in EVENTS:
-            raise error(f"{where}[{i}] must be one of {', '.join(EVENTS)}, got {show(event)}")
-    if len(set(value)) != len(value):
-        raise error(f"{where} lists an event twice: {show(value)}")
-    return list(value)
 
 
 def _convert(tp: Any, value: Any, where: str) -> Any:

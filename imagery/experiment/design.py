@@ -17,7 +17,7 @@ if sys.version_info >= (3, 11):
 else:  # the same parser, before it joined the standard library
     import tomli as tomllib
 
-from .. import limits, sequencing
+from .. import limits, sequencing, world
 from ..config import AGES, INFANT_ONSET_MONTHS, SIMULATIONS, TRIALS_AGE, ConfigError, InfantConfig, from_dict, to_dict
 from ..limits import show
 from ..validate import integer
@@ -68,7 +68,7 @@ class ExperimentConfig:
         if not isinstance(self.infant, InfantConfig):
             raise ConfigError(f"experiment.infant must be an InfantConfig, got {show(self.infant)}")
         try:
-            limits.check_infant(self.infant, "infant")
+            limits.check_infant(self.infant, len(world.POSTURES), "infant")
             limits.check_batch("tests (one batch per condition)", self.tests, self.infant.camera.resolution)
         except limits.LimitError as error:
             raise ConfigError(str(error)) from None
