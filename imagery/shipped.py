@@ -15,7 +15,7 @@ finds them after a plain ``pip install .`` as after an editable install or from 
 clone (then :data:`FOLDER` is the repository's ``checkpoints/``, where regenerating
 writes them).
 Development runs with one torch thread, so the result does not depend on the
-machine's core count; it takes about 5-10 s per infant.
+machine's core count.
 Regenerate them whenever a change to the model changes what an infant learns
 (``tests/test_shipped.py`` says when: it re-develops the 14-month infant and
 compares it with the shipped file, tensor by tensor).

@@ -108,3 +108,19 @@ def test_the_readme_test_command_is_the_one_ci_runs():
     command = 'pip install -e ".[test]" && python -m pytest'
     assert command in (ROOT / "README.md").read_text()
     assert command in (ROOT / ".ci" / "run").read_text().splitlines()
+
+
+def test_the_benchmark_figures_are_those_of_bench_json():
+    """Each figure of docs/benchmarks.md's table is its ``docs/bench.json`` value, as rounded there
+    (the timings are stated once, from one measurement)."""
+    import json
+
+    report = json.loads((DOCS / "bench.json").read_text())
+    rows = re.findall(r"^\| [^|`]*`(?P<key>[\w.]+)`[^|]* \| (?P<value>[\d.]+) \|$", (DOCS / "benchmarks.md").read_text(), re.M)
+    assert len(rows) >= 10, rows
+    for key, written in rows:
+        value = report
+        for part in key.split("."):
+            value = value[part]
+        decimals = len(written.partition(".")[2])
+        assert f"{value:.{decimals}f}" == written, (key, value, written)
