@@ -333,12 +333,18 @@ class PlanningChild(Child):
         action, thoughts = self.plan(x)
         return self.act(x, action, scene, live, thoughts)
 
+    def _most_probable(self, probabilities: torch.Tensor, k: int) -> torch.Tensor:
+        """The ``k`` most probable skills (B, k), most probable first: among skills only, since a
+        sharp softmax (a low temperature, a large affordance weight) rounds some skills' probability
+        to 0, where the DMPs that are not skills lie too."""
+        return probabilities.masked_fill(~self.mask, -1.0).topk(k, dim=-1).indices
+
     def plan(self, x: torch.Tensor) -> tuple[torch.Tensor, list[list[dict]]]:
         """The choice before a real attempt for each situation of ``x`` (B, n_pc), with what it imagined."""
         c = self.config
         probabilities = self.probabilities(x)
         k = min(c.planning_candidates, int(self.mask.sum()))
-        candidates = probabilities.topk(k, dim=-1).indices  # (B, k), most probable first
+        candidates = self._most_probable(probabilities, k)
         fallback = torch.multinomial(probabilities, 1, generator=self.generator).flatten()
         chosen = fallback.clone()
         thoughts: list[list[dict]] = [[] for _ in range(x.shape[0])]
@@ -350,7 +356,7 @@ class PlanningChild(Child):
             via = torch.full_like(action, -1)
             frontier = after
             for _ in range(c.planning_depth - 1):
-                nexts = self.probabilities(frontier).topk(k, dim=-1).indices
+                nexts = self._most_probable(self.probabilities(frontier), k)
                 for i in range(k):
                     follow = self.imagine(frontier, nexts[:, i])
                     hit = self.rewarding(follow) & ~good & (via < 0)

@@ -228,6 +228,26 @@ def test_a_forward_model_of_ones_own_plans_as_c3_does():
     assert any(e["rewarding"] for e in thoughts[0])  # from posture 1 it imagines the pull retrieving
 
 
+def test_a_sharp_softmax_leaves_the_planning_childs_candidates_among_its_skills(monkeypatch):
+    """At the ends of the documented ranges (temperature 1e-3, affordance weight 100) the softmax
+    rounds all skills but one to probability 0, where the DMPs that are not skills lie: the
+    candidates it imagines, and the moves after them, are still skills (a KeyError before)."""
+    infant = _infants.fresh()
+    child = PlanningChild(infant)
+    skills = infant.skill_dmps
+    assert int(skills.sum()) >= 3 and not bool(skills.all())
+    sharp = torch.zeros(1, skills.numel())
+    sharp[0, int(skills.nonzero()[-1])] = 1.0  # one skill certain, every other probability 0
+    monkeypatch.setattr(child, "probabilities", lambda x: sharp.expand(x.shape[0], -1))
+    x = infant.playground.posture_view(torch.tensor([1, 4]))
+    chosen, thoughts = child.plan(x)
+    for trial in thoughts:
+        assert len(trial) == min(infant.config.sequencing.planning_candidates, int(skills.sum()))
+        for entry in trial:
+            assert bool(skills[entry["dmp"]]) and (entry["via"] is None or bool(skills[entry["via"]]))
+    assert all(bool(skills[int(c)]) for c in chosen)
+
+
 def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
     infant = _infants.fresh()
     x1 = infant.playground.posture_view(1)[None]

@@ -83,6 +83,23 @@ def test_the_compiled_loop_steps_as_the_reference_loop(exploration, monkeypatch)
 
 
 @compiled
+@pytest.mark.parametrize("friction", [0.0, 100.0])
+def test_the_compiled_loop_steps_as_the_reference_at_the_ends_of_table_friction(exploration, friction, monkeypatch):
+    """``TableConfig.table_friction`` anywhere in its range [0, 100], a frictionless table
+    included (the compiled loop refused 0 mid-development where the reference ran)."""
+    from dataclasses import replace
+
+    pg, q, toy = exploration
+    table = Table(pg.arm, replace(pg.table.config, table_friction=friction))
+    fast = table.rollout(q, pg.dmp.dt, toy_start=toy)
+    monkeypatch.setattr(stepping, "_LOOP", None)
+    reference = Table(pg.arm, table.config).rollout(q, pg.dmp.dt, toy_start=toy)
+    assert int(reference.touched.sum()) >= 20
+    for name in ("toy", "contact", "substeps", "rake", "q"):
+        assert torch.equal(getattr(fast, name), getattr(reference, name)), name
+
+
+@compiled
 def test_the_compiled_physics_equals_the_reference_on_random_play(monkeypatch):
     """400 movements of play: around smart moves, from random postures, with goal noise of
     0.1 to 0.6 rad and the toy anywhere within 2 cm of its start (a wider run of 24,000

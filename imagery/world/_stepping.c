@@ -518,10 +518,13 @@ static PyObject *py_simulate(PyObject *Py_UNUSED(self), PyObject *args, PyObject
     const double holding[] = {g.hold_distance, g.hold_carry_on, g.hold_half_angle, g.hold_slack, g.hold_angle_slack};
     for (int i = 0; i < 5; i++)
         if (!isfinite(holding[i]) || (i != 1 && holding[i] < 0)) return PyErr_Format(PyExc_ValueError, "hold must be five finite numbers, all but carry_on non-negative");
-    const char *positive[] = {"slide_force", "spin_force", "toy_mass", "toy_moment", "half_width", "toy_radius", "head_radius", "handle_radius", "slack", "travel_unit"};
-    const double values[] = {w.slide_force, w.spin_force, w.toy_mass, w.toy_moment, g.half_width, g.toy_radius, g.head_radius, g.handle_radius, g.slack, g.travel_unit};
+    const char *positive[] = {"toy_mass", "toy_moment", "half_width", "toy_radius", "head_radius", "handle_radius", "slack", "travel_unit"};
+    const double values[] = {w.toy_mass, w.toy_moment, g.half_width, g.toy_radius, g.head_radius, g.handle_radius, g.slack, g.travel_unit};
     for (int i = 0; i < (int)(sizeof(values) / sizeof(values[0])); i++)
         if (!(isfinite(values[i]) && values[i] > 0)) return PyErr_Format(PyExc_ValueError, "%s must be a positive number", positive[i]);
+    /* A frictionless table (TableConfig.table_friction = 0) holds the toy with no force. */
+    if (!(isfinite(w.slide_force) && w.slide_force >= 0 && isfinite(w.spin_force) && w.spin_force >= 0))
+        return PyErr_Format(PyExc_ValueError, "slide_force and spin_force must be non-negative numbers");
     g.head_touch = g.toy_radius + g.head_radius + g.slack;
     g.handle_touch = g.toy_radius + g.handle_radius + g.slack;
     g.by_time = by_time;
