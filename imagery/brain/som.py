@@ -38,10 +38,8 @@ Choices the seed leaves open:
   around zero and the ``after`` part is zero. Skills are acquired one after the
   other and each success is presented 50 times in a row, so every skill should
   own units from the start rather than take over units in use by an earlier
-  one. At the default schedule random initial codes recall about as well; with
-  a narrower final neighbourhood (sigma_end 0.3) they fell to 75 % of the
-  trained outcomes in the simulation described under SOMConfig.decay_steps,
-  bands kept 100 %.
+  one. With a narrow final neighbourhood, random initial codes lose trained
+  outcomes that bands keep (docs/notes/0.4.0.md has the measurement).
 - Learning stays in the band of the sample's action: the neighbourhood of the
   winner is cut at the band's edge. Without it each success, presented 50
   times, dragged the neighbouring rows (other skills) half-way onto itself, and

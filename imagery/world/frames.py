@@ -34,10 +34,8 @@ class TableConfig:
     toy_radius: float = 0.03
     toy_mass: float = 0.05
     #: Coulomb friction of the toy on the table.  High, for the quasi-static pushing of
-    #: docs/model.md (the toy moves while the rake pushes it and stops soon after): at 3 a toy
-    #: left at 1 m/s stops within 2 cm.  At 0.6 a swept toy slid up to 70 cm on, so no
-    #: sweep left it in the rake's pocket: 22-month infants with a hook, seeds 0-7, 0 of 8
-    #: at 0.6 and 4 of 8 at 3 (and one-move solutions of posture 4, 2 of 8 and 0 of 8).
+    #: docs/model.md: the toy moves while the rake pushes it and stops soon after, so that a
+    #: sweep can leave it in the rake's pocket (docs/choices.md, "Quasi-static pushing").
     table_friction: float = 3.0
     rake_friction: float = 0.4
     #: The top of the toy above the table: a part of the rake lower than this touches it.
@@ -63,8 +61,7 @@ class TableConfig:
     #: The toy starts 0.43 m away, one pull event out of reach: a pull event (5 cm within
     #: 30 degrees of the body, :mod:`imagery.events`) brings it at least 4.3 cm nearer, so
     #: the pull an infant acquires from its own event retrieves the toy behind the rake,
-    #: as 14-month infants do (docs/model.md).  At 0.32 (11 cm to pull) no pull skill of 8
-    #: 22-month infants (seeds 0-7) retrieved from posture 1; at 0.39, 8 of 8 did.
+    #: as 14-month infants do (docs/model.md; docs/choices.md, "Geometry").
     reach_centre: tuple[float, float] = (0.0, -0.12)
     reach_radius: float = 0.39
     max_substep: float = 1 / 100

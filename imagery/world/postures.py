@@ -20,8 +20,8 @@ __all__ = ["POSTURES", "POSTURE_TARGETS", "POSTURE_HEAD_HEIGHT", "place_rake", "
 #: - 2 tool behind toy, the handle 6 cm further right (the toy near the head's left end);
 #: - 3 tool behind toy, the handle on the toy's left (the toy in the other pocket);
 #: - 4 tool far from toy: the IK gets the head's centre to (0.454, -0.358), its left end
-#:   12 cm to the right of the toy, as far right as the arm reaches; pulling misses.  With a 10 cm gap (-0.33) 1 of 10
-#:   22-month infants (seeds 100-109) could solve it in one move, here none of them.
+#:   12 cm to the right of the toy, as far right as the arm reaches; pulling misses, and
+#:   the gap is wide enough that no single movement solves it (docs/choices.md, "Postures").
 POSTURE_TARGETS = {
     1: (0.48, -0.15),
     2: (0.48, -0.20),

@@ -163,8 +163,7 @@ class World:
           pymunk's handle, as pymunk does.  Setting their positions and velocities is not
           enough: chipmunk keeps a body's bias velocities (its push out of an overlap,
           applied at the next step), which made a scene that followed one ending in
-          contact come out otherwise (23 of 182 pairs of random play; 54 of 152 pairs,
-          by up to 0.93 mm, in issue 23).
+          contact come out otherwise.
         - Removing the shapes removes their contacts (and accumulated impulses); their own
           state (bounding box, transformed ends) is recomputed as they are added, the
           handle's ends and the filters are set, and the joints are new.  The shapes are
