@@ -43,9 +43,11 @@ from .playground import N_JOINTS, N_PARAMS, Outcome, Playground
 from .tasks import EventTask, retrieved
 from .world import POSTURES
 
-__all__ = ["DevelopmentConfig", "DevelopmentReport", "Development", "Skill", "develop", "smart_moves"]
+__all__ = ["DevelopmentConfig", "DevelopmentReport", "Development", "Skill", "develop", "smart_moves", "DISCARD_REASONS"]
 
 N_POSTURES = len(POSTURES)
+#: Why a skill just learnt is discarded (:meth:`Development.discard_reason`, :attr:`Infant.discarded`).
+NEVER_REACHES, SOLVES_ALONE = DISCARD_REASONS = ("never reaches its goal", "retrieves the toy from a tool-far posture")
 #: The postures' numbers (1..4, :data:`~imagery.world.POSTURES`), in the order of a table's columns.
 POSTURE_NUMBERS = tuple(sorted(POSTURES))
 #: How far below :attr:`DevelopmentConfig.hip_threshold` HIP must read for a goal to be unknown.
@@ -330,9 +332,9 @@ class Development:
         """Why a skill just learnt (its ``mean`` and competence ``test``, learnt at postures
         ``where``) is discarded, or None where it is kept."""
         if max(test.by_posture[p - 1] for p in where) == 0:
-            return "never reaches its goal"  # is no skill, or adds nothing to the earlier one
+            return NEVER_REACHES  # is no skill, or adds nothing to the earlier one
         if self.config.guard_extra_dmps and self.solves_alone(mean, test, where):
-            return "retrieves the toy from a tool-far posture"
+            return SOLVES_ALONE
         return None
 
     def learn_from(self, dmp: int, task: EventTask, test: Competence, known: torch.Tensor) -> None:

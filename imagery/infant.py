@@ -65,7 +65,7 @@ from . import checkpoint, limits, provenance
 from .brain import AffordanceModel, GoalModel, ImageryModel, QModel
 from .brain.registry import MAPS, Brain, _built, _map_classes, may_be, register_map, resolve_class, why_not
 from .config import AGES, ConfigError, InfantConfig, check_age, from_dict, to_dict
-from .development import DevelopmentReport, Skill, develop, smart_moves
+from .development import DISCARD_REASONS, DevelopmentReport, Skill, develop, smart_moves
 from .events import EVENTS, PULL, events_list
 from .limits import MAX_ABS_VALUE, NonFiniteError, check_values, show
 from .playground import Playground, shared_playground
@@ -77,7 +77,7 @@ from .world import POSTURES
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map", "Training", "Stage",
+__all__ = ["Infant", "Brain", "MAPS", "AGES", "N_DMPS", "FORMAT_VERSION", "MAX_ABS_VALUE", "NonFiniteError", "check_age", "register_map", "Training", "Discarded", "Stage",
            "playground_for"]
 
 N_DMPS = 10
@@ -118,6 +118,29 @@ class Training:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Discarded:
+    """A skill learnt and then discarded in stage A, as :attr:`Infant.discarded` records it: its
+    event and DMP, the postures it was learnt at, and why (:data:`~imagery.development.DISCARD_REASONS`)."""
+
+    event: str
+    dmp: int
+    learnt_at: tuple[int, ...]
+    reason: str
+
+    def __post_init__(self) -> None:
+        choice(self.event, EVENTS, "event")
+        integer(self.dmp, "dmp", 0, N_DMPS - 1)
+        if not 1 <= len(self.learnt_at) <= len(POSTURES) or len(set(self.learnt_at)) != len(self.learnt_at):
+            raise ValueError(f"learnt_at must list distinct postures, got {show(list(self.learnt_at))}")
+        for posture in self.learnt_at:
+            choice(posture, tuple(sorted(POSTURES)), "learnt_at[]")
+        choice(self.reason, DISCARD_REASONS, "reason")
+
+    def to_dict(self) -> dict:
+        return {"event": self.event, "dmp": self.dmp, "learnt_at": list(self.learnt_at), "reason": self.reason}
 
 
 @dataclass(frozen=True)
@@ -537,7 +560,8 @@ def _history(path: str | Path, value: object, infant: Infant) -> list[dict]:
     return [stage.to_dict() for stage in stages]
 
 
-_VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training", "history", "machine"}
+_VALIDATED = {"config", "age_months", "seed", "maps", "skills", "missing", "rollouts", "rejected", "developed", "training", "discarded",
+              "history", "machine"}
 #: Metadata a checkpoint may lack, having been written before infants recorded it.
 _OPTIONAL = {"history", "machine"}
 
@@ -578,6 +602,8 @@ def _from_metadata(path: str | Path, cls: type[Infant], meta: dict) -> "Infant":
     infant.rejected = integer(meta["rejected"], "rejected", 0, infant.rollouts, bad, " (its rollouts)")
     infant.developed = boolean(meta["developed"], "developed", bad)
     infant.training = _training(path, meta["training"])
+    infant.discarded = [_record(path, Discarded, entry, f"discarded[{i}]").to_dict()
+                        for i, entry in enumerate(_entries(path, "discarded", meta["discarded"], MAX_TRAINING_ENTRIES))]
     infant.machine = _machine(path, meta["machine"]) if "machine" in meta else None  # written before files recorded it
     # Fields this loader has no validator of its own for (added by a newer Infant): checked
     # against the type of their initial value, bounded, and copied.  Give a new field that is

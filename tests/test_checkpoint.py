@@ -19,7 +19,7 @@ import _infants
 from imagery import checkpoint, sequencing
 from imagery.checkpoint import CheckpointError
 from imagery.config import DevelopmentConfig, InfantConfig
-from imagery.infant import FORMAT_VERSION, Infant
+from imagery.infant import FORMAT_VERSION, MAX_TRAINING_ENTRIES, Infant
 
 SMALL = InfantConfig(
     development=DevelopmentConfig(
@@ -616,3 +616,23 @@ def test_a_save_that_fails_keeps_the_infant(saved, tmp_path):
     assert report["left"] == ["infant.safetensors"] and report["old"] == "the old file"
     assert report["intact"]
     assert_same_infant(Infant.load(str(target) + ".again"), Infant.load(saved))
+
+
+def test_discarded_skills_are_validated_entry_by_entry(tmp_path):
+    """A checkpoint's ``discarded`` entries ([1], [{}], a reason with a terminal's escape
+    sequence) loaded, then ``inspect`` and ``copy()`` raised tracebacks or wrote it raw."""
+    from imagery import shipped
+
+    tensors, meta = _meta(shipped.path(14))
+    entry = {"event": "pull", "dmp": 3, "learnt_at": [1, 4], "reason": "never reaches its goal"}
+    good = checkpoint.write(tmp_path / "good.safetensors", tensors, meta | {"discarded": [entry]}, FORMAT_VERSION)
+    infant = Infant.load(good)
+    assert infant.discarded == [entry] and infant.copy().discarded == [entry]
+    for bad, words in (([1], r"discarded\[0\]"), ([{}], r"discarded\[0\]"),
+                       ([entry | {"reason": "\x1b[2Jgone"}], r"discarded\[0\]\.reason"),
+                       ([entry | {"dmp": 10}], r"discarded\[0\]\.dmp"), ([entry | {"learnt_at": [5]}], "learnt_at"),
+                       ([entry | {"event": "fly"}], r"discarded\[0\]\.event"), ([entry] * (MAX_TRAINING_ENTRIES + 1), "discarded must be a list")):
+        path = checkpoint.write(tmp_path / "bad.safetensors", tensors, meta | {"discarded": bad}, FORMAT_VERSION)
+        with pytest.raises(CheckpointError, match=words) as refused:
+            Infant.load(path)
+        assert "\n" not in str(refused.value) and "\x1b" not in str(refused.value)
