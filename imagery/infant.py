@@ -587,7 +587,7 @@ def _from_metadata(path: str | Path, cls: type[Infant], meta: dict) -> "Infant":
         raise _invalid(path, "config", f"must be an object, got {show(meta['config'])}")
     classes = _maps(path, meta.get("maps"))
     try:
-        config = check_config(from_dict(InfantConfig, meta["config"], "config"))
+        config = check_config(from_dict(InfantConfig, meta["config"], "config", complete=True))
         infant = cls(check_age(meta["age_months"]), check_seed(meta["seed"]), config, maps=classes)
     except (ConfigError, ValueError, TypeError) as error:
         raise checkpoint.CheckpointError(f"{path}: invalid infant metadata: {str(error)[:300]}") from None

@@ -132,13 +132,14 @@ def check_choices(config: Any, owner: str) -> None:
             choice(getattr(config, f.name), f.metadata["choices"], f"{owner}.{f.name}" if owner else f.name, ConfigError)
 
 
-def _convert(tp: Any, value: Any, where: str) -> Any:
-    """``value`` read as type ``tp`` (a dataclass, a union, a tuple, float, int, bool or str)."""
+def _convert(tp: Any, value: Any, where: str, complete: bool = False) -> Any:
+    """``value`` read as type ``tp`` (a dataclass, a union, a tuple, float, int, bool or str); ``complete``:
+    a dataclass within must hold every field (:func:`from_dict`)."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{where} must be a table of options, got {show(value)}")
-        return from_dict(tp, value, where)  # type: ignore[arg-type]  # a field's type: a class
+        return from_dict(tp, value, where, complete)  # type: ignore[arg-type]  # a field's type: a class
     if origin in (typing.Union, types.UnionType):
         errors = []
         for option in typing.get_args(tp):
@@ -147,7 +148,7 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
                     return None
                 continue
             try:
-                return _convert(option, value, where)
+                return _convert(option, value, where, complete)
             except ConfigError as error:
                 errors.append(str(error))
         raise ConfigError(errors[0] if errors else f"{where}: bad value {show(value)}")
@@ -156,10 +157,10 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where} must be a list, got {show(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+            return tuple(_convert(args[0], v, f"{where}[{i}]", complete) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{where} must have {len(args)} items, got {len(value)}")
-        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        return tuple(_convert(a, v, f"{where}[{i}]", complete) for i, (a, v) in enumerate(zip(args, value)))
     if tp is float:  # no option of the model means anything at NaN or infinity
         return number(value, where, error=ConfigError)
     if tp is int:
@@ -176,7 +177,8 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
 def from_dict(cls: type[T], data: object, where: str = "", complete: bool = False) -> T:
     """Build dataclass ``cls`` from ``data``; unknown, mistyped or invalid fields raise :class:`ConfigError`
     naming the dotted field.  A config may leave fields out (their defaults); a record (``complete``:
-    a checkpoint's entry, written whole) must hold every field.  A class with a static ``migrate(data,
+    a checkpoint's entry or config, written whole) must hold every field, in every dataclass within, so
+    that a file never takes a default it was not written with.  A class with a static ``migrate(data,
     where)`` (:class:`~imagery.config.InfantConfig`: :func:`imagery.retired.migrate`) reads ``data``
     through it first."""
     hints = typing.get_type_hints(cls)
@@ -195,7 +197,7 @@ def from_dict(cls: type[T], data: object, where: str = "", complete: bool = Fals
     missing = sorted(names - set(data)) if complete else []
     if missing:
         raise ConfigError(f"{where or cls.__name__} lacks {', '.join(missing)}")
-    values = {name: _convert(hints[name], value, prefix + name) for name, value in data.items()}
+    values = {name: _convert(hints[name], value, prefix + name, complete) for name, value in data.items()}
     try:
         return cls(**values)
     except (TypeError, ValueError, ArithmeticError) as error:

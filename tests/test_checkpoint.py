@@ -636,3 +636,17 @@ def test_discarded_skills_are_validated_entry_by_entry(tmp_path):
         with pytest.raises(CheckpointError, match=words) as refused:
             Infant.load(path)
         assert "\n" not in str(refused.value) and "\x1b" not in str(refused.value)
+
+
+def test_a_config_missing_a_field_is_refused_not_given_todays_default(tmp_path):
+    """A checkpoint's config is written whole: one that lacks a field (here the table's
+    slide_depth) loaded with today's default, so an old skill moved under a new reading."""
+    from imagery import shipped
+
+    tensors, meta = _meta(shipped.path(14))
+    config = json.loads(json.dumps(meta["config"]))
+    del config["table"]["slide_depth"]
+    path = checkpoint.write(tmp_path / "short.safetensors", tensors, meta | {"config": config}, FORMAT_VERSION)
+    with pytest.raises(CheckpointError, match=r"invalid infant metadata: config\.table lacks slide_depth") as refused:
+        Infant.load(path)
+    assert "\n" not in str(refused.value)
