@@ -221,3 +221,30 @@ def test_an_unknown_design_is_refused_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "design must be one of cross-sectional, longitudinal" in err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("paths", [None, [1, 2], "fewer"])
+def test_a_longitudinal_resume_refuses_paths_that_do_not_count_the_successes(runs, tmp_path, capsys, paths):
+    """A record without paths, with paths = [1, 2], or counting fewer paths than successes passed
+    --resume, then crashed the final tables (or counted wrong)."""
+    import shutil
+
+    from imagery.experiment import record_digest
+
+    folder, _, _ = runs
+    out = shutil.copytree(folder / "long", tmp_path / "long")
+    path = out / "results" / "im-14to18m-000.json"
+    record = json.loads(path.read_text())
+    entry = next(x for x in record["results"] if x["successes"] > 0)
+    if paths is None:
+        del entry["paths"]
+    elif paths == "fewer":
+        entry["paths"] = dict.fromkeys(entry["paths"], 0)
+    else:
+        entry["paths"] = paths
+    path.write_text(json.dumps(record | {"record_sha256": record_digest(record)}))
+    capsys.readouterr()
+    assert main(["experiment", "--config", str(out / "config.toml"), "--out", str(out), "--resume", "--workers", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "im-14to18m-000.json" in err and ".paths must count its" in err, err

@@ -257,7 +257,7 @@ class Longitudinal(Design):
 
     def check_results(self, path: Path, record: dict, config: ExperimentConfig, job: Job) -> dict:
         from ..events import EVENTS
-        from .storage import ResumeError, check_chain_abilities, check_first_moves, check_header
+        from .storage import ResumeError, check_chain_abilities, check_first_moves, check_header, check_paths
 
         record = check_header(path, record, config, job)
 
@@ -283,6 +283,7 @@ class Longitudinal(Design):
             seen.add(condition)
             if not same(x["tests"], config.tests) or not is_integer(x["successes"], 0, config.tests):
                 raise bad(f"results[{i}]: successes {x['successes']!r} of tests {x['tests']!r}; this run tests {config.tests} times")
+            check_paths(x, f"results[{i}]", bad)
         able = record.get("abilities")
         if not isinstance(able, list) or [a.get("age_months") if isinstance(a, dict) else None for a in able] != [a for a, _ in ages] \
                 or any(not isinstance(a.get("skills"), list) or not all(e in EVENTS for e in a["skills"]) for a in able):

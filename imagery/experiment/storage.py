@@ -173,6 +173,18 @@ def check_first_moves(result: dict, where: str, bad: Callable[[str], ResumeError
         raise bad(f"{where}.first_moves must count its {tests} test trials by the DMP (0..{N_DMPS - 1}, as text) of their first move, got {show(moves)}")
 
 
+def check_paths(result: dict, where: str, bad: Callable[[str], ResumeError]) -> None:
+    """A condition's ``paths`` (:meth:`~imagery.sequencing.TrialResult.paths`), validated as if hostile:
+    its successes counted by how they got there, every path of :data:`imagery.sequencing.PATHS` once,
+    summing to its successes (what summarise counts by path)."""
+    from ..sequencing import PATHS
+
+    paths = result.get("paths")
+    if not (isinstance(paths, dict) and set(paths) == set(PATHS) and all(is_integer(v, 0, result["successes"]) for v in paths.values())
+            and sum(paths.values()) == result["successes"]):
+        raise bad(f"{where}.paths must count its {show(result['successes'])} successes by path ({', '.join(PATHS)}), got {show(paths)}")
+
+
 def check_record(path: Path, record: Any, config: ExperimentConfig, job: Job) -> dict:
     """A cross-sectional results file's record, validated as if hostile: every key the experiment
     uses, by type, range and consistency with ``job`` and ``config``.  Extra keys are allowed
@@ -199,10 +211,7 @@ def check_record(path: Path, record: Any, config: ExperimentConfig, job: Job) ->
             raise bad(f"{where}.tests is {show(result['tests'])}, this run tests {config.tests} times")
         integer(result["successes"], f"{where}.successes", 0, config.tests, bad, f" (tests = {config.tests})")
         # summarise counts successes by path and infants by ability: both are required.
-        paths = result.get("paths")
-        if not (isinstance(paths, dict) and all(isinstance(k, str) and is_integer(v, 0, config.tests) for k, v in paths.items())
-                and sum(paths.values()) <= result["successes"]):
-            raise bad(f"{where}.paths must count at most its {result['successes']} successes by path, got {show(paths)}")
+        check_paths(result, where, bad)
         # funnel counts test trials by their first move, and infants by the chain's stages.
         check_first_moves(result, where, bad, bool(record["skills"]))
     check_chain_abilities(record.get("abilities"), "abilities", bad)
