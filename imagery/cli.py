@@ -593,7 +593,15 @@ def _quiet_shutdown(code: int) -> None:
     signal.signal(signal.SIGINT, leave)
 
 
+def _out_of_memory(error: BaseException) -> bool:
+    """Whether ``error`` is an allocation that failed (torch's, numpy's, a library's mapping)."""
+    return isinstance(error, MemoryError) or "allocate memory" in str(error)
+
+
 def main(argv: list[str] | None = None) -> int:
+    # OpenBLAS (numpy's) starts a thread per core at import, and under a low memory limit
+    # (ulimit -v) it spins there forever; the model's arrays are small, so one thread serves.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     problem = _physics_environment()
     if problem is not None:
         print(f"imagery: error: {problem}", file=sys.stderr)
@@ -635,6 +643,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("imagery: interrupted", file=sys.stderr)
         return 130
+    except (MemoryError, RuntimeError, ImportError) as error:
+        if not _out_of_memory(error):
+            raise
+        print(f"imagery: error: out of memory ({_cut(str(error).splitlines()[0] if str(error) else type(error).__name__, 160)}); "
+              "imagery needs about 1 GB (a worker about 450 MB): raise the limit (ulimit -v) or use fewer --workers", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

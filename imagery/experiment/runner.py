@@ -306,6 +306,10 @@ def run(config: ExperimentConfig, out: str | Path, workers: int = 1, scheduler: 
     """
     from tqdm import tqdm
 
+    # The final tables' intervals (experiment.statistics) import scipy.stats: imported before any
+    # work, so that a memory limit too low for it fails here, not once every infant is done.
+    import scipy.stats  # noqa: F401
+
     out = Path(out)
     if not isinstance(config, ExperimentConfig):
         raise ConfigError(f"config must be an ExperimentConfig, got {show(config)}")
