@@ -422,15 +422,14 @@ def _save(infant: Infant, out: Path, force: bool) -> bool:
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    from .abilities import abilities
     from .chain import STAGES, chain
     from .infant import Infant
     from .world import POSTURES
 
     _import_modules(args.imports)
     infant = Infant.load(args.checkpoint)
-    can = abilities(infant)
-    summary = infant.summary() | {"abilities": can, "chain": chain(infant, can)}
+    chained = chain(infant)
+    summary = infant.summary() | {"abilities": chained.abilities.to_dict(), "chain": chained.to_dict()}
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
@@ -445,23 +444,23 @@ def _inspect(args: argparse.Namespace) -> int:
         print(f"  not found: {', '.join(summary['missing_skills'])}")
     for d in summary["discarded_skills"]:
         print(f"  discarded: an extra DMP for {d['event']} (postures {','.join(map(str, d['learnt_at']))}): {d['reason']}")
-    can = summary["abilities"]
+    can = chained.abilities
     print("  what each skill does (event; R = toy within reach; P = a pull then retrieves it):")
-    for s in can["skills"]:
+    for s in can.skills:
         cells = []
-        for p, o in s["postures"].items():
-            marks = ("R" if o["retrieved"] else "") + ("P" if o["then_pull_retrieves"] else "")
-            cells.append(f"{p}: {o['event'] or '-'}{' ' + marks if marks else ''}")
-        print(f"    DMP {s['dmp']} ({s['event']}): " + "; ".join(cells))
-    four = can["posture4"]
-    print(f"  posture 4 in one move: {', '.join(f'DMP {d}' for d in four['one_move']) or 'none'}")
-    print(f"  posture 4 in two moves: {', '.join(f'DMP {a} then {b}' for a, b in four['two_moves']) or 'none'}")
-    print(f"  hook (then pull): {'yes' if can['has_hook'] else 'no'}")
-    links = summary["chain"]
+        for p in sorted(POSTURES):
+            o = s.at(p)
+            marks = ("R" if o.retrieved else "") + ("P" if o.then_pull_retrieves else "")
+            cells.append(f"{p}: {o.event or '-'}{' ' + marks if marks else ''}")
+        print(f"    DMP {s.dmp} ({s.event}): " + "; ".join(cells))
+    four = can.posture4
+    print(f"  posture 4 in one move: {', '.join(f'DMP {d}' for d in four.one_move) or 'none'}")
+    print(f"  posture 4 in two moves: {', '.join(f'DMP {a} then {b}' for a, b in four.two_moves) or 'none'}")
+    print(f"  hook (then pull): {'yes' if can.has_hook else 'no'}")
     print("  the chain to a posture-4 success (imagery.chain):")
-    for stage, meaning in STAGES.items():
-        print(f"    {'yes' if links['stages'][stage] else 'no ':3} {stage:12} {meaning}")
-    print(f"  where it breaks ({links['break']['code']}): {links['break']['sentence']}")
+    for stage, owned in chained.stages.to_dict().items():
+        print(f"    {'yes' if owned else 'no ':3} {stage:12} {STAGES[stage]}")
+    print(f"  where it breaks ({chained.where.code}): {chained.where.sentence}")
     _print_map("C1, affordance: each DMP's estimated success rate at its event from each posture (delta rule on targets in [0, 1]; a linear read-out, so values can stray outside [0, 1])",
                [f"DMP {d}" for d in range(len(summary["affordance"]["1"]))], {p: row for p, row in summary["affordance"].items()})
     events = list(summary["goals"]["1"])

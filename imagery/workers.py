@@ -24,7 +24,7 @@ from multiprocessing.context import BaseContext
 __all__ = ["worker_context", "start_server", "exit_with_run", "tied_pool"]
 
 #: What a worker needs, imported once by the fork server that local workers are forked from.
-PRELOAD = ("torch", "pytorch_kinematics", "imagery.infant", "imagery.sequencing", "imagery.abilities")
+PRELOAD = ("torch", "pytorch_kinematics", "imagery.infant", "imagery.sequencing", "imagery.chain")
 
 
 def worker_context() -> BaseContext:

@@ -1,4 +1,6 @@
-"""The chain from play to a posture-4 success (imagery.chain): each stage and each break on constructed infants.
+"""What an infant's skills do and the chain from play to a posture-4 success (imagery.chain): the
+outcomes per posture, the hooks and the solutions of situation 4, their records' JSON, and each
+stage and each break on constructed infants.
 
 Every infant here is the developed reference (seed-127) infant (``_infants.fresh``, its maps) given
 constructed skills instead of its own: straight reaches solved by inverse kinematics from
@@ -10,6 +12,7 @@ it (an interaction skill causing its own event), and leave it where the test nee
 
 from __future__ import annotations
 
+import json
 import re
 from functools import lru_cache
 
@@ -17,8 +20,8 @@ import pytest
 import torch
 
 import _infants
-from imagery import chain
-from imagery.abilities import TOOL_FAR, abilities
+from imagery import chain, tasks
+from imagery.chain import TOOL_FAR, Posture4Solutions, Stages, abilities, posture4_solutions, skill_outcomes
 from imagery.development import Skill
 from imagery.events import EVENTS, PULL, detect, first_event
 from imagery.motor.dmp import fit_dmp, pack_parameters
@@ -130,6 +133,82 @@ def _why(infant, trials: int | None = None) -> chain.Break:
     return found
 
 
+# -- what each skill does ----------------------------------------------------------------
+
+
+def test_a_hook_then_pull_is_found_and_named():
+    infant, hook = _infants.with_constructed_hook()
+    pull = infant.skill("pull").dmp
+    found = abilities(infant)
+    assert found.has_hook and not found.one_move_posture4 and found.hooks == [hook] and found.pulls == [pull]
+    assert found.posture4 == Posture4Solutions(one_move=(), two_moves=((hook, pull),))
+    by_dmp = {s.dmp: s for s in found.skills}
+    # The hook moves no toy from posture 4 but leaves it where the pull retrieves it.
+    four = by_dmp[hook].at(TOOL_FAR)
+    assert four.event is None and not four.retrieved and four.then_pull_retrieves
+    torch.testing.assert_close(torch.tensor(four.toy), infant.playground.toy_start, rtol=0, atol=1e-4)
+    # The pull retrieves from posture 1 and misses from posture 4.
+    assert by_dmp[pull].at(1).retrieved and by_dmp[pull].at(1).event == "pull"
+    assert not by_dmp[pull].at(TOOL_FAR).retrieved
+
+
+def test_without_the_hook_nothing_solves_posture_4():
+    infant = _infants.fresh()
+    infant.skills = [infant.skill("pull")]
+    assert posture4_solutions(infant) == Posture4Solutions((), ())
+    assert not abilities(infant).has_hook
+
+
+def test_outcomes_match_the_physics_of_each_posture():
+    infant = _infants.fresh()
+    pg = infant.playground
+    outcomes = skill_outcomes(infant)
+    assert [o.dmp for o in outcomes] == [s.dmp for s in infant.skills]
+    for o in outcomes:
+        for p in POSTURES:
+            real = pg.perform(infant.theta[o.dmp][None], pg.posture(p)[None])
+            assert o.at(p).retrieved == bool(tasks.retrieved(real.toy_end, pg.table.config)[0])
+            torch.testing.assert_close(torch.tensor(o.at(p).toy), real.toy_end[0], rtol=0, atol=1e-4)
+
+
+def test_an_infant_without_a_pull_has_no_then_pull_verdicts():
+    infant = _infants.fresh()
+    infant.skills = [s for s in infant.skills if s.event != "pull"]
+    for o in skill_outcomes(infant):
+        assert all(v.then_pull_retrieves is None for v in o.postures)
+    assert not abilities(infant).has_hook
+
+
+def test_the_records_json_keeps_the_keys_the_results_files_have():
+    """``to_dict`` is what ``imagery inspect --json`` shows and :meth:`~imagery.chain.Abilities.verdicts`
+    what a results record keeps, under the keys (and in the order) they had as dicts; the toy rounded to 0.1 mm."""
+    infant, hook = _infants.with_constructed_hook()
+    pull = infant.skill("pull").dmp
+    can = abilities(infant)
+    shown = can.to_dict()
+    assert json.loads(json.dumps(shown)) == shown
+    assert list(shown) == ["skills", "posture4", "hooks", "has_hook", "one_move_posture4"]
+    assert shown["posture4"] == {"one_move": [], "two_moves": [[hook, pull]]}
+    assert (shown["hooks"], shown["has_hook"], shown["one_move_posture4"]) == ([hook], True, False)
+    assert [s["dmp"] for s in shown["skills"]] == [s.dmp for s in infant.skills]
+    skill = shown["skills"][[s.dmp for s in infant.skills].index(hook)]
+    assert list(skill) == ["dmp", "event", "postures"] and list(skill["postures"]) == ["1", "2", "3", "4"]
+    four = skill["postures"]["4"]
+    assert four == {"event": None, "toy": [round(x, 4) for x in can.skills[[s.dmp for s in can.skills].index(hook)].at(TOOL_FAR).toy],
+                    "retrieved": False, "then_pull_retrieves": True}
+    stages = {"pull_from_1": True, "event_from_4": False, "action_s": False, "hook": True, "one_move": False}
+    assert list(stages) == list(chain.STAGES)
+    assert can.verdicts() == {"has_hook": True, "one_move_posture4": False, "hooks": [hook], "stages": stages}
+
+
+def test_abilities_stays_importable():
+    """imagery.abilities, the module these records and functions came from, re-exports them."""
+    import imagery.abilities
+
+    assert set(imagery.abilities.__all__) <= set(chain.__all__)
+    assert all(getattr(imagery.abilities, name) is getattr(chain, name) for name in imagery.abilities.__all__)
+
+
 # -- the pocket --------------------------------------------------------------------------
 
 
@@ -184,22 +263,22 @@ def test_a_pull_is_carried_through():
 def test_an_action_s_infant_owns_every_stage_but_one_move():
     infant, dmps = constructed("pull", "action_s")
     can = abilities(infant)
-    assert chain.stages(can) == {"pull_from_1": True, "event_from_4": True, "action_s": True, "hook": True, "one_move": False}
-    assert can["hooks"] == [dmps["action_s"]] and chain.own_event_from_4(can) == [dmps["action_s"]]
+    assert chain.stages(can) == Stages(pull_from_1=True, event_from_4=True, action_s=True, hook=True, one_move=False)
+    assert can.hooks == [dmps["action_s"]] and chain.own_event_from_4(can) == [dmps["action_s"]]
 
 
 def test_a_hook_that_causes_no_event_is_a_hook_but_no_action_s():
     infant, hook = _infants.with_constructed_hook()
     can = abilities(infant)
-    assert can["hooks"] == [hook]
-    assert chain.stages(can) == {"pull_from_1": True, "event_from_4": False, "action_s": False, "hook": True, "one_move": False}
+    assert can.hooks == [hook]
+    assert chain.stages(can) == Stages(pull_from_1=True, event_from_4=False, action_s=False, hook=True, one_move=False)
 
 
 def test_a_sweep_into_reach_is_a_one_move_solution():
     infant, dmps = constructed("pull", "one_move", stopping=False)
     can = abilities(infant)
     owns = chain.stages(can)
-    assert owns["one_move"] and owns["event_from_4"] and not owns["action_s"]
+    assert owns.one_move and owns.event_from_4 and not owns.action_s
     found = _why(infant)
     assert found.code == "one-move-only" and f"DMP {dmps['one_move']}" in found.sentence
 
@@ -209,7 +288,7 @@ def test_a_sweep_into_reach_is_a_one_move_solution():
 
 def test_no_pull_skill():
     infant, _ = constructed("action_s")
-    assert not chain.stages(abilities(infant))["pull_from_1"]
+    assert not chain.stages(abilities(infant)).pull_from_1
     found = _why(infant)
     assert found.code == "no-pull" and "no pull skill" in found.sentence
 
@@ -224,7 +303,7 @@ def test_a_pull_that_holds_still_does_not_retrieve_from_posture_1():
 def test_no_interaction_skill_causes_its_event_from_posture_4():
     infant, _ = constructed("pull", "still")
     owns = chain.stages(abilities(infant))
-    assert owns["pull_from_1"] and not owns["event_from_4"]
+    assert owns.pull_from_1 and not owns.event_from_4
     found = _why(infant)
     assert found.code == "no-event-from-4" and "towards-left" in found.sentence
 
@@ -235,7 +314,7 @@ def test_the_rake_left_lifted():
     above the toy's top."""
     infant, dmps = constructed("pull", "lifted", stopping=False)
     can = abilities(infant)
-    assert chain.stages(can)["event_from_4"] and dmps["lifted"] in chain.own_event_from_4(can)
+    assert chain.stages(can).event_from_4 and dmps["lifted"] in chain.own_event_from_4(can)
     found = chain._physical(infant, can, [dmps["lifted"]], [dmps["pull"]])
     assert found.code == "rake-lifted", found
     assert f"DMP {dmps['lifted']}" in found.sentence and "above the toy's top" in found.sentence
@@ -245,7 +324,7 @@ def test_the_rake_left_lifted():
 def test_the_state_an_event_causing_skill_leaves(sweep, code):
     infant, dmps = constructed("pull", sweep)
     owns = chain.stages(abilities(infant))
-    assert owns["pull_from_1"] and owns["event_from_4"] and not owns["hook"]
+    assert owns.pull_from_1 and owns.event_from_4 and not owns.hook
     found = _why(infant)
     assert found.code == code, found
     assert f"DMP {dmps[sweep]}" in found.sentence and "cm outside reach" in found.sentence
@@ -328,8 +407,9 @@ def test_the_chain_holds_and_why_changes_nothing():
     _teach_c3(infant, dmps["action_s"], dmps["pull"])
     before = (infant.q.state_dict(), infant.generator.get_state(), list(infant.training), infant.affordance.state_dict())
     report = chain.chain(infant)
-    assert report["break"]["code"] == "holds", report
-    assert report["hooks"] == [dmps["action_s"]] and report["stages"]["action_s"]
+    assert report.where.code == "holds", report
+    assert report.abilities.hooks == [dmps["action_s"]] and report.stages.action_s
+    assert report.to_dict() == {"stages": report.stages.to_dict(), "hooks": [dmps["action_s"]], "break": {"code": "holds", "sentence": report.where.sentence}}
     after = (infant.q.state_dict(), infant.generator.get_state(), list(infant.training), infant.affordance.state_dict())
     torch.testing.assert_close(after[0], before[0], rtol=0, atol=0)
     assert torch.equal(after[1], before[1]) and after[2] == before[2]

@@ -133,12 +133,13 @@ def test_inspect_says_where_the_chain_breaks(checkpoint, capsys):
     expected = chain.chain(Infant.load(checkpoint))
     code, out, err = cli(["inspect", checkpoint, "--json"], capsys)
     assert code == 0, err
-    assert json.loads(out)["chain"] == expected
+    shown = json.loads(out)
+    assert shown["chain"] == expected.to_dict() and shown["abilities"] == expected.abilities.to_dict()
     code, out, err = cli(["inspect", checkpoint], capsys)
     assert code == 0, err
-    for stage, owned in expected["stages"].items():
+    for stage, owned in expected.stages.to_dict().items():
         assert re.search(rf"{'yes' if owned else 'no'}\s+{stage}\s", out), stage
-    assert f"where it breaks ({expected['break']['code']}): {expected['break']['sentence']}" in out
+    assert f"where it breaks ({expected.where.code}): {expected.where.sentence}" in out
 
 
 def test_inspect_text(checkpoint, capsys):

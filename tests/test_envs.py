@@ -9,7 +9,7 @@ gym = pytest.importorskip("gymnasium")
 
 import imagery.envs  # noqa: E402  (registers the ids)
 from gymnasium.utils.env_checker import check_env  # noqa: E402
-from imagery.abilities import abilities  # noqa: E402
+from imagery.chain import abilities  # noqa: E402
 from imagery.envs import ATTEMPTS_PER_EPISODE, IDS, RakeToyEnv, infant_policy  # noqa: E402
 
 
@@ -74,7 +74,7 @@ def test_a_developed_infants_policy(skills_env):
     env = skills_env.unwrapped
     infant = env.infant
     can = abilities(infant)
-    pulls = [i for i, s in enumerate(infant.skills) if can["skills"][i]["postures"]["1"]["retrieved"]]
+    pulls = [i for i, s in enumerate(can.skills) if s.at(1).retrieved]
     assert pulls, "the shipped infant has a skill that retrieves from posture 1"
     env.reset(seed=0, options={"posture": 1})
     _, reward, terminated, _, info = env.step(pulls[0])

@@ -120,7 +120,6 @@ def test_quick_summary_rates_and_intervals(quick):
 def test_quick_funnel_agrees_with_the_records(quick):
     """funnel.csv: one row per simulation, age (level) and child, its shares recounted from the results files."""
     from imagery import chain
-    from imagery.abilities import abilities
     from imagery.experiment import FUNNEL_COLUMNS
     from imagery.experiment.statistics import bootstrap_mean
 
@@ -163,8 +162,8 @@ def test_quick_funnel_agrees_with_the_records(quick):
             assert sum(x["first_moves"].values()) == (x["tests"] if rec["skills"] else 0)
     first = records[0]
     infant = Infant.load(out / "checkpoints" / f"{first['job']}.safetensors")
-    can = abilities(infant)
-    assert first["abilities"]["stages"] == chain.stages(can) and first["abilities"]["hooks"] == can["hooks"]
+    can = chain.abilities(infant)
+    assert first["abilities"]["stages"] == chain.stages(can).to_dict() and first["abilities"]["hooks"] == can.hooks
 
 
 @pytest.mark.slow

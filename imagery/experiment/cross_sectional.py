@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .design import TRIALS_AGE, ExperimentConfig, Job, conditions, jobs
-from .designs import Design, chain_abilities, checkpoint_bytes, funnel_lines, register, train_and_test, write_figure
+from .designs import Design, checkpoint_bytes, funnel_lines, register, train_and_test, write_figure
 from .statistics import FUNNEL_COLUMNS, FUNNEL_POSTURE, funnel, onset_steps, summarise
 
 __all__ = ["CrossSectional", "funnel_entries"]
@@ -34,7 +34,7 @@ class CrossSectional(Design):
         """Develop one infant, then train and test a copy of it per condition."""
         import torch
 
-        from ..abilities import abilities
+        from ..chain import abilities
         from ..infant import Infant
 
         torch.set_num_threads(1)  # small tensors: one thread per worker process is fastest
@@ -48,7 +48,7 @@ class CrossSectional(Design):
         record = {
             "job": job.name, "simulation": job.simulation, "age_months": job.age_months, "index": job.index, "seed": job.seed,
             "im_detectors": len(infant.im_detectors), "skills": [s.event for s in infant.skills], "results": results,
-            "abilities": chain_abilities(can) | {"posture4": can["posture4"], "discarded": len(infant.discarded)},
+            "abilities": can.verdicts() | {"posture4": can.posture4.to_dict(), "discarded": len(infant.discarded)},
         }
         return record, data
 

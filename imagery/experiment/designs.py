@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from ..infant import Infant
     from .design import ExperimentConfig, Job
 
-__all__ = ["Design", "DESIGNS", "register", "design_of", "train_and_test", "chain_abilities", "funnel_lines", "checkpoint_bytes", "write_figure"]
+__all__ = ["Design", "DESIGNS", "register", "design_of", "train_and_test", "funnel_lines", "checkpoint_bytes", "write_figure"]
 
 
 class Design:
@@ -84,15 +84,6 @@ def train_and_test(subject: Infant, child: str, posture: int, trials: int, tests
     outcome = sequencing.evaluate(subject.copy(), child, posture, tests)
     return {"successes": outcome.successes, "tests": outcome.trials, "paths": outcome.paths(),
             "first_moves": {str(dmp): n for dmp, n in outcome.first_moves().items()}}
-
-
-def chain_abilities(can: dict) -> dict:
-    """What a results record keeps of an infant's abilities (:func:`imagery.abilities.abilities`):
-    ``has_hook``, ``one_move_posture4``, the ``hooks``' first moves and the chain's ``stages``
-    (:data:`imagery.chain.STAGES`)."""
-    from ..chain import stages
-
-    return {"has_hook": can["has_hook"], "one_move_posture4": can["one_move_posture4"], "hooks": list(can["hooks"]), "stages": stages(can)}
 
 
 def funnel_lines(rows: list[dict]) -> list[str]:

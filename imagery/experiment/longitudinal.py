@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING
 
 from ..validate import is_integer, same
 from .design import CHILDREN, POSTURES, SIMULATIONS, TRIALS_AGE, ExperimentConfig, Job, infant_seed
-from .designs import Design, chain_abilities, checkpoint_bytes, funnel_lines, register, train_and_test, write_figure
+from .designs import Design, checkpoint_bytes, funnel_lines, register, train_and_test, write_figure
 from .statistics import FUNNEL_COLUMNS, FUNNEL_POSTURE, bootstrap_mean, funnel, wilson
 
 if TYPE_CHECKING:
@@ -214,7 +214,7 @@ class Longitudinal(Design):
     def run_job(self, config: ExperimentConfig, job: Job) -> tuple[dict, bytes]:
         import torch
 
-        from ..abilities import abilities
+        from ..chain import abilities
         from ..infant import Infant
 
         torch.set_num_threads(1)
@@ -226,8 +226,7 @@ class Longitudinal(Design):
         for step, (age, trials) in enumerate(ages):
             if job.simulation == "im" and step:
                 infant.mature(age)
-            can = abilities(infant)
-            able.append({"age_months": age, "skills": [s.event for s in infant.skills]} | chain_abilities(can))
+            able.append({"age_months": age, "skills": [s.event for s in infant.skills]} | abilities(infant).verdicts())
             for child in CHILDREN:
                 for posture in POSTURES:
                     subject = self._practising(infant, practised.get((child, posture)) if keep else None, job.simulation)

@@ -140,7 +140,7 @@ def check_header(path: Path, record: Any, config: ExperimentConfig, job: Job) ->
 
 
 def check_chain_abilities(abilities: Any, where: str, bad: Callable[[str], ResumeError]) -> None:
-    """An infant's abilities as a results record keeps them (:func:`~imagery.experiment.designs.chain_abilities`),
+    """An infant's abilities as a results record keeps them (:meth:`imagery.chain.Abilities.verdicts`),
     validated as if hostile: ``has_hook`` and ``one_move_posture4`` true or false, ``hooks`` distinct
     DMPs (some exactly when ``has_hook``), ``stages`` every stage of :data:`imagery.chain.STAGES`, true
     or false, agreeing with the rest (an action-S is a hook and an event from posture 4)."""
