@@ -4,7 +4,8 @@ The model (docs/model.md) in rooms, data flowing one way:
 body (arm + rake, forward kinematics) -> world (table physics) -> vision (camera, PC)
 -> events (what is interesting) -> motor (DMPs, PI^BB) -> brain (C1..C4)
 -> development (stage A) -> sequencing (stage B) -> experiment (simulations 1 and 2);
-abilities and chain say what one infant's skills do and where its chain to a posture-4 success breaks.
+chain says what one infant's skills do and where its chain to a posture-4 success breaks
+(abilities, kept importable, re-exports the former).
 
 The differentiable arm (a skill's DMP parameters to the rake's path, without the
 table's physics) is :func:`rake_path`; the Gymnasium task is :mod:`imagery.envs`.

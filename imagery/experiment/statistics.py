@@ -52,7 +52,7 @@ def summarise(config: ExperimentConfig, records: list[dict]) -> list[dict]:
     The interval pools the test trials of the condition's infants (n_infants x tests).
     ``hook_share`` and ``one_move_share`` are the shares of its infants that own a hook
     (a skill that leaves the toy, from posture 4, where their pull retrieves it) and
-    a single skill that solves posture 4 (:mod:`imagery.abilities`); ``one_move``,
+    a single skill that solves posture 4 (:class:`imagery.chain.Abilities`); ``one_move``,
     ``hook_then_pull`` and ``other_sequence`` count its successful test trials by the
     path that reached the toy (:meth:`imagery.sequencing.TrialResult.paths`).
     """
