@@ -86,6 +86,7 @@ class PostureOutcome:
 class SkillOutcome:
     """What one skill does from each posture."""
 
+    #: The skill's DMP.
     dmp: int
     #: The event the skill was learnt for.
     event: str
@@ -121,6 +122,7 @@ class Abilities:
 
     #: One per skill, in the infant's skill order.
     skills: tuple[SkillOutcome, ...]
+    #: The one-move and two-move solutions of situation 4.
     posture4: Posture4Solutions
 
     @property
@@ -138,6 +140,7 @@ class Abilities:
 
     @property
     def has_hook(self) -> bool:
+        """It has a hook (:attr:`hooks`)."""
         return bool(self.hooks)
 
     @property
