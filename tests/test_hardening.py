@@ -461,3 +461,22 @@ def test_a_format_3_checkpoint_is_refused_with_what_to_do(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "format version 3, this imagery reads version 4" in err, err
     assert "pip install icub-imagery==0.3.0" in err and "imagery infant --age" in err, err
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="an address-space limit (RLIMIT_AS) as ulimit -v sets it")
+def test_a_low_memory_limit_is_one_line_not_a_spin(tmp_path):
+    """Under ``ulimit -v 700000`` ``imagery infant`` spun forever in OpenBLAS's thread start-up
+    (deaf to SIGTERM); now it ends at once with one line saying what to do."""
+    import resource
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_AS, (700_000 * 1024, 700_000 * 1024))
+
+    env = {k: v for k, v in ENV.items() if k != "OPENBLAS_NUM_THREADS"}  # as a user's shell has it
+    command = [sys.executable, "-c", "import sys; from imagery.cli import main; sys.exit(main())"]
+    done = _run(command + ["infant", "--age", "14", "--seed", "0", "--out", str(tmp_path / "i.safetensors")], 120,
+                env=env, cwd=tmp_path, preexec_fn=limited)
+    err = [line for line in done.stderr.splitlines() if line.startswith("imagery")]
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr[-2000:]
+    assert len(err) == 1 and err[0].startswith("imagery: error: out of memory") and "ulimit -v" in err[0], done.stderr[-2000:]
+    assert not (tmp_path / "i.safetensors").exists()
