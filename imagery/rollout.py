@@ -82,6 +82,9 @@ def rake_path(theta: torch.Tensor, start: torch.Tensor, playground: Playground |
     check_batch("rake_path", n, 0)
     theta, start = theta.expand(n, N_PARAMS), start.expand(n, N_JOINTS)
     q = pg.trajectories(theta, start)
+    if not bool(q.isfinite().all()):  # finite but huge parameters overflow in the DMP: say so of theta, not of q
+        raise ValueError("rake_path: theta makes the movement overflow (NaN or infinite joint angles on its path); "
+                         "a skill's parameters are goals of a few rad and shape weights of a few hundred")
     if clamp:
         q = pg.arm.clamp(q)
     state = pg.table.rake_state(q)

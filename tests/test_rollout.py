@@ -85,6 +85,9 @@ def test_bad_input(pg):
         rake_path(torch.zeros(3, 35), torch.zeros(2, 7), pg)
     with pytest.raises(ValueError, match="float"):
         rake_path(torch.zeros(3, 35, dtype=torch.long), torch.zeros(3, 7), pg)
+    # Finite but huge parameters overflow in the DMP: the message is about theta (it blamed "q").
+    with pytest.raises(ValueError, match="rake_path: theta makes the movement overflow"):
+        rake_path(torch.full((35,), 1e30), pg.posture(1), pg)
 
 
 def test_perform_warns_that_physics_is_not_differentiable(pg):
