@@ -208,20 +208,6 @@ def test_both_environments_run_under_async_vector_env_with_the_default_context(t
 # -- no orphan process ----------------------------------------------------------------------------
 
 
-def _group(group: int) -> list[int]:
-    """Live (not zombie) processes of a process group."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[2]) == group and fields[0] != "Z":
-                found.append(int(entry))
-    return found
-
-
 def _kill_and_count(process: subprocess.Popen, sig: int, ready, timeout: float = 240) -> list[int]:
     """Once ``ready(processes of its group)``, ``sig`` to ``process`` alone; the processes of its
     group still alive 30 s later (killed then, so that nothing outlives the test)."""
@@ -229,16 +215,16 @@ def _kill_and_count(process: subprocess.Popen, sig: int, ready, timeout: float =
 
     deadline = time.monotonic() + timeout
     try:
-        while not ready(_group(process.pid)):
+        while not ready(_runs.processes_in_group(process.pid)):
             assert process.poll() is None, process.communicate()
             assert time.monotonic() < deadline, "never ready"
             time.sleep(0.2)
         os.kill(process.pid, sig)
         process.communicate(timeout=30)
         end = time.monotonic() + 30
-        while _group(process.pid) and time.monotonic() < end:
+        while _runs.processes_in_group(process.pid) and time.monotonic() < end:
             time.sleep(0.2)
-        return _group(process.pid)
+        return _runs.processes_in_group(process.pid)
     finally:
         try:
             os.killpg(process.pid, signal.SIGKILL)

@@ -139,20 +139,6 @@ STOP_DEADLINE = 60
 LEFT_BEHIND_DEADLINE = 30
 
 
-def _processes_in_group(group: int) -> list[int]:
-    """Live (not zombie) processes of a process group."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[2]) == group and fields[0] != "Z":
-                found.append(int(entry))
-    return found
-
-
 @pytest.fixture
 def cheap_file(tmp_path):
     path = tmp_path / "cheap.toml"
@@ -195,9 +181,9 @@ def _signal(process: subprocess.Popen, how: str) -> tuple[int, str, str]:
         raise AssertionError(f"still running {STOP_DEADLINE} s after {how}: it waited for its stalled worker") from None
     # No worker, resource tracker or anything else of the run is left behind.
     deadline = time.monotonic() + LEFT_BEHIND_DEADLINE
-    while _processes_in_group(process.pid) and time.monotonic() < deadline:
+    while _runs.processes_in_group(process.pid) and time.monotonic() < deadline:
         time.sleep(0.05)
-    left = _processes_in_group(process.pid)
+    left = _runs.processes_in_group(process.pid)
     assert left == [], f"processes of the run were left behind: {_describe(left)}"
     return process.returncode, stdout, stderr
 
@@ -248,7 +234,7 @@ def test_sigkill_of_the_run_takes_its_workers_fork_server_and_resource_tracker_a
     try:
         _wait_until(process, lambda: all((stall / f"started-{name}").exists() for name in names), "both workers running")
         workers = {int((stall / f"started-{name}").read_text()) for name in names}
-        others = set(_processes_in_group(process.pid)) - {process.pid}
+        others = set(_runs.processes_in_group(process.pid)) - {process.pid}
         # The two workers, the fork server and the resource tracker, at least.
         assert workers <= others and len(others) >= 4, _describe(sorted(others))
         # The live run holds its folder: a --resume beside it is refused, naming it, and changes nothing.
@@ -261,12 +247,12 @@ def test_sigkill_of_the_run_takes_its_workers_fork_server_and_resource_tracker_a
         process.wait(timeout=60)  # (not communicate: what is left behind holds its stderr open)
         assert process.returncode == -signal.SIGKILL
         deadline = time.monotonic() + LEFT_BEHIND_DEADLINE
-        while _processes_in_group(process.pid) and time.monotonic() < deadline:
+        while _runs.processes_in_group(process.pid) and time.monotonic() < deadline:
             time.sleep(0.1)
-        left = _processes_in_group(process.pid)
+        left = _runs.processes_in_group(process.pid)
         assert left == [], f"left behind after kill -9 of the run: {_describe(left)}"
     finally:
-        if _processes_in_group(process.pid):
+        if _runs.processes_in_group(process.pid):
             os.killpg(process.pid, signal.SIGKILL)
         process.communicate()
     # The killed run's lock is stale: the kernel released it with the run, so --resume goes ahead.
