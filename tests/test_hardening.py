@@ -259,6 +259,26 @@ def test_imagery_bench_leaves_no_process_after_sigterm():
     assert _kill_and_count(process, signal.SIGTERM, ready, timeout=480) == []
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="Linux: counts a group's processes in /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+@pytest.mark.parametrize("command", ["ablation", "demo"])
+def test_ablation_and_demo_leave_no_process_when_killed(command, sig, tmp_path):
+    """Every command that may start processes leaves none 30 s after kill -9 or SIGTERM: the
+    ablation's workers, fork server and resource tracker go with it; demo starts none of its own."""
+    argv = {"ablation": ["ablation", "--out", str(tmp_path / "ablation"), "--rows", "all", "--infants", "1", "--workers", "2", "--no-progress"],
+            "demo": ["demo", "--out", str(tmp_path / "demo")]}[command]
+    process = subprocess.Popen([sys.executable, "-m", "imagery.cli", *argv], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True, cwd=tmp_path)
+    # The ablation with its fork server, resource tracker and two workers; demo while it draws.
+    seen = {"up": 0}
+
+    def ready(group: list[int]) -> bool:
+        seen["up"] = seen["up"] + 1 if len(group) >= (5 if command == "ablation" else 1) else 0
+        return seen["up"] >= 15  # 3 s at work
+    assert _kill_and_count(process, sig, ready, timeout=480) == []
+
+
 # -- files ----------------------------------------------------------------------------------------
 
 
