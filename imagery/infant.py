@@ -591,6 +591,10 @@ def _from_metadata(path: str | Path, cls: type[Infant], meta: dict) -> "Infant":
         infant = cls(check_age(meta["age_months"]), check_seed(meta["seed"]), config, maps=classes)
     except (ConfigError, ValueError, TypeError) as error:
         raise checkpoint.CheckpointError(f"{path}: invalid infant metadata: {str(error)[:300]}") from None
+    except (AttributeError, LookupError, RuntimeError) as error:  # a map of one's own whose __init__ fails
+        names = ", ".join(f"{name} {cls.__qualname__}" for name, cls in classes.items())
+        raise checkpoint.CheckpointError(f"{path}: its maps ({names}) could not be built: "
+                                         f"{type(error).__name__}: {str(error)[:200]}") from None
     expected = set(infant._metadata())
     if not expected - _OPTIONAL <= set(meta) <= expected:
         missing, extra = sorted(expected - set(meta)), sorted(map(show, set(meta) - expected))[:3]

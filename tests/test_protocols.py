@@ -162,6 +162,15 @@ class OwnQ(_Linear):
         return delta
 
 
+@register_map("c4")
+class BrokenQ(OwnQ):
+    """A registered map whose ``__init__`` fails: it reads a field its config lacks."""
+
+    def __init__(self, n_pc: int, n_out: int, config: QConfig) -> None:
+        super().__init__(n_pc, n_out, config)
+        self.scale = config.scale  # type: ignore[attr-defined]  # no such field
+
+
 OWN = {"c1": OwnAffordance, "c2": OwnGoals, "c3": OwnImagery, "c4": OwnQ}
 
 
@@ -190,3 +199,21 @@ def test_maps_written_against_the_protocols_develop_train_save_and_load(tmp_path
     again = sequencing.evaluate(loaded, "planning", 4, 3)  # the loaded infant plans as the one saved
     twin = sequencing.evaluate(infant, "planning", 4, 3)
     assert [a.dmp for a in again.attempts] == [a.dmp for a in twin.attempts]
+
+
+def test_a_registered_map_whose_init_fails_is_a_checkpoint_error(tmp_path):
+    """A registered map whose ``__init__`` raises (here an AttributeError, reading what its
+    config lacks) made loading raise that traceback instead of refusing the file in one line."""
+    from imagery.checkpoint import CheckpointError
+
+    path = Infant(14, 1, SMALL, maps={"c4": OwnQ}).save(tmp_path / "own.safetensors")
+    # The file names OwnQ; load it as one naming BrokenQ, as a later version of one's code might.
+    from imagery import checkpoint
+    from imagery.infant import FORMAT_VERSION
+
+    tensors, meta = checkpoint.read(path, FORMAT_VERSION)
+    meta["maps"]["c4"] = f"{BrokenQ.__module__}:{BrokenQ.__qualname__}"
+    broken = checkpoint.write(tmp_path / "broken.safetensors", tensors, meta, FORMAT_VERSION)
+    with pytest.raises(CheckpointError, match=r"its maps \(.*c4 BrokenQ\) could not be built: AttributeError") as refused:
+        Infant.load(broken)
+    assert "\n" not in str(refused.value)
