@@ -248,3 +248,30 @@ def test_a_longitudinal_resume_refuses_paths_that_do_not_count_the_successes(run
     assert main(["experiment", "--config", str(out / "config.toml"), "--out", str(out), "--resume", "--workers", "1", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "im-14to18m-000.json" in err and ".paths must count its" in err, err
+
+
+@pytest.mark.slow
+def test_a_longitudinal_resume_refuses_an_infant_that_never_matured(runs, tmp_path, capsys):
+    """The checkpoint of a longitudinal infant must have developed at every age it grew through:
+    an 18-month infant developed at once (history [18]), its record made to agree, passed --resume."""
+    import hashlib
+    import shutil
+
+    from imagery.experiment import record_digest
+
+    folder, _, _ = runs
+    out = shutil.copytree(folder / "long", tmp_path / "long")
+    checkpoint = out / "checkpoints" / "im-14to18m-000.safetensors"
+    grown = Infant.load(checkpoint)
+    assert [h["age_months"] for h in grown.history] == [14, 18]
+    at_once = Infant(18, grown.seed, grown.config).develop()
+    at_once.save(checkpoint, replace=True)
+    path = out / "results" / "im-14to18m-000.json"
+    record = json.loads(path.read_text())
+    record["skills"] = [s.event for s in at_once.skills]
+    record["checkpoint_sha256"] = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    path.write_text(json.dumps(record | {"record_sha256": record_digest(record)}))
+    capsys.readouterr()
+    assert main(["experiment", "--config", str(out / "config.toml"), "--out", str(out), "--resume", "--workers", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "did not develop at the ages im-14to18m-000 grew through ([18], not [14, 18])" in err, err

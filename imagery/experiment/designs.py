@@ -44,6 +44,11 @@ class Design:
         """Write the tables and the figure from every finished record; returns at least ``wrote`` (the paths)."""
         raise NotImplementedError
 
+    def grown_through(self, config: ExperimentConfig, job: Job) -> list[int] | None:
+        """``--resume``: the ages a finished job's infant developed at, as its history must list
+        them (:attr:`~imagery.infant.Infant.history`), or None where the design checks none."""
+        return None
+
     def describe(self, outcome: dict) -> list[str]:
         """The lines ``imagery experiment`` prints about a finished run (``outcome``: :func:`~imagery.experiment.run`'s)."""
         return []

@@ -254,6 +254,10 @@ class Longitudinal(Design):
             subject.training = [dict(t) for t in previous.training]
         return subject
 
+    def grown_through(self, config: ExperimentConfig, job: Job) -> list[int] | None:
+        # Under IM maturation stage A runs at every age; under planning maturation once, at 22 months.
+        return sorted(config.ages) if job.simulation == "im" else [22]
+
     def check_results(self, path: Path, record: dict, config: ExperimentConfig, job: Job) -> dict:
         from ..events import EVENTS
         from .storage import ResumeError, check_chain_abilities, check_first_moves, check_header, check_paths

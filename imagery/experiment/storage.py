@@ -268,6 +268,10 @@ def finished(out: Path, job: Job, config: ExperimentConfig) -> dict | None:
     identity = (infant.age_months, infant.seed, infant.config, infant.developed, [s.event for s in infant.skills])
     if identity != (job.age_months, job.seed, config.infant, True, record["skills"]):
         raise ResumeError(f"--resume: {checkpoint} is not the developed {job.name} (age, seed, config or skills differ); {redo}")
+    ages = design_of(config).grown_through(config, job)
+    if ages is not None and [h["age_months"] for h in infant.history] != ages:
+        raise ResumeError(f"--resume: {checkpoint} did not develop at the ages {job.name} grew through "
+                          f"({[h['age_months'] for h in infant.history]}, not {ages}); {redo}")
     return record
 
 
