@@ -226,8 +226,9 @@ FLOAT_RANGES: dict[str, dict[str, Range]] = {
         "table_tolerance": Range(0.0, 0.5),
         # Where a sliding rake is kept: within the tolerance (TableConfig checks it).
         "slide_depth": Range(0.0, 0.5),
-        # Metres, as the heights it softens: beyond 0.5 m the soft minimum is no part's height.
-        "slide_softness": Range(0.0, 0.5),
+        # Metres, as the heights it softens: beyond 0.5 m the soft minimum is no part's height;
+        # 0 (the hard minimum, the arm's jump) is retired.
+        "slide_softness": _at_most(0.5),
         "reach_radius": Range(0.01, 2.0),
         # At most 100 sub-steps per 0.01 s control step; beyond 1 s, one per step anyway.
         "max_substep": Range(MIN_SUBSTEP, 1.0),

@@ -74,10 +74,10 @@ class TableConfig:
             value = getattr(self, name)
             if not isinstance(value, tuple) or len(value) != 2:
                 raise ValueError(f"TableConfig.{name} must be two numbers (u, v), got {show(value)}")
-        check_floats(self)
-        if not self.slide_softness > 0.0:
+        if self.slide_softness == 0.0:  # before the range's check: say which release reads it
             raise ValueError(f"TableConfig.slide_softness must be positive, got {show(self.slide_softness)} "
                              "(0, the hard minimum, is a retired reading: imagery 0.4.0 reads it)")
+        check_floats(self)
         if not 0.0 <= self.slide_depth <= self.table_tolerance:
             raise ValueError(f"TableConfig.slide_depth must be within [0, table_tolerance = {self.table_tolerance}], got {show(self.slide_depth)}")
 
