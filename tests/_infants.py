@@ -1,9 +1,19 @@
 """One developed infant per test process, shared by the stage A / B / checkpoint tests.
 
-Developing the default 22-month, seed-127 infant takes seconds, so it is done once per
-process (:func:`reference`), saved to a temporary checkpoint, and every test that
-needs it gets its own copy with :func:`fresh` (``Infant.load`` of that file), so no
-test sees what another one did to its maps, its generator or its skills.
+The reference infant is chosen by the property the tests need, not by hand: the first seed
+of a fixed sample (:data:`SEEDS`) whose developed 22-month infant's chain holds (an
+action-S hook then a pull solves posture 4: :func:`imagery.chain.why` says ``holds``).
+Which seed that is moves as the model changes; the tests assert only what holds for any
+such infant (or construct the situation they need), never a fact of one seed.  If no seed
+of the sample holds, :func:`reference` fails naming the property and where each chain broke.
+
+``IMAGERY_TEST_REFERENCE_FROM=N`` starts the sample at seed N instead of 0 (its length
+unchanged): a check that the tests do not depend on which seed was found.
+
+Developing an infant takes seconds, so each seed is developed at most once per process
+(:func:`developed`) and saved to a temporary checkpoint, and every test that needs the
+reference gets its own copy with :func:`fresh` (``Infant.load`` of that file), so no test
+sees what another one did to its maps, its generator or its skills.
 
 While it develops, the parameters each skill had when its event was discovered (the
 input of PI^BB) are recorded, so that tests can compare them with what was learnt
@@ -13,6 +23,7 @@ without developing a second infant.
 from __future__ import annotations
 
 import atexit
+import os
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -23,14 +34,18 @@ import torch
 
 from imagery.infant import Infant
 
-#: A 22-month infant whose chain holds (an action-S hook then a pull solves posture 4,
-#: ``imagery.chain.why``), with 9 skills on its 10 DMPs.
-AGE, SEED = 22, 127
+AGE = 22
+#: The fixed sample searched, in order, for the reference infant (see the module's docstring).
+_FROM = int(os.environ.get("IMAGERY_TEST_REFERENCE_FROM", "0"))
+SEEDS = range(_FROM, _FROM + 16)
+#: What the reference infant shows: :func:`imagery.chain.why`'s code.
+HOLDS = "holds"
 
 
 @dataclass(frozen=True)
 class Reference:
     path: Path  # checkpoint of the developed infant (do not write to it)
+    seed: int
     seconds: float  # how long develop() took
     #: dmp -> (event index, parameters when the event was discovered), in acquisition order.
     discovered: dict[int, tuple[int, torch.Tensor]]
@@ -39,10 +54,18 @@ class Reference:
 
 
 @lru_cache(maxsize=None)
-def reference() -> Reference:
+def _folder() -> Path:
+    folder = Path(tempfile.mkdtemp(prefix="imagery-tests-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
+
+
+@lru_cache(maxsize=None)
+def developed(seed: int) -> Reference:
+    """The default-config ``Infant(AGE, seed).develop()``, developed once per process and saved."""
     import time
 
-    infant = Infant(AGE, SEED)
+    infant = Infant(AGE, seed)
     discovered: dict[int, tuple[int, torch.Tensor]] = {}
 
     def found(dmp, event, theta):
@@ -56,15 +79,55 @@ def reference() -> Reference:
     start = time.perf_counter()
     infant.develop(progress=acquired, discovered=found)
     seconds = time.perf_counter() - start
-    folder = Path(tempfile.mkdtemp(prefix="imagery-tests-"))
-    atexit.register(shutil.rmtree, folder, ignore_errors=True)
-    path = infant.save(folder / f"infant-{AGE}-{SEED}.safetensors")
-    return Reference(path, seconds, discovered, bands)
+    path = infant.save(_folder() / f"infant-{AGE}-{seed}.safetensors")
+    return Reference(path, seed, seconds, discovered, bands)
+
+
+_searched: dict[str, Reference | str] = {}
+
+
+def reference() -> Reference:
+    """The first infant of :data:`SEEDS` whose chain holds, found once per process (a failure too)."""
+    if "found" not in _searched:
+        from imagery import chain
+
+        breaks = []
+        for seed in SEEDS:
+            candidate = developed(seed)
+            found = chain.why(Infant.load(candidate.path))
+            if found.code == HOLDS:
+                _searched["found"] = candidate
+                break
+            breaks.append(f"seed {seed}: {found.code}")
+        else:
+            _searched["found"] = (f"no {AGE}-month infant of seeds {SEEDS.start}-{SEEDS.stop - 1} has a chain that holds "
+                                  f"(imagery.chain.why(infant).code == {HOLDS!r}), the property the reference infant must show; "
+                                  f"they break at {'; '.join(breaks)}")
+    found = _searched["found"]
+    if isinstance(found, str):
+        raise AssertionError(found)
+    return found
 
 
 def fresh() -> Infant:
     """A private copy of the developed reference infant."""
     return Infant.load(reference().path)
+
+
+def pull_from_1(infant: Infant):
+    """The first of ``infant``'s pull skills that retrieves the toy from posture 1, executed as learnt
+    (mean parameters, no noise, as :mod:`imagery.abilities` judges it): the chain's first stage,
+    which an infant whose chain holds owns."""
+    from imagery.events import PULL
+    from imagery.tasks import retrieved
+
+    pg = infant.playground
+    pulls = [s for s in infant.skills if s.event == PULL]
+    assert pulls, f"{infant!r} has no pull skill"
+    outcome = pg.perform(infant.theta[[s.dmp for s in pulls]], pg.posture(1).expand(len(pulls), -1))
+    works = retrieved(outcome.toy_end, pg.table.config)
+    assert bool(works.any()), f"no pull skill of {infant!r} retrieves the toy from posture 1"
+    return pulls[int(works.nonzero()[0])]
 
 
 def never_stopping(infant: Infant) -> Infant:
@@ -116,7 +179,9 @@ def with_constructed_hook():
 
     The interaction skill moves no toy, so stage A never made it reliable: C1 does not
     afford it anywhere (like a young infant's skill found once and never again), and
-    only C3 was taught, once, what it does from posture 4.  Returns (infant, its dmp).
+    only C3 was taught, once, what it does from posture 4.  C3 is taught too what the
+    constructed pull does from posture 1 (as stage A teaches a pull that works there), since
+    what it knew of that DMP was the movement stage A happened to learn.  Returns (infant, its dmp).
     """
     from imagery.development import Skill
     from imagery.world import POSTURE_TARGETS, place_rake
@@ -138,4 +203,6 @@ def with_constructed_hook():
     keep_skills(infant, [pull, Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))])
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
+    pulled = pg.perform(infant.theta[pull.dmp][None], pg.posture(1)[None])
+    infant.imagery.learn(pg.posture_view(1), pull.dmp, pulled.seen_after[0], repeats=50)
     return infant, dmp

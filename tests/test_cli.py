@@ -75,7 +75,7 @@ def made(tmp_path_factory):
     """``imagery infant --age 22 --seed S --out F`` (a subprocess; S the reference infant's seed): (F, the finished process)."""
     folder = tmp_path_factory.mktemp("cli-infant")
     path = folder / "infant.safetensors"
-    done = shell(["infant", "--age", str(_infants.AGE), "--seed", str(_infants.SEED), "--out", path], cwd=folder)
+    done = shell(["infant", "--age", str(_infants.AGE), "--seed", str(_infants.reference().seed), "--out", path], cwd=folder)
     return path, done
 
 
@@ -93,14 +93,14 @@ def test_infant_command_writes_a_checkpoint(made):
     assert "Traceback" not in done.stderr
     assert f"wrote {path}" in done.stdout
     infant = Infant.load(path)
-    assert (infant.age_months, infant.seed, infant.developed) == (_infants.AGE, _infants.SEED, True)
+    assert (infant.age_months, infant.seed, infant.developed) == (_infants.AGE, _infants.reference().seed, True)
     assert len(infant.im_detectors) == AGES[22] == 6
     assert infant.skills
     assert [p.name for p in path.parent.iterdir()] == ["infant.safetensors"]  # no temporary file left
 
 
 def test_infant_command_is_the_library_infant(made):
-    """The CLI (its own process, its progress bar) develops exactly the reference ``Infant(22, 127).develop()``."""
+    """The CLI (its own process, its progress bar) develops exactly the reference ``Infant(22, seed).develop()`` (the seed its search found)."""
     path, _ = made
     got, expected = load_file(path), load_file(_infants.reference().path)
     assert set(got) == set(expected)
@@ -113,7 +113,7 @@ def test_inspect_json(checkpoint, capsys):
     assert code == 0, err
     summary = json.loads(out)
     infant = Infant.load(checkpoint)
-    assert summary["age_months"] == _infants.AGE and summary["seed"] == _infants.SEED
+    assert summary["age_months"] == _infants.AGE and summary["seed"] == _infants.reference().seed
     assert summary["im_detectors"] == infant.im_detectors
     assert set(summary["im_detectors"]) <= set(EVENTS) and len(summary["im_detectors"]) == 6
     assert isinstance(summary["skills"], list) and summary["skills"]
@@ -145,7 +145,7 @@ def test_inspect_text(checkpoint, capsys):
     code, out, err = cli(["inspect", checkpoint], capsys)
     assert code == 0, err
     infant = Infant.load(checkpoint)
-    assert f"22-month infant, seed {_infants.SEED}" in out
+    assert f"22-month infant, seed {_infants.reference().seed}" in out
     for skill in infant.skills:
         assert re.search(rf"DMP {skill.dmp}: {re.escape(skill.event)}\s+competence {skill.competence:.2f}", out), out
 

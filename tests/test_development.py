@@ -1,8 +1,11 @@
 """Stage A (docs/model.md, "Stage A", "The maps"): what a developed infant has learnt.
 
-Most tests read the default 22-month, seed-0 infant developed once per process
-(``_infants``; each test gets its own copy).  Tests that need development itself
-(bounded exploration, reproducibility) develop small or bounded infants of their own.
+Most tests read the reference 22-month infant developed once per process (``_infants``: the
+first seed of a fixed sample whose chain holds; each test gets its own copy), and assert what
+stage A gives any such infant, not facts of one seed.  Tests of the guard and the extra DMPs read
+a fixed sample of infants (:data:`SAMPLE`), each developed once per process.  Tests that need
+development itself (bounded exploration, reproducibility) develop small or bounded infants of
+their own.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from imagery.events import EVENTS, PULL, detect, event_index
 from imagery.infant import Infant
 from imagery.tasks import retrieved
 
+#: A fixed sample of default 22-month infants, by seed (developed once per process: ``_infants.developed``).
+SAMPLE = (100, 101, 102)
 #: Competence protocol of docs/model.md: 10 rollouts from each of the 4 postures.
 PER_POSTURE = 10
 POSTURES = torch.arange(1, 5)
@@ -94,8 +99,8 @@ def test_events_come_from_real_contact(infant):
         found = detect(rollout, events)
         hit = found == event_index(skill.event)
         where = f"{skill.event}@{skill.dmp} from posture {posture}: events {found.tolist()}"
-        # "Most" for skills that work well there; a weak skill (the reference's second
-        # towards-left: 0.1 at best) must still show its event at least once.
+        # "Most" for skills that work well there; a weak skill (an extra DMP's, say, kept at
+        # 0.1 at best) must still show its event at least once.
         assert int(hit.sum()) > (n // 2 if max(skill.by_posture) >= 0.8 else 0), where
         assert bool(rollout.touched[hit].all()), where
         assert bool((rollout.displacement[hit].norm(dim=-1) >= events.min_displacement).all()), where
@@ -131,14 +136,16 @@ def test_pibb_raises_the_success_of_the_skill_it_trains_longest(infant):
 
 
 def test_extra_dmps_learn_an_event_again_only_where_hip_says_it_is_unknown():
-    """The seed's 4 extra DMPs: a 22-month infant (seed 101, which owns some) learnt an acquired
-    event again from the postures where C2 (HIP) did not know it reachable."""
-    infant = Infant(22, 101).develop()
-    extras = [s for s in infant.skills if s.learnt_at != (1, 2, 3, 4)]
-    assert extras, skills_text(infant)
-    for extra in extras:
-        assert extra.found_at in extra.learnt_at
-        assert max(extra.by_posture[p - 1] for p in extra.learnt_at) > 0
+    """The seed's 4 extra DMPs: the 22-month infants of :data:`SAMPLE` learnt an acquired event again
+    from the postures where C2 (HIP) did not know it reachable, and some of them owns such a skill."""
+    extras = {}
+    for seed in SAMPLE:
+        infant = Infant.load(_infants.developed(seed).path)
+        extras[seed] = [s for s in infant.skills if s.learnt_at != (1, 2, 3, 4)]
+        for extra in extras[seed]:
+            assert extra.found_at in extra.learnt_at, skills_text(infant)
+            assert max(extra.by_posture[p - 1] for p in extra.learnt_at) > 0, skills_text(infant)
+    assert any(extras.values()), f"no 22-month infant of seeds {SAMPLE} owns a skill of an extra DMP"
 
 
 def test_a_goal_reached_half_the_time_is_known_there():
@@ -155,13 +162,13 @@ def test_a_goal_reached_half_the_time_is_known_there():
     assert stage_a.novel(wanted, enabled)[event_index(PULL)].tolist() == [False, False, True, False]
 
 
-@pytest.mark.parametrize("seed", [100, 101, 102])
+@pytest.mark.parametrize("seed", SAMPLE)
 def test_no_skill_keeps_a_one_move_solution_of_the_tool_far_posture(seed):
     """The guard (``guard_extra_dmps``, every skill): no skill of a 22-month infant retrieves the
     toy alone from posture 4, where the toy is not in the rake's pocket, and what the guard
     discarded is recorded.  The extra DMPs leave a DMP for each event not yet acquired: the
     infant ends with at least as many free DMPs as missing events."""
-    infant = Infant(22, seed).develop()
+    infant = Infant.load(_infants.developed(seed).path)
     pg = infant.playground
     q4 = pg.posture(4).expand(len(infant.skills), -1)
     outcome = pg.perform(infant.theta[[s.dmp for s in infant.skills]], q4)
@@ -289,7 +296,7 @@ def test_c3_imagines_outcomes_closer_to_reality_than_no_change(infant):
     assert len(rows) >= 4, text
     assert total_imagined < 0.5 * total_unchanged, text
     # A sweep that flings the toy lands it in a wide area: its average may be no closer to
-    # each landing than no change (seed 110's away-right from posture 3: 1.08), but most are.
+    # each landing than no change (an away-right from posture 3 has been at 1.08), but most are.
     assert sum(a < b for _, _, a, b in rows) >= 0.8 * len(rows), text
 
 

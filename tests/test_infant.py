@@ -82,7 +82,7 @@ def test_developing_twice_is_refused_right_after_developing():
 def test_summary_is_json_with_what_was_learnt():
     infant = _infants.fresh()
     summary = json.loads(json.dumps(infant.summary()))
-    assert summary["age_months"] == _infants.AGE and summary["seed"] == _infants.SEED
+    assert summary["age_months"] == _infants.AGE and summary["seed"] == _infants.reference().seed
     assert summary["im_detectors"] == infant.im_detectors
     assert [(s["dmp"], s["event"], s["competence"]) for s in summary["skills"]] == [
         (s.dmp, s.event, s.competence) for s in infant.skills

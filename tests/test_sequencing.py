@@ -1,7 +1,8 @@
 """Stage B (docs/model.md, "Stage B"): training and testing the reactive and planning child.
 
-Every test works on its own copy of the developed seed-0 infant (``_infants.fresh``).
-Stage B executes skills without execution noise, so its physics is deterministic:
+Every test works on its own copy of the developed reference infant (``_infants.fresh``: one whose
+chain holds, whichever seed that is), or on one constructed from it where a test needs a situation
+that a developed infant may or may not be in.  Stage B executes skills without execution noise, so its physics is deterministic:
 what a sequence of skills does from a posture can be checked exactly.
 """
 
@@ -20,6 +21,7 @@ import _infants
 from imagery import tasks
 from imagery import sequencing
 from imagery.brain import ImagerySOM
+from imagery.events import PULL
 from imagery.infant import Infant
 from imagery.limits import MAX_BATCH, ConfigError
 from imagery.sequencing import CHILDREN, PlanningChild
@@ -84,7 +86,7 @@ def test_no_single_skill_of_the_developed_infant_solves_posture_4_but_two_do():
         for a, b in itertools.product(infant.skills, repeat=2)
         if a.event != "pull" and bool(tasks.retrieved(chain(infant, [a.dmp, b.dmp], q4, toy0)[-1].toy_end, pg.table.config))
     ]
-    assert two_steps, "the seed-0 infant no longer has a two-step solution from posture 4"
+    assert two_steps, f"the reference infant (seed {infant.seed}), whose chain holds, has no two-step solution from posture 4"
 
 
 @functools.lru_cache(maxsize=None)
@@ -148,11 +150,41 @@ def test_an_infant_without_interaction_skills_never_solves_posture_4(child):
 
 
 def _retrieved_view(infant) -> torch.Tensor:
-    """A real situation with the toy retrieved: pull performed from posture 1."""
+    """A real situation with the toy retrieved: the pull that works from posture 1 performed there."""
     pg = infant.playground
-    outcome = pg.perform(infant.theta[infant.skill("pull").dmp][None], pg.posture(1)[None])
+    outcome = pg.perform(infant.theta[_infants.pull_from_1(infant).dmp][None], pg.posture(1)[None])
     assert bool(tasks.retrieved(outcome.toy_end, pg.table.config))
     return outcome.seen_after[0]
+
+
+def _knowing_its_pull(infant, others: int = 0) -> tuple:
+    """``infant`` reduced to its first pull that retrieves the toy from posture 1
+    (:func:`_infants.pull_from_1`) and its first ``others`` non-pull skills (fewer than the
+    planning child's candidates, so that all are candidates everywhere), C3 taught (50
+    presentations) what each really does from posture 1 and from posture 4, as stage A teaches
+    what works: the planning child then imagines from posture 1 the pull retrieving the toy,
+    whatever a developed infant's C1 ranks first there.  Returns (infant, the pull's dmp)."""
+    assert others < infant.config.sequencing.planning_candidates
+    pull = _infants.pull_from_1(infant)
+    kept = [pull] + [s for s in infant.skills if s.event != PULL][:others]
+    assert len(kept) == others + 1, f"the infant has no {others} interaction skills"
+    _infants.keep_skills(infant, kept)
+    pg = infant.playground
+    for skill in kept:
+        for posture in (1, 4):
+            outcome = pg.perform(infant.theta[skill.dmp][None], pg.posture(posture)[None])
+            infant.imagery.learn(pg.posture_view(posture), skill.dmp, outcome.seen_after[0], repeats=50)
+    return infant, pull.dmp
+
+
+def _units(som, x: torch.Tensor, dmp: int) -> torch.Tensor:
+    """The units of C3 (``som``) that are the best match of (``x`` (n_pc,), ``dmp``) within 0.05: a map
+    often holds several units of the same cue (a distance of 0 or 1e-5), and which of them wins
+    depends on the batch's rounding, so a test that overwrites what C3 recalls there overwrites them all."""
+    cue = som.cue(x[None], torch.tensor([dmp]))
+    distance = torch.cdist(cue.double(), som.prototypes[:, : som.n_cue].double())[0]
+    distance[som.band != dmp] = float("inf")
+    return (distance <= distance.min() + 0.05).nonzero().flatten()
 
 
 def _first_attempts(result) -> list:
@@ -170,7 +202,7 @@ def _nothing_in_mind_at_posture_4(infant) -> list[int]:
     candidates = PlanningChild(infant).probabilities(x4).topk(k, dim=-1).indices[0].tolist()
     som = infant.imagery
     for d in candidates:
-        som.prototypes[int(som.bmu(x4, torch.tensor([d]))), som.n_cue :] = gone
+        som.prototypes[_units(som, x4[0], d), som.n_cue :] = gone
     return candidates
 
 
@@ -178,12 +210,13 @@ def _nothing_in_mind_at_posture_4(infant) -> list[int]:
 def test_the_planning_childs_choices_follow_c3s_predictions(imagined_after, tmp_path):
     """Overwrite what C3 predicts for one skill at posture 4 and the planner acts on it:
     directly (the imagined outcome looks retrieved) or through its look-ahead (the imagined
-    outcome looks like posture 1, from which pulling is imagined to retrieve the toy)."""
-    infant = _infants.fresh()
+    outcome looks like posture 1, from which pulling is imagined to retrieve the toy).  The infant is
+    reduced to its pull and two interaction skills, C3 taught what each does from posture 1 and 4
+    (:func:`_knowing_its_pull`): all three are candidates, familiar to C3 at posture 4."""
+    infant, pull = _knowing_its_pull(_infants.fresh(), others=2)
     pg = infant.playground
     candidates = _nothing_in_mind_at_posture_4(infant)
     target = candidates[-1]  # the least probable: chosen only for what C3 says of it
-    pull = infant.skill("pull").dmp
     x4 = pg.posture_view(4)[None]
     assert float(infant.imagery.match_distance(x4, torch.tensor([target]))) <= infant.config.sequencing.familiarity
 
@@ -193,8 +226,7 @@ def test_the_planning_childs_choices_follow_c3s_predictions(imagined_after, tmp_
     assert not all(a.dmp == target for a in before)
 
     som = infant.imagery
-    unit = int(som.bmu(x4, torch.tensor([target])))
-    som.prototypes[unit, som.n_cue :] = _retrieved_view(infant) if imagined_after == "retrieved" else pg.posture_view(1)
+    som.prototypes[_units(som, x4[0], target), som.n_cue :] = _retrieved_view(infant) if imagined_after == "retrieved" else pg.posture_view(1)
     chosen, thoughts = PlanningChild(infant).plan(x4)
     assert int(chosen) == target
     after = _first_attempts(sequencing.evaluate(infant, "planning", 4, 20))
@@ -210,7 +242,7 @@ def test_the_planning_childs_choices_follow_c3s_predictions(imagined_after, tmp_
 
 def test_a_forward_model_of_ones_own_plans_as_c3_does():
     """Any module with imagine and match_distance stands in for C3 (which answers both at once, recall)."""
-    infant = _infants.fresh()
+    infant, _ = _knowing_its_pull(_infants.fresh(), others=2)
 
     class TwoQuestions:
         def imagine(self, before, action):
@@ -231,8 +263,10 @@ def test_a_forward_model_of_ones_own_plans_as_c3_does():
 def test_a_sharp_softmax_leaves_the_planning_childs_candidates_among_its_skills(monkeypatch):
     """At the ends of the documented ranges (temperature 1e-3, affordance weight 100) the softmax
     rounds all skills but one to probability 0, where the DMPs that are not skills lie: the
-    candidates it imagines, and the moves after them, are still skills (a KeyError before)."""
+    candidates it imagines, and the moves after them, are still skills (a KeyError before).  Its last
+    skill dropped, so that some DMP is not a skill (a developed infant may have taken all ten)."""
     infant = _infants.fresh()
+    _infants.keep_skills(infant, infant.skills[:-1])
     child = PlanningChild(infant)
     skills = infant.skill_dmps
     assert int(skills.sum()) >= 3 and not bool(skills.all())
@@ -249,9 +283,8 @@ def test_a_sharp_softmax_leaves_the_planning_childs_candidates_among_its_skills(
 
 
 def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
-    infant = _infants.fresh()
+    infant, pull = _knowing_its_pull(_infants.fresh(), others=2)
     x1 = infant.playground.posture_view(1)[None]
-    pull = infant.skill("pull").dmp
     _, thoughts = PlanningChild(infant).plan(x1)
     assert any(e["dmp"] == pull and e["rewarding"] for e in thoughts[0])
     infant.imagery = ImagerySOM(infant.playground.n_pc, 10, infant.config.imagery, torch.Generator().manual_seed(0))
@@ -262,11 +295,13 @@ def test_a_planning_child_with_a_blank_c3_imagines_nothing_useful():
 def test_practice_teaches_c3_what_the_planning_child_could_not_imagine():
     """Stage B's practice teaches C3: with a blank C3 the planning child cannot imagine its moves, so it
     makes them for real in training; C3 learns them, and then it imagines the pull retrieving
-    the toy from posture 1.  A test never teaches."""
+    the toy from posture 1.  A test never teaches.  The infant is reduced to the pull that works from
+    posture 1, so that its practice makes it there."""
     infant = _infants.fresh()
+    _infants.keep_skills(infant, [_infants.pull_from_1(infant)])
     infant.imagery = ImagerySOM(infant.playground.n_pc, 10, infant.config.imagery, torch.Generator().manual_seed(0))
     x1 = infant.playground.posture_view(1)[None]
-    pull = infant.skill("pull").dmp
+    pull = infant.skills[0].dmp
     tested = infant.copy()
     before = tested.imagery.prototypes.clone()
     sequencing.evaluate(tested, "planning", 1, 10)
@@ -390,7 +425,9 @@ def test_a_custom_childs_training_is_saved_and_reloaded(tmp_path):
 
 
 def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
-    infant = _infants.fresh()
+    """Reduced to its pull that works from posture 1, C3 taught what it does there and from posture 4
+    (:func:`_knowing_its_pull`), so that every move it may try in training from posture 1 is imagined."""
+    infant, _ = _knowing_its_pull(_infants.fresh())
     q = infant.q.weight.clone()
 
     def nothing_moves(*args, **kwargs):
