@@ -179,12 +179,15 @@ def with_constructed_hook():
 
     The interaction skill moves no toy, so stage A never made it reliable: C1 does not
     afford it anywhere (like a young infant's skill found once and never again), and
-    only C3 was taught, once, what it does from posture 4.  C3 is taught too what the
-    constructed pull does from posture 1 (as stage A teaches a pull that works there), since
-    what it knew of that DMP was the movement stage A happened to learn.  Returns (infant, its dmp).
+    only C3 was taught, once, what it does from posture 4.  C1 and C3 are taught what the
+    constructed pull does from each posture (as stage A teaches them a skill's outcomes), since
+    what they knew of that DMP was of the movement stage A happened to learn: so C1 affords the
+    pull at posture 4 no more than the interaction skill, whatever the developed infant's C1 said
+    of its own pull there, and C3 does not imagine it retrieving from there.  Returns (infant, its dmp).
     """
     from imagery.development import Skill
-    from imagery.world import POSTURE_TARGETS, place_rake
+    from imagery.events import PULL, detect, event_index
+    from imagery.world import POSTURE_TARGETS, POSTURES, place_rake
 
     infant = fresh()
     pg = infant.playground
@@ -203,6 +206,9 @@ def with_constructed_hook():
     keep_skills(infant, [pull, Skill(dmp, "towards-left", 0.0, 1, 0, (0.0, 0.0, 0.0, 0.0))])
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
     infant.imagery.learn(pg.posture_view(4), dmp, outcome.seen_after[0], repeats=50)
-    pulled = pg.perform(infant.theta[pull.dmp][None], pg.posture(1)[None])
-    infant.imagery.learn(pg.posture_view(1), pull.dmp, pulled.seen_after[0], repeats=50)
+    for posture in POSTURES:
+        pulled = pg.perform(infant.theta[pull.dmp][None], pg.posture(posture)[None])
+        works = float(int(detect(pulled.rollout, infant.config.events)[0]) == event_index(PULL))
+        infant.affordance.learn(pg.posture_view(posture), pull.dmp, works, repeats=50)
+        infant.imagery.learn(pg.posture_view(posture), pull.dmp, pulled.seen_after[0], repeats=50)
     return infant, dmp

@@ -26,7 +26,7 @@ def test_a_hook_then_pull_is_found_and_named():
 
 
 def test_without_the_hook_nothing_solves_posture_4():
-    infant = _infants.fresh()
+    infant, _ = _infants.with_constructed_hook()  # a developed infant's own pull may solve it twice over
     infant.skills = [infant.skill("pull")]
     assert posture4_solutions(infant) == {"one_move": [], "two_moves": []}
     assert not abilities(infant)["has_hook"]
