@@ -44,6 +44,8 @@ HOLDS = "holds"
 
 @dataclass(frozen=True)
 class Reference:
+    """A developed default-config infant of :data:`AGE` months (:func:`developed`), saved."""
+
     path: Path  # checkpoint of the developed infant (do not write to it)
     seed: int
     seconds: float  # how long develop() took

@@ -29,7 +29,7 @@ from safetensors.torch import load_file, save_file
 import _disks
 import _infants
 import _runs
-from imagery import experiment
+from imagery import experiment, sequencing
 from imagery.cli import main
 from imagery.config import AGES, to_dict
 from imagery.events import EVENTS
@@ -200,7 +200,10 @@ def test_sequence_seed_and_out(checkpoint, tmp_path, capsys):
     assert f"wrote {out}" in first
     trained = Infant.load(out)
     assert trained.training == [{"child": "reactive", "posture": 1, "trials": 2}]
-    assert not torch.equal(trained.q.state_dict()["weight"], Infant.load(checkpoint).q.state_dict()["weight"]) or "success 0/4" in first
+    expected = Infant.load(checkpoint)  # what the library's training with that seed gives (C4 unchanged where no trial is won)
+    expected.generator.manual_seed(3)
+    sequencing.train(expected, "reactive", 1, 2)
+    assert torch.equal(trained.q.state_dict()["weight"], expected.q.state_dict()["weight"])
     code, again, err = cli(argv, capsys)
     assert code == 0, err
     assert again.splitlines()[0] == first.splitlines()[0]  # the same seed, the same result

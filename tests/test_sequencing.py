@@ -2,8 +2,8 @@
 
 Every test works on its own copy of the developed reference infant (``_infants.fresh``: one whose
 chain holds, whichever seed that is), or on one constructed from it where a test needs a situation
-that a developed infant may or may not be in.  Stage B executes skills without execution noise, so its physics is deterministic:
-what a sequence of skills does from a posture can be checked exactly.
+that a developed infant may or may not be in.  Stage B executes skills without execution noise, so
+its physics is deterministic: what a sequence of skills does from a posture can be checked exactly.
 """
 
 from __future__ import annotations
@@ -163,9 +163,9 @@ def _knowing_its_pull(infant, others: int = 0) -> tuple:
     """``infant`` reduced to its first pull that retrieves the toy from posture 1
     (:func:`_infants.pull_from_1`) and its first ``others`` non-pull skills (fewer than the
     planning child's candidates, so that all are candidates everywhere), C3 taught (50
-    presentations) what each really does from posture 1 and from posture 4, as stage A teaches
-    what works: the planning child then imagines from posture 1 the pull retrieving the toy,
-    whatever a developed infant's C1 ranks first there.  Returns (infant, the pull's dmp)."""
+    presentations) what each really does from posture 1 and from posture 4: the planning child
+    then imagines from posture 1 the pull retrieving the toy, whatever a developed infant's C1
+    ranks first there and whatever its C3 learnt of its moves.  Returns (infant, the pull's dmp)."""
     assert others < infant.config.sequencing.planning_candidates
     pull = _infants.pull_from_1(infant)
     kept = [pull] + [s for s in infant.skills if s.event != PULL][:others]
@@ -427,7 +427,8 @@ def test_a_custom_childs_training_is_saved_and_reloaded(tmp_path):
 
 
 def test_the_planning_child_trains_in_mind_and_tests_for_real(monkeypatch):
-    """Reduced to its pull that works from posture 1, C3 taught what it does there and from posture 4
+    """The planning child trains in mind and is tested for real.  The infant is reduced to its pull
+    that works from posture 1, C3 taught what it does there and from posture 4
     (:func:`_knowing_its_pull`), so that every move it may try in training from posture 1 is imagined."""
     infant, _ = _knowing_its_pull(_infants.fresh())
     q = infant.q.weight.clone()
