@@ -521,7 +521,7 @@ def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_postu
     """docs/model.md's mechanism: from posture 4 an interaction skill brings the rake behind the toy
     (a situation that looks like posture 1), then the pull retrieves it.  Untrained, the
     reactive child has no reason to prefer the interaction skill (C1 affords it and the pull alike
-    at posture 4: its first move a coin's toss, so about half the trials succeed); Q-learning teaches it."""
+    at posture 4: its first move a coin's toss, and about half the trials succeed); Q-learning teaches it."""
     infant, dmp = _infants.with_constructed_hook()
     pg = infant.playground
     outcome = pg.perform(infant.theta[dmp][None], pg.posture(4)[None])
@@ -529,10 +529,12 @@ def test_an_interaction_skill_that_looks_like_posture_1_then_a_pull_solves_postu
     assert (outcome.seen_after[0] - pg.posture_view(1)).norm() < 0.3 * (pg.posture_view(4) - pg.posture_view(1)).norm()
     assert torch.equal(outcome.toy_end, pg.toy_start[None])
     path = infant.save(tmp_path / "pull-and-interaction.safetensors")
+    first = sequencing.ReactiveChild(infant).probabilities(pg.posture_view(4)[None])[0]
+    assert float(first[dmp]) == pytest.approx(float(first[infant.skill("pull").dmp]), abs=0.02), first
 
     after0, _ = _success_over_seeds(path, "reactive", 0)
     after10, results = _success_over_seeds(path, "reactive", 10)
-    assert after0 <= 0.6 and after10 >= after0 + 0.3, (after0, after10)
+    assert after10 >= after0 + 0.3, (after0, after10)
     for result in results:
         for attempts in by_trial(result).values():
             if any(a.retrieved for a in attempts):  # a retrieval is always the interaction skill, then the pull
