@@ -115,8 +115,8 @@ def test_pibb_raises_the_success_of_the_skills_it_trains(infant):
     """Parameters at discovery vs the learnt mean, same 40-rollout protocol, fresh noise: PI^BB
     raises some skill's success by a quarter or more (not always the one it trains longest, which
     may be the one it could not improve), helps on average and makes none much worse.  A claim of
-    stage A that the reference's chain does not imply: it holds for the infants the search finds
-    from seeds 0, 1, 2, 5, 9 and 127, not for seed 12's (0.09 on average) nor seeds 100-102's."""
+    stage A that the reference's chain does not imply: it holds for the reference infants of seeds
+    0, 1, 2, 6, 9 and 127 (IMAGERY_TEST_REFERENCE_FROM), not for seed 12's (0.09 on average) nor seeds 100-102's."""
     reference = _infants.reference()
     rows, measured = [], {}
     for skill in infant.skills:
@@ -219,8 +219,9 @@ def test_a_discarded_skill_teaches_the_maps_nothing(stage):
 
 
 def test_c1_ranks_skills_that_work_at_a_posture_above_those_that_do_not(infant):
-    """A claim of stage A that the reference's chain does not imply: it holds for the infants the
-    search finds from seeds 0, 1, 2, 5, 9 and 127, not for seed 12's (one pair 0.008 the wrong way) nor seed 102's."""
+    """A claim of stage A that the reference's chain does not imply: it holds for the reference
+    infants of seeds 0, 1, 2, 6, 9 and 127 (IMAGERY_TEST_REFERENCE_FROM), not for seed 12's (one
+    pair 0.008 the wrong way) nor seed 102's."""
     views = infant.playground.posture_view(POSTURES)
     with torch.no_grad():
         c1 = infant.affordance(views)
