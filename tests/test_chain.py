@@ -2,7 +2,7 @@
 outcomes per posture, the hooks and the solutions of situation 4, their records' JSON, and each
 stage and each break on constructed infants.
 
-Every infant here is the developed reference (reference) infant (``_infants.fresh``, its maps) given
+Every infant here is the developed reference infant (``_infants.fresh``, its maps) given
 constructed skills instead of its own: straight reaches solved by inverse kinematics from
 the postures (``place_rake``), so that what each does is the table's real physics and does
 not depend on what stage A happens to learn.  The pull moves the rake head 12 cm towards the
