@@ -1,5 +1,5 @@
 """Every float option at each end of its documented range (:data:`imagery.limits.FLOAT_RANGES`)
-runs: a tiny infant develops and both children train and test it from both test postures,
+runs: a tiny infant develops and both children train it and test it from both test postures,
 on the compiled physics and, for the table's options, on the reference too.  A value the
 option's class accepts but another default rules out (``slide_depth`` beyond
 ``table_tolerance``, say) is refused in one line, a :class:`ConfigError`, never a traceback."""
@@ -84,9 +84,11 @@ def test_an_option_at_the_end_of_its_range_runs(owner, field, end, monkeypatch):
                 monkeypatch.setattr(stepping, "_LOOP", None)
             infant = Infant(22, 1, config).develop()
             for child in sequencing.CHILDREN:
-                for posture in sequencing.TEST_POSTURES:
-                    if infant.skills:  # (an infant whose play found no event is never trained)
-                        trained = infant.copy()
-                        sequencing.train(trained, child, posture, 2)
-                        result = sequencing.evaluate(trained, child, posture, 2)
+                if infant.skills:  # (an infant whose play found no event is never trained)
+                    # Trained from the tool-far posture, where planning imagines two moves; tested
+                    # from both postures.
+                    trained = infant.copy()
+                    sequencing.train(trained, child, 4, 2)
+                    for posture in sequencing.TEST_POSTURES:
+                        result = sequencing.evaluate(trained.copy(), child, posture, 2)
                         assert 0 <= result.successes <= 2
