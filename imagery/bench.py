@@ -435,7 +435,7 @@ def rows(report: dict) -> list[tuple[str, str]]:
         ("  floor: DMP + FK + slide + chipmunk, ms", f"{report['floor_dmp']['median_s'] * 1e3:.1f} + {report['floor_fk']['median_s'] * 1e3:.1f} + "
          f"{report['floor_slide']['median_s'] * 1e3:.1f} + {report['floor_physics_s'] * 1e3:.1f}"),
         ("  sub-steps simulated (with / without contact)", f"{report['simulated_substeps']['with_contact']} / {report['simulated_substeps']['without']}"),
-        ("dmp_speedup_vs_movement_primitives", "n/a" if report["dmp_speedup_vs_movement_primitives"] is None else f"{report['dmp_speedup_vs_movement_primitives']:.0f}x"),
+        ("dmp_speedup_vs_movement_primitives", "n/a (needs the bench extra: pip install -e \".[bench]\")" if report["dmp_speedup_vs_movement_primitives"] is None else f"{report['dmp_speedup_vs_movement_primitives']:.0f}x"),
         ("rollouts_per_second", f"{report['rollouts_per_second']:.0f}"),
         ("experiment infants/s, 1 worker", f"{report['experiment_infants_per_second_1_worker']:.2f}"),
         ("experiment infants/s, 2 workers", f"{report['experiment_infants_per_second_2_workers']:.2f} (x{report['experiment_speedup_2_workers']:.2f})"),

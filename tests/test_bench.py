@@ -41,3 +41,14 @@ def test_the_guard_passes_within_its_bounds_and_fails_beyond_them(capsys):
     assert bench.guard(ratios, {name: 1e6 for name in ratios}) == 0
     assert bench.guard(ratios, {name: 1e-6 for name in ratios}) == 1
     assert "exceeds its bound" in capsys.readouterr().out
+
+
+def test_a_figure_that_needs_the_bench_extra_says_so():
+    """Without movement_primitives the comparison is "n/a": the line says which extra provides it."""
+    import json
+    from pathlib import Path
+
+    report = json.loads((Path(__file__).resolve().parent.parent / "docs" / "bench.json").read_text())
+    lines = dict(bench.rows(report | {"dmp_speedup_vs_movement_primitives": None}))
+    assert lines["dmp_speedup_vs_movement_primitives"] == 'n/a (needs the bench extra: pip install -e ".[bench]")'
+    assert dict(bench.rows(report))["dmp_speedup_vs_movement_primitives"] == "204x"
