@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..config import AGES
 from ..validate import is_integer, same
 from .design import CHILDREN, POSTURES, SIMULATIONS, TRIALS_AGE, ExperimentConfig, Job, infant_seed
 from .designs import Design, checkpoint_bytes, funnel_lines, register, train_and_test, write_figure
@@ -61,6 +62,8 @@ MEAN_COLUMNS = ("hypothesis", "age_months", "training_trials", "child", "posture
 ONSET_RATE = 0.5
 #: ... on the tool-far posture (the gap between rake and toy, Rat-Fischer et al. 2012).
 ONSET_POSTURE = 4
+#: Under planning maturation the infant develops once, at the age with every IM detector.
+PLANNING_AGE = max(AGES)
 
 
 @dataclass(frozen=True)
@@ -202,8 +205,8 @@ class Longitudinal(Design):
         out: list[Job] = []
         for hypothesis in SIMULATIONS:
             ages = _ages(config, hypothesis)
-            own = max(config.ages) if hypothesis == "im" else 22  # the infant's age at the end (its detectors)
-            first = min(config.ages) if hypothesis == "im" else 22  # the cross-sectional infant it starts as
+            own = max(config.ages) if hypothesis == "im" else PLANNING_AGE  # the infant's age at the end (its detectors)
+            first = min(config.ages) if hypothesis == "im" else PLANNING_AGE  # the cross-sectional infant it starts as
             out += [LongitudinalJob(hypothesis, own, i, infant_seed(config.seed, hypothesis, first, i), ages[0][0], ages[-1][0])
                     for i in range(config.infants)]
         return out
@@ -219,7 +222,7 @@ class Longitudinal(Design):
 
         torch.set_num_threads(1)
         ages = _ages(config, job.simulation)
-        infant = Infant(min(config.ages) if job.simulation == "im" else 22, job.seed, config.infant).develop()
+        infant = Infant(min(config.ages) if job.simulation == "im" else PLANNING_AGE, job.seed, config.infant).develop()
         practised: dict[tuple[str, int], Infant] = {}  # each condition's infant, as trained so far
         keep = job.simulation == "planning" or config.infant.keep_practice
         results, able = [], []
@@ -255,8 +258,8 @@ class Longitudinal(Design):
         return subject
 
     def grown_through(self, config: ExperimentConfig, job: Job) -> list[int] | None:
-        # Under IM maturation stage A runs at every age; under planning maturation once, at 22 months.
-        return sorted(config.ages) if job.simulation == "im" else [22]
+        # Under IM maturation stage A runs at every age; under planning maturation once.
+        return sorted(config.ages) if job.simulation == "im" else [PLANNING_AGE]
 
     def check_results(self, path: Path, record: dict, config: ExperimentConfig, job: Job) -> dict:
         from ..events import EVENTS
